@@ -1,1 +1,46 @@
-fn main() {}
+//! `aegis`: the command-line front end of AEGIS.
+
+mod calibrate;
+mod csv_table;
+mod output;
+mod replay;
+
+use clap::{Parser, Subcommand};
+
+/// AEGIS — a runtime backup reflex for robot policies.
+///
+/// A probe reads a weak policy's own activations; when it predicts failure, a
+/// gate hands control to a stronger policy for the chunks that need it. These
+/// commands calibrate the gate's conformal thresholds from logged scores and
+/// replay its decisions on logged traces.
+#[derive(Parser, Debug)]
+#[command(name = "aegis", version, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    Calibrate(calibrate::CalibrateArgs),
+    /// The runtime gate, offline.
+    #[command(subcommand)]
+    Gate(GateCommand),
+}
+
+#[derive(Subcommand, Debug)]
+enum GateCommand {
+    Replay(replay::ReplayArgs),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Calibrate(args) => calibrate::run(args),
+        Command::Gate(GateCommand::Replay(args)) => replay::run(args),
+    };
+    if let Err(e) = result {
+        eprintln!("aegis: error: {e:#}");
+        std::process::exit(1);
+    }
+}

@@ -121,12 +121,20 @@ impl ThresholdTable {
             return Err(GateError::DimensionMismatch {
                 what: "threshold table (upper, lower, n)".into(),
                 expected: upper.len(),
-                got: if lower.len() != upper.len() { lower.len() } else { n.len() },
+                got: if lower.len() != upper.len() {
+                    lower.len()
+                } else {
+                    n.len()
+                },
             });
         }
         for (b, (u, l)) in upper.iter().zip(&lower).enumerate() {
             if u.is_nan() || l.is_nan() {
-                return Err(invalid("threshold", "NaN", format!("bin {b}: thresholds are numbers or +inf")));
+                return Err(invalid(
+                    "threshold",
+                    "NaN",
+                    format!("bin {b}: thresholds are numbers or +inf"),
+                ));
             }
             if l > u {
                 return Err(invalid(
@@ -165,9 +173,9 @@ impl ThresholdTable {
 
     fn from_json(name: &str, v: &Value) -> Result<ThresholdTable> {
         let field = |key: &str| {
-            v.get(key)
-                .and_then(Value::as_array)
-                .ok_or_else(|| GateError::Calibration(format!("table {name:?}: missing array {key:?}")))
+            v.get(key).and_then(Value::as_array).ok_or_else(|| {
+                GateError::Calibration(format!("table {name:?}: missing array {key:?}"))
+            })
         };
         let parse = |key: &str| -> Result<Vec<f32>> {
             field(key)?
@@ -175,7 +183,9 @@ impl ThresholdTable {
                 .enumerate()
                 .map(|(b, x)| {
                     threshold_from_json(x).ok_or_else(|| {
-                        GateError::Calibration(format!("table {name:?}: {key}[{b}] = {x} is not a number or \"inf\""))
+                        GateError::Calibration(format!(
+                            "table {name:?}: {key}[{b}] = {x} is not a number or \"inf\""
+                        ))
                     })
                 })
                 .collect()
@@ -184,9 +194,9 @@ impl ThresholdTable {
             .iter()
             .enumerate()
             .map(|(b, x)| {
-                x.as_u64()
-                    .map(|n| n as usize)
-                    .ok_or_else(|| GateError::Calibration(format!("table {name:?}: n[{b}] = {x} is not a count")))
+                x.as_u64().map(|n| n as usize).ok_or_else(|| {
+                    GateError::Calibration(format!("table {name:?}: n[{b}] = {x} is not a count"))
+                })
             })
             .collect::<Result<Vec<_>>>()?;
         ThresholdTable::new(parse("upper")?, parse("lower")?, n)
@@ -201,8 +211,15 @@ pub fn threshold_json(v: f32) -> Value {
     } else if v == f32::NEG_INFINITY {
         Value::String(format!("-{INF_JSON}"))
     } else {
-        json!(v)
+        f32_json(v)
     }
+}
+
+/// A finite `f32` as the shortest decimal that reads back to the same `f32`
+/// (`0.1`, not `0.10000000149011612`).
+pub fn f32_json(v: f32) -> Value {
+    let shortest: f64 = v.to_string().parse().expect("an f32 prints as a number");
+    serde_json::Number::from_f64(shortest).map_or(Value::Null, Value::Number)
 }
 
 /// Reads a threshold written by [`threshold_json`] (also `"+inf"`, `"Infinity"`).
@@ -308,7 +325,10 @@ impl Calibrator {
             let entry = match thin {
                 None => StratumCalibration {
                     source: StratumSource::Own,
-                    reason: format!("every bin holds >= n_min = {} scores", self.n_min),
+                    reason: format!(
+                        "own table: every bin holds >= n_min = {} scores",
+                        self.n_min
+                    ),
                     table: ThresholdTable::fit(c.alpha, c.q_low, by_bin),
                     own_n,
                 },
@@ -437,7 +457,11 @@ impl Calibration {
         Ok(FalseTriggerRate {
             steps,
             triggers,
-            rate: if steps == 0 { f64::NAN } else { triggers as f64 / steps as f64 },
+            rate: if steps == 0 {
+                f64::NAN
+            } else {
+                triggers as f64 / steps as f64
+            },
             steps_by_bin,
             triggers_by_bin,
         })
@@ -484,7 +508,8 @@ impl Calibration {
         let bins = v
             .get("bins")
             .and_then(Value::as_u64)
-            .ok_or_else(|| GateError::Calibration("missing count \"bins\"".into()))? as usize;
+            .ok_or_else(|| GateError::Calibration("missing count \"bins\"".into()))?
+            as usize;
         let tables = v
             .get("tables")
             .and_then(Value::as_object)
@@ -534,7 +559,12 @@ impl Calibration {
                     own_n: own_n
                         .and_then(|o| o.get(name))
                         .and_then(Value::as_array)
-                        .map(|a| a.iter().filter_map(Value::as_u64).map(|n| n as usize).collect())
+                        .map(|a| {
+                            a.iter()
+                                .filter_map(Value::as_u64)
+                                .map(|n| n as usize)
+                                .collect()
+                        })
                         .unwrap_or_else(|| table.n.clone()),
                     table,
                 },

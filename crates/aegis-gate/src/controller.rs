@@ -142,13 +142,25 @@ impl Gate {
     /// Checks the configuration against itself and the table.
     pub fn new(config: GateConfig, table: ThresholdTable) -> Result<Gate> {
         if config.horizon == 0 {
-            return Err(invalid("horizon", config.horizon, "an episode has at least one step"));
+            return Err(invalid(
+                "horizon",
+                config.horizon,
+                "an episode has at least one step",
+            ));
         }
         if config.chunk == 0 {
-            return Err(invalid("chunk", config.chunk, "a chunk executes at least one step"));
+            return Err(invalid(
+                "chunk",
+                config.chunk,
+                "a chunk executes at least one step",
+            ));
         }
         if config.hold == 0 {
-            return Err(invalid("hold", config.hold, "the hold is at least one chunk"));
+            return Err(invalid(
+                "hold",
+                config.hold,
+                "the hold is at least one chunk",
+            ));
         }
         for (field, v) in [
             ("t_min_fraction", config.t_min_fraction),
@@ -159,7 +171,11 @@ impl Gate {
             }
         }
         let c = config.costs;
-        for (field, v) in [("cost.weak", c.weak), ("cost.probe", c.probe), ("cost.strong", c.strong)] {
+        for (field, v) in [
+            ("cost.weak", c.weak),
+            ("cost.probe", c.probe),
+            ("cost.strong", c.strong),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(invalid(field, v, "compute units are finite and >= 0"));
             }
@@ -212,6 +228,7 @@ impl Gate {
             since: 0,
             below: 0,
             strong_steps: 0,
+            executed_steps: 0,
             strong_chunks: 0,
             chunks: 0,
             halted: false,
@@ -250,6 +267,8 @@ pub struct EpisodeSummary {
     pub fires: usize,
     /// Steps executed by the strong policy.
     pub strong_steps: usize,
+    /// Steps executed by either policy (`min(H, T − t)` per boundary, none for a halt).
+    pub executed_steps: usize,
     /// Boundaries decided.
     pub chunks: usize,
     /// Boundaries whose chunk was the strong policy's.
@@ -262,6 +281,17 @@ pub struct EpisodeSummary {
     pub halted: bool,
 }
 
+impl EpisodeSummary {
+    /// Duty cycle ρ: strong steps over executed steps (0 when nothing ran).
+    pub fn duty_cycle(&self) -> f64 {
+        if self.executed_steps == 0 {
+            0.0
+        } else {
+            self.strong_steps as f64 / self.executed_steps as f64
+        }
+    }
+}
+
 /// One episode's gate state.
 #[derive(Clone, Debug)]
 pub struct EpisodeGate<'g> {
@@ -272,6 +302,7 @@ pub struct EpisodeGate<'g> {
     since: usize,
     below: usize,
     strong_steps: usize,
+    executed_steps: usize,
     strong_chunks: usize,
     chunks: usize,
     halted: bool,
@@ -360,8 +391,10 @@ impl EpisodeGate<'_> {
                 }
             }
         }
+        let steps = h.min(horizon - t);
+        self.executed_steps += steps;
         if self.mode == Mode::Strong {
-            self.strong_steps += h.min(horizon - t);
+            self.strong_steps += steps;
             self.strong_chunks += 1;
         }
         Ok(Decision {
@@ -383,9 +416,11 @@ impl EpisodeGate<'_> {
         EpisodeSummary {
             fires: self.fires,
             strong_steps: self.strong_steps,
+            executed_steps: self.executed_steps,
             chunks: self.chunks,
             strong_chunks: self.strong_chunks,
-            compute: (costs.weak + costs.probe) * self.chunks as f64 + costs.strong * self.strong_chunks as f64,
+            compute: (costs.weak + costs.probe) * self.chunks as f64
+                + costs.strong * self.strong_chunks as f64,
             fault_steps: self.fault_steps.clone(),
             halted: self.halted,
         }

@@ -68,7 +68,9 @@ pub enum GateError {
     },
 
     /// A chunk ended with no activation captured by the tap.
-    #[error("no activation was captured for this chunk: is the tap registered on a layer that runs?")]
+    #[error(
+        "no activation was captured for this chunk: is the tap registered on a layer that runs?"
+    )]
     NoCapture,
 
     /// Calibration data is unusable.
@@ -108,7 +110,11 @@ pub enum GateError {
 /// Shorthand for results in this crate.
 pub type Result<T, E = GateError> = std::result::Result<T, E>;
 
-pub(crate) fn invalid(field: &'static str, value: impl ToString, reason: impl Into<String>) -> GateError {
+pub(crate) fn invalid(
+    field: &'static str,
+    value: impl ToString,
+    reason: impl Into<String>,
+) -> GateError {
     GateError::InvalidConfig {
         field,
         value: value.to_string(),

@@ -51,9 +51,12 @@ pub mod probe;
 pub mod signals;
 
 pub use conformal::{
-    Calibration, CalibrationConfig, CalibrationScore, Calibrator, FalseTriggerRate, StratumSource, ThresholdTable,
+    Calibration, CalibrationConfig, CalibrationScore, Calibrator, FalseTriggerRate, StratumSource,
+    ThresholdTable,
 };
-pub use controller::{CostUnits, Decision, EpisodeGate, EpisodeSummary, Event, FaultPolicy, Gate, GateConfig, Mode};
+pub use controller::{
+    CostUnits, Decision, EpisodeGate, EpisodeSummary, Event, FaultPolicy, Gate, GateConfig, Mode,
+};
 pub use error::{GateError, Result};
 pub use live::{check_live_feature, LiveReport};
 pub use pooling::{CaptureSelection, ChunkPooler, PoolingMode, PositionSelection};

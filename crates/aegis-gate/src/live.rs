@@ -31,7 +31,12 @@ pub struct LiveReport {
 /// episode. Errors: a non-finite entry (naming episode, chunk and dimension), a
 /// ragged matrix, no episode with two chunks, or a dead tap ([`GateError::DeadTap`],
 /// naming the tap).
-pub fn check_live_feature(tap: &str, d: usize, episodes: &[&[f32]], relative_floor: f64) -> Result<LiveReport> {
+pub fn check_live_feature(
+    tap: &str,
+    d: usize,
+    episodes: &[&[f32]],
+    relative_floor: f64,
+) -> Result<LiveReport> {
     if !(relative_floor.is_finite() && relative_floor >= 0.0) {
         return Err(crate::error::invalid(
             "live_feature_floor",
@@ -40,7 +45,11 @@ pub fn check_live_feature(tap: &str, d: usize, episodes: &[&[f32]], relative_flo
         ));
     }
     if d == 0 {
-        return Err(crate::error::invalid("d", d, "the feature dimension must be at least 1"));
+        return Err(crate::error::invalid(
+            "d",
+            d,
+            "the feature dimension must be at least 1",
+        ));
     }
     let mut abs_sum = 0.0f64;
     let mut abs_count = 0usize;
@@ -119,7 +128,8 @@ mod tests {
         // Differs between episodes (a new scene) but is constant within each.
         let e0 = [0.5f32, -1.0, 0.5, -1.0, 0.5, -1.0];
         let e1 = [0.7f32, -0.2, 0.7, -0.2, 0.7, -0.2];
-        let err = check_live_feature("vision.encoder.out", 2, &[&e0, &e1], DEFAULT_RELATIVE_FLOOR).unwrap_err();
+        let err = check_live_feature("vision.encoder.out", 2, &[&e0, &e1], DEFAULT_RELATIVE_FLOOR)
+            .unwrap_err();
         assert!(matches!(&err, GateError::DeadTap { tap, .. } if tap == "vision.encoder.out"));
         assert!(err.to_string().contains("vision.encoder.out"));
     }
@@ -154,7 +164,9 @@ mod tests {
     #[test]
     fn nan_features_name_episode_chunk_and_dimension() {
         let e0 = [0.0f32, 1.0, 2.0, f32::NAN];
-        let err = check_live_feature("t", 2, &[&e0], 1e-3).unwrap_err().to_string();
+        let err = check_live_feature("t", 2, &[&e0], 1e-3)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("episode 0, chunk 1, dimension 1"), "{err}");
     }
 }

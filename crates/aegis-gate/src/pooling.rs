@@ -68,7 +68,11 @@ impl ChunkPooler {
             return Err(invalid("d", d, "the feature dimension must be at least 1"));
         }
         if executed == 0 {
-            return Err(invalid("chunk", executed, "a chunk executes at least one step"));
+            return Err(invalid(
+                "chunk",
+                executed,
+                "a chunk executes at least one step",
+            ));
         }
         Ok(ChunkPooler {
             d,
@@ -114,7 +118,11 @@ impl ChunkPooler {
             }
             PositionSelection::All => {
                 if positions == 0 {
-                    return Err(invalid("positions", 0, "a capture holds at least one position"));
+                    return Err(invalid(
+                        "positions",
+                        0,
+                        "a capture holds at least one position",
+                    ));
                 }
                 positions
             }
@@ -154,12 +162,16 @@ mod tests {
     use super::*;
 
     fn mode(captures: CaptureSelection, positions: PositionSelection) -> PoolingMode {
-        PoolingMode { captures, positions }
+        PoolingMode {
+            captures,
+            positions,
+        }
     }
 
     #[test]
     fn all_captures_all_positions_is_the_grand_mean() {
-        let mut p = ChunkPooler::new(1, 1, mode(CaptureSelection::All, PositionSelection::All)).unwrap();
+        let mut p =
+            ChunkPooler::new(1, 1, mode(CaptureSelection::All, PositionSelection::All)).unwrap();
         p.push_capture(&[1.0, 2.0, 3.0], 3).unwrap();
         p.push_capture(&[5.0], 1).unwrap();
         assert_eq!(p.finish().unwrap(), &[11.0 / 4.0]);
@@ -167,8 +179,14 @@ mod tests {
 
     #[test]
     fn last_capture_ignores_earlier_ones() {
-        let mut p = ChunkPooler::new(2, 2, mode(CaptureSelection::Last, PositionSelection::Executed)).unwrap();
-        p.push_capture(&[100.0, 100.0, 100.0, 100.0, 7.0, 7.0], 3).unwrap();
+        let mut p = ChunkPooler::new(
+            2,
+            2,
+            mode(CaptureSelection::Last, PositionSelection::Executed),
+        )
+        .unwrap();
+        p.push_capture(&[100.0, 100.0, 100.0, 100.0, 7.0, 7.0], 3)
+            .unwrap();
         p.push_capture(&[1.0, 2.0, 3.0, 4.0, 7.0, 7.0], 3).unwrap();
         assert_eq!(p.finish().unwrap(), &[2.0, 3.0]);
     }
@@ -180,14 +198,23 @@ mod tests {
         assert_eq!(p.finish().unwrap(), &[4.0]);
         p.push_capture(&[2.0], 1).unwrap();
         assert_eq!(p.finish().unwrap(), &[2.0]);
-        assert!(p.finish().is_err(), "an empty chunk is an error, not a stale feature");
+        assert!(
+            p.finish().is_err(),
+            "an empty chunk is an error, not a stale feature"
+        );
     }
 
     #[test]
     fn wrong_width_and_too_few_positions_are_errors() {
         let mut p = ChunkPooler::new(3, 2, PoolingMode::default()).unwrap();
-        assert!(matches!(p.push_capture(&[1.0; 5], 2), Err(GateError::DimensionMismatch { .. })));
-        assert!(matches!(p.push_capture(&[1.0; 3], 1), Err(GateError::DimensionMismatch { .. })));
+        assert!(matches!(
+            p.push_capture(&[1.0; 5], 2),
+            Err(GateError::DimensionMismatch { .. })
+        ));
+        assert!(matches!(
+            p.push_capture(&[1.0; 3], 1),
+            Err(GateError::DimensionMismatch { .. })
+        ));
     }
 
     #[test]

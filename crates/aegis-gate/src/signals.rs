@@ -22,7 +22,11 @@ impl ChunkShape {
     /// A checked shape.
     pub fn new(predicted: usize, executed: usize, action_dim: usize) -> Result<ChunkShape> {
         if executed == 0 {
-            return Err(invalid("chunk", executed, "a chunk executes at least one step"));
+            return Err(invalid(
+                "chunk",
+                executed,
+                "a chunk executes at least one step",
+            ));
         }
         if predicted < executed {
             return Err(invalid(
@@ -32,7 +36,11 @@ impl ChunkShape {
             ));
         }
         if action_dim == 0 {
-            return Err(invalid("action_dim", action_dim, "actions have at least one dimension"));
+            return Err(invalid(
+                "action_dim",
+                action_dim,
+                "actions have at least one dimension",
+            ));
         }
         Ok(ChunkShape {
             predicted,
@@ -101,7 +109,9 @@ pub fn stac_var(shape: ChunkShape, recent: &[&[f32]]) -> Result<Option<f32>> {
             continue;
         }
         for dim in 0..a {
-            let values = covering.iter().map(|r| recent[last - r][(u + r * h) * a + dim] as f64);
+            let values = covering
+                .iter()
+                .map(|r| recent[last - r][(u + r * h) * a + dim] as f64);
             let n = covering.len() as f64;
             let mean = values.clone().sum::<f64>() / n;
             total += values.map(|v| (v - mean) * (v - mean)).sum::<f64>() / n;
@@ -117,7 +127,11 @@ pub fn stac_var(shape: ChunkShape, recent: &[&[f32]]) -> Result<Option<f32>> {
 /// the `P` steps and `A` dimensions.
 pub fn mad_k(shape: ChunkShape, samples: &[&[f32]]) -> Result<f32> {
     if samples.len() < 2 {
-        return Err(invalid("mad_k samples", samples.len(), "needs at least two sampled chunks"));
+        return Err(invalid(
+            "mad_k samples",
+            samples.len(),
+            "needs at least two sampled chunks",
+        ));
     }
     for (i, s) in samples.iter().enumerate() {
         shape.check(&format!("sample {i}"), s)?;
@@ -127,7 +141,11 @@ pub fn mad_k(shape: ChunkShape, samples: &[&[f32]]) -> Result<f32> {
     let mut total = 0.0f64;
     for j in 0..len {
         let mean = samples.iter().map(|s| s[j] as f64).sum::<f64>() / n;
-        total += samples.iter().map(|s| (s[j] as f64 - mean).abs()).sum::<f64>() / n;
+        total += samples
+            .iter()
+            .map(|s| (s[j] as f64 - mean).abs())
+            .sum::<f64>()
+            / n;
     }
     Ok((total / len as f64) as f32)
 }
@@ -159,7 +177,7 @@ mod tests {
         let c2 = [0.0, 0.0, 4.0]; // predicts steps c-2, c-1, c
         let c1 = [0.0, 2.0, 6.0]; // predicts steps c-1, c, c+1
         let c0 = [0.0, 8.0, 9.0]; // predicts steps c, c+1, c+2
-        // step c: {4, 2, 0} → var 8/3; step c+1: {6, 8} → var 1; step c+2: one prediction.
+                                  // step c: {4, 2, 0} → var 8/3; step c+1: {6, 8} → var 1; step c+2: one prediction.
         let got = stac_var(shape, &[&c2, &c1, &c0]).unwrap().unwrap();
         assert!((got - (8.0 / 3.0 + 1.0) / 2.0).abs() < 1e-6, "{got}");
     }

@@ -25,25 +25,34 @@ fn score() -> impl Strategy<Value = f32> {
 }
 
 fn case() -> impl Strategy<Value = Case> {
-    (1usize..400, 1usize..25, 1usize..6, 1usize..12).prop_flat_map(|(horizon, chunk, hold, bins)| {
-        let boundaries = horizon.div_ceil(chunk);
-        (
-            proptest::collection::vec(prop_oneof![9 => 0.0f32..1.0, 1 => Just(f32::INFINITY)], bins),
-            proptest::collection::vec(0.0f32..1.0, bins),
-            proptest::collection::vec(score(), boundaries),
-        )
-            .prop_map(move |(upper, lower_raw, scores)| {
-                let lower = upper.iter().zip(&lower_raw).map(|(u, l)| l.min(*u)).collect();
-                Case {
-                    horizon,
-                    chunk,
-                    hold,
-                    upper,
-                    lower,
-                    scores,
-                }
-            })
-    })
+    (1usize..400, 1usize..25, 1usize..6, 1usize..12).prop_flat_map(
+        |(horizon, chunk, hold, bins)| {
+            let boundaries = horizon.div_ceil(chunk);
+            (
+                proptest::collection::vec(
+                    prop_oneof![9 => 0.0f32..1.0, 1 => Just(f32::INFINITY)],
+                    bins,
+                ),
+                proptest::collection::vec(0.0f32..1.0, bins),
+                proptest::collection::vec(score(), boundaries),
+            )
+                .prop_map(move |(upper, lower_raw, scores)| {
+                    let lower = upper
+                        .iter()
+                        .zip(&lower_raw)
+                        .map(|(u, l)| l.min(*u))
+                        .collect();
+                    Case {
+                        horizon,
+                        chunk,
+                        hold,
+                        upper,
+                        lower,
+                        scores,
+                    }
+                })
+        },
+    )
 }
 
 fn gate(c: &Case) -> Gate {
@@ -51,7 +60,11 @@ fn gate(c: &Case) -> Gate {
     cfg.chunk = c.chunk;
     cfg.hold = c.hold;
     let n = vec![0; c.upper.len()];
-    Gate::new(cfg, ThresholdTable::new(c.upper.clone(), c.lower.clone(), n).unwrap()).unwrap()
+    Gate::new(
+        cfg,
+        ThresholdTable::new(c.upper.clone(), c.lower.clone(), n).unwrap(),
+    )
+    .unwrap()
 }
 
 fn replay(g: &Gate, scores: &[f32]) -> (Vec<Decision>, usize) {

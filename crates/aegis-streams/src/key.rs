@@ -77,7 +77,10 @@ impl StreamKey {
 
     /// `arm(task, seed, arm)`: an arm's own draws (C/D fire times, HELM replans).
     pub fn arm(task: &str, seed: u64, arm: &str) -> Self {
-        StreamKey::new("arm").with_str(task).with_u64(seed).with_str(arm)
+        StreamKey::new("arm")
+            .with_str(task)
+            .with_u64(seed)
+            .with_str(arm)
     }
 
     /// The Philox key of this stream.
@@ -158,5 +161,6 @@ mod tests {
         assert_eq!(words, FROZEN_ENV_SPATIAL00_SEED0.to_vec());
     }
 
-    const FROZEN_ENV_SPATIAL00_SEED0: [u32; 4] = [0xc1f3_a905, 0x4366_b2e2, 0x8a93_ec74, 0xb700_8fb4];
+    const FROZEN_ENV_SPATIAL00_SEED0: [u32; 4] =
+        [0xc1f3_a905, 0x4366_b2e2, 0x8a93_ec74, 0xb700_8fb4];
 }

@@ -34,4 +34,4 @@ pub use stream::Stream;
 
 /// The Philox 4x32-10 block function: four output words for a 128-bit counter
 /// and a 64-bit key. Re-exported so that other crates never need a second copy.
-pub use rand_philox::philox4x32_10 as philox4x32_10;
+pub use rand_philox::philox4x32_10;

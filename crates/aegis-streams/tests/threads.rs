@@ -16,7 +16,9 @@ fn on_threads(threads: usize) -> Vec<Vec<u64>> {
     std::thread::scope(|scope| {
         let handles: Vec<_> = tasks
             .chunks(per_thread)
-            .map(|chunk| scope.spawn(move || chunk.iter().map(|&t| (t, draw(t))).collect::<Vec<_>>()))
+            .map(|chunk| {
+                scope.spawn(move || chunk.iter().map(|&t| (t, draw(t))).collect::<Vec<_>>())
+            })
             .collect();
         for h in handles {
             for (t, v) in h.join().expect("thread panicked") {

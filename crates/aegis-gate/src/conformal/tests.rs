@@ -28,7 +28,7 @@ fn rank_is_the_ceiling_of_level_times_n_plus_one() {
     assert_eq!(conformal_rank(0.9, 19), 18); // 0.9·20 = 18
     assert_eq!(conformal_rank(0.9, 20), 19); // ⌈18.9⌉
     assert_eq!(conformal_rank(0.5, 4), 3); // ⌈2.5⌉
-    // (1 − 0.3)·10 is 7.000000000000001 in binary floating point; the rule means 7.
+                                           // (1 − 0.3)·10 is 7.000000000000001 in binary floating point; the rule means 7.
     assert_eq!(conformal_rank(1.0 - 0.3, 9), 7);
     assert_eq!(conformal_rank(0.9, 0), 1);
 }
@@ -51,7 +51,9 @@ fn exact_order_statistic_on_a_hand_made_set() {
 #[test]
 fn rank_beyond_n_gives_infinity_never_the_maximum() {
     // n = 8, α = 0.1: ⌈0.9·9⌉ = 9 > 8 → +∞ although the maximum is 0.8.
-    let scores: Vec<_> = (1..=8).map(|i| score("e", 0.1, i as f32 / 10.0, None)).collect();
+    let scores: Vec<_> = (1..=8)
+        .map(|i| score("e", 0.1, i as f32 / 10.0, None))
+        .collect();
     let c = one_bin(0.10, 0.5).calibrate(&scores).unwrap();
     assert_eq!(c.shared.upper, vec![f32::INFINITY]);
     // lower is still finite: ⌈0.5·9⌉ = 5 → 0.5.
@@ -109,7 +111,12 @@ fn strata_fall_back_to_shared_with_the_reason_recorded() {
         scores.push(score(&format!("e{i}"), 0.5, i as f32 / 30.0, Some("easy")));
     }
     for i in 0..5 {
-        scores.push(score(&format!("h{i}"), 0.5, 0.9 + i as f32 / 100.0, Some("hard")));
+        scores.push(score(
+            &format!("h{i}"),
+            0.5,
+            0.9 + i as f32 / 100.0,
+            Some("hard"),
+        ));
     }
     let c = one_bin(0.10, 0.5).calibrate(&scores).unwrap();
     assert_eq!(c.n_min, 20);
@@ -119,16 +126,24 @@ fn strata_fall_back_to_shared_with_the_reason_recorded() {
     let hard = &c.strata["hard"];
     assert_eq!(hard.source, StratumSource::Shared);
     assert_eq!(hard.table, c.shared);
-    assert!(hard.reason.contains("shared (marginal coverage only)") && hard.reason.contains("5 scores"));
+    assert!(
+        hard.reason.contains("shared (marginal coverage only)") && hard.reason.contains("5 scores")
+    );
     assert_eq!(hard.own_n, vec![5]);
     assert_eq!(c.table_for(Some("hard")).unwrap(), &c.shared);
-    assert!(c.table_for(Some("medium")).unwrap_err().to_string().contains("known: shared, easy, hard"));
+    assert!(c
+        .table_for(Some("medium"))
+        .unwrap_err()
+        .to_string()
+        .contains("known: shared, easy, hard"));
     assert_eq!(c.n_episodes, 35);
 }
 
 #[test]
 fn json_round_trip_writes_infinity_as_the_string_inf() {
-    let scores: Vec<_> = (1..=8).map(|i| score("e", 0.1, i as f32 / 10.0, Some("easy"))).collect();
+    let scores: Vec<_> = (1..=8)
+        .map(|i| score("e", 0.1, i as f32 / 10.0, Some("easy")))
+        .collect();
     let c = one_bin(0.10, 0.5).calibrate(&scores).unwrap();
     let v = c.to_json();
     assert_eq!(v["tables"]["shared"]["upper"][0], serde_json::json!("inf"));
@@ -145,25 +160,51 @@ fn from_json_names_what_is_wrong() {
     assert!(err.contains("upper[1]") && err.contains("banana"), "{err}");
     let bins = serde_json::json!({"alpha": 0.1, "q_low": 0.5, "bins": 3,
         "tables": {"shared": {"upper": [0.5, 0.6], "lower": [0.1, 0.2], "n": [3, 3]}}});
-    assert!(Calibration::from_json(&bins).unwrap_err().to_string().contains("2 bins"));
+    assert!(Calibration::from_json(&bins)
+        .unwrap_err()
+        .to_string()
+        .contains("2 bins"));
 }
 
 #[test]
 fn bad_settings_and_bad_scores_are_rejected() {
-    for (alpha, q_low, bins) in [(0.0, 0.5, 10), (1.0, 0.5, 10), (0.1, 0.0, 10), (0.1, 1.0, 10), (0.1, 0.5, 0)] {
-        assert!(Calibrator::new(CalibrationConfig { alpha, bins, q_low, n_min: None }).is_err());
+    for (alpha, q_low, bins) in [
+        (0.0, 0.5, 10),
+        (1.0, 0.5, 10),
+        (0.1, 0.0, 10),
+        (0.1, 1.0, 10),
+        (0.1, 0.5, 0),
+    ] {
+        assert!(Calibrator::new(CalibrationConfig {
+            alpha,
+            bins,
+            q_low,
+            n_min: None
+        })
+        .is_err());
     }
     let cal = one_bin(0.1, 0.5);
     assert!(cal.calibrate(&[]).is_err());
-    assert!(cal.calibrate(&[score("e", 1.5, 0.1, None)]).unwrap_err().to_string().contains("1.5"));
-    assert!(cal.calibrate(&[score("e", 0.5, f32::NAN, None)]).unwrap_err().to_string().contains("NaN"));
+    assert!(cal
+        .calibrate(&[score("e", 1.5, 0.1, None)])
+        .unwrap_err()
+        .to_string()
+        .contains("1.5"));
+    assert!(cal
+        .calibrate(&[score("e", 0.5, f32::NAN, None)])
+        .unwrap_err()
+        .to_string()
+        .contains("NaN"));
 }
 
 #[test]
 fn realised_false_trigger_rate_counts_raw_triggers_per_bin() {
     let scores: Vec<_> = (0..19).map(|i| score("e", 0.5, i as f32, None)).collect();
     let c = one_bin(0.10, 0.5).calibrate(&scores).unwrap(); // upper = 17
-    let heldout: Vec<_> = [16.0, 17.0, 18.0, 3.0].iter().map(|v| score("h", 0.2, *v, None)).collect();
+    let heldout: Vec<_> = [16.0, 17.0, 18.0, 3.0]
+        .iter()
+        .map(|v| score("h", 0.2, *v, None))
+        .collect();
     let r = c.false_trigger_rate(&heldout).unwrap();
     assert_eq!((r.steps, r.triggers), (4, 2));
     assert_eq!(r.rate, 0.5);
@@ -183,7 +224,10 @@ fn empirical_coverage_is_at_least_one_minus_alpha() {
         let cal = one_bin(alpha, 0.5);
         let mut rates = Vec::with_capacity(REPS);
         for rep in 0..REPS {
-            let mut s = StreamKey::new("coverage").with_u64(n as u64).with_u64(rep as u64).stream();
+            let mut s = StreamKey::new("coverage")
+                .with_u64(n as u64)
+                .with_u64(rep as u64)
+                .stream();
             // A skewed continuous distribution: the guarantee is distribution-free.
             let mut draw = || (-s.next_open01().ln()) as f32;
             let calib: Vec<_> = (0..n).map(|_| score("c", 0.5, draw(), None)).collect();
@@ -196,7 +240,13 @@ fn empirical_coverage_is_at_least_one_minus_alpha() {
         let se = (var / REPS as f64).sqrt();
         let r = conformal_rank(1.0 - alpha, n);
         let expected = 1.0 - r as f64 / (n as f64 + 1.0);
-        assert!(mean <= alpha + Z * se, "alpha={alpha} n={n}: mean rate {mean} > alpha");
-        assert!((mean - expected).abs() <= Z * se, "alpha={alpha} n={n}: mean {mean} vs exact {expected} (se {se})");
+        assert!(
+            mean <= alpha + Z * se,
+            "alpha={alpha} n={n}: mean rate {mean} > alpha"
+        );
+        assert!(
+            (mean - expected).abs() <= Z * se,
+            "alpha={alpha} n={n}: mean {mean} vs exact {expected} (se {se})"
+        );
     }
 }

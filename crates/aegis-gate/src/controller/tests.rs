@@ -33,8 +33,25 @@ fn hand_traced_episode() {
     use Mode::*;
     // c=0..4 in bin 0 (upper = ∞): no fire. c=5 (t=50, bin 1): 0.9 ≥ 0.8 → fire.
     // c=6,7,8: below = 1,2,3, and c − since = 1,2,3 → deescalate at c=8. c=9: weak, 0.1 < 0.8.
-    assert_eq!(modes, vec![Weak, Weak, Weak, Weak, Weak, Strong, Strong, Strong, Weak, Weak]);
-    assert_eq!(events, vec![None, None, None, None, None, Some(Fire), None, None, Some(Deescalate), None]);
+    assert_eq!(
+        modes,
+        vec![Weak, Weak, Weak, Weak, Weak, Strong, Strong, Strong, Weak, Weak]
+    );
+    assert_eq!(
+        events,
+        vec![
+            None,
+            None,
+            None,
+            None,
+            None,
+            Some(Fire),
+            None,
+            None,
+            Some(Deescalate),
+            None
+        ]
+    );
     let s = {
         let mut e = g.episode();
         for x in scores {
@@ -42,7 +59,12 @@ fn hand_traced_episode() {
         }
         e.summary()
     };
-    assert_eq!((s.fires, s.strong_steps, s.strong_chunks, s.chunks), (1, 30, 3, 10));
+    assert_eq!(
+        (s.fires, s.strong_steps, s.strong_chunks, s.chunks),
+        (1, 30, 3, 10)
+    );
+    assert_eq!(s.executed_steps, 100);
+    assert!((s.duty_cycle() - 0.3).abs() < 1e-12);
     assert!((s.compute - (0.45 * 10.0 + 4.14 * 3.0)).abs() < 1e-12);
 }
 
@@ -64,7 +86,11 @@ fn a_score_at_or_above_lower_resets_the_hysteresis_count() {
     let mut scores = vec![0.0; 10];
     scores.extend([0.9, 0.1, 0.1, 0.3, 0.1, 0.1, 0.1, 0.1]);
     let d = run(&g, &scores);
-    let deesc: Vec<_> = d.iter().filter(|d| d.event == Some(Event::Deescalate)).map(|d| d.chunk).collect();
+    let deesc: Vec<_> = d
+        .iter()
+        .filter(|d| d.event == Some(Event::Deescalate))
+        .map(|d| d.chunk)
+        .collect();
     assert_eq!(deesc, vec![16]);
 }
 
@@ -78,19 +104,45 @@ fn the_last_partial_chunk_counts_only_its_steps() {
     }
     assert!(e.is_over());
     assert_eq!(e.summary().strong_steps, 4 * 10 + 5);
+    assert_eq!(e.summary().executed_steps, 95);
 }
 
 #[test]
 fn faults_fire_like_infinity_and_are_logged() {
     let g = Gate::new(GateConfig::for_horizon(100), table()).unwrap();
-    let d = run(&g, &[f32::NAN, 0.0, 0.0, 0.0, 0.0, f32::NEG_INFINITY, f32::NAN, 0.0, 0.0, 0.0]);
+    let d = run(
+        &g,
+        &[
+            f32::NAN,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            0.0,
+            0.0,
+            0.0,
+        ],
+    );
     // c=0: a fault before t_min does not fire (the guard holds), but it is logged.
     assert!(d[0].fault && d[0].event.is_none() && d[0].mode == Mode::Weak);
     // c=5: −∞ is a fault too, treated as +∞ → fire.
     assert_eq!(d[5].event, Some(Event::Fire));
     // c=6: a fault in strong mode resets the below count (never counts as "low").
     let mut e = g.episode();
-    for s in [f32::NAN, 0.0, 0.0, 0.0, 0.0, f32::NEG_INFINITY, f32::NAN, 0.0, 0.0, 0.0] {
+    for s in [
+        f32::NAN,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        f32::NEG_INFINITY,
+        f32::NAN,
+        0.0,
+        0.0,
+        0.0,
+    ] {
         e.decide(s).unwrap();
     }
     let s = e.summary();
@@ -110,19 +162,42 @@ fn halt_policy_stops_the_episode_at_the_fault() {
     let d = e.decide(f32::NAN).unwrap();
     assert_eq!(d.event, Some(Event::Halt));
     assert!(e.is_over() && e.summary().halted);
-    assert!(matches!(e.decide(0.1), Err(GateError::EpisodeOver { halted: true, .. })));
+    assert_eq!(
+        e.summary().executed_steps,
+        10,
+        "the halted boundary executes nothing"
+    );
+    assert!(matches!(
+        e.decide(0.1),
+        Err(GateError::EpisodeOver { halted: true, .. })
+    ));
 }
 
 #[test]
 fn decisions_must_come_in_order_at_boundaries_and_before_the_horizon() {
     let g = Gate::new(GateConfig::for_horizon(30), table()).unwrap();
     let mut e = g.episode();
-    assert!(matches!(e.decide_at(5, 0.1), Err(GateError::StepOrder { expected: 0, got: 5 })));
+    assert!(matches!(
+        e.decide_at(5, 0.1),
+        Err(GateError::StepOrder {
+            expected: 0,
+            got: 5
+        })
+    ));
     e.decide_at(0, 0.1).unwrap();
-    assert!(matches!(e.decide_at(20, 0.1), Err(GateError::StepOrder { expected: 10, got: 20 })));
+    assert!(matches!(
+        e.decide_at(20, 0.1),
+        Err(GateError::StepOrder {
+            expected: 10,
+            got: 20
+        })
+    ));
     e.decide_at(10, 0.1).unwrap();
     e.decide_at(20, 0.1).unwrap();
-    assert!(matches!(e.decide(0.1), Err(GateError::EpisodeOver { step: 30, .. })));
+    assert!(matches!(
+        e.decide(0.1),
+        Err(GateError::EpisodeOver { step: 30, .. })
+    ));
 }
 
 #[test]
@@ -133,9 +208,15 @@ fn the_cap_limits_fires() {
     cfg.hold = 1;
     let t = ThresholdTable::new(vec![0.5], vec![0.5], vec![9]).unwrap();
     let g = Gate::new(cfg, t).unwrap();
-    let scores: Vec<f32> = (0..40).map(|c| if c % 2 == 0 { 0.9 } else { 0.1 }).collect();
+    let scores: Vec<f32> = (0..40)
+        .map(|c| if c % 2 == 0 { 0.9 } else { 0.1 })
+        .collect();
     let d = run(&g, &scores);
-    let fires: Vec<_> = d.iter().filter(|d| d.event == Some(Event::Fire)).map(|d| d.step).collect();
+    let fires: Vec<_> = d
+        .iter()
+        .filter(|d| d.event == Some(Event::Fire))
+        .map(|d| d.step)
+        .collect();
     assert_eq!(fires, vec![8, 10]);
 }
 
@@ -153,6 +234,9 @@ fn bad_configuration_is_rejected_naming_the_field() {
         let mut cfg = GateConfig::for_horizon(100);
         edit(&mut cfg);
         let err = Gate::new(cfg, table()).unwrap_err();
-        assert!(matches!(&err, GateError::InvalidConfig { field: f, .. } if *f == field), "{err}");
+        assert!(
+            matches!(&err, GateError::InvalidConfig { field: f, .. } if *f == field),
+            "{err}"
+        );
     }
 }

@@ -88,11 +88,13 @@ impl Probe {
         let views: Vec<(&str, TensorView<'_>)> = tensors
             .iter()
             .map(|(name, (shape, bytes))| {
-                let view = TensorView::new(Dtype::F32, shape.clone(), bytes).expect("sizes agree by construction");
+                let view = TensorView::new(Dtype::F32, shape.clone(), bytes)
+                    .expect("sizes agree by construction");
                 (*name, view)
             })
             .collect();
-        let bytes = safetensors::serialize(views, None).map_err(|e| file_error(path, e.to_string()))?;
+        let bytes =
+            safetensors::serialize(views, None).map_err(|e| file_error(path, e.to_string()))?;
         let weights = path
             .file_name()
             .ok_or_else(|| file_error(path, "not a file name".into()))?
@@ -108,7 +110,12 @@ impl Probe {
             output: sigmoid(),
             tap: self.meta().tap.clone(),
             pooling: self.meta().pooling,
-            normaliser: if self.normaliser().is_some() { "standardize" } else { "none" }.into(),
+            normaliser: if self.normaliser().is_some() {
+                "standardize"
+            } else {
+                "none"
+            }
+            .into(),
             weights,
             extra: self.meta().extra.clone(),
         };
@@ -131,8 +138,8 @@ impl Probe {
             path: json_path.clone(),
             source,
         })?;
-        let sidecar: Sidecar =
-            serde_json::from_slice(&text).map_err(|e| file_error(&json_path, format!("bad sidecar: {e}")))?;
+        let sidecar: Sidecar = serde_json::from_slice(&text)
+            .map_err(|e| file_error(&json_path, format!("bad sidecar: {e}")))?;
         if sidecar.format != PROBE_FORMAT {
             return Err(file_error(
                 &json_path,
@@ -142,7 +149,10 @@ impl Probe {
         if sidecar.version != PROBE_VERSION {
             return Err(file_error(
                 &json_path,
-                format!("version {} is not supported (this build reads {PROBE_VERSION})", sidecar.version),
+                format!(
+                    "version {} is not supported (this build reads {PROBE_VERSION})",
+                    sidecar.version
+                ),
             ));
         }
         if sidecar.hidden_activation != "relu" || sidecar.output != "sigmoid" {
@@ -219,7 +229,8 @@ impl Probe {
             pooling: sidecar.pooling,
             extra: sidecar.extra,
         };
-        Probe::new(d, params, normaliser, meta).map_err(|e| file_error(&weights_path, e.to_string()))
+        Probe::new(d, params, normaliser, meta)
+            .map_err(|e| file_error(&weights_path, e.to_string()))
     }
 }
 
@@ -243,7 +254,10 @@ impl Reader<'_, '_> {
         if view.shape() != shape {
             return Err(file_error(
                 self.path,
-                format!("tensor {name:?} has shape {:?}, the sidecar implies {shape:?}", view.shape()),
+                format!(
+                    "tensor {name:?} has shape {:?}, the sidecar implies {shape:?}",
+                    view.shape()
+                ),
             ));
         }
         let values: Vec<f32> = view

@@ -90,7 +90,14 @@ pub(crate) enum Packed {
 
 impl Packed {
     /// `fc1` is `[hidden × d]` row-major (PyTorch's `Linear.weight` layout).
-    pub(crate) fn mlp(d: usize, fc1: &[f32], b1: &[f32], fc2: &[f32], b2: f32, fold: &Fold) -> Packed {
+    pub(crate) fn mlp(
+        d: usize,
+        fc1: &[f32],
+        b1: &[f32],
+        fc2: &[f32],
+        b2: f32,
+        fold: &Fold,
+    ) -> Packed {
         let (hidden, mean, inv_std) = (b1.len(), &fold.mean, &fold.inv_std);
         let blocks = hidden.div_ceil(BLOCK);
         let mut w1 = vec![0.0f32; blocks * d * BLOCK];

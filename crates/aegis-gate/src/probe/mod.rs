@@ -124,10 +124,18 @@ impl Probe {
         isa: Isa,
     ) -> Result<Probe> {
         if d == 0 {
-            return Err(crate::error::invalid("d", d, "the feature dimension must be at least 1"));
+            return Err(crate::error::invalid(
+                "d",
+                d,
+                "the feature dimension must be at least 1",
+            ));
         }
         if !isa.is_supported() {
-            return Err(crate::error::invalid("isa", format!("{isa:?}"), "not supported by this CPU"));
+            return Err(crate::error::invalid(
+                "isa",
+                format!("{isa:?}"),
+                "not supported by this CPU",
+            ));
         }
         match &params {
             ProbeParams::Mlp {
@@ -138,7 +146,11 @@ impl Probe {
             } => {
                 let hidden = fc1_bias.len();
                 if hidden == 0 {
-                    return Err(crate::error::invalid("hidden", 0, "the MLP needs at least one hidden unit"));
+                    return Err(crate::error::invalid(
+                        "hidden",
+                        0,
+                        "the MLP needs at least one hidden unit",
+                    ));
                 }
                 check("fc1.weight", fc1_weight, hidden * d)?;
                 check("fc1.bias", fc1_bias, hidden)?;

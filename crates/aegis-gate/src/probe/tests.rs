@@ -33,7 +33,10 @@ fn mlp(d: usize, hidden: usize) -> (ProbeParams, Normaliser) {
     };
     let normaliser = Normaliser {
         mean: normal_vec("mean", d, 0.5),
-        std: normal_vec("std", d, 0.3).iter().map(|v| 0.5 + v.abs()).collect(),
+        std: normal_vec("std", d, 0.3)
+            .iter()
+            .map(|v| 0.5 + v.abs())
+            .collect(),
     };
     (params, normaliser)
 }
@@ -57,7 +60,9 @@ fn reference_score(params: &ProbeParams, n: Option<&Normaliser>, x: &[f32]) -> f
             let mut out = *fc2_bias as f64;
             for j in 0..fc1_bias.len() {
                 let pre: f64 = fc1_bias[j] as f64
-                    + (0..d).map(|i| fc1_weight[j * d + i] as f64 * z[i]).sum::<f64>();
+                    + (0..d)
+                        .map(|i| fc1_weight[j * d + i] as f64 * z[i])
+                        .sum::<f64>();
                 out += pre.max(0.0) * fc2_weight[j] as f64;
             }
             out
@@ -80,7 +85,10 @@ fn mlp_matches_the_f64_reference() {
             let x = normal_vec(&format!("x{k}"), d, 1.0);
             let got = probe.score(&x).unwrap();
             let want = reference_score(&params, Some(&norm), &x);
-            assert!((got - want).abs() < SCORE_TOLERANCE, "d={d} h={hidden}: {got} vs {want}");
+            assert!(
+                (got - want).abs() < SCORE_TOLERANCE,
+                "d={d} h={hidden}: {got} vs {want}"
+            );
         }
     }
 }
@@ -96,7 +104,10 @@ fn linear_matches_the_f64_reference() {
         let x = normal_vec("lx", d, 1.0);
         let got = probe.score(&x).unwrap();
         let want = reference_score(&params, None, &x);
-        assert!((got - want).abs() < SCORE_TOLERANCE, "d={d}: {got} vs {want}");
+        assert!(
+            (got - want).abs() < SCORE_TOLERANCE,
+            "d={d}: {got} vs {want}"
+        );
     }
 }
 
@@ -113,8 +124,14 @@ fn every_instruction_set_gives_bit_identical_scores() {
         .collect();
     for k in 0..4 {
         let x = normal_vec(&format!("isa{k}"), 720, 1.0);
-        let scores: Vec<u32> = probes.iter().map(|p| p.logit(&x).unwrap().to_bits()).collect();
-        assert!(scores.windows(2).all(|w| w[0] == w[1]), "{isas:?}: {scores:?}");
+        let scores: Vec<u32> = probes
+            .iter()
+            .map(|p| p.logit(&x).unwrap().to_bits())
+            .collect();
+        assert!(
+            scores.windows(2).all(|w| w[0] == w[1]),
+            "{isas:?}: {scores:?}"
+        );
     }
 }
 
@@ -146,7 +163,17 @@ fn wrong_input_dimension_is_an_error_not_a_panic() {
     let (params, norm) = mlp(8, 4);
     let probe = Probe::new(8, params, Some(norm), meta()).unwrap();
     let err = probe.score(&[0.0; 7]).unwrap_err();
-    assert!(matches!(err, GateError::DimensionMismatch { expected: 8, got: 7, .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            GateError::DimensionMismatch {
+                expected: 8,
+                got: 7,
+                ..
+            }
+        ),
+        "{err}"
+    );
 }
 
 #[test]
@@ -161,7 +188,10 @@ fn construction_rejects_bad_shapes_and_weights() {
         fc1_weight[5] = f32::NAN;
     }
     let err = Probe::new(8, bad, None, meta()).unwrap_err();
-    assert!(matches!(&err, GateError::NonFiniteWeight { tensor, index: 5, .. } if tensor == "fc1.weight"), "{err}");
+    assert!(
+        matches!(&err, GateError::NonFiniteWeight { tensor, index: 5, .. } if tensor == "fc1.weight"),
+        "{err}"
+    );
     let mut zero_std = norm.clone();
     zero_std.std[2] = 0.0;
     assert!(Probe::new(8, params, Some(zero_std), meta()).is_err());
@@ -180,9 +210,21 @@ fn save_and_load_round_trip_bit_identical() {
         assert_eq!(back.normaliser(), probe.normaliser());
         assert_eq!(back.meta(), probe.meta());
         let x = normal_vec("rt", 24, 1.0);
-        assert_eq!(back.score(&x).unwrap().to_bits(), probe.score(&x).unwrap().to_bits());
+        assert_eq!(
+            back.score(&x).unwrap().to_bits(),
+            probe.score(&x).unwrap().to_bits()
+        );
     }
-    let linear = Probe::new(3, ProbeParams::Linear { weight: vec![1.0, 2.0, 3.0], bias: 0.5 }, None, meta()).unwrap();
+    let linear = Probe::new(
+        3,
+        ProbeParams::Linear {
+            weight: vec![1.0, 2.0, 3.0],
+            bias: 0.5,
+        },
+        None,
+        meta(),
+    )
+    .unwrap();
     let lpath = dir.path().join("linear.safetensors");
     linear.save(&lpath).unwrap();
     assert_eq!(Probe::load(&lpath).unwrap().params(), linear.params());
@@ -191,7 +233,10 @@ fn save_and_load_round_trip_bit_identical() {
 fn saved(dir: &std::path::Path) -> std::path::PathBuf {
     let (params, norm) = mlp(6, 4);
     let path = dir.join("p.safetensors");
-    Probe::new(6, params, Some(norm), meta()).unwrap().save(&path).unwrap();
+    Probe::new(6, params, Some(norm), meta())
+        .unwrap()
+        .save(&path)
+        .unwrap();
     path
 }
 
@@ -208,7 +253,10 @@ fn load_rejects_a_dimension_mismatch_naming_the_tensor_and_file() {
     let path = saved(dir.path());
     edit_sidecar(&path, |v| v["d"] = 7.into());
     let err = Probe::load(&path).unwrap_err().to_string();
-    assert!(err.contains("p.safetensors") && err.contains("fc1.weight") && err.contains("[4, 6]"), "{err}");
+    assert!(
+        err.contains("p.safetensors") && err.contains("fc1.weight") && err.contains("[4, 6]"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -232,12 +280,19 @@ fn load_rejects_non_finite_weights_in_the_file() {
     let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = owned
         .iter()
         .map(|(n, s, d)| {
-            (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), d).unwrap())
+            (
+                n.clone(),
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), d)
+                    .unwrap(),
+            )
         })
         .collect();
     std::fs::write(&path, safetensors::serialize(views, None).unwrap()).unwrap();
     let err = Probe::load(&path).unwrap_err().to_string();
-    assert!(err.contains("fc2.bias") && err.contains("non-finite"), "{err}");
+    assert!(
+        err.contains("fc2.bias") && err.contains("non-finite"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -245,12 +300,21 @@ fn load_rejects_bad_sidecars_and_truncated_files() {
     let dir = tempfile::tempdir().unwrap();
     let path = saved(dir.path());
     edit_sidecar(&path, |v| v["version"] = 99.into());
-    assert!(Probe::load(&path).unwrap_err().to_string().contains("version 99"));
+    assert!(Probe::load(&path)
+        .unwrap_err()
+        .to_string()
+        .contains("version 99"));
     edit_sidecar(&path, |v| v["version"] = 1.into());
     edit_sidecar(&path, |v| v["kind"] = "transformer".into());
-    assert!(Probe::load(&path).unwrap_err().to_string().contains("transformer"));
+    assert!(Probe::load(&path)
+        .unwrap_err()
+        .to_string()
+        .contains("transformer"));
     edit_sidecar(&path, |v| v["kind"] = "linear".into());
-    assert!(Probe::load(&path).unwrap_err().to_string().contains("linear.weight"));
+    assert!(Probe::load(&path)
+        .unwrap_err()
+        .to_string()
+        .contains("linear.weight"));
     edit_sidecar(&path, |v| v["kind"] = "mlp".into());
     Probe::load(&path).unwrap();
     let bytes = std::fs::read(&path).unwrap();

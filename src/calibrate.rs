@@ -1,0 +1,182 @@
+//! `aegis calibrate`: conformal threshold tables from logged scores.
+
+use std::path::PathBuf;
+
+use aegis_gate::{CalibrationConfig, CalibrationScore, Calibrator};
+use anyhow::{bail, Result};
+use serde_json::json;
+
+use crate::csv_table::CsvTable;
+use crate::output::{fmt_threshold, write_json};
+
+/// Fit split-conformal, time-varying thresholds (SPEC §3.2) from the scores of
+/// successful calibration trajectories.
+///
+/// SCORES is a CSV with columns `episode,fraction,score` and optionally
+/// `stratum` (per-stratum tables with fallback to the shared one), `label`
+/// (rows with label 1, failed episodes, are skipped and counted) and `signal`
+/// (only rows whose signal equals --signal are used). Fraction is t/T in [0, 1];
+/// scores must be finite. The output JSON holds, per table, `upper`, `lower` and
+/// `n` for each of the B fraction bins, with +∞ written as "inf".
+#[derive(clap::Args, Debug)]
+pub struct CalibrateArgs {
+    /// CSV of calibration scores (episode,fraction,score[,stratum][,label][,signal]).
+    #[arg(long, value_name = "S.csv")]
+    scores: PathBuf,
+    /// Target per-step false-trigger rate α in (0, 1).
+    #[arg(long, default_value_t = 0.10)]
+    alpha: f64,
+    /// Number of trajectory-fraction bins B.
+    #[arg(long, default_value_t = 10)]
+    bins: usize,
+    /// De-escalation quantile level q_low in (0, 1).
+    #[arg(long = "q-low", default_value_t = 0.5)]
+    q_low: f64,
+    /// Scores every bin of a stratum needs for its own table [default: ⌈1/α⌉·2].
+    #[arg(long = "n-min")]
+    n_min: Option<usize>,
+    /// Which signal to calibrate when SCORES has a `signal` column.
+    #[arg(long, default_value = "probe")]
+    signal: String,
+    /// Held-out successful steps (same columns): report the realised false-trigger rate.
+    #[arg(long, value_name = "H.csv")]
+    heldout: Option<PathBuf>,
+    /// Output JSON (`-` for standard output).
+    #[arg(long, value_name = "T.json")]
+    out: PathBuf,
+}
+
+struct Loaded {
+    scores: Vec<CalibrationScore>,
+    skipped_failed: usize,
+    skipped_signal: usize,
+}
+
+fn load(path: &std::path::Path, signal: &str) -> Result<Loaded> {
+    let table = CsvTable::read(path)?;
+    let episode = table.require("episode")?;
+    let fraction = table.require("fraction")?;
+    let score = table.require("score")?;
+    let stratum = table.optional("stratum");
+    let label = table.optional("label");
+    let signal_col = table.optional("signal");
+    let mut out = Loaded {
+        scores: Vec::with_capacity(table.len()),
+        skipped_failed: 0,
+        skipped_signal: 0,
+    };
+    for row in table.rows() {
+        if let Some(c) = signal_col {
+            if row.text(c) != signal {
+                out.skipped_signal += 1;
+                continue;
+            }
+        }
+        if let Some(c) = label {
+            match row.text(c) {
+                "0" => {}
+                "1" => {
+                    out.skipped_failed += 1;
+                    continue;
+                }
+                _ => return Err(row.error(c, "a label is 0 (success) or 1 (failure)")),
+            }
+        }
+        let f = row.float(fraction)?;
+        if !(0.0..=1.0).contains(&f) {
+            return Err(row.error(fraction, "a fraction t/T lies in [0, 1]"));
+        }
+        let s = row.float(score)?;
+        if !s.is_finite() {
+            return Err(row.error(score, "calibration scores must be finite"));
+        }
+        let s32 = s as f32;
+        if !s32.is_finite() {
+            return Err(row.error(score, "out of f32 range"));
+        }
+        let ep = row.text(episode);
+        if ep.is_empty() {
+            return Err(row.error(episode, "an episode id is required"));
+        }
+        out.scores.push(CalibrationScore {
+            episode: ep.to_string(),
+            fraction: f,
+            score: s32,
+            stratum: stratum
+                .map(|c| row.text(c).to_string())
+                .filter(|s| !s.is_empty()),
+        });
+    }
+    if out.scores.is_empty() {
+        bail!(
+            "{}: no usable rows ({} rows of failed episodes, {} of other signals skipped)",
+            path.display(),
+            out.skipped_failed,
+            out.skipped_signal
+        );
+    }
+    Ok(out)
+}
+
+pub fn run(args: CalibrateArgs) -> Result<()> {
+    let calibrator = Calibrator::new(CalibrationConfig {
+        alpha: args.alpha,
+        bins: args.bins,
+        q_low: args.q_low,
+        n_min: args.n_min,
+    })?;
+    let loaded = load(&args.scores, &args.signal)?;
+    let calibration = calibrator
+        .calibrate(&loaded.scores)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.scores.display()))?;
+    let mut json = calibration.to_json();
+    json["source"] = json!({
+        "scores": args.scores.display().to_string(),
+        "signal": args.signal,
+        "rows_used": loaded.scores.len(),
+        "rows_skipped_failed": loaded.skipped_failed,
+        "rows_skipped_other_signal": loaded.skipped_signal,
+    });
+    if let Some(path) = &args.heldout {
+        let heldout = load(path, &args.signal)?;
+        let r = calibration
+            .false_trigger_rate(&heldout.scores)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        json["heldout_false_trigger"] = json!({
+            "scores": path.display().to_string(),
+            "steps": r.steps,
+            "triggers": r.triggers,
+            "rate": r.rate,
+            "steps_by_bin": r.steps_by_bin,
+            "triggers_by_bin": r.triggers_by_bin,
+            "nominal_alpha": args.alpha,
+        });
+        eprintln!(
+            "held-out realised false-trigger rate: {}/{} = {:.4} (nominal α = {})",
+            r.triggers, r.steps, r.rate, args.alpha
+        );
+    }
+    eprintln!(
+        "calibrated on {} scores from {} episodes (α = {}, B = {}, q_low = {}, n_min = {})",
+        calibration.n_scores,
+        calibration.n_episodes,
+        calibration.alpha,
+        calibration.bins(),
+        calibration.q_low,
+        calibration.n_min
+    );
+    eprintln!("{:>4} {:>10} {:>10} {:>6}", "bin", "upper", "lower", "n");
+    let t = &calibration.shared;
+    for b in 0..t.bins() {
+        eprintln!(
+            "{b:>4} {:>10} {:>10} {:>6}",
+            fmt_threshold(t.upper[b]),
+            fmt_threshold(t.lower[b]),
+            t.n[b]
+        );
+    }
+    for (name, s) in &calibration.strata {
+        eprintln!("stratum {name}: {}", s.reason);
+    }
+    write_json(&args.out, &json)
+}

@@ -1,0 +1,144 @@
+//! Reading the documented CSV tables with errors that name file, line and value.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+
+/// A CSV file read whole, with its header mapped to column indices.
+pub struct CsvTable {
+    path: PathBuf,
+    columns: HashMap<String, usize>,
+    header: Vec<String>,
+    rows: Vec<(u64, csv::StringRecord)>,
+}
+
+impl CsvTable {
+    /// Reads `path`; every row must have as many fields as the header.
+    pub fn read(path: &Path) -> Result<CsvTable> {
+        let file = std::fs::File::open(path)
+            .with_context(|| format!("{}: cannot open", path.display()))?;
+        let mut reader = csv::ReaderBuilder::new()
+            .trim(csv::Trim::All)
+            .comment(Some(b'#'))
+            .from_reader(std::io::BufReader::new(file));
+        let header: Vec<String> = reader
+            .headers()
+            .with_context(|| format!("{}: cannot read the header", path.display()))?
+            .iter()
+            .map(str::to_string)
+            .collect();
+        if header.iter().all(String::is_empty) {
+            bail!("{}: empty file (expected a header row)", path.display());
+        }
+        let mut columns = HashMap::new();
+        for (i, name) in header.iter().enumerate() {
+            if columns.insert(name.clone(), i).is_some() {
+                bail!("{}: line 1: column {name:?} appears twice", path.display());
+            }
+        }
+        let mut rows = Vec::new();
+        for record in reader.records() {
+            let record = record.map_err(|e| match e.position() {
+                Some(p) => {
+                    anyhow::anyhow!("{}: line {}: {}", path.display(), p.line(), csv_reason(&e))
+                }
+                None => anyhow::anyhow!("{}: {e}", path.display()),
+            })?;
+            let line = record.position().map_or(0, |p| p.line());
+            rows.push((line, record));
+        }
+        Ok(CsvTable {
+            path: path.to_path_buf(),
+            columns,
+            header,
+            rows,
+        })
+    }
+
+    /// Number of data rows.
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// The index of a required column, or an error listing the header.
+    pub fn require(&self, name: &str) -> Result<usize> {
+        self.columns.get(name).copied().ok_or_else(|| {
+            anyhow::anyhow!(
+                "{}: line 1: missing column {name:?} (the header has: {})",
+                self.path.display(),
+                self.header.join(", ")
+            )
+        })
+    }
+
+    /// The index of an optional column.
+    pub fn optional(&self, name: &str) -> Option<usize> {
+        self.columns.get(name).copied()
+    }
+
+    /// The rows with their 1-based line numbers.
+    pub fn rows(&self) -> impl Iterator<Item = Row<'_>> {
+        self.rows.iter().map(move |(line, record)| Row {
+            table: self,
+            line: *line,
+            record,
+        })
+    }
+}
+
+fn csv_reason(e: &csv::Error) -> String {
+    match e.kind() {
+        csv::ErrorKind::UnequalLengths {
+            expected_len, len, ..
+        } => {
+            format!("{len} fields, but the header has {expected_len}")
+        }
+        csv::ErrorKind::Utf8 { .. } => "not valid UTF-8".into(),
+        _ => e.to_string(),
+    }
+}
+
+/// One data row.
+pub struct Row<'a> {
+    table: &'a CsvTable,
+    /// The 1-based line number in the file.
+    pub line: u64,
+    record: &'a csv::StringRecord,
+}
+
+impl Row<'_> {
+    /// The raw text of a column.
+    pub fn text(&self, column: usize) -> &str {
+        self.record.get(column).unwrap_or("")
+    }
+
+    fn name(&self, column: usize) -> &str {
+        &self.table.header[column]
+    }
+
+    /// An error about this row's `column`, naming file, line, column and value.
+    pub fn error(&self, column: usize, problem: &str) -> anyhow::Error {
+        anyhow::anyhow!(
+            "{}: line {}: column {:?} = {:?}: {problem}",
+            self.table.path.display(),
+            self.line,
+            self.name(column),
+            self.text(column)
+        )
+    }
+
+    /// A float (`nan`, `inf`, `-inf` are accepted here; callers decide what they mean).
+    pub fn float(&self, column: usize) -> Result<f64> {
+        self.text(column)
+            .parse::<f64>()
+            .map_err(|_| self.error(column, "not a number"))
+    }
+
+    /// A non-negative integer.
+    pub fn count(&self, column: usize) -> Result<usize> {
+        self.text(column)
+            .parse::<usize>()
+            .map_err(|_| self.error(column, "not a non-negative integer"))
+    }
+}

@@ -1,0 +1,37 @@
+//! Writing results: JSON files atomically, numbers for people.
+
+use std::path::Path;
+
+use anyhow::Result;
+use serde_json::Value;
+
+/// Writes pretty JSON to `path` atomically, or to standard output for `-`.
+pub fn write_json(path: &Path, value: &Value) -> Result<()> {
+    let mut text = serde_json::to_string_pretty(value)?;
+    text.push('\n');
+    if path == Path::new("-") {
+        print!("{text}");
+        return Ok(());
+    }
+    aegis_gate::fsutil::write_atomic(path, text.as_bytes())?;
+    eprintln!("wrote {}", path.display());
+    Ok(())
+}
+
+/// A threshold for a terminal: `inf` for +∞.
+pub fn fmt_threshold(v: f32) -> String {
+    if v.is_infinite() {
+        if v > 0.0 { "inf" } else { "-inf" }.to_string()
+    } else {
+        format!("{v:.4}")
+    }
+}
+
+/// A score as JSON: a number, or `"nan"`, `"inf"`, `"-inf"` (JSON has no such numbers).
+pub fn score_json(v: f32) -> Value {
+    if v.is_nan() {
+        Value::String("nan".into())
+    } else {
+        aegis_gate::conformal::threshold_json(v)
+    }
+}

@@ -1,0 +1,396 @@
+//! The `aegis calibrate` and `aegis gate replay` commands, driven as a user would.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn aegis(args: &[&str], cwd: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_aegis"))
+        .current_dir(cwd)
+        .args(args)
+        .output()
+        .expect("runs aegis")
+}
+
+fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Asserts a failure with a single-line error that mentions every `needle`.
+fn assert_one_line_error(out: &Output, needles: &[&str]) {
+    assert!(!out.status.success(), "expected failure, got success");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<_> = stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "expected one line, got: {stderr}");
+    for n in needles {
+        assert!(lines[0].contains(n), "{n:?} not in: {}", lines[0]);
+    }
+}
+
+fn calibration_rows() -> String {
+    let mut s = String::from("episode,fraction,score\n");
+    for e in 0..10 {
+        for c in 0..10 {
+            s.push_str(&format!(
+                "e{e},{},{}\n",
+                c as f64 / 10.0,
+                (e * 10 + c) as f64 / 100.0
+            ));
+        }
+    }
+    s
+}
+
+fn thresholds(dir: &Path) -> PathBuf {
+    let scores = write(dir, "s.csv", &calibration_rows());
+    let out = dir.join("t.json");
+    let r = aegis(
+        &[
+            "calibrate",
+            "--scores",
+            scores.to_str().unwrap(),
+            "--bins",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        dir,
+    );
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    out
+}
+
+fn read_json(p: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap()
+}
+
+#[test]
+fn calibrate_writes_the_documented_keys() {
+    let dir = tempfile::tempdir().unwrap();
+    let t = read_json(&thresholds(dir.path()));
+    for key in ["alpha", "bins", "q_low", "tables", "stratum_source"] {
+        assert!(t.get(key).is_some(), "missing {key}");
+    }
+    let shared = &t["tables"]["shared"];
+    // Bin 0 holds fractions 0.0–0.4 → 50 scores; ⌈0.9·51⌉ = 46th smallest.
+    assert_eq!(shared["n"], serde_json::json!([50, 50]));
+    assert_eq!(shared["upper"].as_array().unwrap().len(), 2);
+}
+
+#[test]
+fn calibrate_rejects_malformed_csvs_naming_file_line_and_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cases: &[(&str, &str, &[&str])] = &[
+        (
+            "missing.csv",
+            "episode,score\ne0,0.5\n",
+            &["missing.csv", "line 1", "\"fraction\""],
+        ),
+        (
+            "text.csv",
+            "episode,fraction,score\ne0,0.5,0.1\ne0,0.6,abc\n",
+            &["text.csv", "line 3", "\"abc\"", "not a number"],
+        ),
+        (
+            "nan.csv",
+            "episode,fraction,score\ne0,0.5,NaN\n",
+            &["nan.csv", "line 2", "\"NaN\"", "finite"],
+        ),
+        (
+            "inf.csv",
+            "episode,fraction,score\ne0,0.5,inf\n",
+            &["inf.csv", "line 2", "\"inf\""],
+        ),
+        (
+            "frac.csv",
+            "episode,fraction,score\ne0,1.2,0.1\n",
+            &["frac.csv", "line 2", "\"1.2\"", "[0, 1]"],
+        ),
+        (
+            "neg.csv",
+            "episode,fraction,score\ne0,-0.1,0.1\n",
+            &["neg.csv", "line 2", "\"-0.1\""],
+        ),
+        (
+            "ragged.csv",
+            "episode,fraction,score\ne0,0.1\n",
+            &["ragged.csv", "line 2", "2 fields"],
+        ),
+        (
+            "label.csv",
+            "episode,fraction,score,label\ne0,0.1,0.2,yes\n",
+            &["label.csv", "line 2", "\"yes\""],
+        ),
+        ("empty.csv", "", &["empty.csv"]),
+        (
+            "header.csv",
+            "episode,fraction,score\n",
+            &["header.csv", "no usable rows"],
+        ),
+    ];
+    for (name, text, needles) in cases {
+        let p = write(d, name, text);
+        let out = aegis(
+            &[
+                "calibrate",
+                "--scores",
+                p.to_str().unwrap(),
+                "--out",
+                "t.json",
+            ],
+            d,
+        );
+        assert_one_line_error(&out, needles);
+    }
+    assert!(!d.join("t.json").exists(), "a failed run writes no output");
+}
+
+#[test]
+fn calibrate_rejects_bad_settings() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = write(dir.path(), "s.csv", &calibration_rows());
+    let out = aegis(
+        &[
+            "calibrate",
+            "--scores",
+            p.to_str().unwrap(),
+            "--alpha",
+            "1.5",
+            "--out",
+            "t.json",
+        ],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["alpha", "1.5"]);
+}
+
+#[test]
+fn calibrate_skips_failed_episodes_and_other_signals() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut text = String::from("task,episode,label,fraction,score,signal\n");
+    for c in 0..20 {
+        text.push_str(&format!("t,ok,0,0.5,{},probe\n", c as f64 / 20.0));
+        text.push_str(&format!("t,bad,1,0.5,0.99,probe\n"));
+        text.push_str(&format!("t,ok,0,0.5,5.0,chunk_delta\n"));
+    }
+    let p = write(dir.path(), "scores.csv", &text);
+    let out = dir.path().join("t.json");
+    let r = aegis(
+        &[
+            "calibrate",
+            "--scores",
+            p.to_str().unwrap(),
+            "--bins",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        dir.path(),
+    );
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let t = read_json(&out);
+    assert_eq!(t["tables"]["shared"]["n"], serde_json::json!([20]));
+    assert_eq!(t["source"]["rows_skipped_failed"], 20);
+    assert_eq!(t["source"]["rows_skipped_other_signal"], 20);
+}
+
+#[test]
+fn calibrate_reports_the_heldout_false_trigger_rate() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = write(dir.path(), "s.csv", &calibration_rows());
+    let h = write(
+        dir.path(),
+        "h.csv",
+        "episode,fraction,score\nh,0.1,0.99\nh,0.2,0.0\nh,0.3,0.0\nh,0.9,0.0\n",
+    );
+    let out = dir.path().join("t.json");
+    let r = aegis(
+        &[
+            "calibrate",
+            "--scores",
+            p.to_str().unwrap(),
+            "--heldout",
+            h.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        dir.path(),
+    );
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let t = read_json(&out);
+    assert_eq!(t["heldout_false_trigger"]["steps"], 4);
+    assert_eq!(t["heldout_false_trigger"]["triggers"], 1);
+}
+
+fn replay(dir: &Path, trace: &str, extra: &[&str]) -> (Output, PathBuf) {
+    let t = thresholds(dir);
+    let r = write(dir, "r.csv", trace);
+    let out = dir.join("d.json");
+    let mut args = vec![
+        "gate",
+        "replay",
+        "--thresholds",
+        t.to_str().unwrap(),
+        "--trace",
+        r.to_str().unwrap(),
+        "--horizon",
+        "100",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    (aegis(&args, dir), out)
+}
+
+#[test]
+fn replay_writes_the_documented_decisions() {
+    let dir = tempfile::tempdir().unwrap();
+    let trace = "step,score\n0,0.1\n10,0.1\n20,0.1\n30,0.1\n40,0.1\n50,2.0\n60,0.0\n70,0.0\n80,0.0\n90,0.0\n";
+    let (r, out) = replay(dir.path(), trace, &[]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let d = read_json(&out);
+    for key in ["decisions", "fires", "strong_steps", "t_min", "k_max"] {
+        assert!(d.get(key).is_some(), "missing {key}");
+    }
+    assert_eq!(
+        (d["t_min"].as_u64(), d["k_max"].as_u64()),
+        (Some(20), Some(5))
+    );
+    let decisions = d["decisions"].as_array().unwrap();
+    assert_eq!(decisions.len(), 10);
+    for dec in decisions {
+        for key in ["step", "score", "upper", "lower", "mode", "event"] {
+            assert!(dec.get(key).is_some(), "decision missing {key}");
+        }
+    }
+    assert_eq!(decisions[5]["event"], "fire");
+    assert_eq!(decisions[8]["event"], "deescalate");
+    assert_eq!(d["fires"], 1);
+    assert_eq!(d["strong_steps"], 30);
+}
+
+#[test]
+fn replay_treats_nan_and_inf_scores_as_logged_faults() {
+    let dir = tempfile::tempdir().unwrap();
+    let trace = "step,score\n0,nan\n10,0.1\n20,0.1\n30,inf\n40,0.1\n";
+    let (r, out) = replay(dir.path(), trace, &[]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let d = read_json(&out);
+    assert_eq!(
+        d["faults"],
+        serde_json::json!([{"step": 0, "score": "nan"}, {"step": 30, "score": "inf"}])
+    );
+    // Step 0 is before t_min = 20, so it cannot fire; step 30 fires as +∞.
+    assert_eq!(d["decisions"][0]["event"], Value::Null);
+    assert_eq!(d["decisions"][3]["event"], "fire");
+    assert_eq!(d["complete"], false);
+}
+
+#[test]
+fn replay_halt_policy_stops_at_the_fault() {
+    let dir = tempfile::tempdir().unwrap();
+    let (r, out) = replay(
+        dir.path(),
+        "step,score\n0,0.1\n10,nan\n",
+        &["--fault-policy", "halt"],
+    );
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let d = read_json(&out);
+    assert_eq!(d["halted"], true);
+    assert_eq!(d["decisions"][1]["event"], "halt");
+    let (r, _) = replay(
+        dir.path(),
+        "step,score\n0,0.1\n10,nan\n20,0.1\n",
+        &["--fault-policy", "halt"],
+    );
+    assert_one_line_error(&r, &["r.csv", "line 4", "halted"]);
+}
+
+#[test]
+fn replay_rejects_malformed_traces_naming_file_line_and_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases: &[(&str, &[&str])] = &[
+        (
+            "step,score\n0,0.1\n15,0.2\n",
+            &["r.csv", "line 3", "\"15\"", "step 10"],
+        ),
+        (
+            "step,score\n0,0.1\n20,0.2\n",
+            &["line 3", "\"20\"", "step 10"],
+        ),
+        ("step,score\n10,0.1\n", &["line 2", "\"10\"", "step 0"]),
+        (
+            "step,score\n0,0.1\n10,high\n",
+            &["line 3", "\"high\"", "not a number"],
+        ),
+        ("step,score\n0,\n", &["line 2", "\"score\""]),
+        ("step,score\n-10,0.1\n", &["line 2", "\"-10\""]),
+        (
+            "step,value\n0,0.1\n",
+            &["line 1", "\"score\"", "step, value"],
+        ),
+        ("step,score\n", &["no rows"]),
+    ];
+    for (trace, needles) in cases {
+        let (r, _) = replay(dir.path(), trace, &[]);
+        assert_one_line_error(&r, needles);
+    }
+    let mut long = String::from("step,score\n");
+    for c in 0..11 {
+        long.push_str(&format!("{},0.1\n", c * 10));
+    }
+    let (r, _) = replay(dir.path(), &long, &[]);
+    assert_one_line_error(&r, &["line 12", "\"100\"", "horizon 100"]);
+}
+
+#[test]
+fn replay_rejects_bad_thresholds_and_unknown_strata() {
+    let dir = tempfile::tempdir().unwrap();
+    let (r, _) = replay(dir.path(), "step,score\n0,0.1\n", &["--stratum", "hard"]);
+    assert_one_line_error(&r, &["t.json", "\"hard\"", "known: shared"]);
+    let bad = write(dir.path(), "bad.json", "{\"alpha\": 0.1}");
+    let tr = write(dir.path(), "r.csv", "step,score\n0,0.1\n");
+    let out = aegis(
+        &[
+            "gate",
+            "replay",
+            "--thresholds",
+            bad.to_str().unwrap(),
+            "--trace",
+            tr.to_str().unwrap(),
+            "--horizon",
+            "100",
+            "--out",
+            "d.json",
+        ],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["bad.json", "q_low"]);
+    let (r, _) = replay(dir.path(), "step,score\n0,0.1\n", &["--chunk", "0"]);
+    assert_one_line_error(&r, &["chunk", "0"]);
+}
+
+#[test]
+fn every_command_explains_itself() {
+    let dir = tempfile::tempdir().unwrap();
+    for args in [
+        &["--help"][..],
+        &["calibrate", "--help"],
+        &["gate", "replay", "--help"],
+    ] {
+        let out = aegis(args, dir.path());
+        assert!(out.status.success());
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("Usage"), "{text}");
+    }
+    let text = String::from_utf8_lossy(&aegis(&["gate", "replay", "--help"], dir.path()).stdout)
+        .to_string();
+    assert!(
+        text.contains("--horizon") && text.contains("fault"),
+        "{text}"
+    );
+}
