@@ -174,8 +174,8 @@ fn calibrate_skips_failed_episodes_and_other_signals() {
     let mut text = String::from("task,episode,label,fraction,score,signal\n");
     for c in 0..20 {
         text.push_str(&format!("t,ok,0,0.5,{},probe\n", c as f64 / 20.0));
-        text.push_str(&format!("t,bad,1,0.5,0.99,probe\n"));
-        text.push_str(&format!("t,ok,0,0.5,5.0,chunk_delta\n"));
+        text.push_str("t,bad,1,0.5,0.99,probe\n");
+        text.push_str("t,ok,0,0.5,5.0,chunk_delta\n");
     }
     let p = write(dir.path(), "scores.csv", &text);
     let out = dir.path().join("t.json");

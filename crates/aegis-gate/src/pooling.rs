@@ -8,6 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{invalid, GateError, Result};
+use crate::probe::Isa;
 
 /// Which captures of a chunk are pooled.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -59,6 +60,7 @@ pub struct ChunkPooler {
     rows: usize,
     captures: usize,
     pooled: Vec<f32>,
+    isa: Isa,
 }
 
 impl ChunkPooler {
@@ -82,6 +84,7 @@ impl ChunkPooler {
             rows: 0,
             captures: 0,
             pooled: vec![0.0; d],
+            isa: Isa::detect(),
         })
     }
 
@@ -131,11 +134,14 @@ impl ChunkPooler {
             self.sum.fill(0.0);
             self.rows = 0;
         }
-        for row in capture[..take * self.d].chunks_exact(self.d) {
-            for (s, v) in self.sum.iter_mut().zip(row) {
-                *s += *v;
+        let (sum, rows) = (&mut self.sum, &capture[..take * self.d]);
+        self.isa.run(|| {
+            for row in rows.chunks_exact(sum.len()) {
+                for (s, v) in sum.iter_mut().zip(row) {
+                    *s += *v;
+                }
             }
-        }
+        });
         self.rows += take;
         self.captures += 1;
         Ok(())

@@ -222,7 +222,8 @@ fn the_cap_limits_fires() {
 
 #[test]
 fn bad_configuration_is_rejected_naming_the_field() {
-    let cases: [(&str, fn(&mut GateConfig)); 6] = [
+    type Edit = fn(&mut GateConfig);
+    let cases: [(&str, Edit); 6] = [
         ("horizon", |c| c.horizon = 0),
         ("chunk", |c| c.chunk = 0),
         ("hold", |c| c.hold = 0),

@@ -3,7 +3,7 @@
 //! Hand-written because the runtime gate must not pull in an NN framework for
 //! one `[d → 256 → 1]` read, and a general GEMM crate re-packs its operands on
 //! every call (720×256 floats per decision). Here the weights are packed once,
-//! at construction, into blocks of [`BLOCK`] hidden units so that a block's
+//! at construction, into blocks of hidden units so that a block's
 //! accumulators live in vector registers for the whole pass over the input.
 //!
 //! Every product is a fused multiply-add (`f32::mul_add`) and every sum runs in a
@@ -13,10 +13,19 @@
 //! (slow, exact) library call; every x86-64 CPU since 2013 and every aarch64 CPU
 //! takes a fast path.
 
-/// Hidden units per register block.
-pub(crate) const BLOCK: usize = 64;
-/// Lanes of the linear probe's dot product.
+/// Lanes of the output accumulators: hidden unit `j` adds into lane `j mod 16`
+/// (in increasing `j`), whatever the register block, so every path sums the
+/// second layer in the same order.
 const LANES: usize = 16;
+/// Hidden units per register block on AVX-512: 16 zmm accumulators (of 32),
+/// enough independent FMA chains to hide the FMA latency, and the input is
+/// read once for the whole hidden layer of 256 (measured in BENCHMARKS.md:
+/// 128 was ~5% slower).
+const BLOCK_AVX512: usize = 256;
+/// Hidden units per register block on AVX2 and the portable path: 8 ymm accumulators.
+const BLOCK_NARROW: usize = 64;
+/// Cache-line alignment of the packed weights, so that no 512-bit load splits a line.
+const ALIGN_BYTES: usize = 64;
 
 /// The instruction set the kernel runs on, chosen once at construction.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -30,6 +39,14 @@ pub enum Isa {
 }
 
 impl Isa {
+    /// Hidden units per register block on this path.
+    fn block(self) -> usize {
+        match self {
+            Isa::Avx512 => BLOCK_AVX512,
+            Isa::Avx2Fma | Isa::Portable => BLOCK_NARROW,
+        }
+    }
+
     /// The best instruction set this CPU supports.
     pub fn detect() -> Isa {
         #[cfg(target_arch = "x86_64")]
@@ -49,6 +66,24 @@ impl Isa {
         Isa::Portable
     }
 
+    /// Runs `f` compiled for this instruction set: the closure is inlined into a
+    /// function with the matching `target_feature`s, so its loops vectorise with
+    /// the wider registers. Element-wise code gives the same bits on every path.
+    #[inline(always)]
+    pub fn run<R>(self, f: impl FnOnce() -> R) -> R {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: an `Isa` other than `Portable` is only constructed by
+            // `detect`, or checked with `is_supported` before use, so the CPU
+            // has these features.
+            Isa::Avx512 => unsafe { run_avx512(f) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            Isa::Avx2Fma => unsafe { run_avx2(f) },
+            _ => f(),
+        }
+    }
+
     /// Whether this CPU can run `self` (so tests can force each path).
     pub fn is_supported(self) -> bool {
         match self {
@@ -65,6 +100,35 @@ pub(crate) struct Fold {
     pub(crate) inv_std: Vec<f32>,
 }
 
+/// A zero-filled `f32` buffer whose visible part starts on a cache line.
+#[derive(Clone, Debug)]
+pub(crate) struct AlignedBuf {
+    storage: Vec<f32>,
+    offset: usize,
+    len: usize,
+}
+
+impl AlignedBuf {
+    fn zeros(len: usize) -> AlignedBuf {
+        let storage = vec![0.0f32; len + ALIGN_BYTES / 4];
+        let offset = storage.as_ptr().align_offset(ALIGN_BYTES);
+        AlignedBuf {
+            storage,
+            offset,
+            len,
+        }
+    }
+
+    #[inline(always)]
+    fn as_slice(&self) -> &[f32] {
+        &self.storage[self.offset..self.offset + self.len]
+    }
+
+    fn as_mut_slice(&mut self) -> &mut [f32] {
+        &mut self.storage[self.offset..self.offset + self.len]
+    }
+}
+
 /// Weights laid out for the kernel, with the feature standardisation folded in:
 /// `W1·((x − m)/s) + b1 = W1' x + b1'` with `W1'[j,i] = W1[j,i]/s_i` and
 /// `b1' = b1 − W1' m` (the latter summed in f64 once, at construction).
@@ -73,11 +137,11 @@ pub(crate) enum Packed {
     Mlp {
         d: usize,
         blocks: usize,
-        /// `[blocks][d][BLOCK]`: unit `b·BLOCK + j` reads input `i` at `(b·d + i)·BLOCK + j`.
-        w1: Vec<f32>,
-        /// `[blocks·BLOCK]`, zero-padded.
+        /// `[blocks][d][block]`: unit `b·block + j` reads input `i` at `(b·d + i)·block + j`.
+        w1: AlignedBuf,
+        /// `[blocks·block]`, zero-padded.
         b1: Vec<f32>,
-        /// `[blocks·BLOCK]`, zero-padded (so padded units contribute nothing).
+        /// `[blocks·block]`, zero-padded (so padded units contribute nothing).
         w2: Vec<f32>,
         b2: f32,
     },
@@ -89,8 +153,10 @@ pub(crate) enum Packed {
 }
 
 impl Packed {
-    /// `fc1` is `[hidden × d]` row-major (PyTorch's `Linear.weight` layout).
+    /// `fc1` is `[hidden × d]` row-major (PyTorch's `Linear.weight` layout),
+    /// packed in register blocks of the width `isa` computes in.
     pub(crate) fn mlp(
+        isa: Isa,
         d: usize,
         fc1: &[f32],
         b1: &[f32],
@@ -99,17 +165,19 @@ impl Packed {
         fold: &Fold,
     ) -> Packed {
         let (hidden, mean, inv_std) = (b1.len(), &fold.mean, &fold.inv_std);
-        let blocks = hidden.div_ceil(BLOCK);
-        let mut w1 = vec![0.0f32; blocks * d * BLOCK];
-        let mut bias = vec![0.0f32; blocks * BLOCK];
-        let mut w2 = vec![0.0f32; blocks * BLOCK];
+        let block = isa.block();
+        let blocks = hidden.div_ceil(block);
+        let mut w1 = AlignedBuf::zeros(blocks * d * block);
+        let packed = w1.as_mut_slice();
+        let mut bias = vec![0.0f32; blocks * block];
+        let mut w2 = vec![0.0f32; blocks * block];
         for unit in 0..hidden {
-            let (b, j) = (unit / BLOCK, unit % BLOCK);
+            let (b, j) = (unit / block, unit % block);
             let row = &fc1[unit * d..(unit + 1) * d];
             let mut shift = 0.0f64;
             for i in 0..d {
                 let w = row[i] * inv_std[i];
-                w1[(b * d + i) * BLOCK + j] = w;
+                packed[(b * d + i) * block + j] = w;
                 shift += w as f64 * mean[i] as f64;
             }
             bias[unit] = (b1[unit] as f64 - shift) as f32;
@@ -139,7 +207,8 @@ impl Packed {
         }
     }
 
-    /// The logit for one finite feature vector of the right length.
+    /// The logit for one feature vector of the right length; NaN when any
+    /// input is non-finite.
     #[inline]
     pub(crate) fn logit(&self, isa: Isa, x: &[f32]) -> f32 {
         match isa {
@@ -150,25 +219,50 @@ impl Packed {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above.
             Isa::Avx2Fma => unsafe { logit_avx2(self, x) },
-            _ => logit_generic(self, x),
+            _ => logit_generic::<BLOCK_NARROW>(self, x),
         }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
+fn run_avx512<R>(f: impl FnOnce() -> R) -> R {
+    f()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn run_avx2<R>(f: impl FnOnce() -> R) -> R {
+    f()
+}
+
+/// Whether every entry is finite, as a branch-free reduction that vectorises.
+#[inline(always)]
+pub(crate) fn all_finite(x: &[f32]) -> bool {
+    const EXPONENT: u32 = 0x7f80_0000;
+    x.iter().fold(0u32, |bad, v| {
+        bad | u32::from(v.to_bits() & EXPONENT == EXPONENT)
+    }) == 0
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
 fn logit_avx512(p: &Packed, x: &[f32]) -> f32 {
-    logit_generic(p, x)
+    logit_generic::<BLOCK_AVX512>(p, x)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn logit_avx2(p: &Packed, x: &[f32]) -> f32 {
-    logit_generic(p, x)
+    logit_generic::<BLOCK_NARROW>(p, x)
 }
 
+/// The forward pass; `BLOCK` must be the width the weights were packed with.
 #[inline(always)]
-fn logit_generic(p: &Packed, x: &[f32]) -> f32 {
+fn logit_generic<const BLOCK: usize>(p: &Packed, x: &[f32]) -> f32 {
+    if !all_finite(x) {
+        return f32::NAN;
+    }
     match p {
         Packed::Mlp {
             d,
@@ -179,7 +273,8 @@ fn logit_generic(p: &Packed, x: &[f32]) -> f32 {
             b2,
         } => {
             let x = &x[..*d];
-            let mut out = [0.0f32; BLOCK];
+            let w1 = w1.as_slice();
+            let mut out = [0.0f32; LANES];
             for b in 0..*blocks {
                 let block_w = &w1[b * d * BLOCK..(b + 1) * d * BLOCK];
                 let mut acc = [0.0f32; BLOCK];
@@ -191,8 +286,10 @@ fn logit_generic(p: &Packed, x: &[f32]) -> f32 {
                     }
                 }
                 let w2 = &w2[b * BLOCK..(b + 1) * BLOCK];
-                for j in 0..BLOCK {
-                    out[j] = acc[j].max(0.0).mul_add(w2[j], out[j]);
+                for (acc, w2) in acc.chunks_exact(LANES).zip(w2.chunks_exact(LANES)) {
+                    for l in 0..LANES {
+                        out[l] = acc[l].max(0.0).mul_add(w2[l], out[l]);
+                    }
                 }
             }
             tree_sum(&out) + b2

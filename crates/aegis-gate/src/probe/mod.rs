@@ -189,7 +189,7 @@ impl Probe {
                 fc1_bias,
                 fc2_weight,
                 fc2_bias,
-            } => Packed::mlp(d, fc1_weight, fc1_bias, fc2_weight, *fc2_bias, &fold),
+            } => Packed::mlp(isa, d, fc1_weight, fc1_bias, fc2_weight, *fc2_bias, &fold),
             ProbeParams::Linear { weight, bias } => Packed::linear(weight, *bias, &fold),
         };
         Ok(Probe {
@@ -236,9 +236,6 @@ impl Probe {
                 expected: self.d,
                 got: x.len(),
             });
-        }
-        if x.iter().any(|v| !v.is_finite()) {
-            return Ok(f32::NAN);
         }
         Ok(self.packed.logit(self.isa, x))
     }

@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Times one gate decision in Rust (criterion, crates/aegis-gate/benches/decision.rs)
+# and in numpy (benches/numpy_decision.py) in the same run, and prints the
+# medians side by side with their ratio. Usage: benches/run_decision_bench.sh
+# Needs python3 with venv; installs numpy into target/bench-venv on first use.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+venv=target/bench-venv
+if [ ! -x "$venv/bin/python" ]; then
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install --quiet numpy
+fi
+
+# Pin to one core so neither side gets the second one.
+pin=""
+command -v taskset >/dev/null && pin="taskset -c 0"
+
+$pin cargo bench -p aegis-gate --bench decision 2>&1 | grep -E '^gate|time:|ISA' || true
+$pin "$venv/bin/python" benches/numpy_decision.py > target/bench-numpy.json
+
+"$venv/bin/python" - <<'PY'
+import glob, json, os, platform
+numpy = json.load(open("target/bench-numpy.json"))
+def median_ns(name):
+    path = f"target/criterion/gate/{name}/new/estimates.json"
+    return json.load(open(path))["median"]["point_estimate"] if os.path.exists(path) else None
+rust_probe = min(v for v in (median_ns(f"probe_forward_{i}") for i in ("Avx512", "Avx2Fma")) if v) \
+    if any(median_ns(f"probe_forward_{i}") for i in ("Avx512", "Avx2Fma")) else median_ns("probe_forward_Portable")
+rows = [
+    ("probe_forward (720→256→1)", rust_probe, numpy["probe_forward"]["median_ns"]),
+    ("decision (pool 10×720 + probe + lookup + update)", median_ns("decision"), numpy["decision"]["median_ns"]),
+]
+print(f"\nnumpy {numpy.get('numpy')} ({numpy.get('blas')}), python {platform.python_version()}")
+print(f"{'what':<52} {'rust µs':>9} {'numpy µs':>9} {'numpy/rust':>10}")
+for name, r, n in rows:
+    print(f"{name:<52} {r/1000:>9.2f} {n/1000:>9.2f} {n/r:>10.2f}")
+for extra in ("decision_10_captures", "probe_forward_Avx512", "probe_forward_Avx2Fma", "probe_forward_Portable"):
+    v = median_ns(extra)
+    if v:
+        print(f"rust {extra}: {v/1000:.2f} µs")
+PY
