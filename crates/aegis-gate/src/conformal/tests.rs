@@ -250,3 +250,45 @@ fn empirical_coverage_is_at_least_one_minus_alpha() {
         );
     }
 }
+
+/// Known answers from an independent implementation. Generated with numpy 2.4.6
+/// (Python 3.11.7); the threshold is the `k/n` quantile with
+/// `method="inverted_cdf"`, which is the k-th smallest score:
+///
+/// ```python
+/// import numpy as np, math
+/// rng = np.random.default_rng(20261214)
+/// s = np.round(rng.gamma(2.0, 0.2, size=37), 4)
+/// for alpha in [0.01, 0.05, 0.10, 0.20, 0.30]:
+///     n = len(s); k = math.ceil((1 - alpha) * (n + 1) - 1e-12)
+///     print(alpha, k, float("inf") if k > n else float(np.quantile(s, k / n, method="inverted_cdf")))
+/// for q in [0.25, 0.5, 0.75]:
+///     n = len(s); k = math.ceil(q * (n + 1) - 1e-12)
+///     print("q", q, k, float(np.quantile(s, k / n, method="inverted_cdf")))
+/// ```
+#[test]
+fn thresholds_match_numpy_inverted_cdf_quantiles() {
+    const SCORES: [f32; 37] = [
+        0.1772, 0.7078, 0.1849, 0.101, 0.2282, 0.3867, 0.0884, 0.6848, 0.4736, 0.5862, 0.1128, 0.3672, 0.0511,
+        1.1641, 0.1309, 0.4351, 0.5819, 0.2719, 1.8993, 1.1462, 0.1293, 0.5341, 0.4849, 0.2062, 0.5148, 0.5726,
+        0.7504, 0.1708, 0.0505, 0.4905, 0.1947, 0.174, 0.7047, 0.254, 0.1827, 0.1817, 0.2176,
+    ];
+    let scores: Vec<_> = SCORES.iter().map(|v| score("e", 0.5, *v, None)).collect();
+    let upper = [
+        (0.01, 38, f32::INFINITY),
+        (0.05, 37, 1.8993),
+        (0.10, 35, 1.1462),
+        (0.20, 31, 0.6848),
+        (0.30, 27, 0.5341),
+    ];
+    for (alpha, rank, want) in upper {
+        assert_eq!(conformal_rank(1.0 - alpha, 37), rank, "alpha={alpha}");
+        let c = one_bin(alpha, 0.5).calibrate(&scores).unwrap();
+        assert_eq!(c.shared.upper[0], want, "alpha={alpha}");
+    }
+    for (q_low, rank, want) in [(0.25, 10, 0.1772f32), (0.5, 19, 0.2719), (0.75, 29, 0.5819)] {
+        assert_eq!(conformal_rank(q_low, 37), rank, "q_low={q_low}");
+        let c = one_bin(0.01, q_low).calibrate(&scores).unwrap();
+        assert_eq!(c.shared.lower[0], want, "q_low={q_low}");
+    }
+}
