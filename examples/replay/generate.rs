@@ -15,11 +15,6 @@ fn sigmoid(z: f64) -> f64 {
     1.0 / (1.0 + (-z).exp())
 }
 
-fn normal(s: &mut aegis_streams::Stream) -> f64 {
-    let (u, v) = (s.next_open01(), s.next_open01());
-    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-}
-
 /// `episode,fraction,score,stratum` for successful episodes: 24 easy, 24
 /// medium and 6 hard (too few for its own table, so it falls back to shared).
 pub fn calibration_csv() -> String {
@@ -31,10 +26,10 @@ pub fn calibration_csv() -> String {
                 .with_str(stratum)
                 .with_u64(e)
                 .stream();
-            let episode_offset = 0.5 * normal(&mut s);
+            let episode_offset = 0.5 * s.next_normal();
             for c in 0..HORIZON / CHUNK {
                 let f = (c * CHUNK) as f64 / HORIZON as f64;
-                let z = base + 0.6 * f + episode_offset + 0.45 * normal(&mut s);
+                let z = base + 0.6 * f + episode_offset + 0.45 * s.next_normal();
                 out.push_str(&format!(
                     "{stratum}-{e:02},{f:.6},{:.6},{stratum}\n",
                     sigmoid(z)
@@ -57,7 +52,7 @@ pub fn trace_csv() -> String {
             continue;
         }
         let bump = if (100..190).contains(&t) { 3.2 } else { 0.0 };
-        let z = -2.2 + 0.6 * t as f64 / HORIZON as f64 + bump + 0.3 * normal(&mut s);
+        let z = -2.2 + 0.6 * t as f64 / HORIZON as f64 + bump + 0.3 * s.next_normal();
         out.push_str(&format!("{t},{:.6}\n", sigmoid(z)));
     }
     out

@@ -20,12 +20,7 @@ const HORIZON: usize = 280;
 
 fn normal_vec(name: &str, n: usize, scale: f32) -> Vec<f32> {
     let mut s = StreamKey::new("bench").with_str(name).stream();
-    (0..n)
-        .map(|_| {
-            let (u, v) = (s.next_open01(), s.next_open01());
-            ((-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()) as f32 * scale
-        })
-        .collect()
+    (0..n).map(|_| s.next_normal() as f32 * scale).collect()
 }
 
 fn probe(isa: Isa) -> Probe {

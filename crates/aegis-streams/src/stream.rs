@@ -75,6 +75,14 @@ impl Stream {
         let bits = self.next_u64() >> 11;
         (bits as f64 + 0.5) * (1.0 / (1u64 << 53) as f64)
     }
+
+    /// A standard normal draw by Box–Muller from two [`Stream::next_open01`]
+    /// uniforms `u, v`: `√(−2 ln u) · cos(2πv)` (the sine half is discarded so
+    /// that every draw consumes exactly four words).
+    pub fn next_normal(&mut self) -> f64 {
+        let (u, v) = (self.next_open01(), self.next_open01());
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
 }
 
 impl RngCore for Stream {

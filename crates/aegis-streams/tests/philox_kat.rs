@@ -89,3 +89,20 @@ fn open01_never_hits_the_ends() {
         assert!(u > 0.0 && u < 1.0, "{u}");
     }
 }
+
+#[test]
+fn normals_have_unit_moments() {
+    // 200k draws: the standard errors of the mean and variance are ~0.0022 and ~0.0032.
+    const N: usize = 200_000;
+    const TOLERANCE: f64 = 0.015;
+    let mut s = StreamKey::new("normal-moments").stream();
+    let draws: Vec<f64> = (0..N).map(|_| s.next_normal()).collect();
+    let mean = draws.iter().sum::<f64>() / N as f64;
+    let var = draws.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (N - 1) as f64;
+    assert!(mean.abs() < TOLERANCE, "mean {mean}");
+    assert!((var - 1.0).abs() < TOLERANCE, "variance {var}");
+    // Each draw consumes exactly two u64s (four words).
+    let mut t = StreamKey::new("normal-moments").stream();
+    t.next_normal();
+    assert_eq!(t.block_position(), 1);
+}

@@ -6,8 +6,13 @@ fn table() -> ThresholdTable {
 }
 
 fn run(gate: &Gate, scores: &[f32]) -> Vec<Decision> {
+    run_with_summary(gate, scores).0
+}
+
+fn run_with_summary(gate: &Gate, scores: &[f32]) -> (Vec<Decision>, EpisodeSummary) {
     let mut e = gate.episode();
-    scores.iter().map(|s| e.decide(*s).unwrap()).collect()
+    let decisions = scores.iter().map(|s| e.decide(*s).unwrap()).collect();
+    (decisions, e.summary())
 }
 
 #[test]
@@ -26,7 +31,7 @@ fn guard_and_cap_follow_the_horizon() {
 fn hand_traced_episode() {
     let g = Gate::new(GateConfig::for_horizon(100), table()).unwrap();
     let scores = [0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.1, 0.1, 0.1, 0.1];
-    let d = run(&g, &scores);
+    let (d, s) = run_with_summary(&g, &scores);
     let modes: Vec<_> = d.iter().map(|d| d.mode).collect();
     let events: Vec<_> = d.iter().map(|d| d.event).collect();
     use Event::*;
@@ -52,13 +57,6 @@ fn hand_traced_episode() {
             None
         ]
     );
-    let s = {
-        let mut e = g.episode();
-        for x in scores {
-            e.decide(x).unwrap();
-        }
-        e.summary()
-    };
     assert_eq!(
         (s.fires, s.strong_steps, s.strong_chunks, s.chunks),
         (1, 30, 3, 10)
@@ -98,13 +96,10 @@ fn a_score_at_or_above_lower_resets_the_hysteresis_count() {
 fn the_last_partial_chunk_counts_only_its_steps() {
     // T = 95: the boundary at t = 90 executes 5 steps.
     let g = Gate::new(GateConfig::for_horizon(95), table()).unwrap();
-    let mut e = g.episode();
-    for s in [0.0, 0.0, 0.0, 0.0, 0.0, 0.9, 0.9, 0.9, 0.9, 0.9] {
-        e.decide(s).unwrap();
-    }
-    assert!(e.is_over());
-    assert_eq!(e.summary().strong_steps, 4 * 10 + 5);
-    assert_eq!(e.summary().executed_steps, 95);
+    let (_, s) = run_with_summary(&g, &[0.0, 0.0, 0.0, 0.0, 0.0, 0.9, 0.9, 0.9, 0.9, 0.9]);
+    assert_eq!(s.chunks, g.boundaries());
+    assert_eq!(s.strong_steps, 4 * 10 + 5);
+    assert_eq!(s.executed_steps, 95);
 }
 
 #[test]

@@ -15,13 +15,7 @@ fn meta() -> ProbeMeta {
 
 fn normal_vec(name: &str, n: usize, scale: f32) -> Vec<f32> {
     let mut s = StreamKey::new("test").with_str(name).stream();
-    (0..n)
-        .map(|_| {
-            // Box–Muller on the stream's open-interval uniforms.
-            let (u, v) = (s.next_open01(), s.next_open01());
-            ((-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()) as f32 * scale
-        })
-        .collect()
+    (0..n).map(|_| s.next_normal() as f32 * scale).collect()
 }
 
 fn mlp(d: usize, hidden: usize) -> (ProbeParams, Normaliser) {
