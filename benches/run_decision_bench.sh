@@ -16,7 +16,7 @@ fi
 pin=""
 command -v taskset >/dev/null && pin="taskset -c 0"
 
-$pin cargo bench -p aegis-gate --bench decision 2>&1 | grep -E '^gate|time:|ISA' || true
+$pin cargo bench -p aegis-gate --bench decision 2>&1 | tee target/bench-rust.txt | grep -E '^gate|time:|ISA' || true
 $pin "$venv/bin/python" benches/numpy_decision.py > target/bench-numpy.json
 
 "$venv/bin/python" - <<'PY'
@@ -25,13 +25,15 @@ numpy = json.load(open("target/bench-numpy.json"))
 def median_ns(name):
     path = f"target/criterion/gate/{name}/new/estimates.json"
     return json.load(open(path))["median"]["point_estimate"] if os.path.exists(path) else None
-rust_probe = min(v for v in (median_ns(f"probe_forward_{i}") for i in ("Avx512", "Avx2Fma")) if v) \
-    if any(median_ns(f"probe_forward_{i}") for i in ("Avx512", "Avx2Fma")) else median_ns("probe_forward_Portable")
+# The ISA runtime detection picked (the bench prints it).
+isa = next(l.split(":")[1].strip() for l in open("target/bench-rust.txt") if l.startswith("probe kernel ISA"))
+rust_probe = median_ns(f"probe_forward_{isa}")
 rows = [
-    ("probe_forward (720→256→1)", rust_probe, numpy["probe_forward"]["median_ns"]),
+    (f"probe_forward (720→256→1, {isa})", rust_probe, numpy["probe_forward"]["median_ns"]),
     ("decision (pool 10×720 + probe + lookup + update)", median_ns("decision"), numpy["decision"]["median_ns"]),
 ]
-print(f"\nnumpy {numpy.get('numpy')} ({numpy.get('blas')}), python {platform.python_version()}")
+print(f"\nnumpy {numpy.get('numpy')} ({numpy.get('blas')}), python {platform.python_version()}; "
+      f"numpy times include ~{numpy.get('timer_overhead_ns', 0):.0f} ns of perf_counter_ns overhead per call")
 print(f"{'what':<52} {'rust µs':>9} {'numpy µs':>9} {'numpy/rust':>10}")
 for name, r, n in rows:
     print(f"{name:<52} {r/1000:>9.2f} {n/1000:>9.2f} {n/r:>10.2f}")

@@ -58,6 +58,7 @@ fn load(path: &std::path::Path, signal: &str) -> Result<Loaded> {
     let fraction = table.require("fraction")?;
     let score = table.require("score")?;
     let stratum = table.optional("stratum");
+    let task = table.optional("task");
     let label = table.optional("label");
     let signal_col = table.optional("signal");
     let mut out = Loaded {
@@ -98,13 +99,22 @@ fn load(path: &std::path::Path, signal: &str) -> Result<Loaded> {
         if ep.is_empty() {
             return Err(row.error(episode, "an episode id is required"));
         }
+        let stratum_name = stratum.map(|c| row.text(c)).filter(|s| !s.is_empty());
+        if stratum_name == Some(aegis_gate::conformal::SHARED) {
+            return Err(row.error(
+                stratum.expect("a stratum column"),
+                "\"shared\" is reserved for the table fitted on every score",
+            ));
+        }
         out.scores.push(CalibrationScore {
-            episode: ep.to_string(),
+            // Episode ids repeat across tasks in SPEC §10.2 tables.
+            episode: match task {
+                Some(c) => format!("{}/{ep}", row.text(c)),
+                None => ep.to_string(),
+            },
             fraction: f,
             score: s32,
-            stratum: stratum
-                .map(|c| row.text(c).to_string())
-                .filter(|s| !s.is_empty()),
+            stratum: stratum_name.map(str::to_string),
         });
     }
     if out.scores.is_empty() {

@@ -20,7 +20,6 @@ impl CsvTable {
             .with_context(|| format!("{}: cannot open", path.display()))?;
         let mut reader = csv::ReaderBuilder::new()
             .trim(csv::Trim::All)
-            .comment(Some(b'#'))
             .from_reader(std::io::BufReader::new(file));
         let header: Vec<String> = reader
             .headers()

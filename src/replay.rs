@@ -129,7 +129,14 @@ pub fn run(args: ReplayArgs) -> Result<()> {
                 ),
             ));
         }
-        let score = row.float(score_col)? as f32;
+        let wide = row.float(score_col)?;
+        let score = wide as f32;
+        if wide.is_finite() && !score.is_finite() {
+            return Err(row.error(
+                score_col,
+                "out of f32 range (a finite score must fit an f32)",
+            ));
+        }
         let d = episode.decide_at(step, score)?;
         decisions.push(json!({
             "step": d.step,

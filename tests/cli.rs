@@ -127,6 +127,31 @@ fn calibrate_rejects_malformed_csvs_naming_file_line_and_value() {
         ),
         ("empty.csv", "", &["empty.csv"]),
         (
+            "noscore.csv",
+            "episode,fraction\ne0,0.5\n",
+            &["noscore.csv", "line 1", "\"score\""],
+        ),
+        (
+            "noepisode.csv",
+            "fraction,score\n0.5,0.1\n",
+            &["noepisode.csv", "line 1", "\"episode\""],
+        ),
+        (
+            "fracnan.csv",
+            "episode,fraction,score\ne0,half,0.1\n",
+            &["fracnan.csv", "line 2", "\"half\"", "not a number"],
+        ),
+        (
+            "shared.csv",
+            "episode,fraction,score,stratum\ne0,0.5,0.1,shared\n",
+            &["shared.csv", "line 2", "\"shared\"", "reserved"],
+        ),
+        (
+            "hash.csv",
+            "episode,fraction,score\n#1,0.5,zz\n",
+            &["hash.csv", "line 2", "\"zz\""],
+        ),
+        (
             "header.csv",
             "episode,fraction,score\n",
             &["header.csv", "no usable rows"],
@@ -276,17 +301,17 @@ fn replay_writes_the_documented_decisions() {
 #[test]
 fn replay_treats_nan_and_inf_scores_as_logged_faults() {
     let dir = tempfile::tempdir().unwrap();
-    let trace = "step,score\n0,nan\n10,0.1\n20,0.1\n30,inf\n40,0.1\n";
+    let trace = "step,score\n0,nan\n10,0.1\n20,-inf\n30,inf\n40,0.1\n";
     let (r, out) = replay(dir.path(), trace, &[]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let d = read_json(&out);
     assert_eq!(
         d["faults"],
-        serde_json::json!([{"step": 0, "score": "nan"}, {"step": 30, "score": "inf"}])
+        serde_json::json!([{"step": 0, "score": "nan"}, {"step": 20, "score": "-inf"}, {"step": 30, "score": "inf"}])
     );
-    // Step 0 is before t_min = 20, so it cannot fire; step 30 fires as +∞.
+    // Step 0 is before t_min = 20, so it cannot fire; step 20 (−∞, a fault) fires as +∞.
     assert_eq!(d["decisions"][0]["event"], Value::Null);
-    assert_eq!(d["decisions"][3]["event"], "fire");
+    assert_eq!(d["decisions"][2]["event"], "fire");
     assert_eq!(d["complete"], false);
 }
 
@@ -334,6 +359,7 @@ fn replay_rejects_malformed_traces_naming_file_line_and_value() {
             &["line 1", "\"score\"", "step, value"],
         ),
         ("step,score\n", &["no rows"]),
+        ("step,score\n0,1e39\n", &["line 2", "\"1e39\"", "f32 range"]),
     ];
     for (trace, needles) in cases {
         let (r, _) = replay(dir.path(), trace, &[]);
@@ -345,6 +371,18 @@ fn replay_rejects_malformed_traces_naming_file_line_and_value() {
     }
     let (r, _) = replay(dir.path(), &long, &[]);
     assert_one_line_error(&r, &["line 12", "\"100\"", "horizon 100"]);
+}
+
+#[test]
+fn replay_output_is_byte_identical_across_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let trace = "step,score\n0,0.1\n10,0.5\n20,0.9\n30,nan\n40,0.0\n50,0.0\n60,0.0\n70,0.95\n";
+    let (r, out) = replay(dir.path(), trace, &[]);
+    assert!(r.status.success());
+    let first = std::fs::read(&out).unwrap();
+    let (r, out) = replay(dir.path(), trace, &[]);
+    assert!(r.status.success());
+    assert_eq!(first, std::fs::read(&out).unwrap());
 }
 
 #[test]

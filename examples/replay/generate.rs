@@ -31,7 +31,7 @@ pub fn calibration_csv() -> String {
                 let f = (c * CHUNK) as f64 / HORIZON as f64;
                 let z = base + 0.6 * f + episode_offset + 0.45 * s.next_normal();
                 out.push_str(&format!(
-                    "{stratum}-{e:02},{f:.6},{:.6},{stratum}\n",
+                    "{stratum}-{e:02},{f},{:.6},{stratum}\n",
                     sigmoid(z)
                 ));
             }

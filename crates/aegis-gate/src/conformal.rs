@@ -25,10 +25,10 @@ pub const INF_JSON: &str = "inf";
 /// computed in floating point bins exactly like the integer rule `⌊tB/T⌋`.
 const EDGE_TOLERANCE: f64 = 1e-9;
 
-/// `⌈level·(n+1)⌉`, robust to `level·(n+1)` landing one ulp above an integer
+/// `⌈level·(n+1)⌉` (at least 1), robust to `level·(n+1)` landing one ulp above an integer
 /// (e.g. `(1 − 0.3)·10`).
 pub fn conformal_rank(level: f64, n: usize) -> usize {
-    ceil_robust(level * (n as f64 + 1.0))
+    ceil_robust(level * (n as f64 + 1.0)).max(1)
 }
 
 /// `⌈x⌉` for `x ≥ 0`, treating values within a relative 1e-9 above an integer
@@ -38,14 +38,20 @@ pub fn ceil_robust(x: f64) -> usize {
     (x - EDGE_TOLERANCE * x.abs().max(1.0)).ceil().max(0.0) as usize
 }
 
-/// The `rank`-th smallest of `sorted` (1-based), or `+∞` when `rank > n`.
+/// The `rank`-th smallest of `sorted` (1-based; rank 0 is read as 1), or `+∞`
+/// when `rank > n`.
 pub fn order_statistic(sorted: &[f32], rank: usize) -> f32 {
-    match rank {
-        0 => f32::NEG_INFINITY,
+    match rank.max(1) {
         r if r > sorted.len() => f32::INFINITY,
         r => sorted[r - 1],
     }
 }
+
+/// The most bins a table may have (a larger value is a typo, not a design).
+pub const MAX_BINS: usize = 10_000;
+
+/// The stratum name reserved for the table fitted on every score.
+pub const SHARED: &str = "shared";
 
 /// The bin of a trajectory fraction: `min(⌊f·B⌋, B−1)`.
 pub fn bin_of_fraction(fraction: f64, bins: usize) -> usize {
@@ -280,8 +286,12 @@ impl Calibrator {
         if !(config.alpha > 0.0 && config.alpha < 1.0) {
             return Err(invalid("alpha", config.alpha, "must lie in (0, 1)"));
         }
-        if config.bins == 0 {
-            return Err(invalid("bins", config.bins, "must be at least 1"));
+        if config.bins == 0 || config.bins > MAX_BINS {
+            return Err(invalid(
+                "bins",
+                config.bins,
+                format!("must lie in 1..={MAX_BINS}"),
+            ));
         }
         if !(config.q_low > 0.0 && config.q_low < 1.0) {
             return Err(invalid("q_low", config.q_low, "must lie in (0, 1)"));
@@ -306,6 +316,13 @@ impl Calibrator {
         }
         for (i, s) in scores.iter().enumerate() {
             check_score(i, s)?;
+            if s.stratum.as_deref() == Some(SHARED) {
+                return Err(GateError::Calibration(format!(
+                    "score {i} (episode {}): {SHARED:?} is reserved for the table fitted on every score; \
+                     rename the stratum",
+                    s.episode
+                )));
+            }
         }
         let c = &self.config;
         let bins_of = |subset: &mut dyn Iterator<Item = &CalibrationScore>| {
@@ -359,7 +376,7 @@ impl Calibrator {
 
 /// `⌈1/α⌉·2`.
 pub fn default_n_min(alpha: f64) -> usize {
-    ceil_robust(1.0 / alpha) * 2
+    ceil_robust(1.0 / alpha).saturating_mul(2)
 }
 
 fn check_score(i: usize, s: &CalibrationScore) -> Result<()> {
@@ -422,7 +439,7 @@ impl Calibration {
     /// for `None`. An unknown stratum is an error listing the known ones.
     pub fn table_for(&self, stratum: Option<&str>) -> Result<&ThresholdTable> {
         match stratum {
-            None | Some("shared") => Ok(&self.shared),
+            None | Some(SHARED) => Ok(&self.shared),
             Some(name) => self.strata.get(name).map(|s| &s.table).ok_or_else(|| {
                 let known: Vec<&str> = self.strata.keys().map(String::as_str).collect();
                 GateError::Calibration(format!(
@@ -471,7 +488,7 @@ impl Calibration {
     /// `stratum_source`), plus `n_min`, `stratum_reason`, `n_scores`, `n_episodes`.
     pub fn to_json(&self) -> Value {
         let mut tables = Map::new();
-        tables.insert("shared".into(), self.shared.to_json());
+        tables.insert(SHARED.into(), self.shared.to_json());
         let mut source = Map::new();
         let mut reason = Map::new();
         let mut own_n = Map::new();

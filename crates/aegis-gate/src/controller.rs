@@ -21,6 +21,11 @@
 use crate::conformal::{bin_of_step, ceil_robust, ThresholdTable};
 use crate::error::{invalid, GateError, Result};
 
+/// The longest episode a gate accepts, in steps (a larger value is a unit error).
+pub const MAX_HORIZON: usize = 1_000_000_000;
+/// Faults recorded without allocating; more are still recorded.
+const FAULT_CAPACITY: usize = 1024;
+
 /// Which policy drives.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Mode {
@@ -141,18 +146,18 @@ pub struct Gate {
 impl Gate {
     /// Checks the configuration against itself and the table.
     pub fn new(config: GateConfig, table: ThresholdTable) -> Result<Gate> {
-        if config.horizon == 0 {
+        if config.horizon == 0 || config.horizon > MAX_HORIZON {
             return Err(invalid(
                 "horizon",
                 config.horizon,
-                "an episode has at least one step",
+                format!("an episode has 1..={MAX_HORIZON} steps"),
             ));
         }
-        if config.chunk == 0 {
+        if config.chunk == 0 || config.chunk > MAX_HORIZON {
             return Err(invalid(
                 "chunk",
                 config.chunk,
-                "a chunk executes at least one step",
+                format!("a chunk executes 1..={MAX_HORIZON} steps"),
             ));
         }
         if config.hold == 0 {
@@ -232,7 +237,7 @@ impl Gate {
             strong_chunks: 0,
             chunks: 0,
             halted: false,
-            fault_steps: Vec::with_capacity(self.boundaries()),
+            fault_steps: Vec::with_capacity(self.boundaries().min(FAULT_CAPACITY)),
         }
     }
 }

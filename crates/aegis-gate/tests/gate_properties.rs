@@ -2,7 +2,7 @@
 //! finite, NaN and ±∞ alike — every transition is legal, and the controller
 //! agrees step for step with a literal transcription of SPEC §3.5.
 
-use aegis_gate::{Decision, Event, Gate, GateConfig, Mode, ThresholdTable};
+use aegis_gate::{Decision, Event, FaultPolicy, Gate, GateConfig, Mode, ThresholdTable};
 use proptest::prelude::*;
 
 #[derive(Debug, Clone)]
@@ -10,18 +10,28 @@ struct Case {
     horizon: usize,
     chunk: usize,
     hold: usize,
+    t_min_fraction: f64,
+    k_max_fraction: f64,
+    halt: bool,
     upper: Vec<f32>,
     lower: Vec<f32>,
     scores: Vec<f32>,
 }
 
+/// Scores on a coarse grid of tenths (so they often equal a threshold exactly,
+/// exercising the `≥` and `<` ties) plus NaN and ±∞ faults.
 fn score() -> impl Strategy<Value = f32> {
     prop_oneof![
-        20 => 0.0f32..1.0,
+        20 => (0u8..=10).prop_map(|k| k as f32 / 10.0),
+        6 => 0.0f32..1.0,
         1 => Just(f32::NAN),
         1 => Just(f32::INFINITY),
         1 => Just(f32::NEG_INFINITY),
     ]
+}
+
+fn threshold() -> impl Strategy<Value = f32> {
+    prop_oneof![8 => (0u8..=10).prop_map(|k| k as f32 / 10.0), 1 => Just(f32::INFINITY)]
 }
 
 fn case() -> impl Strategy<Value = Case> {
@@ -29,28 +39,33 @@ fn case() -> impl Strategy<Value = Case> {
         |(horizon, chunk, hold, bins)| {
             let boundaries = horizon.div_ceil(chunk);
             (
-                proptest::collection::vec(
-                    prop_oneof![9 => 0.0f32..1.0, 1 => Just(f32::INFINITY)],
-                    bins,
-                ),
-                proptest::collection::vec(0.0f32..1.0, bins),
+                proptest::collection::vec(threshold(), bins),
+                proptest::collection::vec(threshold(), bins),
                 proptest::collection::vec(score(), boundaries),
+                prop_oneof![3 => Just(0.20), 1 => 0.0f64..1.0],
+                prop_oneof![3 => Just(0.05), 1 => 0.0f64..0.5],
+                prop_oneof![4 => Just(false), 1 => Just(true)],
             )
-                .prop_map(move |(upper, lower_raw, scores)| {
-                    let lower = upper
-                        .iter()
-                        .zip(&lower_raw)
-                        .map(|(u, l)| l.min(*u))
-                        .collect();
-                    Case {
-                        horizon,
-                        chunk,
-                        hold,
-                        upper,
-                        lower,
-                        scores,
-                    }
-                })
+                .prop_map(
+                    move |(upper, lower_raw, scores, t_min_fraction, k_max_fraction, halt)| {
+                        let lower = upper
+                            .iter()
+                            .zip(&lower_raw)
+                            .map(|(u, l)| l.min(*u))
+                            .collect();
+                        Case {
+                            horizon,
+                            chunk,
+                            hold,
+                            t_min_fraction,
+                            k_max_fraction,
+                            halt,
+                            upper,
+                            lower,
+                            scores,
+                        }
+                    },
+                )
         },
     )
 }
@@ -59,6 +74,13 @@ fn gate(c: &Case) -> Gate {
     let mut cfg = GateConfig::for_horizon(c.horizon);
     cfg.chunk = c.chunk;
     cfg.hold = c.hold;
+    cfg.t_min_fraction = c.t_min_fraction;
+    cfg.k_max_fraction = c.k_max_fraction;
+    cfg.fault_policy = if c.halt {
+        FaultPolicy::Halt
+    } else {
+        FaultPolicy::TreatAsInfinite
+    };
     let n = vec![0; c.upper.len()];
     Gate::new(
         cfg,
@@ -67,9 +89,16 @@ fn gate(c: &Case) -> Gate {
     .unwrap()
 }
 
+/// Decides every boundary of the trace, stopping after a halt.
 fn replay(g: &Gate, scores: &[f32]) -> (Vec<Decision>, usize) {
     let mut e = g.episode();
-    let d = scores.iter().map(|s| e.decide(*s).unwrap()).collect();
+    let mut d = Vec::new();
+    for s in scores {
+        if e.is_over() {
+            break;
+        }
+        d.push(e.decide(*s).unwrap());
+    }
     assert!(e.is_over());
     (d, e.summary().strong_steps)
 }
@@ -77,13 +106,27 @@ fn replay(g: &Gate, scores: &[f32]) -> (Vec<Decision>, usize) {
 /// SPEC §3.5 written out line by line, independently of the controller.
 fn reference(c: &Case) -> (Vec<(Mode, Option<Event>)>, usize, usize) {
     let (t_total, h, k, bins) = (c.horizon, c.chunk, c.hold, c.upper.len());
-    let t_min = ((0.20 * t_total as f64) - 1e-9).ceil().max(2.0) as usize;
-    let k_max = ((0.05 * t_total as f64) - 1e-9).ceil() as usize;
+    // The rules in exact rational arithmetic where the fractions are the
+    // defaults (⌈T/5⌉ and ⌈T/20⌉), and in floating point otherwise.
+    let t_min = if c.t_min_fraction == 0.20 {
+        t_total.div_ceil(5).max(2)
+    } else {
+        ((c.t_min_fraction * t_total as f64) - 1e-9).ceil().max(2.0) as usize
+    };
+    let k_max = if c.k_max_fraction == 0.05 {
+        t_total.div_ceil(20)
+    } else {
+        ((c.k_max_fraction * t_total as f64) - 1e-9).ceil().max(0.0) as usize
+    };
     let (mut mode, mut fires, mut since, mut below, mut strong) = (Mode::Weak, 0, 0, 0, 0);
     let mut out = Vec::new();
     for (cidx, s) in c.scores.iter().enumerate() {
         let t = cidx * h;
         let b = (t * bins / t_total).min(bins - 1);
+        if !s.is_finite() && c.halt {
+            out.push((mode, Some(Event::Halt)));
+            break;
+        }
         let s = if s.is_finite() { *s } else { f32::INFINITY };
         let mut event = None;
         if mode == Mode::Weak {
@@ -128,8 +171,11 @@ proptest! {
         let g = gate(&c);
         let (decisions, _) = replay(&g, &c.scores);
         let fires: Vec<_> = decisions.iter().filter(|d| d.event == Some(Event::Fire)).collect();
-        prop_assert!(fires.len() <= g.k_max());
-        prop_assert!(fires.iter().all(|d| d.step >= g.t_min()));
+        // The bounds from the SPEC's formulas directly, not from the gate.
+        let t_min = ((c.t_min_fraction * c.horizon as f64) - 1e-9).ceil().max(2.0) as usize;
+        let k_max = ((c.k_max_fraction * c.horizon as f64) - 1e-9).ceil().max(0.0) as usize;
+        prop_assert!(fires.len() <= k_max);
+        prop_assert!(fires.iter().all(|d| d.step >= t_min));
     }
 
     #[test]
@@ -160,6 +206,7 @@ proptest! {
             let expected_event = match (previous, d.mode) {
                 (Mode::Weak, Mode::Strong) => Some(Event::Fire),
                 (Mode::Strong, Mode::Weak) => Some(Event::Deescalate),
+                _ if d.event == Some(Event::Halt) => Some(Event::Halt),
                 _ => None,
             };
             prop_assert_eq!(d.event, expected_event);

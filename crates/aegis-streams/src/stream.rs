@@ -69,11 +69,12 @@ impl Stream {
         word
     }
 
-    /// A uniform `f64` in the open interval (0, 1) from 53 random bits, never 0
-    /// or 1 (safe under `ln`).
+    /// A uniform `f64` in the open interval (0, 1): `(j + ½)·2⁻⁵²` for 52 random
+    /// bits `j`, so the extremes are `2⁻⁵³` and `1 − 2⁻⁵³`, both exactly
+    /// representable (safe under `ln`, never 0 or 1).
     pub fn next_open01(&mut self) -> f64 {
-        let bits = self.next_u64() >> 11;
-        (bits as f64 + 0.5) * (1.0 / (1u64 << 53) as f64)
+        let bits = self.next_u64() >> 12;
+        (bits as f64 + 0.5) * (1.0 / (1u64 << 52) as f64)
     }
 
     /// A standard normal draw by Box–Muller from two [`Stream::next_open01`]

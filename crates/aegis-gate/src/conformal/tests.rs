@@ -31,6 +31,8 @@ fn rank_is_the_ceiling_of_level_times_n_plus_one() {
                                            // (1 − 0.3)·10 is 7.000000000000001 in binary floating point; the rule means 7.
     assert_eq!(conformal_rank(1.0 - 0.3, 9), 7);
     assert_eq!(conformal_rank(0.9, 0), 1);
+    // A tiny level never gives rank 0 (which would be "−∞, always below").
+    assert_eq!(conformal_rank(1e-12, 5), 1);
 }
 
 #[test]
@@ -183,8 +185,23 @@ fn bad_settings_and_bad_scores_are_rejected() {
         })
         .is_err());
     }
+    assert!(Calibrator::new(CalibrationConfig {
+        bins: MAX_BINS + 1,
+        ..CalibrationConfig::default()
+    })
+    .is_err());
+    assert_eq!(
+        default_n_min(1e-300),
+        usize::MAX,
+        "saturates instead of overflowing"
+    );
     let cal = one_bin(0.1, 0.5);
     assert!(cal.calibrate(&[]).is_err());
+    let err = cal
+        .calibrate(&[score("e", 0.5, 0.1, Some("shared"))])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("reserved"), "{err}");
     assert!(cal
         .calibrate(&[score("e", 1.5, 0.1, None)])
         .unwrap_err()
@@ -248,6 +265,68 @@ fn empirical_coverage_is_at_least_one_minus_alpha() {
             (mean - expected).abs() <= Z * se,
             "alpha={alpha} n={n}: mean {mean} vs exact {expected} (se {se})"
         );
+    }
+}
+
+/// Coverage holds bin by bin when the score distribution drifts with the
+/// trajectory fraction (the reason for time-varying thresholds), and per
+/// stratum for strata with their own tables.
+#[test]
+fn coverage_holds_in_every_bin_and_stratum() {
+    const REPS: usize = 600;
+    const Z: f64 = 4.0;
+    let alpha = 0.10;
+    let bins = 5;
+    let cal = Calibrator::new(CalibrationConfig {
+        alpha,
+        bins,
+        ..CalibrationConfig::default()
+    })
+    .unwrap();
+    // Two strata with different score scales; 30 episodes each, 20 steps per episode.
+    let strata = [("easy", 1.0f64), ("hard", 3.0)];
+    let mut fired = vec![[0usize; 2]; bins];
+    let mut tested = vec![[0usize; 2]; bins];
+    for rep in 0..REPS {
+        let mut s = StreamKey::new("coverage-bins")
+            .with_u64(rep as u64)
+            .stream();
+        let mut draw =
+            |f: f64, scale: f64| (scale * (1.0 + 2.0 * f) * -s.next_open01().ln()) as f32;
+        let mut calib = Vec::new();
+        for (name, scale) in strata {
+            for e in 0..30 {
+                for t in 0..20 {
+                    let f = t as f64 / 20.0;
+                    calib.push(score(&format!("{name}{e}"), f, draw(f, scale), Some(name)));
+                }
+            }
+        }
+        let c = cal.calibrate(&calib).unwrap();
+        for (k, (name, scale)) in strata.iter().enumerate() {
+            let entry = &c.strata[*name];
+            assert_eq!(entry.source, StratumSource::Own);
+            for b in 0..bins {
+                let f = (b as f64 + 0.5) / bins as f64;
+                tested[b][k] += 1;
+                if draw(f, *scale) >= entry.table.upper[b] {
+                    fired[b][k] += 1;
+                }
+            }
+        }
+    }
+    // Each bin of a stratum holds 30 × 4 = 120 scores: expected rate 1 − ⌈0.9·121⌉/121.
+    let expected = 1.0 - conformal_rank(0.9, 120) as f64 / 121.0;
+    for b in 0..bins {
+        for k in 0..2 {
+            let rate = fired[b][k] as f64 / tested[b][k] as f64;
+            let se = (expected * (1.0 - expected) / tested[b][k] as f64).sqrt();
+            assert!(rate <= alpha + Z * se, "bin {b} stratum {k}: rate {rate}");
+            assert!(
+                (rate - expected).abs() <= Z * se,
+                "bin {b} stratum {k}: rate {rate} vs {expected}"
+            );
+        }
     }
 }
 

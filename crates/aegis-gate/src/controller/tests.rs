@@ -218,9 +218,11 @@ fn the_cap_limits_fires() {
 #[test]
 fn bad_configuration_is_rejected_naming_the_field() {
     type Edit = fn(&mut GateConfig);
-    let cases: [(&str, Edit); 6] = [
+    let cases: [(&str, Edit); 8] = [
         ("horizon", |c| c.horizon = 0),
         ("chunk", |c| c.chunk = 0),
+        ("chunk", |c| c.chunk = usize::MAX),
+        ("horizon", |c| c.horizon = usize::MAX),
         ("hold", |c| c.hold = 0),
         ("t_min_fraction", |c| c.t_min_fraction = 1.5),
         ("k_max_fraction", |c| c.k_max_fraction = f64::NAN),

@@ -57,6 +57,12 @@ impl Probe {
     /// each atomically (temporary file, then rename).
     pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
         let path = path.as_ref();
+        if path.extension().is_some_and(|e| e == "json") {
+            return Err(file_error(
+                path,
+                "give the weights path (e.g. probe.safetensors); the .json sidecar is written beside it".into(),
+            ));
+        }
         let mut tensors: BTreeMap<&str, (Vec<usize>, Vec<u8>)> = BTreeMap::new();
         let d = self.dim();
         let mut put = |name: &'static str, shape: Vec<usize>, values: &[f32]| {

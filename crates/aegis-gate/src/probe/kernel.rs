@@ -101,11 +101,20 @@ pub(crate) struct Fold {
 }
 
 /// A zero-filled `f32` buffer whose visible part starts on a cache line.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub(crate) struct AlignedBuf {
     storage: Vec<f32>,
     offset: usize,
     len: usize,
+}
+
+impl Clone for AlignedBuf {
+    /// A fresh allocation, re-aligned (copying the offset would lose the alignment).
+    fn clone(&self) -> Self {
+        let mut copy = AlignedBuf::zeros(self.len);
+        copy.as_mut_slice().copy_from_slice(self.as_slice());
+        copy
+    }
 }
 
 impl AlignedBuf {
@@ -117,6 +126,11 @@ impl AlignedBuf {
             offset,
             len,
         }
+    }
+
+    /// Whether every packed value is finite.
+    pub(crate) fn all_finite(&self) -> bool {
+        all_finite(self.as_slice())
     }
 
     #[inline(always)]
@@ -153,6 +167,16 @@ pub(crate) enum Packed {
 }
 
 impl Packed {
+    /// Whether the folded weights are all finite (a tiny `std` can overflow them).
+    pub(crate) fn is_finite(&self) -> bool {
+        match self {
+            Packed::Mlp { w1, b1, w2, b2, .. } => {
+                w1.all_finite() && all_finite(b1) && all_finite(w2) && b2.is_finite()
+            }
+            Packed::Linear { w, b } => all_finite(w) && b.is_finite(),
+        }
+    }
+
     /// `fc1` is `[hidden × d]` row-major (PyTorch's `Linear.weight` layout),
     /// packed in register blocks of the width `isa` computes in.
     pub(crate) fn mlp(
@@ -288,7 +312,10 @@ fn logit_generic<const BLOCK: usize>(p: &Packed, x: &[f32]) -> f32 {
                 let w2 = &w2[b * BLOCK..(b + 1) * BLOCK];
                 for (acc, w2) in acc.chunks_exact(LANES).zip(w2.chunks_exact(LANES)) {
                     for l in 0..LANES {
-                        out[l] = acc[l].max(0.0).mul_add(w2[l], out[l]);
+                        // ReLU that keeps a NaN (an overflowed unit) visible: `max`
+                        // would turn it into 0 and a finite, wrong score.
+                        let h = if acc[l] > 0.0 { acc[l] } else { acc[l] * 0.0 };
+                        out[l] = h.mul_add(w2[l], out[l]);
                     }
                 }
             }

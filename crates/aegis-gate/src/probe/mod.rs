@@ -192,6 +192,15 @@ impl Probe {
             } => Packed::mlp(isa, d, fc1_weight, fc1_bias, fc2_weight, *fc2_bias, &fold),
             ProbeParams::Linear { weight, bias } => Packed::linear(weight, *bias, &fold),
         };
+        if !packed.is_finite() {
+            return Err(GateError::InvalidConfig {
+                field: "normaliser.std",
+                value: "too small".into(),
+                reason: "folding the standardisation into the weights overflowed f32; \
+                         a standard deviation is (nearly) zero"
+                    .into(),
+            });
+        }
         Ok(Probe {
             d,
             params,
@@ -237,7 +246,8 @@ impl Probe {
                 got: x.len(),
             });
         }
-        Ok(self.packed.logit(self.isa, x))
+        let logit = self.packed.logit(self.isa, x);
+        Ok(if logit.is_finite() { logit } else { f32::NAN })
     }
 
     /// The failure score `g(h_c) ∈ [0, 1]` for one pooled feature (NaN on a

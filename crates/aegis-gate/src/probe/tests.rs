@@ -107,24 +107,31 @@ fn linear_matches_the_f64_reference() {
 
 #[test]
 fn every_instruction_set_gives_bit_identical_scores() {
-    let (params, norm) = mlp(720, 256);
+    for (d, hidden) in [(720, 256), (37, 70), (5, 300)] {
+        isa_identity(d, hidden);
+    }
+}
+
+/// Hidden widths that leave padded register blocks (70 < 128 < 256, 300 > 256).
+fn isa_identity(d: usize, hidden: usize) {
+    let (params, norm) = mlp(d, hidden);
     let isas: Vec<Isa> = [Isa::Portable, Isa::Avx2Fma, Isa::Avx512]
         .into_iter()
         .filter(|i| i.is_supported())
         .collect();
     let probes: Vec<Probe> = isas
         .iter()
-        .map(|isa| Probe::with_isa(720, params.clone(), Some(norm.clone()), meta(), *isa).unwrap())
+        .map(|isa| Probe::with_isa(d, params.clone(), Some(norm.clone()), meta(), *isa).unwrap())
         .collect();
     for k in 0..4 {
-        let x = normal_vec(&format!("isa{k}"), 720, 1.0);
+        let x = normal_vec(&format!("isa{k}"), d, 1.0);
         let scores: Vec<u32> = probes
             .iter()
             .map(|p| p.logit(&x).unwrap().to_bits())
             .collect();
         assert!(
             scores.windows(2).all(|w| w[0] == w[1]),
-            "{isas:?}: {scores:?}"
+            "d={d} h={hidden} {isas:?}: {scores:?}"
         );
     }
 }
@@ -139,6 +146,19 @@ fn batch_scores_equal_single_scores_bit_for_bit() {
         assert_eq!(batch[i].to_bits(), probe.score(row).unwrap().to_bits());
     }
     assert!(probe.score_batch(&rows[..41]).is_err());
+}
+
+#[test]
+fn an_overflowing_hidden_unit_scores_nan_not_a_clipped_number() {
+    // Finite inputs so large that the first layer overflows to ±∞ and then NaN.
+    let params = ProbeParams::Mlp {
+        fc1_weight: vec![1.0, 1.0, 1.0, -1.0],
+        fc1_bias: vec![0.0, 0.0],
+        fc2_weight: vec![1.0, 1.0],
+        fc2_bias: 0.0,
+    };
+    let probe = Probe::new(2, params, None, meta()).unwrap();
+    assert!(probe.score(&[3e38, 3e38]).unwrap().is_nan());
 }
 
 #[test]
@@ -188,7 +208,14 @@ fn construction_rejects_bad_shapes_and_weights() {
     );
     let mut zero_std = norm.clone();
     zero_std.std[2] = 0.0;
-    assert!(Probe::new(8, params, Some(zero_std), meta()).is_err());
+    assert!(Probe::new(8, params.clone(), Some(zero_std), meta()).is_err());
+    // A subnormal std passes "> 0" but overflows the folded weights: refused at construction.
+    let mut tiny_std = norm;
+    tiny_std.std[2] = 1e-40;
+    let err = Probe::new(8, params, Some(tiny_std), meta())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("normaliser.std"), "{err}");
 }
 
 #[test]
@@ -219,6 +246,10 @@ fn save_and_load_round_trip_bit_identical() {
         meta(),
     )
     .unwrap();
+    assert!(
+        probe.save(dir.path().join("probe.json")).is_err(),
+        "a sidecar path is not a weights path"
+    );
     let lpath = dir.path().join("linear.safetensors");
     linear.save(&lpath).unwrap();
     assert_eq!(Probe::load(&lpath).unwrap().params(), linear.params());
