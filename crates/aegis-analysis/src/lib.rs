@@ -18,7 +18,13 @@
 //! assert!(adjusted[0] < 0.05);
 //! ```
 
+pub mod analysis;
+pub mod cells;
 mod error;
+pub mod probe_auc;
+pub mod resample;
 pub mod stats;
 
+pub use analysis::{analyze, AnalysisConfig};
+pub use cells::{Arm, Cell, CellTable, Stratum};
 pub use error::{AnalysisError, Result};

@@ -77,6 +77,19 @@ impl Stream {
         (bits as f64 + 0.5) * (1.0 / (1u64 << 52) as f64)
     }
 
+    /// A uniform integer in `0..n` without modulo bias (Lemire's multiply-shift
+    /// with rejection). Panics if `n == 0`.
+    pub fn next_below(&mut self, n: u64) -> u64 {
+        assert!(n > 0, "next_below(0)");
+        let threshold = n.wrapping_neg() % n; // 2^64 mod n
+        loop {
+            let product = (self.next_u64() as u128) * (n as u128);
+            if (product as u64) >= threshold {
+                return (product >> 64) as u64;
+            }
+        }
+    }
+
     /// A standard normal draw by Box–Muller from two [`Stream::next_open01`]
     /// uniforms `u, v`: `√(−2 ln u) · cos(2πv)` (the sine half is discarded so
     /// that every draw consumes exactly four words).

@@ -106,3 +106,20 @@ fn normals_have_unit_moments() {
     t.next_normal();
     assert_eq!(t.block_position(), 1);
 }
+
+#[test]
+fn below_is_in_range_and_roughly_uniform() {
+    const N: usize = 60_000;
+    let mut s = StreamKey::new("below").stream();
+    let mut counts = [0usize; 6];
+    for _ in 0..N {
+        let v = s.next_below(6);
+        assert!(v < 6);
+        counts[v as usize] += 1;
+    }
+    // Each count ~ Binomial(60000, 1/6): sd ≈ 91; allow 5 sd.
+    for c in counts {
+        assert!((c as f64 - 10_000.0).abs() < 460.0, "{counts:?}");
+    }
+    assert_eq!(s.next_below(1), 0);
+}

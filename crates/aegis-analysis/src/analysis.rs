@@ -1,0 +1,775 @@
+//! The pre-registered analysis of SPEC §6 over a cell table: RTR on the
+//! A-failing pool, the primary family under Holm, secondary contrasts under BH,
+//! strata with their floors, harm accounting, duty cycle, kill criteria K2–K3
+//! (K1 needs scores: see [`crate::probe_auc`]), replicate robustness and
+//! internal consistency checks.
+
+use std::collections::BTreeMap;
+
+use serde_json::{json, Value};
+
+use crate::cells::{Arm, CellKey, CellTable, Stratum};
+use crate::error::{AnalysisError, Result};
+use crate::resample::{percentile_interval, quantile_sorted, stream};
+use crate::stats::{
+    benjamini_hochberg, clopper_pearson, holm, mcnemar_greater, newcombe_difference, wilson,
+};
+
+/// Settings of the analysis; the defaults are the pre-registered values.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AnalysisConfig {
+    /// Paired-bootstrap resamples per contrast (and per stratum). Default 10,000.
+    pub boot: usize,
+    /// Seed of every resampling stream.
+    pub seed: u64,
+    /// Family-wise α of the primary family (Holm). Default 0.05.
+    pub fwer: f64,
+    /// FDR of the secondary family (BH). Default 0.10.
+    pub fdr: f64,
+    /// Discordant pairs per primary contrast per stratum. Default 20.
+    pub floor_discordant: u64,
+    /// A-failing pairs (hard floor). Default 250.
+    pub floor_a_fail: usize,
+    /// Episodes per headline arm (A, B, C, D). Default 700.
+    pub floor_episodes: usize,
+    /// Replicate-robustness redraws. Default 2,000.
+    pub redraws: usize,
+    /// Effect size for the power note: an RTR gap of 10 percentage points.
+    pub power_effect: f64,
+    /// `(C_w, C_probe, C_s)` compute units per step for the cost ratio.
+    pub costs: (f64, f64, f64),
+}
+
+impl Default for AnalysisConfig {
+    fn default() -> Self {
+        AnalysisConfig {
+            boot: 10_000,
+            seed: 0,
+            fwer: 0.05,
+            fdr: 0.10,
+            floor_discordant: 20,
+            floor_a_fail: 250,
+            floor_episodes: 700,
+            redraws: 2_000,
+            power_effect: 0.10,
+            costs: (0.45, 0.0, 4.14),
+        }
+    }
+}
+
+impl AnalysisConfig {
+    fn validate(&self) -> Result<()> {
+        let bad = |what: &str| AnalysisError::InvalidInput {
+            statistic: "analysis settings",
+            reason: what.to_string(),
+        };
+        if self.boot == 0 {
+            return Err(bad("--boot must be at least 1"));
+        }
+        let open_unit = |v: f64| v > 0.0 && v < 1.0;
+        if !open_unit(self.fwer) || !open_unit(self.fdr) {
+            return Err(bad("the FWER and FDR levels must lie in (0, 1)"));
+        }
+        if !open_unit(self.power_effect) {
+            return Err(bad("the power effect must lie in (0, 1)"));
+        }
+        Ok(())
+    }
+}
+
+/// One draw chosen per (cell, arm): success by pairing unit, `None` where absent.
+struct Outcomes {
+    keys: Vec<CellKey>,
+    success: BTreeMap<Arm, Vec<Option<bool>>>,
+}
+
+impl Outcomes {
+    fn get(&self, arm: Arm, i: usize) -> Option<bool> {
+        self.success.get(&arm).and_then(|v| v[i])
+    }
+
+    /// Cells where A ran and failed.
+    fn a_fail_pool(&self) -> Vec<usize> {
+        (0..self.keys.len())
+            .filter(|&i| self.get(Arm::A, i) == Some(false))
+            .collect()
+    }
+}
+
+fn primary_outcomes(table: &CellTable) -> Outcomes {
+    let keys: Vec<CellKey> = table.by_key.keys().cloned().collect();
+    let mut success = BTreeMap::new();
+    for arm in table.arms() {
+        let v = table
+            .by_key
+            .values()
+            .map(|arms| {
+                arms.get(&arm)
+                    .and_then(|draws| draws.values().next())
+                    .map(|c| c.success)
+            })
+            .collect();
+        success.insert(arm, v);
+    }
+    Outcomes { keys, success }
+}
+
+/// Paired counts of B against another arm on a pool.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct Pairs {
+    n: u64,
+    b_wins: u64,
+    other_wins: u64,
+    both: u64,
+}
+
+fn pairs(o: &Outcomes, pool: &[usize], b: Arm, other: Arm) -> (Pairs, Vec<(bool, bool)>) {
+    let mut p = Pairs::default();
+    let mut outcomes = Vec::new();
+    for &i in pool {
+        if let (Some(sb), Some(so)) = (o.get(b, i), o.get(other, i)) {
+            p.n += 1;
+            match (sb, so) {
+                (true, false) => p.b_wins += 1,
+                (false, true) => p.other_wins += 1,
+                (true, true) => p.both += 1,
+                (false, false) => {}
+            }
+            outcomes.push((sb, so));
+        }
+    }
+    (p, outcomes)
+}
+
+/// Percentile CI of the paired RTR difference, resampling whole cells.
+fn bootstrap_diff(
+    paired: &[(bool, bool)],
+    resamples: usize,
+    seed: u64,
+    purpose: &str,
+) -> Option<[f64; 2]> {
+    if paired.is_empty() {
+        return None;
+    }
+    let mut s = stream(seed, purpose);
+    let n = paired.len() as u64;
+    let mut diffs: Vec<f64> = (0..resamples)
+        .map(|_| {
+            let mut d = 0i64;
+            for _ in 0..n {
+                let (b, o) = paired[s.next_below(n) as usize];
+                d += b as i64 - o as i64;
+            }
+            d as f64 / n as f64
+        })
+        .collect();
+    Some(percentile_interval(&mut diffs))
+}
+
+fn interval_json(i: Option<[f64; 2]>) -> Value {
+    i.map_or(Value::Null, |[lo, hi]| json!([lo, hi]))
+}
+
+/// McNemar power (one-sided normal approximation, Connor 1987) for an RTR gap
+/// `delta` with `n` pairs and discordant proportion `psi`.
+pub fn mcnemar_power(n: u64, psi: f64, delta: f64, alpha: f64) -> f64 {
+    use statrs::distribution::{ContinuousCDF, Normal};
+    let normal = Normal::standard();
+    let psi = psi.max(delta); // at least |δ| of the pairs must be discordant
+    let z = normal.inverse_cdf(1.0 - alpha);
+    let num = delta * (n as f64).sqrt() - z * psi.sqrt();
+    let den = (psi - delta * delta).sqrt();
+    if den <= 0.0 {
+        return if num > 0.0 { 1.0 } else { 0.0 };
+    }
+    normal.cdf(num / den)
+}
+
+struct Contrast {
+    name: String,
+    other: Arm,
+    test: &'static str,
+    pairs: Pairs,
+    p: f64,
+    mid_p: f64,
+    diff: f64,
+    ci: Option<[f64; 2]>,
+}
+
+fn contrast(
+    o: &Outcomes,
+    pool: &[usize],
+    other: Arm,
+    cfg: &AnalysisConfig,
+    tag: &str,
+) -> Option<Contrast> {
+    if !o.success.contains_key(&other) || !o.success.contains_key(&Arm::B) {
+        return None;
+    }
+    let (mut p, paired) = pairs(o, pool, Arm::B, other);
+    let test = if other == Arm::A {
+        "binomial"
+    } else {
+        "mcnemar"
+    };
+    if other == Arm::A {
+        // On A's own failing pool A never wins: the sign test on B's recoveries.
+        debug_assert_eq!(p.other_wins, 0);
+        p.other_wins = 0;
+    }
+    let tail = mcnemar_greater(p.b_wins, p.other_wins);
+    let diff = if p.n == 0 {
+        f64::NAN
+    } else {
+        (p.b_wins as f64 - p.other_wins as f64) / p.n as f64
+    };
+    Some(Contrast {
+        name: format!("B>{}", other.as_str()),
+        other,
+        test,
+        pairs: p,
+        p: tail.p,
+        mid_p: tail.mid_p,
+        diff,
+        ci: bootstrap_diff(
+            &paired,
+            cfg.boot,
+            cfg.seed,
+            &format!("{tag}/B>{}", other.as_str()),
+        ),
+    })
+}
+
+fn num_or_null(v: f64) -> Value {
+    if v.is_finite() {
+        json!(v)
+    } else {
+        Value::Null
+    }
+}
+
+fn contrast_json(c: &Contrast) -> Value {
+    json!({
+        "name": c.name,
+        "test": c.test,
+        "b_wins": c.pairs.b_wins,
+        "other_wins": c.pairs.other_wins,
+        "n_pairs": c.pairs.n,
+        "p": c.p,
+        "mid_p": c.mid_p,
+        "diff": num_or_null(c.diff),
+        "ci": interval_json(c.ci),
+    })
+}
+
+/// Assigns each pairing unit a stratum: from the table's `stratum` column, or
+/// (recorded as a deviation) from terciles of A's per-task success.
+fn strata(table: &CellTable, deviations: &mut Vec<Value>) -> Result<Vec<Option<Stratum>>> {
+    let mut from_column = Vec::with_capacity(table.by_key.len());
+    let mut any = false;
+    let mut missing = false;
+    for (key, arms) in &table.by_key {
+        let mut found: Option<(Stratum, &str)> = None;
+        for cell in arms.values().flat_map(|d| d.values()) {
+            match (cell.stratum, found) {
+                (Some(s), None) => found = Some((s, &cell.origin)),
+                (Some(s), Some((f, origin))) if s != f => {
+                    return Err(AnalysisError::InvalidInput {
+                        statistic: "cell table",
+                        reason: format!(
+                            "{}: task {:?} seed {} is stratum {} here but {} at {origin}",
+                            cell.origin,
+                            key.0,
+                            key.1,
+                            s.as_str(),
+                            f.as_str()
+                        ),
+                    })
+                }
+                _ => {}
+            }
+        }
+        any |= found.is_some();
+        missing |= found.is_none();
+        from_column.push(found.map(|(s, _)| s));
+    }
+    if any && !missing {
+        return Ok(from_column);
+    }
+    if any && missing {
+        return Err(AnalysisError::InvalidInput {
+            statistic: "cell table",
+            reason: "the stratum column is filled for some cells and empty for others".into(),
+        });
+    }
+    // Terciles of A's per-task success: top third easy, bottom third hard.
+    let mut per_task: BTreeMap<&str, (u64, u64)> = BTreeMap::new();
+    for ((task, _), arms) in &table.by_key {
+        if let Some(c) = arms.get(&Arm::A).and_then(|d| d.values().next()) {
+            let e = per_task.entry(task.as_str()).or_default();
+            e.0 += c.success as u64;
+            e.1 += 1;
+        }
+    }
+    let mut tasks: Vec<(&str, f64)> = per_task
+        .iter()
+        .map(|(t, (s, n))| (*t, *s as f64 / *n as f64))
+        .collect();
+    tasks.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(b.0)));
+    let third = (tasks.len() as f64 / 3.0).round() as usize;
+    let assign: BTreeMap<&str, Stratum> = tasks
+        .iter()
+        .enumerate()
+        .map(|(rank, (t, _))| {
+            let s = if rank < third {
+                Stratum::Easy
+            } else if rank >= tasks.len() - third {
+                Stratum::Hard
+            } else {
+                Stratum::Medium
+            };
+            (*t, s)
+        })
+        .collect();
+    deviations.push(json!({
+        "what": "difficulty strata computed from this table's arm A (terciles of per-task success), not frozen from a pilot",
+        "why": "the cell table has no stratum column",
+        "effect": "strata are estimated from the same episodes they stratify",
+    }));
+    Ok(table
+        .by_key
+        .keys()
+        .map(|(t, _)| assign.get(t.as_str()).copied())
+        .collect())
+}
+
+/// Runs the analysis and returns `summary.json`'s value (without the `auroc`
+/// block and K1, which need the step-score table; the caller merges them).
+pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
+    cfg.validate()?;
+    let arms = table.arms();
+    if !arms.contains(&Arm::A) {
+        return Err(AnalysisError::Undefined {
+            statistic: "RTR",
+            reason: format!(
+                "the cell table has no arm A (weak-only); arms present: {}",
+                arms.iter()
+                    .map(|a| a.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        });
+    }
+    let o = primary_outcomes(table);
+    let pool = o.a_fail_pool();
+    let mut warnings: Vec<String> = Vec::new();
+    let mut deviations: Vec<Value> = Vec::new();
+    let n_a_fail = pool.len();
+    if n_a_fail == 0 {
+        warnings.push("no A-failing cells: RTR and every primary contrast are undefined".into());
+    }
+    // Arms missing for some cells.
+    let mut missing = serde_json::Map::new();
+    for &arm in &arms {
+        let absent: Vec<String> = (0..o.keys.len())
+            .filter(|&i| o.get(arm, i).is_none())
+            .map(|i| format!("{}/{}", o.keys[i].0, o.keys[i].1))
+            .collect();
+        if !absent.is_empty() {
+            warnings.push(format!(
+                "arm {arm} is missing for {} of {} cells (first: {})",
+                absent.len(),
+                o.keys.len(),
+                absent[..absent.len().min(5)].join(", ")
+            ));
+            missing.insert(arm.as_str().into(), json!(absent));
+        }
+    }
+
+    // Per-arm marginals, RTR and harm.
+    let mut arms_json = serde_json::Map::new();
+    let mut duty: BTreeMap<Arm, Option<f64>> = BTreeMap::new();
+    for &arm in &arms {
+        let primary_cells: Vec<_> = table
+            .by_key
+            .values()
+            .filter_map(|m| m.get(&arm).and_then(|d| d.values().next()))
+            .collect();
+        let n = primary_cells.len() as u64;
+        let success = primary_cells.iter().filter(|c| c.success).count() as u64;
+        let (mut recovered, mut preserved, mut disrupted) = (0u64, 0u64, 0u64);
+        let mut pool_n = 0u64;
+        for i in 0..o.keys.len() {
+            match (o.get(Arm::A, i), o.get(arm, i)) {
+                (Some(false), Some(x)) => {
+                    pool_n += 1;
+                    recovered += x as u64;
+                }
+                (Some(true), Some(true)) => preserved += 1,
+                (Some(true), Some(false)) => disrupted += 1,
+                _ => {}
+            }
+        }
+        let steps: Option<u64> = primary_cells.iter().map(|c| c.steps).sum();
+        let strong: Option<u64> = primary_cells.iter().map(|c| c.strong_steps).sum();
+        let rho = match (steps, strong) {
+            (Some(s), Some(k)) if s > 0 => Some(k as f64 / s as f64),
+            _ => None,
+        };
+        duty.insert(arm, rho);
+        let fires: Option<u64> = primary_cells.iter().map(|c| c.fires).sum();
+        let small = success.min(n - success) < 5;
+        let a_n = arms_n(table, Arm::A);
+        let a_s = arms_success(table, Arm::A);
+        arms_json.insert(
+            arm.as_str().into(),
+            json!({
+                "n": n,
+                "success": success,
+                "marginal": if n == 0 { Value::Null } else { json!(success as f64 / n as f64) },
+                "wilson": wilson(success, n).map_or(Value::Null, |i| json!([i.lo, i.hi])),
+                "clopper_pearson": clopper_pearson(success, n).map_or(Value::Null, |i| json!([i.lo, i.hi])),
+                "marginal_interval": if small { "clopper_pearson" } else { "wilson" },
+                "diff_vs_a": if arm == Arm::A || n == 0 || a_n == 0 { Value::Null } else { json!({
+                    "diff": success as f64 / n as f64 - a_s as f64 / a_n as f64,
+                    "newcombe": newcombe_difference(success, n, a_s, a_n).map(|i| json!([i.lo, i.hi])),
+                })},
+                "n_a_fail_paired": pool_n,
+                "recovered": recovered,
+                "rtr": if pool_n == 0 { Value::Null } else { json!(recovered as f64 / pool_n as f64) },
+                "rtr_wilson": wilson(recovered, pool_n).map_or(Value::Null, |i| json!([i.lo, i.hi])),
+                "preserved": preserved,
+                "disrupted": disrupted,
+                "recover_disrupt": if disrupted == 0 { Value::Null } else { json!(recovered as f64 / disrupted as f64) },
+                "net": recovered as i64 - disrupted as i64,
+                "duty_cycle": rho.map_or(Value::Null, |r| json!(r)),
+                "fires": fires,
+                "halted": primary_cells.iter().filter(|c| c.halted).count(),
+                "compute": primary_cells.iter().map(|c| c.compute).sum::<Option<f64>>(),
+            }),
+        );
+    }
+
+    // Primary family: B > A, B > C, B > D under Holm.
+    let primary: Vec<Contrast> = [Arm::A, Arm::C, Arm::D]
+        .into_iter()
+        .filter_map(|other| contrast(&o, &pool, other, cfg, "pooled"))
+        .collect();
+    for needed in [Arm::B, Arm::C, Arm::D] {
+        if !arms.contains(&needed) {
+            warnings.push(format!(
+                "arm {needed} is absent: its primary contrast is not tested"
+            ));
+        }
+    }
+    let p_holm = holm(&primary.iter().map(|c| c.p).collect::<Vec<_>>());
+    let mut won: BTreeMap<Arm, bool> = BTreeMap::new();
+    let primary_json: Vec<Value> = primary
+        .iter()
+        .zip(&p_holm)
+        .map(|(c, ph)| {
+            let w = *ph < cfg.fwer && c.ci.is_some_and(|[lo, _]| lo > 0.0);
+            won.insert(c.other, w);
+            let mut v = contrast_json(c);
+            v["p_holm"] = json!(ph);
+            v["won"] = json!(w);
+            v["power"] = json!(mcnemar_power(
+                c.pairs.n,
+                if c.pairs.n == 0 {
+                    0.0
+                } else {
+                    (c.pairs.b_wins + c.pairs.other_wins) as f64 / c.pairs.n as f64
+                },
+                cfg.power_effect,
+                cfg.fwer,
+            ));
+            v
+        })
+        .collect();
+
+    // Secondary family: B vs helm, B vs second_strong under BH.
+    let secondary: Vec<Contrast> = [Arm::Helm, Arm::SecondStrong]
+        .into_iter()
+        .filter_map(|other| contrast(&o, &pool, other, cfg, "pooled"))
+        .collect();
+    let p_bh = benjamini_hochberg(&secondary.iter().map(|c| c.p).collect::<Vec<_>>());
+    let secondary_json: Vec<Value> = secondary
+        .iter()
+        .zip(&p_bh)
+        .map(|(c, pb)| {
+            let mut v = contrast_json(c);
+            v["p_bh"] = json!(pb);
+            v["won"] = json!(*pb < cfg.fdr && c.ci.is_some_and(|[lo, _]| lo > 0.0));
+            v
+        })
+        .collect();
+
+    // Strata.
+    let stratum_of = strata(table, &mut deviations)?;
+    let mut strata_json = serde_json::Map::new();
+    let mut survives: Vec<bool> = Vec::new();
+    let mut any_stratum_met = false;
+    for s in Stratum::ALL {
+        let spool: Vec<usize> = pool
+            .iter()
+            .copied()
+            .filter(|&i| stratum_of[i] == Some(s))
+            .collect();
+        let contrasts: Vec<Contrast> = [Arm::A, Arm::C, Arm::D]
+            .into_iter()
+            .filter_map(|other| contrast(&o, &spool, other, cfg, s.as_str()))
+            .collect();
+        let mut floor_met_all = !contrasts.is_empty();
+        let list: Vec<Value> = contrasts
+            .iter()
+            .map(|c| {
+                let discordant = c.pairs.b_wins + c.pairs.other_wins;
+                let met = discordant >= cfg.floor_discordant;
+                floor_met_all &= met;
+                if met && c.other != Arm::A {
+                    any_stratum_met = true;
+                    survives.push(c.diff > 0.0);
+                }
+                let mut v = contrast_json(c);
+                v["floor_met"] = json!(met);
+                v["verdict"] = json!(if !met {
+                    "below the discordant-pair floor: exact / mid-P only, not a within-stratum confirmation"
+                } else if c.diff > 0.0 {
+                    "gain > 0 within the stratum"
+                } else {
+                    "no gain within the stratum"
+                });
+                v
+            })
+            .collect();
+        strata_json.insert(
+            s.as_str().into(),
+            json!({
+                "n_cells": stratum_of.iter().filter(|x| **x == Some(s)).count(),
+                "n_a_fail": spool.len(),
+                "primary": list,
+                "floor_met": floor_met_all,
+            }),
+        );
+    }
+
+    // Floors and power note.
+    let mut power_note = Vec::new();
+    if n_a_fail < cfg.floor_a_fail {
+        power_note.push(format!(
+            "UNDERPOWERED: {n_a_fail} A-failing pairs < the hard floor {}",
+            cfg.floor_a_fail
+        ));
+    }
+    for arm in [Arm::A, Arm::B, Arm::C, Arm::D] {
+        let n = arms_n(table, arm) as usize;
+        if n < cfg.floor_episodes {
+            power_note.push(format!(
+                "UNDERPOWERED: arm {arm} has {n} episodes < {}",
+                cfg.floor_episodes
+            ));
+        }
+    }
+    for s in Stratum::ALL {
+        if strata_json[s.as_str()]["floor_met"] == false {
+            power_note.push(format!(
+                "UNDERPOWERED: stratum {} misses the {}-discordant-pair floor for at least one primary contrast",
+                s.as_str(),
+                cfg.floor_discordant
+            ));
+        }
+    }
+
+    // Kill criteria K2, K3 (K1 needs scores).
+    let beats_c = won.get(&Arm::C).copied().unwrap_or(false);
+    let beats_d = won.get(&Arm::D).copied().unwrap_or(false);
+    let stratified = any_stratum_met && survives.iter().all(|x| *x);
+    let k2 = !stratified && !beats_c && !beats_d;
+    let b_duty = duty.get(&Arm::B).copied().flatten();
+    let kill = json!({
+        "K2": {
+            "triggered": k2,
+            "why": format!(
+                "gain survives stratification: {stratified} (every stratum meeting the floor shows B > C and B > D: {}), \
+                 B>C won: {beats_c}, B>D won: {beats_d}",
+                if any_stratum_met { "checked" } else { "no stratum meets the floor" }
+            ),
+        },
+        "K3": match b_duty {
+            Some(r) => json!({"triggered": r > 0.5, "why": format!("B's duty cycle is {r:.4} (kill above 0.5)")}),
+            None => json!({"triggered": Value::Null, "why": "the cell table has no steps/strong_steps for arm B"}),
+        },
+        "K4": {"triggered": Value::Null, "why": "manual entry: a prior-art check, not computable from logs"},
+    });
+
+    // Cost relative to always-strong.
+    let (cw, cp, cs) = cfg.costs;
+    let cost = b_duty.map(|r| (cw + cp + r * cs) / cs);
+
+    // Robustness over replicate draws.
+    let robustness = if table.has_replicates() {
+        robustness(table, cfg)?
+    } else {
+        json!({"redraws": 0, "why": "no cell carries more than one draw"})
+    };
+
+    // Consistency across the tables.
+    let consistency = consistency(&arms_json, &primary, &secondary)?;
+
+    Ok(json!({
+        "n_cells": o.keys.len(),
+        "n_rows": table.rows,
+        "n_a_fail": n_a_fail,
+        "arms": arms_json,
+        "primary": primary_json,
+        "secondary": secondary_json,
+        "strata": strata_json,
+        "kill": kill,
+        "cost_relative_to_always_strong": cost,
+        "power_note": power_note,
+        "robustness": robustness,
+        "consistency": consistency,
+        "deviations": deviations,
+        "warnings": warnings,
+        "missing_cells": missing,
+        "settings": {
+            "boot": cfg.boot, "seed": cfg.seed, "fwer": cfg.fwer, "fdr": cfg.fdr,
+            "floor_discordant": cfg.floor_discordant, "floor_a_fail": cfg.floor_a_fail,
+            "floor_episodes": cfg.floor_episodes, "redraws": cfg.redraws,
+            "power_effect": cfg.power_effect,
+            "costs": {"weak": cw, "probe": cp, "strong": cs},
+        },
+    }))
+}
+
+fn arms_n(table: &CellTable, arm: Arm) -> u64 {
+    table
+        .by_key
+        .values()
+        .filter(|m| m.contains_key(&arm))
+        .count() as u64
+}
+
+fn arms_success(table: &CellTable, arm: Arm) -> u64 {
+    table
+        .by_key
+        .values()
+        .filter_map(|m| m.get(&arm).and_then(|d| d.values().next()))
+        .filter(|c| c.success)
+        .count() as u64
+}
+
+/// Redraws one available draw per (cell, arm) and rebuilds the primary gaps.
+fn robustness(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
+    let keys: Vec<&BTreeMap<Arm, BTreeMap<u32, crate::cells::Cell>>> =
+        table.by_key.values().collect();
+    let mut s = stream(cfg.seed, "robustness");
+    let mut gaps: BTreeMap<Arm, Vec<f64>> = BTreeMap::new();
+    for _ in 0..cfg.redraws {
+        let mut success: BTreeMap<Arm, Vec<Option<bool>>> = BTreeMap::new();
+        for arm in table.arms() {
+            let v = keys
+                .iter()
+                .map(|m| {
+                    m.get(&arm).map(|draws| {
+                        let pick = s.next_below(draws.len() as u64) as usize;
+                        draws
+                            .values()
+                            .nth(pick)
+                            .expect("index within draws")
+                            .success
+                    })
+                })
+                .collect();
+            success.insert(arm, v);
+        }
+        let o = Outcomes {
+            keys: Vec::new(),
+            success,
+        };
+        let n = keys.len();
+        let pool: Vec<usize> = (0..n)
+            .filter(|&i| o.get(Arm::A, i) == Some(false))
+            .collect();
+        for other in [Arm::A, Arm::C, Arm::D] {
+            if !o.success.contains_key(&other) || !o.success.contains_key(&Arm::B) {
+                continue;
+            }
+            let (p, _) = pairs(&o, &pool, Arm::B, other);
+            if p.n > 0 {
+                gaps.entry(other)
+                    .or_default()
+                    .push((p.b_wins as f64 - p.other_wins as f64) / p.n as f64);
+            }
+        }
+    }
+    let mut out = serde_json::Map::new();
+    for (other, mut g) in gaps {
+        g.sort_by(f64::total_cmp);
+        let share = g.iter().filter(|x| **x > 0.0).count() as f64 / g.len() as f64;
+        out.insert(
+            format!("B>{}", other.as_str()),
+            json!({
+                "median": quantile_sorted(&g, 0.5),
+                "interval": [quantile_sorted(&g, 0.025), quantile_sorted(&g, 0.975)],
+                "min": g[0],
+                "share_positive": share,
+                "redraws": g.len(),
+            }),
+        );
+    }
+    Ok(json!({"redraws": cfg.redraws, "contrasts": out}))
+}
+
+/// Cross-table identities; a failure is a bug in this analysis, so it errors.
+fn consistency(
+    arms: &serde_json::Map<String, Value>,
+    primary: &[Contrast],
+    secondary: &[Contrast],
+) -> Result<Value> {
+    let mut checks = Vec::new();
+    let get = |arm: Arm, key: &str| arms.get(arm.as_str()).and_then(|a| a[key].as_u64());
+    for c in primary.iter().chain(secondary) {
+        let (Some(b_rec), Some(o_rec)) = (get(Arm::B, "recovered"), get(c.other, "recovered"))
+        else {
+            continue;
+        };
+        // Only comparable when both arms cover the same A-failing cells.
+        if get(Arm::B, "n_a_fail_paired") != Some(c.pairs.n)
+            || get(c.other, "n_a_fail_paired") != Some(c.pairs.n)
+        {
+            continue;
+        }
+        let both_from_b = b_rec as i64 - c.pairs.b_wins as i64;
+        let ok = both_from_b == c.pairs.both as i64
+            && o_rec == c.pairs.both + c.pairs.other_wins
+            && both_from_b >= 0;
+        checks.push(json!({
+            "check": format!("{}: B recovered − B wins = both recover = {} recovered − {} wins", c.name, c.other, c.other),
+            "ok": ok,
+        }));
+        if !ok {
+            return Err(AnalysisError::InvalidInput {
+                statistic: "consistency",
+                reason: format!(
+                    "internal tables disagree for {}: this is a bug in the analysis",
+                    c.name
+                ),
+            });
+        }
+    }
+    for (name, a) in arms {
+        let (Some(rec), Some(pre), Some(dis)) = (
+            a["recovered"].as_u64(),
+            a["preserved"].as_u64(),
+            a["disrupted"].as_u64(),
+        ) else {
+            continue;
+        };
+        let a_fail_plus_succ = a["n_a_fail_paired"].as_u64().unwrap_or(0) + pre + dis;
+        let ok = rec <= a["n_a_fail_paired"].as_u64().unwrap_or(0)
+            && a_fail_plus_succ <= a["n"].as_u64().unwrap_or(0);
+        checks.push(json!({"check": format!("{name}: recovered ≤ paired A-failing; pool + preserved + disrupted ≤ n"), "ok": ok}));
+    }
+    Ok(json!(checks))
+}

@@ -1,0 +1,202 @@
+//! The cell table of SPEC §10.1: one row per episode, validated.
+
+use std::collections::BTreeMap;
+use std::fmt;
+
+use crate::error::{AnalysisError, Result};
+
+/// The arms of the factorial (SPEC §4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Arm {
+    /// Weak-only (floor).
+    A,
+    /// Targeted: the gate (the method).
+    B,
+    /// Budget-matched blind.
+    C,
+    /// Random trigger.
+    D,
+    /// Strong policy throughout (ceiling).
+    AlwaysStrong,
+    /// HELM-style rollback and replan.
+    Helm,
+    /// SAFE-style detect and halt.
+    Safe,
+    /// B with a second strong policy as the target.
+    SecondStrong,
+}
+
+impl Arm {
+    /// Every arm, in report order.
+    pub const ALL: [Arm; 8] = [
+        Arm::A,
+        Arm::B,
+        Arm::C,
+        Arm::D,
+        Arm::AlwaysStrong,
+        Arm::Helm,
+        Arm::Safe,
+        Arm::SecondStrong,
+    ];
+
+    /// The name used in cell tables.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Arm::A => "A",
+            Arm::B => "B",
+            Arm::C => "C",
+            Arm::D => "D",
+            Arm::AlwaysStrong => "always_strong",
+            Arm::Helm => "helm",
+            Arm::Safe => "safe",
+            Arm::SecondStrong => "second_strong",
+        }
+    }
+
+    /// Parses a cell-table name; the error lists the valid ones.
+    pub fn parse(name: &str) -> Result<Arm> {
+        Arm::ALL
+            .into_iter()
+            .find(|a| a.as_str() == name)
+            .ok_or_else(|| AnalysisError::InvalidInput {
+                statistic: "cell table",
+                reason: format!(
+                    "unknown arm {name:?} (valid: {})",
+                    Arm::ALL.map(Arm::as_str).join(", ")
+                ),
+            })
+    }
+}
+
+impl fmt::Display for Arm {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Difficulty strata: terciles of weak-only base success per task.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Stratum {
+    /// Top tercile of weak-only success.
+    Easy,
+    /// Middle tercile.
+    Medium,
+    /// Bottom tercile.
+    Hard,
+}
+
+impl Stratum {
+    /// All strata in report order.
+    pub const ALL: [Stratum; 3] = [Stratum::Easy, Stratum::Medium, Stratum::Hard];
+
+    /// `easy`, `medium` or `hard`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Stratum::Easy => "easy",
+            Stratum::Medium => "medium",
+            Stratum::Hard => "hard",
+        }
+    }
+
+    /// Parses a stratum name.
+    pub fn parse(name: &str) -> Result<Stratum> {
+        Stratum::ALL
+            .into_iter()
+            .find(|s| s.as_str() == name)
+            .ok_or_else(|| AnalysisError::InvalidInput {
+                statistic: "cell table",
+                reason: format!("unknown stratum {name:?} (valid: easy, medium, hard)"),
+            })
+    }
+}
+
+/// One episode row of the cell table.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Cell {
+    /// Task name.
+    pub task: String,
+    /// Seed.
+    pub seed: i64,
+    /// Arm.
+    pub arm: Arm,
+    /// Replicate draw of this (task, seed, arm); 0 by default.
+    pub draw: u32,
+    /// Whether the episode succeeded.
+    pub success: bool,
+    /// Executed steps.
+    pub steps: Option<u64>,
+    /// Horizon `T`.
+    pub horizon: Option<u64>,
+    /// Steps executed by the strong policy.
+    pub strong_steps: Option<u64>,
+    /// Weak → strong switches.
+    pub fires: Option<u64>,
+    /// Halted (SAFE-style or a fault).
+    pub halted: bool,
+    /// Difficulty stratum, if the table records it.
+    pub stratum: Option<Stratum>,
+    /// Host that ran it.
+    pub host: Option<String>,
+    /// Compute units spent.
+    pub compute: Option<f64>,
+    /// Where the row came from (for error messages), e.g. `cells.csv:12`.
+    pub origin: String,
+}
+
+/// The (task, seed) a cell belongs to: the unit of pairing.
+pub type CellKey = (String, i64);
+
+/// A validated cell table, indexed by pairing unit, arm and draw.
+#[derive(Clone, Debug)]
+pub struct CellTable {
+    /// `(task, seed) → arm → draw → cell`.
+    pub by_key: BTreeMap<CellKey, BTreeMap<Arm, BTreeMap<u32, Cell>>>,
+    /// Rows read.
+    pub rows: usize,
+}
+
+impl CellTable {
+    /// Indexes the rows; a duplicate `(task, seed, arm, draw)` is an error naming both rows.
+    pub fn new(cells: Vec<Cell>) -> Result<CellTable> {
+        let rows = cells.len();
+        let mut by_key: BTreeMap<CellKey, BTreeMap<Arm, BTreeMap<u32, Cell>>> = BTreeMap::new();
+        for cell in cells {
+            let slot = by_key
+                .entry((cell.task.clone(), cell.seed))
+                .or_default()
+                .entry(cell.arm)
+                .or_default();
+            if let Some(previous) = slot.get(&cell.draw) {
+                return Err(AnalysisError::InvalidInput {
+                    statistic: "cell table",
+                    reason: format!(
+                        "{}: duplicate row for task {:?}, seed {}, arm {}, draw {} (first at {})",
+                        cell.origin, cell.task, cell.seed, cell.arm, cell.draw, previous.origin
+                    ),
+                });
+            }
+            slot.insert(cell.draw, cell);
+        }
+        Ok(CellTable { by_key, rows })
+    }
+
+    /// Arms present anywhere in the table.
+    pub fn arms(&self) -> Vec<Arm> {
+        let mut arms: Vec<Arm> = self
+            .by_key
+            .values()
+            .flat_map(|m| m.keys().copied())
+            .collect();
+        arms.sort();
+        arms.dedup();
+        arms
+    }
+
+    /// Whether any (task, seed, arm) carries more than one draw.
+    pub fn has_replicates(&self) -> bool {
+        self.by_key
+            .values()
+            .flat_map(|m| m.values())
+            .any(|d| d.len() > 1)
+    }
+}

@@ -1,0 +1,258 @@
+//! The probe precondition (SPEC §6): early-window AUROC over episodes with a
+//! DeLong interval and a task-cluster bootstrap, and AUROC as a function of
+//! the read fraction — for every signal in the step-score table.
+
+use std::collections::BTreeMap;
+
+use serde_json::{json, Value};
+
+use crate::error::{AnalysisError, Result};
+use crate::resample::{percentile_interval, stream};
+use crate::stats::{auroc, delong};
+
+/// One row of the step-score table (SPEC §10.2).
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepScore {
+    /// Task.
+    pub task: String,
+    /// Episode id within the task.
+    pub episode: String,
+    /// 1 = the episode failed.
+    pub label: bool,
+    /// `t/T ∈ [0, 1]`.
+    pub fraction: f64,
+    /// The signal's value at this boundary (finite).
+    pub score: f64,
+    /// Which signal (`probe`, `chunk_delta`, …).
+    pub signal: String,
+    /// `scores.csv:LINE`, for messages.
+    pub origin: String,
+}
+
+/// Settings of the precondition analysis.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AurocConfig {
+    /// The early window: steps with `t ≤ early_window·T`. Default 0.30.
+    pub early_window: f64,
+    /// Task-cluster bootstrap resamples. Default 2,000.
+    pub cluster_boot: usize,
+    /// Seed of the resampling stream.
+    pub seed: u64,
+    /// The signal the kill criterion K1 reads. Default `probe`.
+    pub primary_signal: String,
+}
+
+impl Default for AurocConfig {
+    fn default() -> Self {
+        AurocConfig {
+            early_window: 0.30,
+            cluster_boot: 2_000,
+            seed: 0,
+            primary_signal: "probe".into(),
+        }
+    }
+}
+
+/// Read fractions of the AUROC-vs-fraction curve.
+pub const READ_FRACTIONS: [f64; 10] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0];
+const EDGE: f64 = 1e-9;
+
+struct Episode {
+    task: usize,
+    label: bool,
+    /// (fraction, score) sorted by fraction.
+    steps: Vec<(f64, f64)>,
+}
+
+impl Episode {
+    /// Mean score over steps with fraction ≤ `f`.
+    fn read(&self, f: f64) -> Option<f64> {
+        let taken: Vec<f64> = self
+            .steps
+            .iter()
+            .take_while(|(x, _)| *x <= f + EDGE)
+            .map(|(_, s)| *s)
+            .collect();
+        (!taken.is_empty()).then(|| taken.iter().sum::<f64>() / taken.len() as f64)
+    }
+}
+
+fn episodes_of(rows: &[&StepScore]) -> Result<(Vec<Episode>, usize)> {
+    let mut tasks: BTreeMap<&str, usize> = BTreeMap::new();
+    let mut by_episode: BTreeMap<(&str, &str), (Episode, &str)> = BTreeMap::new();
+    for r in rows {
+        let n_tasks = tasks.len();
+        let task = *tasks.entry(r.task.as_str()).or_insert(n_tasks);
+        let entry = by_episode
+            .entry((r.task.as_str(), r.episode.as_str()))
+            .or_insert_with(|| {
+                (
+                    Episode {
+                        task,
+                        label: r.label,
+                        steps: Vec::new(),
+                    },
+                    r.origin.as_str(),
+                )
+            });
+        if entry.0.label != r.label {
+            return Err(AnalysisError::InvalidInput {
+                statistic: "step-score table",
+                reason: format!(
+                    "{}: episode {:?} of task {:?} has label {} here but {} at {}",
+                    r.origin, r.episode, r.task, r.label as u8, entry.0.label as u8, entry.1
+                ),
+            });
+        }
+        entry.0.steps.push((r.fraction, r.score));
+    }
+    let mut episodes: Vec<Episode> = by_episode.into_values().map(|(e, _)| e).collect();
+    for e in &mut episodes {
+        e.steps.sort_by(|a, b| a.0.total_cmp(&b.0));
+    }
+    Ok((episodes, tasks.len()))
+}
+
+fn read_all(episodes: &[Episode], f: f64) -> (Vec<bool>, Vec<f64>, Vec<usize>) {
+    let mut labels = Vec::new();
+    let mut scores = Vec::new();
+    let mut tasks = Vec::new();
+    for e in episodes {
+        if let Some(s) = e.read(f) {
+            labels.push(e.label);
+            scores.push(s);
+            tasks.push(e.task);
+        }
+    }
+    (labels, scores, tasks)
+}
+
+/// Percentile CI of the AUROC over resamples of whole tasks; resamples with
+/// one class only are skipped (and counted).
+fn cluster_ci(
+    labels: &[bool],
+    scores: &[f64],
+    tasks: &[usize],
+    n_tasks: usize,
+    cfg: &AurocConfig,
+    purpose: &str,
+) -> (Option<[f64; 2]>, usize) {
+    let mut members: Vec<Vec<usize>> = vec![Vec::new(); n_tasks];
+    for (i, t) in tasks.iter().enumerate() {
+        members[*t].push(i);
+    }
+    let present: Vec<usize> = (0..n_tasks).filter(|t| !members[*t].is_empty()).collect();
+    if present.is_empty() {
+        return (None, 0);
+    }
+    let mut s = stream(cfg.seed, purpose);
+    let mut values = Vec::with_capacity(cfg.cluster_boot);
+    let mut skipped = 0;
+    let (mut l, mut x) = (Vec::new(), Vec::new());
+    for _ in 0..cfg.cluster_boot {
+        l.clear();
+        x.clear();
+        for _ in 0..present.len() {
+            let t = present[s.next_below(present.len() as u64) as usize];
+            for &i in &members[t] {
+                l.push(labels[i]);
+                x.push(scores[i]);
+            }
+        }
+        match auroc(&l, &x) {
+            Ok(a) => values.push(a),
+            Err(_) => skipped += 1,
+        }
+    }
+    if values.is_empty() {
+        return (None, skipped);
+    }
+    (Some(percentile_interval(&mut values)), skipped)
+}
+
+fn pair(i: Option<[f64; 2]>) -> Value {
+    i.map_or(Value::Null, |[a, b]| json!([a, b]))
+}
+
+fn signal_summary(rows: &[&StepScore], cfg: &AurocConfig, signal: &str) -> Result<Value> {
+    let (episodes, n_tasks) = episodes_of(rows)?;
+    let (labels, scores, tasks) = read_all(&episodes, cfg.early_window);
+    let early = match delong(&labels, &scores) {
+        Ok(d) => {
+            let (ci, skipped) = cluster_ci(
+                &labels,
+                &scores,
+                &tasks,
+                n_tasks,
+                cfg,
+                &format!("auroc/{signal}/early"),
+            );
+            json!({
+                "auroc": d.auroc,
+                "delong_ci": [d.ci.lo, d.ci.hi],
+                "delong_variance": d.variance,
+                "cluster_ci": pair(ci),
+                "cluster_resamples_skipped": skipped,
+                "n_episodes": labels.len(),
+                "n_failed": d.positives,
+                "n_tasks": n_tasks,
+            })
+        }
+        Err(e) => json!({"auroc": Value::Null, "why": e.to_string(), "n_episodes": labels.len()}),
+    };
+    let by_fraction: Vec<Value> = READ_FRACTIONS
+        .iter()
+        .map(|&f| {
+            let (labels, scores, tasks) = read_all(&episodes, f);
+            match auroc(&labels, &scores) {
+                Ok(a) => {
+                    let (ci, _) = cluster_ci(&labels, &scores, &tasks, n_tasks, cfg, &format!("auroc/{signal}/{f}"));
+                    json!({"fraction": f, "auroc": a, "cluster_ci": pair(ci), "n_episodes": labels.len()})
+                }
+                Err(e) => json!({"fraction": f, "auroc": Value::Null, "cluster_ci": Value::Null, "why": e.to_string()}),
+            }
+        })
+        .collect();
+    Ok(json!({"early_window": early, "by_fraction": by_fraction}))
+}
+
+/// The `auroc` block of `summary.json` and the K1 verdict. The primary
+/// signal's curves are at the top level; every signal is under `signals`.
+pub fn auroc_summary(scores: &[StepScore], cfg: &AurocConfig) -> Result<(Value, Value)> {
+    let mut by_signal: BTreeMap<&str, Vec<&StepScore>> = BTreeMap::new();
+    for s in scores {
+        by_signal.entry(s.signal.as_str()).or_default().push(s);
+    }
+    let mut signals = serde_json::Map::new();
+    for (name, rows) in &by_signal {
+        let mut v = signal_summary(rows, cfg, name)?;
+        if *name != cfg.primary_signal && *name != "probe" && name.starts_with("fused") {
+            v["exploratory"] = json!(true);
+        }
+        signals.insert(name.to_string(), v);
+    }
+    let primary = signals.get(&cfg.primary_signal).cloned();
+    let k1 = match primary.as_ref().map(|p| &p["early_window"]) {
+        Some(e) if e["delong_ci"].is_array() => {
+            let lo = e["delong_ci"][0].as_f64().unwrap_or(f64::NAN);
+            let hi = e["delong_ci"][1].as_f64().unwrap_or(f64::NAN);
+            json!({
+                "triggered": lo <= 0.5 && 0.5 <= hi,
+                "why": format!("early-window AUROC {:.4}, DeLong 95% CI [{lo:.4}, {hi:.4}] (kill if it includes 0.5)",
+                               e["auroc"].as_f64().unwrap_or(f64::NAN)),
+            })
+        }
+        Some(e) => {
+            json!({"triggered": Value::Null, "why": format!("early-window AUROC undefined: {}", e["why"].as_str().unwrap_or("?"))})
+        }
+        None => {
+            json!({"triggered": Value::Null, "why": format!("no rows of signal {:?} in the step-score table", cfg.primary_signal)})
+        }
+    };
+    let mut out =
+        primary.unwrap_or_else(|| json!({"early_window": Value::Null, "by_fraction": []}));
+    out["signal"] = json!(cfg.primary_signal);
+    out["early_window_fraction"] = json!(cfg.early_window);
+    out["signals"] = Value::Object(signals);
+    Ok((out, k1))
+}
