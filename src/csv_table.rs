@@ -134,6 +134,27 @@ impl Row<'_> {
             .map_err(|_| self.error(column, "not a number"))
     }
 
+    /// A signed integer.
+    pub fn integer(&self, column: usize) -> Result<i64> {
+        self.text(column)
+            .parse::<i64>()
+            .map_err(|_| self.error(column, "not an integer"))
+    }
+
+    /// `0` or `1`.
+    pub fn flag(&self, column: usize) -> Result<bool> {
+        match self.text(column) {
+            "0" => Ok(false),
+            "1" => Ok(true),
+            _ => Err(self.error(column, "expected 0 or 1")),
+        }
+    }
+
+    /// The file and line, as `path: line N` (the form every error uses).
+    pub fn origin(&self) -> String {
+        format!("{}: line {}", self.table.path.display(), self.line)
+    }
+
     /// A non-negative integer.
     pub fn count(&self, column: usize) -> Result<usize> {
         self.text(column)

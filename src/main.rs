@@ -1,5 +1,6 @@
 //! `aegis`: the command-line front end of AEGIS.
 
+mod analyze;
 mod calibrate;
 mod csv_table;
 mod output;
@@ -11,8 +12,8 @@ use clap::{Parser, Subcommand};
 ///
 /// A probe reads a weak policy's own activations; when it predicts failure, a
 /// gate hands control to a stronger policy for the chunks that need it. These
-/// commands calibrate the gate's conformal thresholds from logged scores and
-/// replay its decisions on logged traces.
+/// commands calibrate the gate's conformal thresholds from logged scores,
+/// replay its decisions on logged traces, and analyse rollout sets.
 #[derive(Parser, Debug)]
 #[command(name = "aegis", version, propagate_version = true)]
 struct Cli {
@@ -22,6 +23,7 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    Analyze(analyze::AnalyzeArgs),
     Calibrate(calibrate::CalibrateArgs),
     /// The runtime gate, offline.
     #[command(subcommand)]
@@ -36,6 +38,7 @@ enum GateCommand {
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Analyze(args) => analyze::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::Gate(GateCommand::Replay(args)) => replay::run(args),
     };

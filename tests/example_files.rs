@@ -45,3 +45,20 @@ fn calibrate_reproduces_the_committed_thresholds() {
         committed("thresholds.json")
     );
 }
+
+#[path = "../examples/analyze/generate.rs"]
+mod analyze_generate;
+
+#[test]
+fn generator_reproduces_the_committed_analysis_example() {
+    let (cells, scores) = analyze_generate::tables(20);
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/analyze");
+    assert_eq!(
+        cells,
+        std::fs::read_to_string(dir.join("cells.csv")).unwrap()
+    );
+    assert_eq!(
+        scores,
+        std::fs::read_to_string(dir.join("scores.csv")).unwrap()
+    );
+}

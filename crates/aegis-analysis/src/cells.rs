@@ -139,7 +139,7 @@ pub struct Cell {
     pub host: Option<String>,
     /// Compute units spent.
     pub compute: Option<f64>,
-    /// Where the row came from (for error messages), e.g. `cells.csv:12`.
+    /// Where the row came from (for error messages), e.g. `cells.csv: line 12`.
     pub origin: String,
 }
 

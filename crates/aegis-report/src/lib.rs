@@ -1,0 +1,36 @@
+//! # aegis-report: the paper's tables from `summary.json` alone
+//!
+//! Everything here reads the analysis output (never logs, never a simulator),
+//! so a report can be rebuilt from a published `summary.json`. Each table is
+//! written as CSV (for programs), Markdown (for people) and LaTeX booktabs
+//! (ready to `\input`).
+//!
+//! ```
+//! let summary = serde_json::json!({"primary": [], "secondary": [], "arms": {}, "strata": {}, "kill": {}});
+//! let dir = tempfile::tempdir().unwrap();
+//! aegis_report::write_tables(&summary, dir.path()).unwrap();
+//! assert!(dir.path().join("confirm-rtr.tex").exists());
+//! ```
+
+mod table;
+mod tables;
+
+pub use table::Table;
+pub use tables::{build_tables, write_tables};
+
+/// Errors of the report crate.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ReportError {
+    /// A file could not be written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+}
+
+/// Shorthand for results in this crate.
+pub type Result<T, E = ReportError> = std::result::Result<T, E>;

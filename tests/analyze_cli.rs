@@ -1,0 +1,243 @@
+//! `aegis analyze` driven as a user would: on the shipped example and on
+//! malformed tables.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn aegis(args: &[&str], cwd: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_aegis"))
+        .current_dir(cwd)
+        .args(args)
+        .output()
+        .expect("runs aegis")
+}
+
+fn example(name: &str) -> String {
+    format!("{}/examples/analyze/{name}", env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn analyze_writes_the_documented_summary_and_tables() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("analysis");
+    let r = aegis(
+        &[
+            "analyze",
+            "--cells",
+            &example("cells.csv"),
+            "--scores",
+            &example("scores.csv"),
+            "--boot",
+            "500",
+            "--cluster-boot",
+            "100",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        dir.path(),
+    );
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let s: Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    for key in [
+        "n_cells",
+        "n_a_fail",
+        "arms",
+        "primary",
+        "secondary",
+        "strata",
+        "auroc",
+        "kill",
+        "robustness",
+    ] {
+        assert!(s.get(key).is_some(), "summary.json lacks {key}");
+    }
+    for arm in [
+        "A",
+        "B",
+        "C",
+        "D",
+        "always_strong",
+        "helm",
+        "safe",
+        "second_strong",
+    ] {
+        for key in [
+            "n",
+            "success",
+            "marginal",
+            "wilson",
+            "recovered",
+            "rtr",
+            "preserved",
+            "disrupted",
+            "duty_cycle",
+        ] {
+            assert!(s["arms"][arm].get(key).is_some(), "arms.{arm} lacks {key}");
+        }
+    }
+    let names: Vec<&str> = s["primary"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["B>A", "B>C", "B>D"]);
+    for c in s["primary"].as_array().unwrap() {
+        for key in [
+            "test",
+            "b_wins",
+            "other_wins",
+            "p",
+            "mid_p",
+            "p_holm",
+            "diff",
+            "ci",
+            "won",
+        ] {
+            assert!(c.get(key).is_some(), "{} lacks {key}", c["name"]);
+        }
+    }
+    for c in s["secondary"].as_array().unwrap() {
+        assert!(c.get("p_bh").is_some());
+    }
+    for st in ["easy", "medium", "hard"] {
+        for key in ["n_a_fail", "primary", "floor_met"] {
+            assert!(
+                s["strata"][st].get(key).is_some(),
+                "strata.{st} lacks {key}"
+            );
+        }
+    }
+    let early = &s["auroc"]["early_window"];
+    for key in ["auroc", "delong_ci", "cluster_ci", "n_episodes"] {
+        assert!(early.get(key).is_some(), "auroc.early_window lacks {key}");
+    }
+    assert_eq!(s["auroc"]["by_fraction"].as_array().unwrap().len(), 10);
+    for k in ["K1", "K2", "K3"] {
+        assert!(s["kill"][k].get("triggered").is_some() && s["kill"][k].get("why").is_some());
+    }
+    for t in ["confirm-rtr", "harm", "strata", "kill", "deviations"] {
+        for ext in ["csv", "md", "tex"] {
+            assert!(out.join(format!("{t}.{ext}")).exists(), "{t}.{ext} missing");
+        }
+    }
+    // Same inputs and seed: byte-identical summary.
+    let again = dir.path().join("again");
+    let r = aegis(
+        &[
+            "analyze",
+            "--cells",
+            &example("cells.csv"),
+            "--scores",
+            &example("scores.csv"),
+            "--boot",
+            "500",
+            "--cluster-boot",
+            "100",
+            "--out",
+            again.to_str().unwrap(),
+        ],
+        dir.path(),
+    );
+    assert!(r.status.success());
+    let strip = |p: &Path| {
+        let mut v: Value = serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap();
+        v["inputs"] = Value::Null;
+        v
+    };
+    assert_eq!(
+        strip(&out.join("summary.json")),
+        strip(&again.join("summary.json"))
+    );
+}
+
+fn assert_one_line_error(out: &Output, needles: &[&str]) {
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<_> = stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "expected one line, got: {stderr}");
+    for n in needles {
+        assert!(lines[0].contains(n), "{n:?} not in: {}", lines[0]);
+    }
+}
+
+#[test]
+fn analyze_rejects_malformed_cell_tables_naming_file_line_and_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cases: &[(&str, &str, &[&str])] = &[
+        (
+            "arm.csv",
+            "task,seed,arm,success\nt,0,A,0\nt,0,Z,1\n",
+            &["arm.csv", "line 3", "\"Z\"", "unknown arm"],
+        ),
+        (
+            "succ.csv",
+            "task,seed,arm,success\nt,0,A,yes\n",
+            &["succ.csv", "line 2", "\"yes\"", "0 or 1"],
+        ),
+        (
+            "seed.csv",
+            "task,seed,arm,success\nt,x,A,0\n",
+            &["seed.csv", "line 2", "\"x\"", "integer"],
+        ),
+        (
+            "col.csv",
+            "task,arm,success\nt,A,0\n",
+            &["col.csv", "line 1", "\"seed\""],
+        ),
+        (
+            "dup.csv",
+            "task,seed,arm,success\nt,0,A,0\nt,0,A,1\n",
+            &["dup.csv", "duplicate row", "line 3", "line 2"],
+        ),
+        (
+            "strat.csv",
+            "task,seed,arm,success,stratum\nt,0,A,0,tough\n",
+            &["strat.csv", "line 2", "\"tough\""],
+        ),
+        (
+            "steps.csv",
+            "task,seed,arm,success,steps,strong_steps\nt,0,B,0,10,20\n",
+            &["steps.csv", "line 2", "exceeds steps"],
+        ),
+        (
+            "noa.csv",
+            "task,seed,arm,success\nt,0,B,0\n",
+            &["noa.csv", "no arm A"],
+        ),
+        (
+            "empty.csv",
+            "task,seed,arm,success\n",
+            &["empty.csv", "no rows"],
+        ),
+    ];
+    for (name, text, needles) in cases {
+        std::fs::write(d.join(name), text).unwrap();
+        let out = aegis(
+            &["analyze", "--cells", name, "--boot", "10", "--out", "o"],
+            d,
+        );
+        assert_one_line_error(&out, needles);
+    }
+    std::fs::write(
+        d.join("ok.csv"),
+        "task,seed,arm,success\nt,0,A,0\nt,0,B,1\n",
+    )
+    .unwrap();
+    std::fs::write(
+        d.join("s.csv"),
+        "task,episode,label,fraction,score\nt,0,1,0.1,nan\n",
+    )
+    .unwrap();
+    let out = aegis(
+        &[
+            "analyze", "--cells", "ok.csv", "--scores", "s.csv", "--boot", "10", "--out", "o",
+        ],
+        d,
+    );
+    assert_one_line_error(&out, &["s.csv", "line 2", "\"nan\"", "finite"]);
+}
