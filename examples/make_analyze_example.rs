@@ -1,12 +1,32 @@
 //! Writes `examples/analyze/{cells,scores}.csv` (20 seeds per task); then run
 //! `aegis analyze --cells examples/analyze/cells.csv --scores examples/analyze/scores.csv --out analysis`.
+//!
+//! `-- --seeds N --score-seeds M --draws K --out DIR` writes a larger set
+//! elsewhere (the paper-size benchmark uses 70 seeds, 280 score seeds, 2 draws).
 
 #[path = "analyze/generate.rs"]
 mod generate;
 
 fn main() -> std::io::Result<()> {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/analyze");
-    let (cells, scores) = generate::tables(20);
+    let args: Vec<String> = std::env::args().collect();
+    let flag = |name: &str| {
+        args.iter()
+            .position(|a| a == name)
+            .map(|i| args[i + 1].clone())
+    };
+    let number =
+        |name: &str, default: usize| flag(name).map_or(default, |v| v.parse().expect("a number"));
+    let dir = flag("--out").map_or_else(
+        || std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/analyze"),
+        std::path::PathBuf::from,
+    );
+    std::fs::create_dir_all(&dir)?;
+    let seeds = number("--seeds", 20);
+    let (cells, scores) = generate::tables_sized(
+        seeds,
+        number("--score-seeds", seeds),
+        number("--draws", 1) as u32,
+    );
     std::fs::write(dir.join("cells.csv"), cells)?;
     std::fs::write(dir.join("scores.csv"), scores)?;
     eprintln!("wrote {}/cells.csv and scores.csv", dir.display());

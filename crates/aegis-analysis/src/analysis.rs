@@ -152,13 +152,13 @@ fn bootstrap_diff(
         return None;
     }
     let mut s = stream(seed, purpose);
-    let n = paired.len() as u64;
+    let n = u32::try_from(paired.len()).expect("fewer than 2^32 cells");
+    let delta: Vec<i32> = paired.iter().map(|(b, o)| *b as i32 - *o as i32).collect();
     let mut diffs: Vec<f64> = (0..resamples)
         .map(|_| {
             let mut d = 0i64;
             for _ in 0..n {
-                let (b, o) = paired[s.next_below(n) as usize];
-                d += b as i64 - o as i64;
+                d += delta[s.next_below_u32(n) as usize] as i64;
             }
             d as f64 / n as f64
         })
@@ -659,47 +659,57 @@ fn arms_success(table: &CellTable, arm: Arm) -> u64 {
         .count() as u64
 }
 
-/// Redraws one available draw per (cell, arm) and rebuilds the primary gaps.
+/// Redraws one available draw per (cell, arm) and rebuilds the primary gaps:
+/// A's draw fixes the A-failing pool, then B's and the other arm's draws on it.
 fn robustness(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
-    let keys: Vec<&BTreeMap<Arm, BTreeMap<u32, crate::cells::Cell>>> =
-        table.by_key.values().collect();
+    // Per arm, per cell: the successes of its draws (empty when the arm is absent).
+    let draws_of = |arm: Arm| -> Vec<Vec<bool>> {
+        table
+            .by_key
+            .values()
+            .map(|m| {
+                m.get(&arm)
+                    .map_or_else(Vec::new, |d| d.values().map(|c| c.success).collect())
+            })
+            .collect()
+    };
+    let a = draws_of(Arm::A);
+    let b = draws_of(Arm::B);
+    let others: Vec<(Arm, Vec<Vec<bool>>)> = [Arm::A, Arm::C, Arm::D]
+        .into_iter()
+        .filter(|arm| table.arms().contains(arm) && table.arms().contains(&Arm::B))
+        .map(|arm| (arm, draws_of(arm)))
+        .collect();
     let mut s = stream(cfg.seed, "robustness");
-    let mut gaps: BTreeMap<Arm, Vec<f64>> = BTreeMap::new();
-    for _ in 0..cfg.redraws {
-        let mut success: BTreeMap<Arm, Vec<Option<bool>>> = BTreeMap::new();
-        for arm in table.arms() {
-            let v = keys
-                .iter()
-                .map(|m| {
-                    m.get(&arm).map(|draws| {
-                        let pick = s.next_below(draws.len() as u64) as usize;
-                        draws
-                            .values()
-                            .nth(pick)
-                            .expect("index within draws")
-                            .success
-                    })
-                })
-                .collect();
-            success.insert(arm, v);
+    let mut pick = |draws: &[bool]| -> Option<bool> {
+        match draws.len() {
+            0 => None,
+            1 => Some(draws[0]),
+            n => Some(draws[s.next_below_u32(n as u32) as usize]),
         }
-        let o = Outcomes {
-            keys: Vec::new(),
-            success,
-        };
-        let n = keys.len();
-        let pool: Vec<usize> = (0..n)
-            .filter(|&i| o.get(Arm::A, i) == Some(false))
-            .collect();
-        for other in [Arm::A, Arm::C, Arm::D] {
-            if !o.success.contains_key(&other) || !o.success.contains_key(&Arm::B) {
-                continue;
+    };
+    let mut gaps: BTreeMap<Arm, Vec<f64>> = BTreeMap::new();
+    let mut pool = Vec::with_capacity(a.len());
+    for _ in 0..cfg.redraws {
+        pool.clear();
+        pool.extend((0..a.len()).filter(|&i| pick(&a[i]) == Some(false)));
+        for (other, other_draws) in &others {
+            let (mut n, mut net) = (0i64, 0i64);
+            for &i in &pool {
+                let sb = pick(&b[i]);
+                // A never wins on its own failing pool.
+                let so = if *other == Arm::A {
+                    Some(false)
+                } else {
+                    pick(&other_draws[i])
+                };
+                if let (Some(sb), Some(so)) = (sb, so) {
+                    n += 1;
+                    net += sb as i64 - so as i64;
+                }
             }
-            let (p, _) = pairs(&o, &pool, Arm::B, other);
-            if p.n > 0 {
-                gaps.entry(other)
-                    .or_default()
-                    .push((p.b_wins as f64 - p.other_wins as f64) / p.n as f64);
+            if n > 0 {
+                gaps.entry(*other).or_default().push(net as f64 / n as f64);
             }
         }
     }

@@ -129,6 +129,11 @@ fn read_all(episodes: &[Episode], f: f64) -> (Vec<bool>, Vec<f64>, Vec<usize>) {
 
 /// Percentile CI of the AUROC over resamples of whole tasks; resamples with
 /// one class only are skipped (and counted).
+///
+/// A resample is a multiset of tasks, so each episode carries its task's
+/// multiplicity as a weight. The episodes are sorted once; each resample's
+/// Mann–Whitney AUROC (ties ½) is then one pass over the tie groups in score
+/// order, `O(n)` instead of a sort per resample.
 fn cluster_ci(
     labels: &[bool],
     scores: &[f64],
@@ -137,31 +142,51 @@ fn cluster_ci(
     cfg: &AurocConfig,
     purpose: &str,
 ) -> (Option<[f64; 2]>, usize) {
-    let mut members: Vec<Vec<usize>> = vec![Vec::new(); n_tasks];
-    for (i, t) in tasks.iter().enumerate() {
-        members[*t].push(i);
-    }
-    let present: Vec<usize> = (0..n_tasks).filter(|t| !members[*t].is_empty()).collect();
+    let mut present: Vec<usize> = tasks.to_vec();
+    present.sort_unstable();
+    present.dedup();
     if present.is_empty() {
         return (None, 0);
     }
+    let mut order: Vec<usize> = (0..scores.len()).collect();
+    order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]));
+    // Tie groups as ranges of `order`.
+    let mut groups = Vec::new();
+    let mut start = 0;
+    for i in 1..=order.len() {
+        if i == order.len() || scores[order[i]] != scores[order[start]] {
+            groups.push(start..i);
+            start = i;
+        }
+    }
     let mut s = stream(cfg.seed, purpose);
+    let mut weight = vec![0u32; n_tasks];
     let mut values = Vec::with_capacity(cfg.cluster_boot);
     let mut skipped = 0;
-    let (mut l, mut x) = (Vec::new(), Vec::new());
     for _ in 0..cfg.cluster_boot {
-        l.clear();
-        x.clear();
+        weight.fill(0);
         for _ in 0..present.len() {
-            let t = present[s.next_below(present.len() as u64) as usize];
-            for &i in &members[t] {
-                l.push(labels[i]);
-                x.push(scores[i]);
-            }
+            weight[present[s.next_below_u32(present.len() as u32) as usize]] += 1;
         }
-        match auroc(&l, &x) {
-            Ok(a) => values.push(a),
-            Err(_) => skipped += 1,
+        let (mut neg_below, mut numerator, mut total_pos) = (0.0f64, 0.0f64, 0.0f64);
+        for g in &groups {
+            let (mut wp, mut wn) = (0.0f64, 0.0f64);
+            for &i in &order[g.clone()] {
+                let w = weight[tasks[i]] as f64;
+                if labels[i] {
+                    wp += w;
+                } else {
+                    wn += w;
+                }
+            }
+            numerator += wp * (neg_below + 0.5 * wn);
+            neg_below += wn;
+            total_pos += wp;
+        }
+        if total_pos == 0.0 || neg_below == 0.0 {
+            skipped += 1;
+        } else {
+            values.push(numerator / (total_pos * neg_below));
         }
     }
     if values.is_empty() {
@@ -255,4 +280,47 @@ pub fn auroc_summary(scores: &[StepScore], cfg: &AurocConfig) -> Result<(Value, 
     out["early_window_fraction"] = json!(cfg.early_window);
     out["signals"] = Value::Object(signals);
     Ok((out, k1))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The one-pass weighted AUROC equals the sorted Mann–Whitney AUROC of the
+    /// explicitly duplicated resample.
+    #[test]
+    fn weighted_pass_equals_auroc_of_the_duplicated_multiset() {
+        let labels = [true, false, true, false, false, true, true, false];
+        let scores = [0.9, 0.5, 0.5, 0.1, 0.5, 0.3, 0.7, 0.2];
+        let tasks = [0, 0, 1, 1, 2, 2, 3, 3];
+        let cfg = AurocConfig {
+            cluster_boot: 1,
+            seed: 3,
+            ..AurocConfig::default()
+        };
+        // Reproduce the single resample's draws.
+        let mut s = stream(cfg.seed, "t");
+        let mut weight = [0u32; 4];
+        for _ in 0..4 {
+            weight[s.next_below_u32(4) as usize] += 1;
+        }
+        let (mut l, mut x) = (Vec::new(), Vec::new());
+        for i in 0..8 {
+            for _ in 0..weight[tasks[i]] {
+                l.push(labels[i]);
+                x.push(scores[i]);
+            }
+        }
+        let (ci, skipped) = cluster_ci(&labels, &scores, &tasks, 4, &cfg, "t");
+        match auroc(&l, &x) {
+            Ok(want) => {
+                let [lo, hi] = ci.unwrap();
+                assert!(
+                    (lo - want).abs() < 1e-12 && (hi - want).abs() < 1e-12,
+                    "{lo} {hi} vs {want}"
+                );
+            }
+            Err(_) => assert_eq!(skipped, 1),
+        }
+    }
 }

@@ -90,6 +90,19 @@ impl Stream {
         }
     }
 
+    /// As [`Stream::next_below`] for `n < 2³²`, from one 32-bit word (twice as
+    /// fast; a different sequence from `next_below`). Panics if `n == 0`.
+    pub fn next_below_u32(&mut self, n: u32) -> u32 {
+        assert!(n > 0, "next_below_u32(0)");
+        let threshold = n.wrapping_neg() % n; // 2^32 mod n
+        loop {
+            let product = (self.next_word() as u64) * (n as u64);
+            if (product as u32) >= threshold {
+                return (product >> 32) as u32;
+            }
+        }
+    }
+
     /// A standard normal draw by Box–Muller from two [`Stream::next_open01`]
     /// uniforms `u, v`: `√(−2 ln u) · cos(2πv)` (the sine half is discarded so
     /// that every draw consumes exactly four words).

@@ -123,3 +123,16 @@ fn below_is_in_range_and_roughly_uniform() {
     }
     assert_eq!(s.next_below(1), 0);
 }
+
+#[test]
+fn below_u32_is_in_range_and_roughly_uniform() {
+    let mut s = StreamKey::new("below32").stream();
+    let mut counts = [0usize; 5];
+    for _ in 0..50_000 {
+        counts[s.next_below_u32(5) as usize] += 1;
+    }
+    // Each ~ Binomial(50000, 0.2): sd ≈ 89; allow 5 sd.
+    for c in counts {
+        assert!((c as f64 - 10_000.0).abs() < 450.0, "{counts:?}");
+    }
+}
