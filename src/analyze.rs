@@ -208,7 +208,7 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
         eprintln!("warning: {}", warning.as_str().unwrap_or_default());
     }
     print_headline(&summary);
-    aegis_report::write_tables(&summary, &args.out)?;
+    aegis_report::write_report(&summary, &args.out)?;
     write_json(&args.out.join("summary.json"), &summary)
 }
 

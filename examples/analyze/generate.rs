@@ -146,7 +146,7 @@ pub fn tables_sized(seeds: usize, score_seeds: usize, draws: u32) -> (String, St
                 for c in 0..HORIZON / CHUNK {
                     let f = (c * CHUNK) as f64 / HORIZON as f64;
                     let probe = 1.0 / (1.0 + (-(r.risk + 0.6 * s.next_normal())).exp());
-                    let delta = (0.3 * label as f64 + 0.5 * s.next_open01()).max(0.0);
+                    let delta = 0.08 * label as f64 + 0.5 * s.next_open01();
                     scores.push_str(&format!(
                         "{task_name},{seed},{label},{f:.6},{probe:.5},probe\n"
                     ));

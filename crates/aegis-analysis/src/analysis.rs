@@ -602,6 +602,28 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
         "K4": {"triggered": Value::Null, "why": "manual entry: a prior-art check, not computable from logs"},
     });
 
+    // Per task: B's recovered-task rate on that task's A-failing cells (forest plot).
+    let mut per_task: BTreeMap<&str, (u64, u64)> = BTreeMap::new();
+    for &i in &pool {
+        if let Some(b) = o.get(Arm::B, i) {
+            let e = per_task.entry(o.keys[i].0.as_str()).or_default();
+            e.0 += b as u64;
+            e.1 += 1;
+        }
+    }
+    let per_task_json: Vec<Value> = per_task
+        .iter()
+        .map(|(task, (rec, n))| {
+            json!({
+                "task": task,
+                "n_a_fail": n,
+                "recovered": rec,
+                "rtr": *rec as f64 / *n as f64,
+                "wilson": wilson(*rec, *n).map(|i| json!([i.lo, i.hi])),
+            })
+        })
+        .collect();
+
     // Cost relative to always-strong.
     let (cw, cp, cs) = cfg.costs;
     let cost = b_duty.map(|r| (cw + cp + r * cs) / cs);
@@ -627,6 +649,7 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
         "kill": kill,
         "cost_relative_to_always_strong": cost,
         "power_note": power_note,
+        "per_task": per_task_json,
         "robustness": robustness,
         "consistency": consistency,
         "deviations": deviations,
@@ -717,6 +740,13 @@ fn robustness(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
     for (other, mut g) in gaps {
         g.sort_by(f64::total_cmp);
         let share = g.iter().filter(|x| **x > 0.0).count() as f64 / g.len() as f64;
+        // A 20-bin histogram for the report's distribution figure.
+        let (lo, hi) = (g[0], g[g.len() - 1]);
+        let width = if hi > lo { (hi - lo) / 20.0 } else { 1.0 };
+        let mut counts = vec![0usize; 20];
+        for x in &g {
+            counts[(((x - lo) / width) as usize).min(19)] += 1;
+        }
         out.insert(
             format!("B>{}", other.as_str()),
             json!({
@@ -725,6 +755,7 @@ fn robustness(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
                 "min": g[0],
                 "share_positive": share,
                 "redraws": g.len(),
+                "histogram": {"lo": lo, "width": width, "counts": counts},
             }),
         );
     }

@@ -195,6 +195,29 @@ fn cluster_ci(
     (Some(percentile_interval(&mut values)), skipped)
 }
 
+/// The empirical ROC curve `[fpr, tpr]`, one point per distinct threshold,
+/// from (0, 0) to (1, 1).
+fn roc_points(labels: &[bool], scores: &[f64]) -> Vec<[f64; 2]> {
+    let mut order: Vec<usize> = (0..scores.len()).collect();
+    order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
+    let pos = labels.iter().filter(|l| **l).count() as f64;
+    let neg = labels.len() as f64 - pos;
+    let (mut tp, mut fp) = (0.0, 0.0);
+    let mut points = vec![[0.0, 0.0]];
+    for (k, &i) in order.iter().enumerate() {
+        if labels[i] {
+            tp += 1.0;
+        } else {
+            fp += 1.0;
+        }
+        let last_of_tie = k + 1 == order.len() || scores[order[k + 1]] != scores[i];
+        if last_of_tie {
+            points.push([fp / neg, tp / pos]);
+        }
+    }
+    points
+}
+
 fn pair(i: Option<[f64; 2]>) -> Value {
     i.map_or(Value::Null, |[a, b]| json!([a, b]))
 }
@@ -214,6 +237,7 @@ fn signal_summary(rows: &[&StepScore], cfg: &AurocConfig, signal: &str) -> Resul
             );
             json!({
                 "auroc": d.auroc,
+                "roc": roc_points(&labels, &scores),
                 "delong_ci": [d.ci.lo, d.ci.hi],
                 "delong_variance": d.variance,
                 "cluster_ci": pair(ci),

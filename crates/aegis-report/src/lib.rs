@@ -1,9 +1,10 @@
-//! # aegis-report: the paper's tables from `summary.json` alone
+//! # aegis-report: the paper's tables and figures from `summary.json` alone
 //!
 //! Everything here reads the analysis output (never logs, never a simulator),
 //! so a report can be rebuilt from a published `summary.json`. Each table is
 //! written as CSV (for programs), Markdown (for people) and LaTeX booktabs
-//! (ready to `\input`).
+//! (ready to `\input`); each figure as PNG and SVG; and `report.html` holds
+//! them all in one self-contained page.
 //!
 //! ```
 //! let summary = serde_json::json!({"primary": [], "secondary": [], "arms": {}, "strata": {}, "kill": {}});
@@ -12,9 +13,13 @@
 //! assert!(dir.path().join("confirm-rtr.tex").exists());
 //! ```
 
+mod figures;
+mod html;
 mod table;
 mod tables;
 
+pub use figures::{write_figures, Figure};
+pub use html::write_report;
 pub use table::Table;
 pub use tables::{build_tables, write_tables};
 
@@ -22,6 +27,14 @@ pub use tables::{build_tables, write_tables};
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ReportError {
+    /// A figure could not be drawn.
+    #[error("figure {name}: {reason}")]
+    Figure {
+        /// The figure.
+        name: String,
+        /// What failed.
+        reason: String,
+    },
     /// A file could not be written.
     #[error("{}: {source}", path.display())]
     Io {

@@ -49,6 +49,28 @@ impl Table {
         out
     }
 
+    /// An HTML `<table>` with its caption, text escaped.
+    pub fn to_html(&self) -> String {
+        let mut out = format!(
+            "<table id=\"{}\">\n<caption>{}</caption>\n<thead><tr>",
+            html_escape(&self.name),
+            html_escape(&self.caption)
+        );
+        for c in &self.columns {
+            out.push_str(&format!("<th>{}</th>", html_escape(c)));
+        }
+        out.push_str("</tr></thead>\n<tbody>\n");
+        for r in &self.rows {
+            out.push_str("<tr>");
+            for c in r {
+                out.push_str(&format!("<td>{}</td>", html_escape(c)));
+            }
+            out.push_str("</tr>\n");
+        }
+        out.push_str("</tbody>\n</table>\n");
+        out
+    }
+
     /// A booktabs `tabular` in a `table` float, ready to `\input`.
     pub fn to_latex(&self) -> String {
         let spec: String = std::iter::once('l')
@@ -78,6 +100,14 @@ impl Table {
         out.push_str("\\bottomrule\n\\end{tabular}\n\\end{table}\n");
         out
     }
+}
+
+/// Escapes `&`, `<`, `>` and quotes for HTML text and attributes.
+pub fn html_escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
 }
 
 /// Escapes LaTeX's special characters.

@@ -1,0 +1,798 @@
+//! The figures of SPEC §7, drawn with plotters from `summary.json`, each as
+//! PNG and SVG. Text uses DejaVu Sans, embedded (no system fonts needed).
+
+use std::path::Path;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::{register_font, FontStyle};
+use serde_json::Value;
+
+use crate::{ReportError, Result};
+
+const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+const SIZE: (u32, u32) = (900, 520);
+const BLUE: RGBColor = RGBColor(49, 99, 166);
+const GREEN: RGBColor = RGBColor(46, 139, 87);
+const GREY: RGBColor = RGBColor(130, 130, 130);
+const RED: RGBColor = RGBColor(190, 60, 50);
+const ORANGE: RGBColor = RGBColor(220, 140, 40);
+
+/// One rendered figure.
+#[derive(Clone, Debug)]
+pub struct Figure {
+    /// File stem (`rtr-bars`, …).
+    pub name: String,
+    /// What was measured.
+    pub caption: String,
+    /// The SVG document.
+    pub svg: String,
+    /// The PNG bytes.
+    pub png: Vec<u8>,
+}
+
+/// A chart that can draw on any plotters backend.
+trait Plot {
+    fn name(&self) -> &'static str;
+    fn caption(&self) -> String;
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String>;
+}
+
+fn e<E: std::fmt::Display>(err: E) -> String {
+    err.to_string()
+}
+
+fn f(v: &Value) -> Option<f64> {
+    v.as_f64()
+}
+
+fn pair(v: &Value) -> Option<(f64, f64)> {
+    Some((v.get(0)?.as_f64()?, v.get(1)?.as_f64()?))
+}
+
+fn arm_label(arm: &str) -> String {
+    match arm {
+        "A" => "A weak".into(),
+        "B" => "B targeted".into(),
+        "C" => "C blind".into(),
+        "D" => "D random".into(),
+        other => other.replace('_', " "),
+    }
+}
+
+/// Draws a vertical error bar with caps.
+fn error_bar<DB: DrawingBackend>(
+    chart: &mut ChartContext<
+        '_,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    x: f64,
+    lo: f64,
+    hi: f64,
+    cap: f64,
+) -> std::result::Result<(), String> {
+    let style = BLACK.stroke_width(2);
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            vec![(x, lo), (x, hi)],
+            style,
+        )))
+        .map_err(e)?;
+    for y in [lo, hi] {
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(x - cap, y), (x + cap, y)],
+                style,
+            )))
+            .map_err(e)?;
+    }
+    Ok(())
+}
+
+struct RtrBars<'a>(&'a Value);
+
+impl Plot for RtrBars<'_> {
+    fn name(&self) -> &'static str {
+        "rtr-bars"
+    }
+    fn caption(&self) -> String {
+        format!(
+            "Recovered-task rate per arm on the {} cells where weak-only A failed (bars), with Wilson 95% intervals.",
+            self.0["n_a_fail"]
+        )
+    }
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        let arms: Vec<(String, f64, Option<(f64, f64)>)> = self.0["arms"]
+            .as_object()
+            .into_iter()
+            .flatten()
+            .filter_map(|(k, a)| Some((k.clone(), f(&a["rtr"])?, pair(&a["rtr_wilson"]))))
+            .collect();
+        let n = arms.len().max(1) as f64;
+        let mut chart = ChartBuilder::on(area)
+            .caption(
+                "Recovered-task rate on the A-failing pool",
+                ("sans-serif", 22),
+            )
+            .margin(14)
+            .x_label_area_size(50)
+            .y_label_area_size(60)
+            .build_cartesian_2d(-0.5..n - 0.5, 0.0..1.0)
+            .map_err(e)?;
+        let labels: Vec<String> = arms.iter().map(|(a, _, _)| arm_label(a)).collect();
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(arms.len())
+            .x_label_formatter(&|x: &f64| {
+                labels.get(x.round() as usize).cloned().unwrap_or_default()
+            })
+            .y_desc("RTR = P(arm succeeds | A fails)")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        for (i, (arm, rtr, ci)) in arms.iter().enumerate() {
+            let x = i as f64;
+            let colour = if arm == "B" { BLUE } else { GREY };
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(x - 0.32, 0.0), (x + 0.32, *rtr)],
+                    colour.filled(),
+                )))
+                .map_err(e)?;
+            if let Some((lo, hi)) = ci {
+                error_bar(&mut chart, x, *lo, *hi, 0.1)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+struct RecoveryCompute<'a>(&'a Value);
+
+impl Plot for RecoveryCompute<'_> {
+    fn name(&self) -> &'static str {
+        "recovery-compute"
+    }
+    fn caption(&self) -> String {
+        "Recovery against compute: each arm's recovered-task rate (Wilson 95%) against its step-weighted strong duty cycle ρ."
+            .into()
+    }
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        let mut chart = ChartBuilder::on(area)
+            .caption("Recovery vs strong-policy compute", ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(50)
+            .y_label_area_size(60)
+            .build_cartesian_2d(-0.02..1.02, 0.0..1.0)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("duty cycle ρ (strong steps / executed steps)")
+            .y_desc("RTR")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        let mut placed: Vec<(f64, f64)> = Vec::new();
+        for (arm, a) in self.0["arms"].as_object().into_iter().flatten() {
+            let (Some(rho), Some(rtr)) = (f(&a["duty_cycle"]), f(&a["rtr"])) else {
+                continue;
+            };
+            // Stack labels of points that sit on top of each other; keep the
+            // rightmost labels inside the plot.
+            let crowd = placed
+                .iter()
+                .filter(|(x, y)| (x - rho).abs() < 0.05 && (y - rtr).abs() < 0.04)
+                .count();
+            placed.push((rho, rtr));
+            let label_x = if rho > 0.8 { rho - 0.16 } else { rho + 0.015 };
+            let label_y = rtr + 0.03 + 0.045 * crowd as f64;
+            if let Some((lo, hi)) = pair(&a["rtr_wilson"]) {
+                error_bar(&mut chart, rho, lo, hi, 0.008)?;
+            }
+            let colour = if arm == "B" { BLUE } else { GREY };
+            chart
+                .draw_series(std::iter::once(Circle::new((rho, rtr), 7, colour.filled())))
+                .map_err(e)?;
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    arm_label(arm),
+                    (label_x, label_y),
+                    ("sans-serif", 15),
+                )))
+                .map_err(e)?;
+        }
+        Ok(())
+    }
+}
+
+struct Forest<'a>(&'a Value);
+
+impl Plot for Forest<'_> {
+    fn name(&self) -> &'static str {
+        "forest"
+    }
+    fn caption(&self) -> String {
+        "Per-task recovered-task rate of B (Wilson 95%), with the pooled estimate as a diamond."
+            .into()
+    }
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        let tasks: Vec<&Value> = self.0["per_task"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .collect();
+        let rows = tasks.len() as f64 + 1.0;
+        let mut chart = ChartBuilder::on(area)
+            .caption("B's recovered-task rate by task", ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(50)
+            .y_label_area_size(110)
+            .build_cartesian_2d(0.0..1.0, -0.5..rows - 0.5)
+            .map_err(e)?;
+        let names: Vec<String> = tasks
+            .iter()
+            .map(|t| {
+                format!(
+                    "{} (n={})",
+                    t["task"].as_str().unwrap_or("?"),
+                    t["n_a_fail"]
+                )
+            })
+            .collect();
+        let names: Vec<String> = std::iter::once("pooled".to_string()).chain(names).collect();
+        chart
+            .configure_mesh()
+            .disable_y_mesh()
+            .y_labels(names.len())
+            .y_label_formatter(&|y: &f64| {
+                let i = y.round();
+                if (y - i).abs() > 1e-6 || i < 0.0 {
+                    return String::new();
+                }
+                names.get(i as usize).cloned().unwrap_or_default()
+            })
+            .x_desc("RTR of B")
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(e)?;
+        for (k, t) in tasks.iter().enumerate() {
+            let y = (k + 1) as f64;
+            if let (Some(rtr), Some((lo, hi))) = (f(&t["rtr"]), pair(&t["wilson"])) {
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(lo, y), (hi, y)],
+                        BLACK.stroke_width(2),
+                    )))
+                    .map_err(e)?;
+                chart
+                    .draw_series(std::iter::once(Rectangle::new(
+                        [(rtr - 0.008, y - 0.18), (rtr + 0.008, y + 0.18)],
+                        BLUE.filled(),
+                    )))
+                    .map_err(e)?;
+            }
+        }
+        let b = &self.0["arms"]["B"];
+        if let (Some(rtr), Some((lo, hi))) = (f(&b["rtr"]), pair(&b["rtr_wilson"])) {
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    vec![(lo, 0.0), (rtr, 0.3), (hi, 0.0), (rtr, -0.3)],
+                    BLUE.filled(),
+                )))
+                .map_err(e)?;
+        }
+        Ok(())
+    }
+}
+
+struct StrataBars<'a>(&'a Value);
+
+impl Plot for StrataBars<'_> {
+    fn name(&self) -> &'static str {
+        "strata"
+    }
+    fn caption(&self) -> String {
+        "RTR difference of B over each control within each difficulty stratum, with paired-bootstrap 95% intervals; \
+         hollow bars miss the discordant-pair floor (exact / mid-P only, not a confirmation)."
+            .into()
+    }
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        let strata = ["easy", "medium", "hard"];
+        let mut chart = ChartBuilder::on(area)
+            .caption("Within-stratum RTR differences", ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(50)
+            .y_label_area_size(60)
+            .build_cartesian_2d(-0.5..2.5, -0.5..1.0)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(3)
+            .x_label_formatter(&|x: &f64| {
+                strata
+                    .get(x.round() as usize)
+                    .map(|s| s.to_string())
+                    .unwrap_or_default()
+            })
+            .y_label_formatter(&|y: &f64| format!("{:.1}", y + 0.0))
+            .y_desc("RTR difference (B − other)")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(-0.5, 0.0), (2.5, 0.0)],
+                GREY,
+            )))
+            .map_err(e)?;
+        let colours = [BLUE, GREEN, ORANGE];
+        for (si, st) in strata.iter().enumerate() {
+            for (ci, c) in self.0["strata"][*st]["primary"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .enumerate()
+            {
+                let Some(diff) = f(&c["diff"]) else { continue };
+                let x = si as f64 - 0.25 + 0.25 * ci as f64;
+                let colour = colours[ci % 3];
+                let style = if c["floor_met"] == true {
+                    colour.filled()
+                } else {
+                    colour.stroke_width(2)
+                };
+                chart
+                    .draw_series(std::iter::once(Rectangle::new(
+                        [(x - 0.1, 0.0), (x + 0.1, diff)],
+                        style,
+                    )))
+                    .map_err(e)?;
+                if let Some((lo, hi)) = pair(&c["ci"]) {
+                    error_bar(&mut chart, x, lo, hi, 0.04)?;
+                }
+            }
+        }
+        for (ci, name) in ["B>A", "B>C", "B>D"].iter().enumerate() {
+            let colour = colours[ci];
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [
+                        (1.75 + 0.0, 0.95 - 0.08 * ci as f64),
+                        (1.85, 0.91 - 0.08 * ci as f64),
+                    ],
+                    colour.filled(),
+                )))
+                .map_err(e)?;
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    name.to_string(),
+                    (1.9, 0.96 - 0.08 * ci as f64),
+                    ("sans-serif", 14),
+                )))
+                .map_err(e)?;
+        }
+        Ok(())
+    }
+}
+
+struct Roc<'a>(&'a Value);
+
+impl Plot for Roc<'_> {
+    fn name(&self) -> &'static str {
+        "roc"
+    }
+    fn caption(&self) -> String {
+        let e = &self.0["auroc"]["early_window"];
+        format!(
+            "Early-window ROC of the {} signal (episode score = mean of its steps with t ≤ 0.3T), over {} episodes: \
+             AUROC {:.3}, DeLong 95% CI {}.",
+            self.0["auroc"]["signal"].as_str().unwrap_or("probe"),
+            e["n_episodes"],
+            e["auroc"].as_f64().unwrap_or(f64::NAN),
+            pair(&e["delong_ci"]).map_or("—".into(), |(l, h)| format!("[{l:.3}, {h:.3}]"))
+        )
+    }
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        let mut chart = ChartBuilder::on(area)
+            .caption("Early-window ROC", ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(50)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..1.0, 0.0..1.0)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("false-positive rate")
+            .y_desc("true-positive rate (failures caught)")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(LineSeries::new(vec![(0.0, 0.0), (1.0, 1.0)], GREY))
+            .map_err(e)?;
+        for (name, sig) in self.0["auroc"]["signals"].as_object().into_iter().flatten() {
+            let points: Vec<(f64, f64)> = sig["early_window"]["roc"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(pair)
+                .collect();
+            let colour = if Some(name.as_str()) == self.0["auroc"]["signal"].as_str() {
+                BLUE
+            } else {
+                ORANGE
+            };
+            let auc = sig["early_window"]["auroc"].as_f64().unwrap_or(f64::NAN);
+            chart
+                .draw_series(LineSeries::new(points, colour.stroke_width(3)))
+                .map_err(e)?
+                .label(format!("{name} (AUROC {auc:.3})"))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.9))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(e)?;
+        Ok(())
+    }
+}
+
+struct AurocByFraction<'a>(&'a Value);
+
+impl Plot for AurocByFraction<'_> {
+    fn name(&self) -> &'static str {
+        "auroc-fraction"
+    }
+    fn caption(&self) -> String {
+        "AUROC as a function of the read fraction (episode score = mean of its steps with t ≤ fT), per signal, with the \
+         task-cluster bootstrap 95% band; the dashed line marks the pre-registered early window 0.3."
+            .into()
+    }
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        let mut chart = ChartBuilder::on(area)
+            .caption("AUROC vs read fraction", ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(50)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.05..1.05, 0.3..1.0)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("read fraction f (steps with t ≤ fT)")
+            .y_desc("AUROC")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(LineSeries::new(vec![(0.05, 0.5), (1.05, 0.5)], GREY))
+            .map_err(e)?;
+        chart
+            .draw_series(DashedLineSeries::new(
+                vec![(0.3, 0.3), (0.3, 1.0)],
+                6,
+                4,
+                GREY.stroke_width(2),
+            ))
+            .map_err(e)?;
+        let primary = self.0["auroc"]["signal"].as_str();
+        let mut others = [ORANGE, GREEN, RED].into_iter().cycle();
+        for (name, sig) in self.0["auroc"]["signals"].as_object().into_iter().flatten() {
+            let colour = if Some(name.as_str()) == primary {
+                BLUE
+            } else {
+                others.next().expect("cycle")
+            };
+            let rows: Vec<&Value> = sig["by_fraction"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .collect();
+            let band: Vec<(f64, f64, f64)> = rows
+                .iter()
+                .filter_map(|r| {
+                    Some((
+                        f(&r["fraction"])?,
+                        pair(&r["cluster_ci"])?.0,
+                        pair(&r["cluster_ci"])?.1,
+                    ))
+                })
+                .collect();
+            if !band.is_empty() {
+                let mut poly: Vec<(f64, f64)> = band.iter().map(|(x, lo, _)| (*x, *lo)).collect();
+                poly.extend(band.iter().rev().map(|(x, _, hi)| (*x, *hi)));
+                chart
+                    .draw_series(std::iter::once(Polygon::new(
+                        poly,
+                        colour.mix(0.2).filled(),
+                    )))
+                    .map_err(e)?;
+            }
+            let line: Vec<(f64, f64)> = rows
+                .iter()
+                .filter_map(|r| Some((f(&r["fraction"])?, f(&r["auroc"])?)))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(line.clone(), colour.stroke_width(3)))
+                .map_err(e)?
+                .label(name.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
+                });
+            chart
+                .draw_series(line.iter().map(|p| Circle::new(*p, 4, colour.filled())))
+                .map_err(e)?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.9))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(e)?;
+        Ok(())
+    }
+}
+
+struct CostWedge<'a>(&'a Value);
+
+impl Plot for CostWedge<'_> {
+    fn name(&self) -> &'static str {
+        "cost-wedge"
+    }
+    fn caption(&self) -> String {
+        "Compute per step, in parameter-count units: always-strong pays C_s on every step; AEGIS pays C_w + C_probe on \
+         every step plus C_s on the strong fraction ρ (a schematic from parameter counts, not wall-clock)."
+            .into()
+    }
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        let costs = &self.0["settings"]["costs"];
+        let (cw, cp, cs) = (
+            f(&costs["weak"]).unwrap_or(0.45),
+            f(&costs["probe"]).unwrap_or(0.0),
+            f(&costs["strong"]).unwrap_or(4.14),
+        );
+        let rho = f(&self.0["arms"]["B"]["duty_cycle"]).unwrap_or(0.0);
+        let top = cs.max(cw + cp + rho * cs) * 1.15;
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("Cost per step (ρ = {rho:.3})"), ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(50)
+            .y_label_area_size(60)
+            .build_cartesian_2d(-0.5..1.5, 0.0..top)
+            .map_err(e)?;
+        let names = ["always strong", "AEGIS (B)"];
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(2)
+            .x_label_formatter(&|x: &f64| {
+                names
+                    .get(x.round() as usize)
+                    .map(|s| s.to_string())
+                    .unwrap_or_default()
+            })
+            .y_desc("compute units per step")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(-0.3, 0.0), (0.3, cs)],
+                GREEN.filled(),
+            )))
+            .map_err(e)?;
+        let segments = [
+            (cw, BLUE, "weak C_w"),
+            (cp, ORANGE, "probe C_probe"),
+            (rho * cs, GREEN, "strong ρ·C_s"),
+        ];
+        let mut base = 0.0;
+        for (height, colour, label) in segments {
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(0.7, base), (1.3, base + height)],
+                    colour.filled(),
+                )))
+                .map_err(e)?
+                .label(label)
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 14, y + 5)], colour.filled())
+                });
+            base += height;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.9))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(e)?;
+        Ok(())
+    }
+}
+
+struct Robustness<'a>(&'a Value);
+
+impl Plot for Robustness<'_> {
+    fn name(&self) -> &'static str {
+        "robustness"
+    }
+    fn caption(&self) -> String {
+        format!(
+            "Replicate robustness: the distribution of each primary RTR gap over {} redraws of one available draw per cell.",
+            self.0["robustness"]["redraws"]
+        )
+    }
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        let contrasts: Vec<(&String, &Value)> = self.0["robustness"]["contrasts"]
+            .as_object()
+            .into_iter()
+            .flatten()
+            .collect();
+        let panels = area.split_evenly((1, contrasts.len().max(1)));
+        for ((name, c), panel) in contrasts.iter().zip(panels.iter()) {
+            let h = &c["histogram"];
+            let (lo, width) = (f(&h["lo"]).unwrap_or(0.0), f(&h["width"]).unwrap_or(1.0));
+            let counts: Vec<f64> = h["counts"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(Value::as_f64)
+                .collect();
+            let top = counts.iter().cloned().fold(1.0, f64::max) * 1.1;
+            let hi = lo + width * counts.len() as f64;
+            let mut chart = ChartBuilder::on(panel)
+                .caption(name.to_string(), ("sans-serif", 18))
+                .margin(10)
+                .x_label_area_size(40)
+                .y_label_area_size(45)
+                .build_cartesian_2d(lo.min(0.0)..hi.max(0.0) + 1e-9, 0.0..top)
+                .map_err(e)?;
+            chart
+                .configure_mesh()
+                .x_desc("RTR gap")
+                .y_desc("redraws")
+                .x_labels(4)
+                .label_style(("sans-serif", 12))
+                .draw()
+                .map_err(e)?;
+            chart
+                .draw_series(counts.iter().enumerate().map(|(i, n)| {
+                    let x0 = lo + width * i as f64;
+                    Rectangle::new([(x0, 0.0), (x0 + width, *n)], BLUE.mix(0.7).filled())
+                }))
+                .map_err(e)?;
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(0.0, 0.0), (0.0, top)],
+                    RED.stroke_width(2),
+                )))
+                .map_err(e)?;
+        }
+        Ok(())
+    }
+}
+
+fn render(plot: &impl Plot, dir: &Path) -> Result<Figure> {
+    let name = plot.name();
+    let fail = |reason: String| ReportError::Figure {
+        name: name.to_string(),
+        reason,
+    };
+    let mut svg = String::new();
+    {
+        let area = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+        area.fill(&WHITE).map_err(|x| fail(x.to_string()))?;
+        plot.draw(&area).map_err(fail)?;
+        area.present().map_err(|x| fail(x.to_string()))?;
+    }
+    let png_path = dir.join(format!("{name}.png"));
+    {
+        let area = BitMapBackend::new(&png_path, SIZE).into_drawing_area();
+        area.fill(&WHITE).map_err(|x| fail(x.to_string()))?;
+        plot.draw(&area).map_err(fail)?;
+        area.present().map_err(|x| fail(x.to_string()))?;
+    }
+    let svg_path = dir.join(format!("{name}.svg"));
+    std::fs::write(&svg_path, &svg).map_err(|source| ReportError::Io {
+        path: svg_path,
+        source,
+    })?;
+    let png = std::fs::read(&png_path).map_err(|source| ReportError::Io {
+        path: png_path,
+        source,
+    })?;
+    Ok(Figure {
+        name: name.to_string(),
+        caption: plot.caption(),
+        svg,
+        png,
+    })
+}
+
+/// Draws every figure the summary supports into `dir` (PNG and SVG) and returns them.
+/// Figures whose data is absent (no scores, no replicate draws) are skipped and
+/// listed in the second return value with the reason.
+pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<(String, String)>)> {
+    // plotters keeps its fonts in a process-wide registry; registering the same
+    // embedded bytes again is harmless.
+    register_font("sans-serif", FontStyle::Normal, FONT).map_err(|_| ReportError::Figure {
+        name: "font".into(),
+        reason: "the embedded DejaVu Sans did not load".into(),
+    })?;
+    let mut figures = vec![
+        render(&RtrBars(s), dir)?,
+        render(&RecoveryCompute(s), dir)?,
+        render(&Forest(s), dir)?,
+        render(&StrataBars(s), dir)?,
+    ];
+    let mut skipped = Vec::new();
+    if s["auroc"]["early_window"].is_object() {
+        figures.push(render(&Roc(s), dir)?);
+        figures.push(render(&AurocByFraction(s), dir)?);
+    } else {
+        for n in ["roc", "auroc-fraction"] {
+            skipped.push((
+                n.to_string(),
+                "no step-score table (--scores) was given".to_string(),
+            ));
+        }
+    }
+    figures.push(render(&CostWedge(s), dir)?);
+    if s["robustness"]["contrasts"].is_object() {
+        figures.push(render(&Robustness(s), dir)?);
+    } else {
+        skipped.push((
+            "robustness".into(),
+            "no cell carries more than one draw".into(),
+        ));
+    }
+    skipped.push((
+        "trajectory-strip".into(),
+        "needs per-step logs (signal_trace, source_is_strong), which a cell table does not carry"
+            .into(),
+    ));
+    skipped.push((
+        "alpha-sweep".into(),
+        "needs runs at several α; one cell table holds one α".into(),
+    ));
+    Ok((figures, skipped))
+}
