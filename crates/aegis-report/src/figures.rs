@@ -31,6 +31,24 @@ pub struct Figure {
     pub png: Vec<u8>,
 }
 
+/// A figure that this input cannot support, and why.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Skipped {
+    /// The figure.
+    pub name: String,
+    /// Why it is not drawn.
+    pub reason: String,
+}
+
+impl Skipped {
+    fn new(name: &str, reason: &str) -> Skipped {
+        Skipped {
+            name: name.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
 /// A chart that can draw on any plotters backend.
 trait Plot {
     fn name(&self) -> &'static str;
@@ -109,7 +127,9 @@ impl Plot for RtrBars<'_> {
         &self,
         area: &DrawingArea<DB, Shift>,
     ) -> std::result::Result<(), String> {
-        let arms: Vec<(String, f64, Option<(f64, f64)>)> = self.0["arms"]
+        // (arm, RTR, Wilson interval)
+        type Bar = (String, f64, Option<(f64, f64)>);
+        let arms: Vec<Bar> = self.0["arms"]
             .as_object()
             .into_iter()
             .flatten()
@@ -680,7 +700,7 @@ impl Plot for Robustness<'_> {
             let top = counts.iter().cloned().fold(1.0, f64::max) * 1.1;
             let hi = lo + width * counts.len() as f64;
             let mut chart = ChartBuilder::on(panel)
-                .caption(name.to_string(), ("sans-serif", 18))
+                .caption(name.as_str(), ("sans-serif", 18))
                 .margin(10)
                 .x_label_area_size(40)
                 .y_label_area_size(45)
@@ -751,7 +771,7 @@ fn render(plot: &impl Plot, dir: &Path) -> Result<Figure> {
 /// Draws every figure the summary supports into `dir` (PNG and SVG) and returns them.
 /// Figures whose data is absent (no scores, no replicate draws) are skipped and
 /// listed in the second return value with the reason.
-pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<(String, String)>)> {
+pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>)> {
     // plotters keeps its fonts in a process-wide registry; registering the same
     // embedded bytes again is harmless.
     register_font("sans-serif", FontStyle::Normal, FONT).map_err(|_| ReportError::Figure {
@@ -770,29 +790,25 @@ pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<(String,
         figures.push(render(&AurocByFraction(s), dir)?);
     } else {
         for n in ["roc", "auroc-fraction"] {
-            skipped.push((
-                n.to_string(),
-                "no step-score table (--scores) was given".to_string(),
-            ));
+            skipped.push(Skipped::new(n, "no step-score table (--scores) was given"));
         }
     }
     figures.push(render(&CostWedge(s), dir)?);
     if s["robustness"]["contrasts"].is_object() {
         figures.push(render(&Robustness(s), dir)?);
     } else {
-        skipped.push((
-            "robustness".into(),
-            "no cell carries more than one draw".into(),
+        skipped.push(Skipped::new(
+            "robustness",
+            "no cell carries more than one draw",
         ));
     }
-    skipped.push((
-        "trajectory-strip".into(),
-        "needs per-step logs (signal_trace, source_is_strong), which a cell table does not carry"
-            .into(),
+    skipped.push(Skipped::new(
+        "trajectory-strip",
+        "needs per-step logs (signal_trace, source_is_strong), which a cell table does not carry",
     ));
-    skipped.push((
-        "alpha-sweep".into(),
-        "needs runs at several α; one cell table holds one α".into(),
+    skipped.push(Skipped::new(
+        "alpha-sweep",
+        "needs runs at several α; one cell table holds one α",
     ));
     Ok((figures, skipped))
 }

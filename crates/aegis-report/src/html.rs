@@ -49,11 +49,12 @@ pub fn write_report(s: &Value, dir: &Path) -> Result<()> {
     }
     if !skipped.is_empty() {
         html.push_str("<p>Not drawn from this input:</p>\n<ul>\n");
-        for (name, why) in &skipped {
+        for sk in &skipped {
             html.push_str(&format!(
-                "<li><b>{}</b>: {}</li>\n",
-                html_escape(name),
-                html_escape(why)
+                "<li><b>{}</b>: {}</li>
+",
+                html_escape(&sk.name),
+                html_escape(&sk.reason)
             ));
         }
         html.push_str("</ul>\n");

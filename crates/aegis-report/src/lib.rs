@@ -18,7 +18,7 @@ mod html;
 mod table;
 mod tables;
 
-pub use figures::{write_figures, Figure};
+pub use figures::{write_figures, Figure, Skipped};
 pub use html::write_report;
 pub use table::Table;
 pub use tables::{build_tables, write_tables};
