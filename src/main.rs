@@ -1,6 +1,7 @@
 //! `aegis`: the command-line front end of AEGIS.
 
 mod analyze;
+mod audit;
 mod calibrate;
 mod csv_table;
 mod output;
@@ -24,6 +25,7 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     Analyze(analyze::AnalyzeArgs),
+    Audit(audit::AuditArgs),
     Calibrate(calibrate::CalibrateArgs),
     /// The runtime gate, offline.
     #[command(subcommand)]
@@ -39,6 +41,11 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Analyze(args) => analyze::run(args),
+        Command::Audit(args) => match audit::run(args) {
+            Ok(true) => Ok(()),
+            Ok(false) => std::process::exit(audit::CONTRADICTIONS_FOUND),
+            Err(e) => Err(e),
+        },
         Command::Calibrate(args) => calibrate::run(args),
         Command::Gate(GateCommand::Replay(args)) => replay::run(args),
     };

@@ -19,6 +19,7 @@
 //! ```
 
 pub mod analysis;
+pub mod audit;
 pub mod cells;
 mod error;
 pub mod probe_auc;
