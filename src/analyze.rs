@@ -42,6 +42,18 @@ pub struct AnalyzeArgs {
     /// Seed of every resampling stream.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// The frozen pre-registration plan (TOML). Its SHA-256 is checked against
+    /// the hash recorded with the run (`plan.sha256` beside the cell table, or
+    /// --plan-sha256); its `[analysis]` table sets the analysis settings.
+    #[arg(long, value_name = "prereg.toml")]
+    plan: Option<PathBuf>,
+    /// The plan hash recorded when the plan was frozen (overrides plan.sha256).
+    #[arg(long = "plan-sha256", value_name = "HEX")]
+    plan_sha256: Option<String>,
+    /// Analyse although the plan changed since it was frozen, recording this
+    /// reason as a deviation.
+    #[arg(long = "accept-plan-change", value_name = "WHY")]
+    accept_plan_change: Option<String>,
     /// Output directory (created if needed).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -167,15 +179,116 @@ fn read_scores(path: &Path) -> Result<Vec<StepScore>> {
     Ok(out)
 }
 
+/// The `[analysis]` table of a pre-registration plan; other tables are the
+/// runner's and are ignored here.
+#[derive(serde::Deserialize, Default)]
+struct Plan {
+    #[serde(default)]
+    analysis: PlanAnalysis,
+}
+
+#[derive(serde::Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct PlanAnalysis {
+    boot: Option<usize>,
+    seed: Option<u64>,
+    fwer: Option<f64>,
+    fdr: Option<f64>,
+    floor_discordant: Option<u64>,
+    floor_a_fail: Option<usize>,
+    floor_episodes: Option<usize>,
+    redraws: Option<usize>,
+    power_effect: Option<f64>,
+    cluster_boot: Option<usize>,
+    early_window: Option<f64>,
+}
+
+/// Checks the plan's hash against the recorded one; returns the plan, its
+/// record for the summary, and any deviation.
+fn check_plan(args: &AnalyzeArgs) -> Result<(Plan, Value, Option<Value>)> {
+    use sha2::{Digest, Sha256};
+    let Some(path) = &args.plan else {
+        let record = serde_json::json!({"path": null, "sha256": null, "status": "no plan given"});
+        let deviation = serde_json::json!({
+            "what": "no pre-registration plan was checked",
+            "why": "aegis analyze ran without --plan",
+            "effect": "the analysis settings are the defaults, not verified as frozen before the main factorial",
+        });
+        return Ok((Plan::default(), record, Some(deviation)));
+    };
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let hash: String = Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    let text =
+        String::from_utf8(bytes).map_err(|_| anyhow::anyhow!("{}: not UTF-8", path.display()))?;
+    let plan: Plan = toml::from_str(&text).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: {}",
+            path.display(),
+            e.to_string().replace('\n', " ").trim().to_string()
+        )
+    })?;
+    let recorded_file = args.cells.with_file_name("plan.sha256");
+    let recorded = match &args.plan_sha256 {
+        Some(h) => Some((h.trim().to_lowercase(), "--plan-sha256".to_string())),
+        None => std::fs::read_to_string(&recorded_file).ok().map(|h| {
+            (
+                h.split_whitespace().next().unwrap_or("").to_lowercase(),
+                recorded_file.display().to_string(),
+            )
+        }),
+    };
+    let (status, deviation) = match recorded {
+        None => (
+            "not recorded".to_string(),
+            Some(serde_json::json!({
+                "what": "the plan's hash was not recorded with the run",
+                "why": format!("neither --plan-sha256 nor {} was found", recorded_file.display()),
+                "effect": "the plan cannot be shown to be the one frozen before the main factorial",
+            })),
+        ),
+        Some((h, _)) if h == hash => ("matches".to_string(), None),
+        Some((h, from)) => match &args.accept_plan_change {
+            None => bail!(
+                "{}: the plan changed since it was frozen: SHA-256 {hash}, recorded {h} ({from}); \
+                 pass --accept-plan-change WHY to analyse anyway and record a deviation",
+                path.display()
+            ),
+            Some(why) => (
+                "changed (accepted)".to_string(),
+                Some(serde_json::json!({
+                    "what": format!("the plan changed after it was frozen (recorded {h}, now {hash})"),
+                    "why": why,
+                    "effect": "the settings of the changed plan were used",
+                })),
+            ),
+        },
+    };
+    let record =
+        serde_json::json!({"path": path.display().to_string(), "sha256": hash, "status": status});
+    Ok((plan, record, deviation))
+}
+
 pub fn run(args: AnalyzeArgs) -> Result<()> {
+    let (plan, plan_record, plan_deviation) = check_plan(&args)?;
     let cells = read_cells(&args.cells)?;
     // Row errors already name the file and line.
     let table = CellTable::new(cells)?;
+    let p = &plan.analysis;
+    let defaults = AnalysisConfig::default();
     let config = AnalysisConfig {
-        boot: args.boot,
-        seed: args.seed,
-        redraws: args.redraws,
-        ..AnalysisConfig::default()
+        boot: p.boot.unwrap_or(args.boot),
+        seed: p.seed.unwrap_or(args.seed),
+        redraws: p.redraws.unwrap_or(args.redraws),
+        fwer: p.fwer.unwrap_or(defaults.fwer),
+        fdr: p.fdr.unwrap_or(defaults.fdr),
+        floor_discordant: p.floor_discordant.unwrap_or(defaults.floor_discordant),
+        floor_a_fail: p.floor_a_fail.unwrap_or(defaults.floor_a_fail),
+        floor_episodes: p.floor_episodes.unwrap_or(defaults.floor_episodes),
+        power_effect: p.power_effect.unwrap_or(defaults.power_effect),
+        ..defaults
     };
     let mut summary =
         analyze(&table, &config).map_err(|e| anyhow::anyhow!("{}: {e}", args.cells.display()))?;
@@ -183,8 +296,11 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
         Some(path) => {
             let scores = read_scores(path)?;
             let cfg = AurocConfig {
-                cluster_boot: args.cluster_boot,
-                seed: args.seed,
+                cluster_boot: p.cluster_boot.unwrap_or(args.cluster_boot),
+                seed: config.seed,
+                early_window: p
+                    .early_window
+                    .unwrap_or(AurocConfig::default().early_window),
                 ..AurocConfig::default()
             };
             let (auroc, k1) = auroc_summary(&scores, &cfg)
@@ -197,6 +313,13 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
             summary["kill"]["K1"] =
                 serde_json::json!({"triggered": null, "why": "no --scores table given"});
         }
+    }
+    summary["plan"] = plan_record;
+    if let Some(d) = plan_deviation {
+        summary["deviations"]
+            .as_array_mut()
+            .expect("deviations is a list")
+            .push(d);
     }
     summary["inputs"] = serde_json::json!({
         "cells": args.cells.display().to_string(),

@@ -241,3 +241,82 @@ fn analyze_rejects_malformed_cell_tables_naming_file_line_and_value() {
     );
     assert_one_line_error(&out, &["s.csv", "line 2", "\"nan\"", "finite"]);
 }
+
+#[test]
+fn the_plan_hash_is_checked_and_a_change_is_refused_or_recorded() {
+    use sha2::{Digest, Sha256};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::copy(example("cells.csv"), d.join("cells.csv")).unwrap();
+    let plan = "[analysis]\nboot = 200\nseed = 3\n\n[grid]\ntasks = 10\n";
+    std::fs::write(d.join("prereg.toml"), plan).unwrap();
+    let hash: String = Sha256::digest(plan.as_bytes())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "analyze",
+            "--cells",
+            "cells.csv",
+            "--plan",
+            "prereg.toml",
+            "--out",
+            "o",
+        ];
+        args.extend_from_slice(extra);
+        aegis(&args, d)
+    };
+    let summary = || -> Value {
+        serde_json::from_slice(&std::fs::read(d.join("o/summary.json")).unwrap()).unwrap()
+    };
+
+    // Not recorded: analysed, with a deviation.
+    assert!(run(&[]).status.success());
+    assert_eq!(summary()["plan"]["status"], "not recorded");
+    assert_eq!(
+        summary()["settings"]["boot"],
+        200,
+        "the plan's [analysis] table sets the settings"
+    );
+
+    // Recorded beside the cells and matching: no plan deviation.
+    std::fs::write(d.join("plan.sha256"), format!("{hash}  prereg.toml\n")).unwrap();
+    assert!(run(&[]).status.success());
+    let s = summary();
+    assert_eq!(s["plan"]["status"], "matches");
+    assert!(s["deviations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|x| !x["what"].as_str().unwrap().contains("plan")));
+
+    // Changed after freezing: refused with one line, unless accepted with a reason.
+    std::fs::write(
+        d.join("prereg.toml"),
+        plan.replace("boot = 200", "boot = 100"),
+    )
+    .unwrap();
+    let out = run(&[]);
+    assert_one_line_error(&out, &["prereg.toml", "changed since it was frozen", &hash]);
+    assert!(run(&[
+        "--accept-plan-change",
+        "bootstrap size reduced for a smoke test"
+    ])
+    .status
+    .success());
+    let s = summary();
+    assert_eq!(s["plan"]["status"], "changed (accepted)");
+    assert!(s["deviations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|x| x["why"] == "bootstrap size reduced for a smoke test"));
+
+    // A typo in the plan's [analysis] table is an error, not a silent default.
+    std::fs::write(d.join("prereg.toml"), "[analysis]\nbootstrap = 5\n").unwrap();
+    assert_one_line_error(
+        &run(&["--plan-sha256", "00"]),
+        &["prereg.toml", "bootstrap"],
+    );
+}
