@@ -227,7 +227,7 @@ fn check_plan(args: &AnalyzeArgs) -> Result<(Plan, Value, Option<Value>)> {
         anyhow::anyhow!(
             "{}: {}",
             path.display(),
-            e.to_string().replace('\n', " ").trim().to_string()
+            e.to_string().replace('\n', " ").trim()
         )
     })?;
     let recorded_file = args.cells.with_file_name("plan.sha256");

@@ -38,7 +38,7 @@ pub fn run(args: AuditArgs) -> Result<bool> {
         anyhow::anyhow!(
             "{}: {}",
             args.table.display(),
-            e.to_string().replace('\n', " ").trim().to_string()
+            e.to_string().replace('\n', " ").trim()
         )
     })?;
     let report = audit(&table);
