@@ -170,7 +170,7 @@ fn read_scores(path: &Path) -> Result<Vec<StepScore>> {
             fraction: f,
             score: s,
             signal: signal.map_or("probe", |c| row.text(c)).to_string(),
-            origin: row.origin(),
+            line: row.line,
         });
     }
     if out.is_empty() {
@@ -272,8 +272,19 @@ fn check_plan(args: &AnalyzeArgs) -> Result<(Plan, Value, Option<Value>)> {
 }
 
 pub fn run(args: AnalyzeArgs) -> Result<()> {
+    let started = std::time::Instant::now();
+    let mut timings = serde_json::Map::new();
+    let mut lap = {
+        let mut last = std::time::Instant::now();
+        move |name: &str, timings: &mut serde_json::Map<String, Value>| {
+            let now = std::time::Instant::now();
+            timings.insert(name.into(), serde_json::json!((now - last).as_secs_f64()));
+            last = now;
+        }
+    };
     let (plan, plan_record, plan_deviation) = check_plan(&args)?;
     let cells = read_cells(&args.cells)?;
+    lap("read_cells", &mut timings);
     // Row errors already name the file and line.
     let table = CellTable::new(cells)?;
     let p = &plan.analysis;
@@ -292,9 +303,11 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
     };
     let mut summary =
         analyze(&table, &config).map_err(|e| anyhow::anyhow!("{}: {e}", args.cells.display()))?;
+    lap("analyze_cells", &mut timings);
     match &args.scores {
         Some(path) => {
             let scores = read_scores(path)?;
+            lap("read_scores", &mut timings);
             let cfg = AurocConfig {
                 cluster_boot: p.cluster_boot.unwrap_or(args.cluster_boot),
                 seed: config.seed,
@@ -307,6 +320,7 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
                 .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
             summary["auroc"] = auroc;
             summary["kill"]["K1"] = k1;
+            lap("auroc", &mut timings);
         }
         None => {
             summary["auroc"] = Value::Null;
@@ -332,6 +346,14 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
     }
     print_headline(&summary);
     aegis_report::write_report(&summary, &args.out)?;
+    lap("report", &mut timings);
+    if std::env::var_os("AEGIS_TIMINGS").is_some() {
+        eprintln!(
+            "timings (s): {} — total {:.3}",
+            Value::Object(timings),
+            started.elapsed().as_secs_f64()
+        );
+    }
     write_json(&args.out.join("summary.json"), &summary)
 }
 

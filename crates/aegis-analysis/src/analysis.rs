@@ -142,25 +142,40 @@ fn pairs(o: &Outcomes, pool: &[usize], b: Arm, other: Arm) -> (Pairs, Vec<(bool,
 }
 
 /// Percentile CI of the paired RTR difference, resampling whole cells.
+///
+/// A resample of `n` cells with replacement only matters through how many of
+/// them are B-wins (+1), other-wins (−1) or ties (0), and those counts are
+/// multinomial. Each resample therefore draws `k₊ ~ Binomial(n, n₊/n)` and
+/// `k₋ ~ Binomial(n − k₊, n₋/(n − n₊))` — exactly the law of the `n`-draw
+/// resample, in two draws instead of `n`.
 fn bootstrap_diff(
     paired: &[(bool, bool)],
     resamples: usize,
     seed: u64,
     purpose: &str,
 ) -> Option<[f64; 2]> {
+    use rand_distr::{Binomial, Distribution};
     if paired.is_empty() {
         return None;
     }
+    let n = paired.len() as u64;
+    let plus = paired.iter().filter(|(b, o)| *b && !*o).count() as u64;
+    let minus = paired.iter().filter(|(b, o)| !*b && *o).count() as u64;
+    let p_plus = plus as f64 / n as f64;
+    let p_minus_given_not_plus = if n == plus {
+        0.0
+    } else {
+        minus as f64 / (n - plus) as f64
+    };
     let mut s = stream(seed, purpose);
-    let n = u32::try_from(paired.len()).expect("fewer than 2^32 cells");
-    let delta: Vec<i32> = paired.iter().map(|(b, o)| *b as i32 - *o as i32).collect();
+    let first = Binomial::new(n, p_plus).expect("a probability in [0, 1]");
     let mut diffs: Vec<f64> = (0..resamples)
         .map(|_| {
-            let mut d = 0i64;
-            for _ in 0..n {
-                d += delta[s.next_below_u32(n) as usize] as i64;
-            }
-            d as f64 / n as f64
+            let k_plus = first.sample(&mut s);
+            let k_minus = Binomial::new(n - k_plus, p_minus_given_not_plus)
+                .expect("a probability in [0, 1]")
+                .sample(&mut s);
+            (k_plus as f64 - k_minus as f64) / n as f64
         })
         .collect();
     Some(percentile_interval(&mut diffs))
@@ -704,10 +719,22 @@ fn robustness(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
         .map(|arm| (arm, draws_of(arm)))
         .collect();
     let mut s = stream(cfg.seed, "robustness");
+    // Two draws per cell is the common case: one random bit picks between them.
+    let (mut bits, mut left) = (0u64, 0u32);
     let mut pick = |draws: &[bool]| -> Option<bool> {
         match draws.len() {
             0 => None,
             1 => Some(draws[0]),
+            2 => {
+                if left == 0 {
+                    bits = rand_core::RngCore::next_u64(&mut s);
+                    left = 64;
+                }
+                let bit = (bits & 1) as usize;
+                bits >>= 1;
+                left -= 1;
+                Some(draws[bit])
+            }
             n => Some(draws[s.next_below_u32(n as u32) as usize]),
         }
     };

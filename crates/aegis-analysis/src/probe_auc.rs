@@ -25,8 +25,8 @@ pub struct StepScore {
     pub score: f64,
     /// Which signal (`probe`, `chunk_delta`, …).
     pub signal: String,
-    /// `scores.csv:LINE`, for messages.
-    pub origin: String,
+    /// The row's line in its file, for messages (the caller names the file).
+    pub line: u64,
 }
 
 /// Settings of the precondition analysis.
@@ -79,7 +79,7 @@ impl Episode {
 
 fn episodes_of(rows: &[&StepScore]) -> Result<(Vec<Episode>, usize)> {
     let mut tasks: BTreeMap<&str, usize> = BTreeMap::new();
-    let mut by_episode: BTreeMap<(&str, &str), (Episode, &str)> = BTreeMap::new();
+    let mut by_episode: BTreeMap<(&str, &str), (Episode, u64)> = BTreeMap::new();
     for r in rows {
         let n_tasks = tasks.len();
         let task = *tasks.entry(r.task.as_str()).or_insert(n_tasks);
@@ -92,15 +92,15 @@ fn episodes_of(rows: &[&StepScore]) -> Result<(Vec<Episode>, usize)> {
                         label: r.label,
                         steps: Vec::new(),
                     },
-                    r.origin.as_str(),
+                    r.line,
                 )
             });
         if entry.0.label != r.label {
             return Err(AnalysisError::InvalidInput {
                 statistic: "step-score table",
                 reason: format!(
-                    "{}: episode {:?} of task {:?} has label {} here but {} at {}",
-                    r.origin, r.episode, r.task, r.label as u8, entry.0.label as u8, entry.1
+                    "line {}: episode {:?} of task {:?} has label {} here but {} at line {}",
+                    r.line, r.episode, r.task, r.label as u8, entry.0.label as u8, entry.1
                 ),
             });
         }
@@ -130,10 +130,11 @@ fn read_all(episodes: &[Episode], f: f64) -> (Vec<bool>, Vec<f64>, Vec<usize>) {
 /// Percentile CI of the AUROC over resamples of whole tasks; resamples with
 /// one class only are skipped (and counted).
 ///
-/// A resample is a multiset of tasks, so each episode carries its task's
-/// multiplicity as a weight. The episodes are sorted once; each resample's
-/// Mann–Whitney AUROC (ties ½) is then one pass over the tie groups in score
-/// order, `O(n)` instead of a sort per resample.
+/// A resample is a multiset of tasks, so its Mann–Whitney count is a weighted
+/// sum over task pairs: `U = Σ_t Σ_u w_t w_u M[t][u]`, where `M[t][u]` counts
+/// (positive of task t, negative of task u) pairs ordered correctly (ties ½)
+/// and `w` are the task multiplicities. `M` is built once in one sorted pass;
+/// each resample then costs `O(tasks²)`, not a pass over the episodes.
 fn cluster_ci(
     labels: &[bool],
     scores: &[f64],
@@ -148,46 +149,65 @@ fn cluster_ci(
     if present.is_empty() {
         return (None, 0);
     }
+    let t = n_tasks;
     let mut order: Vec<usize> = (0..scores.len()).collect();
     order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]));
-    // Tie groups as ranges of `order`.
-    let mut groups = Vec::new();
+    let mut pairs = vec![0.0f64; t * t]; // M[t][u], row = positive's task
+    let mut neg_below = vec![0.0f64; t];
+    let mut neg_here = vec![0.0f64; t];
+    let (mut pos_count, mut neg_count) = (vec![0.0f64; t], vec![0.0f64; t]);
     let mut start = 0;
-    for i in 1..=order.len() {
-        if i == order.len() || scores[order[i]] != scores[order[start]] {
-            groups.push(start..i);
-            start = i;
+    while start < order.len() {
+        let mut end = start + 1;
+        while end < order.len() && scores[order[end]] == scores[order[start]] {
+            end += 1;
         }
+        neg_here.fill(0.0);
+        for &i in &order[start..end] {
+            if !labels[i] {
+                neg_here[tasks[i]] += 1.0;
+                neg_count[tasks[i]] += 1.0;
+            }
+        }
+        for &i in &order[start..end] {
+            if labels[i] {
+                let row = &mut pairs[tasks[i] * t..(tasks[i] + 1) * t];
+                for u in 0..t {
+                    row[u] += neg_below[u] + 0.5 * neg_here[u];
+                }
+                pos_count[tasks[i]] += 1.0;
+            }
+        }
+        for u in 0..t {
+            neg_below[u] += neg_here[u];
+        }
+        start = end;
     }
     let mut s = stream(cfg.seed, purpose);
-    let mut weight = vec![0u32; n_tasks];
+    let mut weight = vec![0.0f64; t];
     let mut values = Vec::with_capacity(cfg.cluster_boot);
     let mut skipped = 0;
     for _ in 0..cfg.cluster_boot {
-        weight.fill(0);
+        weight.fill(0.0);
         for _ in 0..present.len() {
-            weight[present[s.next_below_u32(present.len() as u32) as usize]] += 1;
+            weight[present[s.next_below_u32(present.len() as u32) as usize]] += 1.0;
         }
-        let (mut neg_below, mut numerator, mut total_pos) = (0.0f64, 0.0f64, 0.0f64);
-        for g in &groups {
-            let (mut wp, mut wn) = (0.0f64, 0.0f64);
-            for &i in &order[g.clone()] {
-                let w = weight[tasks[i]] as f64;
-                if labels[i] {
-                    wp += w;
-                } else {
-                    wn += w;
-                }
-            }
-            numerator += wp * (neg_below + 0.5 * wn);
-            neg_below += wn;
-            total_pos += wp;
-        }
-        if total_pos == 0.0 || neg_below == 0.0 {
+        let positives: f64 = (0..t).map(|k| weight[k] * pos_count[k]).sum();
+        let negatives: f64 = (0..t).map(|k| weight[k] * neg_count[k]).sum();
+        if positives == 0.0 || negatives == 0.0 {
             skipped += 1;
-        } else {
-            values.push(numerator / (total_pos * neg_below));
+            continue;
         }
+        let mut u_stat = 0.0;
+        for a in 0..t {
+            if weight[a] == 0.0 {
+                continue;
+            }
+            let row = &pairs[a * t..(a + 1) * t];
+            let inner: f64 = (0..t).map(|b| weight[b] * row[b]).sum();
+            u_stat += weight[a] * inner;
+        }
+        values.push(u_stat / (positives * negatives));
     }
     if values.is_empty() {
         return (None, skipped);

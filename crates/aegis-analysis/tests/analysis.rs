@@ -281,7 +281,7 @@ fn step(task: &str, ep: usize, label: bool, fraction: f64, score: f64) -> StepSc
         fraction,
         score,
         signal: "probe".into(),
-        origin: format!("scores.csv:{ep}"),
+        line: ep as u64 + 2,
     }
 }
 
@@ -338,7 +338,10 @@ fn one_class_only_is_reported_not_fatal_and_labels_must_agree() {
     let err = auroc_summary(&bad, &AurocConfig::default())
         .unwrap_err()
         .to_string();
-    assert!(err.contains("has label 0 here but 1"), "{err}");
+    assert!(
+        err.contains("line 3: episode \"1\" of task \"a\" has label 0 here but 1 at line 3"),
+        "{err}"
+    );
 }
 
 /// The power note's formula (Connor 1987, one-sided normal approximation, with
