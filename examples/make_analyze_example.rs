@@ -1,4 +1,4 @@
-//! Writes `examples/analyze/{cells,scores}.csv` (20 seeds per task); then run
+//! Writes `examples/analyze/{cells,scores,traces}.csv` (20 seeds per task); then run
 //! `aegis analyze --cells examples/analyze/cells.csv --scores examples/analyze/scores.csv --out analysis`.
 //!
 //! `-- --seeds N --score-seeds M --draws K --out DIR` writes a larger set
@@ -22,13 +22,17 @@ fn main() -> std::io::Result<()> {
     );
     std::fs::create_dir_all(&dir)?;
     let seeds = number("--seeds", 20);
-    let (cells, scores) = generate::tables_sized(
+    let t = generate::tables_sized(
         seeds,
         number("--score-seeds", seeds),
         number("--draws", 1) as u32,
     );
-    std::fs::write(dir.join("cells.csv"), cells)?;
-    std::fs::write(dir.join("scores.csv"), scores)?;
-    eprintln!("wrote {}/cells.csv and scores.csv", dir.display());
+    std::fs::write(dir.join("cells.csv"), t.cells)?;
+    std::fs::write(dir.join("scores.csv"), t.scores)?;
+    std::fs::write(dir.join("traces.csv"), t.traces)?;
+    eprintln!(
+        "wrote {}/cells.csv, scores.csv and traces.csv",
+        dir.display()
+    );
     Ok(())
 }

@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use aegis_analysis::probe_auc::{auroc_summary, AurocConfig, StepScore};
+use aegis_analysis::traces::TraceStep;
 use aegis_analysis::{analyze, AnalysisConfig, Arm, Cell, CellTable, Stratum};
 use anyhow::{bail, Context, Result};
 use serde_json::Value;
@@ -54,6 +55,14 @@ pub struct AnalyzeArgs {
     /// reason as a deviation.
     #[arg(long = "accept-plan-change", value_name = "WHY")]
     accept_plan_change: Option<String>,
+    /// Per-step traces (`task,seed,arm,step,score,strong,fire`), for the
+    /// report's trajectory strip.
+    #[arg(long, value_name = "traces.csv")]
+    traces: Option<PathBuf>,
+    /// The headline α: rows of the cell table with another `alpha` are B runs
+    /// of the α sweep, used only for the overhead/recovery curve.
+    #[arg(long, default_value_t = 0.10)]
+    alpha: f64,
     /// Output directory (created if needed).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -77,6 +86,7 @@ fn read_cells(path: &Path) -> Result<Vec<Cell>> {
         opt("host"),
         opt("compute"),
     );
+    let alpha = opt("alpha");
     let mut cells = Vec::with_capacity(t.len());
     for row in t.rows() {
         let count = |c: Option<usize>| -> Result<Option<u64>> {
@@ -107,6 +117,16 @@ fn read_cells(path: &Path) -> Result<Vec<Cell>> {
             _ => None,
         };
         let draw_value = count(draw)?.unwrap_or(0);
+        let alpha_value = match alpha {
+            Some(c) if !row.text(c).is_empty() => {
+                let v = row.float(c)?;
+                if !(v > 0.0 && v < 1.0) {
+                    return Err(row.error(c, "α lies in (0, 1)"));
+                }
+                Some(v)
+            }
+            _ => None,
+        };
         let cell = Cell {
             task: task_name.to_string(),
             seed: row.integer(seed)?,
@@ -127,6 +147,7 @@ fn read_cells(path: &Path) -> Result<Vec<Cell>> {
                 .map(|c| row.text(c).to_string())
                 .filter(|h| !h.is_empty()),
             compute: compute_value,
+            alpha: alpha_value,
             origin: row.origin(),
         };
         if let (Some(s), Some(k)) = (cell.steps, cell.strong_steps) {
@@ -143,6 +164,32 @@ fn read_cells(path: &Path) -> Result<Vec<Cell>> {
         bail!("{}: the cell table has no rows", path.display());
     }
     Ok(cells)
+}
+
+fn read_traces(path: &Path) -> Result<Vec<TraceStep>> {
+    let t = CsvTable::read(path)?;
+    let (task, seed, arm, step, score, strong, fire) = (
+        t.require("task")?,
+        t.require("seed")?,
+        t.require("arm")?,
+        t.require("step")?,
+        t.require("score")?,
+        t.require("strong")?,
+        t.require("fire")?,
+    );
+    let mut out = Vec::with_capacity(t.len());
+    for row in t.rows() {
+        out.push(TraceStep {
+            task: row.text(task).to_string(),
+            seed: row.integer(seed)?,
+            arm: Arm::parse(row.text(arm)).map_err(|e| row.error(arm, &e.to_string()))?,
+            step: row.count(step)? as u64,
+            score: row.float(score)?,
+            strong: row.flag(strong)?,
+            fire: row.flag(fire)?,
+        });
+    }
+    Ok(out)
 }
 
 fn read_scores(path: &Path) -> Result<Vec<StepScore>> {
@@ -201,6 +248,7 @@ struct PlanAnalysis {
     power_effect: Option<f64>,
     cluster_boot: Option<usize>,
     early_window: Option<f64>,
+    alpha: Option<f64>,
 }
 
 /// Checks the plan's hash against the recorded one; returns the plan, its
@@ -283,7 +331,10 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
         }
     };
     let (plan, plan_record, plan_deviation) = check_plan(&args)?;
-    let cells = read_cells(&args.cells)?;
+    let headline_alpha = plan.analysis.alpha.unwrap_or(args.alpha);
+    let (cells, sweep): (Vec<Cell>, Vec<Cell>) = read_cells(&args.cells)?
+        .into_iter()
+        .partition(|c| c.alpha.is_none_or(|a| (a - headline_alpha).abs() < 1e-12));
     lap("read_cells", &mut timings);
     // Row errors already name the file and line.
     let table = CellTable::new(cells)?;
@@ -328,6 +379,18 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
                 serde_json::json!({"triggered": null, "why": "no --scores table given"});
         }
     }
+    summary["alpha_sweep"] = if sweep.is_empty() {
+        Value::Null
+    } else {
+        aegis_analysis::sweep::alpha_sweep(&table, headline_alpha, &sweep)?
+    };
+    summary["trajectory_strip"] = match &args.traces {
+        Some(path) => {
+            let traces = read_traces(path)?;
+            aegis_analysis::traces::strip(&table, &traces, 12)
+        }
+        None => Value::Null,
+    };
     summary["plan"] = plan_record;
     if let Some(d) = plan_deviation {
         summary["deviations"]

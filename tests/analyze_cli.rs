@@ -116,6 +116,14 @@ fn analyze_writes_the_documented_summary_and_tables() {
         assert!(early.get(key).is_some(), "auroc.early_window lacks {key}");
     }
     assert_eq!(s["auroc"]["by_fraction"].as_array().unwrap().len(), 10);
+    // The cell table carries B at five α: the sweep has five points, one of them the headline.
+    let sweep = s["alpha_sweep"].as_array().unwrap();
+    assert_eq!(sweep.len(), 5);
+    assert_eq!(sweep.iter().filter(|p| p["headline"] == true).count(), 1);
+    assert_eq!(
+        s["arms"]["B"]["n"], 200,
+        "sweep rows stay out of the headline analysis"
+    );
     for k in ["K1", "K2", "K3"] {
         assert!(s["kill"][k].get("triggered").is_some() && s["kill"][k].get("why").is_some());
     }
@@ -213,6 +221,16 @@ fn analyze_rejects_malformed_cell_tables_naming_file_line_and_value() {
             "empty.csv",
             "task,seed,arm,success\n",
             &["empty.csv", "no rows"],
+        ),
+        (
+            "alpha.csv",
+            "task,seed,arm,success,alpha\nt,0,A,0,\nt,0,B,1,1.5\n",
+            &["alpha.csv", "line 3", "\"1.5\"", "(0, 1)"],
+        ),
+        (
+            "sweepc.csv",
+            "task,seed,arm,success,alpha\nt,0,A,0,\nt,0,C,1,0.05\n",
+            &["sweepc.csv", "line 3", "only arm B"],
         ),
     ];
     for (name, text, needles) in cases {

@@ -51,14 +51,18 @@ mod analyze_generate;
 
 #[test]
 fn generator_reproduces_the_committed_analysis_example() {
-    let (cells, scores) = analyze_generate::tables(20);
+    let t = analyze_generate::tables(20);
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/analyze");
     assert_eq!(
-        cells,
+        t.cells,
         std::fs::read_to_string(dir.join("cells.csv")).unwrap()
     );
     assert_eq!(
-        scores,
+        t.scores,
         std::fs::read_to_string(dir.join("scores.csv")).unwrap()
+    );
+    assert_eq!(
+        t.traces,
+        std::fs::read_to_string(dir.join("traces.csv")).unwrap()
     );
 }

@@ -16,6 +16,8 @@ fn analyze(out: &Path) {
             &ex("cells.csv"),
             "--scores",
             &ex("scores.csv"),
+            "--traces",
+            &ex("traces.csv"),
             "--boot",
             "300",
             "--cluster-boot",
@@ -54,6 +56,8 @@ fn every_figure_is_embedded_as_png_and_svg() {
         "roc",
         "auroc-fraction",
         "cost-wedge",
+        "trajectory-strip",
+        "alpha-sweep",
     ];
     assert_eq!(pngs.len(), figures.len());
     for png in &pngs {
@@ -118,7 +122,7 @@ fn the_page_opens_in_headless_chromium_with_no_broken_image() {
         .unwrap();
     let dom = String::from_utf8_lossy(&out.stdout);
     assert!(
-        dom.contains("data-images-total=\"7\""),
+        dom.contains("data-images-total=\"9\""),
         "the page's image check did not run: {}",
         &dom[..dom.len().min(400)]
     );

@@ -139,6 +139,8 @@ pub struct Cell {
     pub host: Option<String>,
     /// Compute units spent.
     pub compute: Option<f64>,
+    /// The gate's α for this episode, when the table carries an α sweep.
+    pub alpha: Option<f64>,
     /// Where the row came from (for error messages), e.g. `cells.csv: line 12`.
     pub origin: String,
 }

@@ -25,6 +25,8 @@ mod error;
 pub mod probe_auc;
 pub mod resample;
 pub mod stats;
+pub mod sweep;
+pub mod traces;
 
 pub use analysis::{analyze, AnalysisConfig};
 pub use cells::{Arm, Cell, CellTable, Stratum};

@@ -24,6 +24,7 @@ fn cell(task: &str, seed: i64, arm: Arm, success: bool) -> Cell {
         stratum: None,
         host: None,
         compute: None,
+        alpha: None,
         origin: format!("test:{task}/{seed}/{arm}"),
     }
 }

@@ -731,6 +731,218 @@ impl Plot for Robustness<'_> {
     }
 }
 
+struct AlphaSweep<'a>(&'a Value);
+
+impl Plot for AlphaSweep<'_> {
+    fn name(&self) -> &'static str {
+        "alpha-sweep"
+    }
+    fn caption(&self) -> String {
+        "Overhead against recovery over the calibration level α: B's recovered-task rate (Wilson 95%) on the headline \
+         A-failing pool against its strong duty cycle, one point per α (descriptive; the headline α is filled)."
+            .into()
+    }
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        // (α, duty cycle, RTR, Wilson interval, headline)
+        type Point = (f64, f64, f64, Option<(f64, f64)>, bool);
+        let points: Vec<Point> = self.0["alpha_sweep"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(|p| {
+                Some((
+                    f(&p["alpha"])?,
+                    f(&p["duty_cycle"])?,
+                    f(&p["rtr"])?,
+                    pair(&p["rtr_wilson"]),
+                    p["headline"] == true,
+                ))
+            })
+            .collect();
+        let x_max = points.iter().map(|p| p.1).fold(0.05, f64::max) * 1.25;
+        let mut chart = ChartBuilder::on(area)
+            .caption("α sweep: overhead vs recovery", ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(50)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..x_max, 0.0..1.0)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("duty cycle ρ of B (overhead)")
+            .y_desc("RTR of B")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(LineSeries::new(
+                points.iter().map(|p| (p.1, p.2)),
+                BLUE.stroke_width(2),
+            ))
+            .map_err(e)?;
+        for (alpha, rho, rtr, ci, headline) in &points {
+            if let Some((lo, hi)) = ci {
+                error_bar(&mut chart, *rho, *lo, *hi, x_max * 0.006)?;
+            }
+            let style = if *headline {
+                BLUE.filled()
+            } else {
+                WHITE.filled()
+            };
+            chart
+                .draw_series(std::iter::once(Circle::new((*rho, *rtr), 7, style)))
+                .map_err(e)?;
+            chart
+                .draw_series(std::iter::once(Circle::new(
+                    (*rho, *rtr),
+                    7,
+                    BLUE.stroke_width(2),
+                )))
+                .map_err(e)?;
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    format!("α = {alpha}"),
+                    (*rho + x_max * 0.02, *rtr - 0.07),
+                    ("sans-serif", 14),
+                )))
+                .map_err(e)?;
+        }
+        Ok(())
+    }
+}
+
+struct Strip<'a>(&'a Value);
+
+impl Plot for Strip<'_> {
+    fn name(&self) -> &'static str {
+        "trajectory-strip"
+    }
+    fn caption(&self) -> String {
+        "Per-step view of selected episodes: colour is the logged risk score (grey low, red high; black a fault), the \
+         green band marks steps driven by the strong policy, triangles mark gate fires; ✓/✗ is the episode outcome."
+            .into()
+    }
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        let episodes: Vec<&Value> = self.0["trajectory_strip"]["episodes"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .collect();
+        let rows = episodes.len().max(1) as f64;
+        let numbers = |ep: &Value, key: &str| -> Vec<f64> {
+            ep[key]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(Value::as_f64)
+                .collect()
+        };
+        let max_step = episodes
+            .iter()
+            .flat_map(|ep| numbers(ep, "step"))
+            .fold(1.0, f64::max)
+            + 1.0;
+        let scores: Vec<f64> = episodes
+            .iter()
+            .flat_map(|ep| numbers(ep, "score"))
+            .collect();
+        let (lo, hi) = scores
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                (a.min(*x), b.max(*x))
+            });
+        let span = if hi > lo { hi - lo } else { 1.0 };
+        let labels: Vec<String> = episodes
+            .iter()
+            .map(|ep| {
+                let outcome = match ep["success"].as_bool() {
+                    Some(true) => "✓",
+                    Some(false) => "✗",
+                    None => "?",
+                };
+                format!(
+                    "{}/{} {} {outcome}",
+                    ep["task"].as_str().unwrap_or("?"),
+                    ep["seed"],
+                    ep["arm"].as_str().unwrap_or("?")
+                )
+            })
+            .collect();
+        let mut chart = ChartBuilder::on(area)
+            .caption("Trajectory strip", ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(45)
+            .y_label_area_size(150)
+            .build_cartesian_2d(0.0..max_step, -0.5..rows - 0.5)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .y_labels(episodes.len().max(1))
+            .y_label_formatter(&|y: &f64| {
+                let i = y.round();
+                if (y - i).abs() > 1e-6 || i < 0.0 {
+                    return String::new();
+                }
+                labels
+                    .get(labels.len().saturating_sub(1 + i as usize))
+                    .cloned()
+                    .unwrap_or_default()
+            })
+            .x_desc("step")
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(e)?;
+        for (k, ep) in episodes.iter().enumerate() {
+            let y = (episodes.len() - 1 - k) as f64;
+            let steps = numbers(ep, "step");
+            let score = ep["score"].as_array().cloned().unwrap_or_default();
+            let strong = ep["strong"].as_array().cloned().unwrap_or_default();
+            chart
+                .draw_series(steps.iter().enumerate().map(|(i, x)| {
+                    let colour = match score.get(i).and_then(Value::as_f64) {
+                        Some(v) => {
+                            let r = ((v - lo) / span).clamp(0.0, 1.0);
+                            RGBColor(
+                                (170.0 + 40.0 * r) as u8,
+                                (170.0 - 120.0 * r) as u8,
+                                (170.0 - 120.0 * r) as u8,
+                            )
+                        }
+                        None => BLACK,
+                    };
+                    Rectangle::new([(*x, y - 0.28), (*x + 1.0, y + 0.28)], colour.filled())
+                }))
+                .map_err(e)?;
+            chart
+                .draw_series(
+                    steps
+                        .iter()
+                        .enumerate()
+                        .filter(|(i, _)| strong.get(*i).and_then(Value::as_u64) == Some(1))
+                        .map(|(_, x)| {
+                            Rectangle::new([(*x, y - 0.42), (*x + 1.0, y - 0.3)], GREEN.filled())
+                        }),
+                )
+                .map_err(e)?;
+            chart
+                .draw_series(
+                    numbers(ep, "fire")
+                        .into_iter()
+                        .map(|x| TriangleMarker::new((x + 0.5, y + 0.36), 7, BLACK.filled())),
+                )
+                .map_err(e)?;
+        }
+        Ok(())
+    }
+}
+
 fn render(plot: &impl Plot, dir: &Path) -> Result<Figure> {
     let name = plot.name();
     let fail = |reason: String| ReportError::Figure {
@@ -802,13 +1014,24 @@ pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>
             "no cell carries more than one draw",
         ));
     }
-    skipped.push(Skipped::new(
-        "trajectory-strip",
-        "needs per-step logs (signal_trace, source_is_strong), which a cell table does not carry",
-    ));
-    skipped.push(Skipped::new(
-        "alpha-sweep",
-        "needs runs at several α; one cell table holds one α",
-    ));
+    if s["trajectory_strip"]["episodes"]
+        .as_array()
+        .is_some_and(|e| !e.is_empty())
+    {
+        figures.push(render(&Strip(s), dir)?);
+    } else {
+        skipped.push(Skipped::new(
+            "trajectory-strip",
+            "needs per-step traces (--traces), which a cell table does not carry",
+        ));
+    }
+    if s["alpha_sweep"].as_array().is_some_and(|p| p.len() >= 2) {
+        figures.push(render(&AlphaSweep(s), dir)?);
+    } else {
+        skipped.push(Skipped::new(
+            "alpha-sweep",
+            "needs B runs at several α (an `alpha` column in the cell table)",
+        ));
+    }
     Ok((figures, skipped))
 }

@@ -1,0 +1,76 @@
+//! The α sweep (SPEC §3.2): B's recovery and overhead at each calibration
+//! level, for the overhead/recovery curve. Descriptive, never a contrast.
+
+use std::collections::BTreeMap;
+
+use serde_json::{json, Value};
+
+use crate::cells::{Arm, Cell, CellTable};
+use crate::error::{AnalysisError, Result};
+use crate::stats::wilson;
+
+/// One point per α: B's RTR on the headline A-failing pool and its duty cycle.
+/// `headline_alpha` labels the headline table's own B; `sweep` holds the B
+/// rows run at other levels (any other arm there is an error).
+pub fn alpha_sweep(headline: &CellTable, headline_alpha: f64, sweep: &[Cell]) -> Result<Value> {
+    if let Some(c) = sweep.iter().find(|c| c.arm != Arm::B) {
+        return Err(AnalysisError::InvalidInput {
+            statistic: "α sweep",
+            reason: format!(
+                "{}: only arm B is swept over α, but this row is arm {}",
+                c.origin, c.arm
+            ),
+        });
+    }
+    let a_failed = |task: &str, seed: i64| -> Option<bool> {
+        headline
+            .by_key
+            .get(&(task.to_string(), seed))
+            .and_then(|m| m.get(&Arm::A))
+            .and_then(|d| d.values().next())
+            .map(|c| !c.success)
+    };
+    let mut by_alpha: BTreeMap<u64, Vec<&Cell>> = BTreeMap::new();
+    for c in sweep {
+        let a = c.alpha.expect("sweep rows carry an alpha");
+        by_alpha.entry(a.to_bits()).or_default().push(c);
+    }
+    let headline_b: Vec<&Cell> = headline
+        .by_key
+        .values()
+        .filter_map(|m| m.get(&Arm::B).and_then(|d| d.values().next()))
+        .collect();
+    by_alpha
+        .entry(headline_alpha.to_bits())
+        .or_insert(headline_b);
+    let mut points = Vec::new();
+    for (bits, cells) in by_alpha {
+        let alpha = f64::from_bits(bits);
+        let (mut n, mut recovered) = (0u64, 0u64);
+        let (mut steps, mut strong, mut complete) = (0u64, 0u64, true);
+        for c in &cells {
+            if a_failed(&c.task, c.seed) == Some(true) {
+                n += 1;
+                recovered += c.success as u64;
+            }
+            match (c.steps, c.strong_steps) {
+                (Some(s), Some(k)) => {
+                    steps += s;
+                    strong += k;
+                }
+                _ => complete = false,
+            }
+        }
+        points.push(json!({
+            "alpha": alpha,
+            "headline": alpha == headline_alpha,
+            "episodes": cells.len(),
+            "n_a_fail": n,
+            "recovered": recovered,
+            "rtr": if n == 0 { Value::Null } else { json!(recovered as f64 / n as f64) },
+            "rtr_wilson": wilson(recovered, n).map(|i| json!([i.lo, i.hi])),
+            "duty_cycle": if complete && steps > 0 { json!(strong as f64 / steps as f64) } else { Value::Null },
+        }));
+    }
+    Ok(json!(points))
+}
