@@ -1,6 +1,9 @@
 //! `aegis analyze` driven as a user would: on the shipped example and on
 //! malformed tables.
 
+mod common;
+
+use common::assert_one_line_error;
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -160,16 +163,6 @@ fn analyze_writes_the_documented_summary_and_tables() {
         strip(&out.join("summary.json")),
         strip(&again.join("summary.json"))
     );
-}
-
-fn assert_one_line_error(out: &Output, needles: &[&str]) {
-    assert!(!out.status.success());
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    let lines: Vec<_> = stderr.lines().collect();
-    assert_eq!(lines.len(), 1, "expected one line, got: {stderr}");
-    for n in needles {
-        assert!(lines[0].contains(n), "{n:?} not in: {}", lines[0]);
-    }
 }
 
 #[test]

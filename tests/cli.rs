@@ -1,5 +1,8 @@
 //! The `aegis calibrate` and `aegis gate replay` commands, driven as a user would.
 
+mod common;
+
+use common::assert_one_line_error;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -17,17 +20,6 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);
     std::fs::write(&p, text).unwrap();
     p
-}
-
-/// Asserts a failure with a single-line error that mentions every `needle`.
-fn assert_one_line_error(out: &Output, needles: &[&str]) {
-    assert!(!out.status.success(), "expected failure, got success");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    let lines: Vec<_> = stderr.lines().collect();
-    assert_eq!(lines.len(), 1, "expected one line, got: {stderr}");
-    for n in needles {
-        assert!(lines[0].contains(n), "{n:?} not in: {}", lines[0]);
-    }
 }
 
 fn calibration_rows() -> String {
