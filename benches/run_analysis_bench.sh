@@ -23,25 +23,31 @@ pin=""
 command -v taskset >/dev/null && pin="taskset -c 0"
 
 runs=5
-times=()
-for _ in $(seq $runs); do
-  start=$(date +%s.%N)
-  $pin target/release/aegis analyze --cells "$data/cells.csv" --scores "$data/scores.csv" --out "$data/out" 2>/dev/null
-  end=$(date +%s.%N)
-  times+=("$(echo "$end - $start" | bc -l)")
-done
-rust=$(printf '%s\n' "${times[@]}" | sort -g | sed -n "$(( (runs + 1) / 2 ))p")
+# Median wall time of `aegis analyze` over $runs runs, with an optional CPU pin.
+time_rust() {
+  local times=()
+  for _ in $(seq $runs); do
+    local start end
+    start=$(date +%s.%N)
+    $1 target/release/aegis analyze --cells "$data/cells.csv" --scores "$data/scores.csv" --out "$data/out" 2>/dev/null
+    end=$(date +%s.%N)
+    times+=("$(echo "$end - $start" | bc -l)")
+  done
+  printf '%s\n' "${times[@]}" | sort -g | sed -n "$(( (runs + 1) / 2 ))p"
+}
+rust_one=$(time_rust "$pin")
+rust_all=$(time_rust "")
 
 $pin "$venv/bin/python" benches/analysis_reference.py --cells "$data/cells.csv" --scores "$data/scores.csv" --repeat 3 > "$data/reference.json"
-"$venv/bin/python" - "$rust" "$data/reference.json" <<'PY'
-import json, sys
-rust = float(sys.argv[1])
-ref = json.load(open(sys.argv[2]))
+"$venv/bin/python" - "$rust_one" "$rust_all" "$data/reference.json" <<'PY'
+import json, os, sys
+one, every = float(sys.argv[1]), float(sys.argv[2])
+ref = json.load(open(sys.argv[3]))
 py = ref["seconds_total"]
-print(f"numpy {ref.get('numpy')}, scipy {ref.get('scipy')}, statsmodels {ref.get('statsmodels')}")
-print(f"{'implementation':<40} {'median s':>9}")
-print(f"{'aegis analyze (Rust, whole process)':<40} {rust:>9.3f}")
-print(f"{'numpy/scipy/statsmodels (after imports)':<40} {py:>9.3f}")
-print(f"ratio reference / Rust: {py / rust:.2f}")
+print(f"numpy {ref.get('numpy')}, scipy {ref.get('scipy')}, statsmodels {ref.get('statsmodels')}; {os.cpu_count()} cores")
+print(f"{'implementation':<52} {'median s':>9} {'ref/this':>9}")
+print(f"{'numpy/scipy/statsmodels, one core (after imports)':<52} {py:>9.3f} {1.0:>9.2f}")
+print(f"{'aegis analyze, pinned to one core (whole process)':<52} {one:>9.3f} {py / one:>9.2f}")
+print(f"{'aegis analyze, all cores (whole process)':<52} {every:>9.3f} {py / every:>9.2f}")
 print("reference parts:", ", ".join(f"{k} {v:.3f}" for k, v in ref["seconds_by_part"].items()))
 PY

@@ -193,33 +193,40 @@ fn read_traces(path: &Path) -> Result<Vec<TraceStep>> {
 }
 
 fn read_scores(path: &Path) -> Result<Vec<StepScore>> {
-    let t = CsvTable::read(path)?;
-    let task = t.require("task")?;
-    let episode = t.require("episode")?;
-    let label = t.require("label")?;
-    let fraction = t.require("fraction")?;
-    let score = t.require("score")?;
-    let signal = t.optional("signal");
-    let mut out = Vec::with_capacity(t.len());
-    for row in t.rows() {
-        let f = row.float(fraction)?;
-        if !(0.0..=1.0).contains(&f) {
-            return Err(row.error(fraction, "a fraction t/T lies in [0, 1]"));
-        }
-        let s = row.float(score)?;
-        if !s.is_finite() {
-            return Err(row.error(score, "scores in the step-score table must be finite"));
-        }
-        out.push(StepScore {
-            task: row.text(task).to_string(),
-            episode: row.text(episode).to_string(),
-            label: row.flag(label)?,
-            fraction: f,
-            score: s,
-            signal: signal.map_or("probe", |c| row.text(c)).to_string(),
-            line: row.line,
-        });
-    }
+    let mut out = Vec::new();
+    CsvTable::stream(
+        path,
+        |t| {
+            Ok((
+                t.require("task")?,
+                t.require("episode")?,
+                t.require("label")?,
+                t.require("fraction")?,
+                t.require("score")?,
+                t.optional("signal"),
+            ))
+        },
+        |&(task, episode, label, fraction, score, signal), row| {
+            let f = row.float(fraction)?;
+            if !(0.0..=1.0).contains(&f) {
+                return Err(row.error(fraction, "a fraction t/T lies in [0, 1]"));
+            }
+            let s = row.float(score)?;
+            if !s.is_finite() {
+                return Err(row.error(score, "scores in the step-score table must be finite"));
+            }
+            out.push(StepScore {
+                task: row.text(task).to_string(),
+                episode: row.text(episode).to_string(),
+                label: row.flag(label)?,
+                fraction: f,
+                score: s,
+                signal: signal.map_or("probe", |c| row.text(c)).to_string(),
+                line: row.line,
+            });
+            Ok(())
+        },
+    )?;
     if out.is_empty() {
         bail!("{}: the step-score table has no rows", path.display());
     }
@@ -332,12 +339,6 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
     };
     let (plan, plan_record, plan_deviation) = check_plan(&args)?;
     let headline_alpha = plan.analysis.alpha.unwrap_or(args.alpha);
-    let (cells, sweep): (Vec<Cell>, Vec<Cell>) = read_cells(&args.cells)?
-        .into_iter()
-        .partition(|c| c.alpha.is_none_or(|a| (a - headline_alpha).abs() < 1e-12));
-    lap("read_cells", &mut timings);
-    // Row errors already name the file and line.
-    let table = CellTable::new(cells)?;
     let p = &plan.analysis;
     let defaults = AnalysisConfig::default();
     let config = AnalysisConfig {
@@ -352,26 +353,51 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
         power_effect: p.power_effect.unwrap_or(defaults.power_effect),
         ..defaults
     };
-    let mut summary =
-        analyze(&table, &config).map_err(|e| anyhow::anyhow!("{}: {e}", args.cells.display()))?;
-    lap("analyze_cells", &mut timings);
-    match &args.scores {
-        Some(path) => {
-            let scores = read_scores(path)?;
-            lap("read_scores", &mut timings);
-            let cfg = AurocConfig {
-                cluster_boot: p.cluster_boot.unwrap_or(args.cluster_boot),
-                seed: config.seed,
-                early_window: p
-                    .early_window
-                    .unwrap_or(AurocConfig::default().early_window),
-                ..AurocConfig::default()
-            };
-            let (auroc, k1) = auroc_summary(&scores, &cfg)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let auroc_config = AurocConfig {
+        cluster_boot: p.cluster_boot.unwrap_or(args.cluster_boot),
+        seed: config.seed,
+        early_window: p
+            .early_window
+            .unwrap_or(AurocConfig::default().early_window),
+        ..AurocConfig::default()
+    };
+    // The step-score table (the larger file) is read and analysed on a second
+    // thread while the cells are analysed here; each part draws from its own
+    // keyed streams, so the result does not depend on the thread count.
+    let (cells_part, scores_part) = std::thread::scope(|scope| {
+        let scores_job = args.scores.as_ref().map(|path| {
+            let cfg = &auroc_config;
+            scope.spawn(move || -> Result<(Value, Value, f64, f64)> {
+                let t0 = std::time::Instant::now();
+                let scores = read_scores(path)?;
+                let read = t0.elapsed().as_secs_f64();
+                let (auroc, k1) = auroc_summary(&scores, cfg)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                Ok((auroc, k1, read, t0.elapsed().as_secs_f64() - read))
+            })
+        });
+        let cells_part = (|| -> Result<(CellTable, Vec<Cell>, Value)> {
+            let (cells, sweep): (Vec<Cell>, Vec<Cell>) = read_cells(&args.cells)?
+                .into_iter()
+                .partition(|c| c.alpha.is_none_or(|a| (a - headline_alpha).abs() < 1e-12));
+            // Row errors already name the file and line.
+            let table = CellTable::new(cells)?;
+            let summary = analyze(&table, &config)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", args.cells.display()))?;
+            Ok((table, sweep, summary))
+        })();
+        let scores_part = scores_job.map(|job| job.join().expect("the step-score thread panicked"));
+        (cells_part, scores_part)
+    });
+    let (table, sweep, mut summary) = cells_part?;
+    lap("cells", &mut timings);
+    match scores_part {
+        Some(part) => {
+            let (auroc, k1, read, compute) = part?;
             summary["auroc"] = auroc;
             summary["kill"]["K1"] = k1;
-            lap("auroc", &mut timings);
+            timings.insert("scores_read_on_thread".into(), serde_json::json!(read));
+            timings.insert("scores_auroc_on_thread".into(), serde_json::json!(compute));
         }
         None => {
             summary["auroc"] = Value::Null;

@@ -16,16 +16,55 @@ pub struct CsvTable {
 impl CsvTable {
     /// Reads `path`; every row must have as many fields as the header.
     pub fn read(path: &Path) -> Result<CsvTable> {
+        let (mut table, mut reader) = CsvTable::open(path)?;
+        for record in reader.records() {
+            let record = record.map_err(|e| record_error(path, &e))?;
+            let line = record.position().map_or(0, |p| p.line());
+            table.rows.push((line, record));
+        }
+        Ok(table)
+    }
+
+    /// Streams `path` row by row without keeping the rows: `columns` resolves
+    /// the column indices from the header, then `each` sees every row. For
+    /// tables too large to hold as strings.
+    pub fn stream<C>(
+        path: &Path,
+        columns: impl FnOnce(&CsvTable) -> Result<C>,
+        mut each: impl FnMut(&C, Row<'_>) -> Result<()>,
+    ) -> Result<()> {
+        let (table, mut reader) = CsvTable::open(path)?;
+        let cols = columns(&table)?;
+        let mut record = csv::StringRecord::new();
+        while reader
+            .read_record(&mut record)
+            .map_err(|e| record_error(path, &e))?
+        {
+            let line = record.position().map_or(0, |p| p.line());
+            each(
+                &cols,
+                Row {
+                    table: &table,
+                    line,
+                    record: &record,
+                },
+            )?;
+        }
+        Ok(())
+    }
+
+    /// The header, with an open reader positioned at the first data row.
+    fn open(path: &Path) -> Result<(CsvTable, csv::Reader<std::io::BufReader<std::fs::File>>)> {
         let file = std::fs::File::open(path)
             .with_context(|| format!("{}: cannot open", path.display()))?;
-        let mut reader = csv::ReaderBuilder::new()
-            .trim(csv::Trim::All)
-            .from_reader(std::io::BufReader::new(file));
+        // Fields are trimmed when read (`Row::text`): trimming every field of
+        // every record in the parser costs more than the rest of the parse.
+        let mut reader = csv::ReaderBuilder::new().from_reader(std::io::BufReader::new(file));
         let header: Vec<String> = reader
             .headers()
             .with_context(|| format!("{}: cannot read the header", path.display()))?
             .iter()
-            .map(str::to_string)
+            .map(|h| h.trim().to_string())
             .collect();
         if header.iter().all(String::is_empty) {
             bail!("{}: empty file (expected a header row)", path.display());
@@ -36,23 +75,13 @@ impl CsvTable {
                 bail!("{}: line 1: column {name:?} appears twice", path.display());
             }
         }
-        let mut rows = Vec::new();
-        for record in reader.records() {
-            let record = record.map_err(|e| match e.position() {
-                Some(p) => {
-                    anyhow::anyhow!("{}: line {}: {}", path.display(), p.line(), csv_reason(&e))
-                }
-                None => anyhow::anyhow!("{}: {e}", path.display()),
-            })?;
-            let line = record.position().map_or(0, |p| p.line());
-            rows.push((line, record));
-        }
-        Ok(CsvTable {
+        let table = CsvTable {
             path: path.to_path_buf(),
             columns,
             header,
-            rows,
-        })
+            rows: Vec::new(),
+        };
+        Ok((table, reader))
     }
 
     /// Number of data rows.
@@ -86,6 +115,13 @@ impl CsvTable {
     }
 }
 
+fn record_error(path: &Path, e: &csv::Error) -> anyhow::Error {
+    match e.position() {
+        Some(p) => anyhow::anyhow!("{}: line {}: {}", path.display(), p.line(), csv_reason(e)),
+        None => anyhow::anyhow!("{}: {e}", path.display()),
+    }
+}
+
 fn csv_reason(e: &csv::Error) -> String {
     match e.kind() {
         csv::ErrorKind::UnequalLengths {
@@ -109,7 +145,7 @@ pub struct Row<'a> {
 impl Row<'_> {
     /// The raw text of a column.
     pub fn text(&self, column: usize) -> &str {
-        self.record.get(column).unwrap_or("")
+        self.record.get(column).unwrap_or("").trim()
     }
 
     fn name(&self, column: usize) -> &str {

@@ -740,20 +740,23 @@ fn robustness(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
     };
     let mut gaps: BTreeMap<Arm, Vec<f64>> = BTreeMap::new();
     let mut pool = Vec::with_capacity(a.len());
+    let mut b_on_pool: Vec<Option<bool>> = Vec::with_capacity(a.len());
     for _ in 0..cfg.redraws {
         pool.clear();
         pool.extend((0..a.len()).filter(|&i| pick(&a[i]) == Some(false)));
+        // One draw of B per cell per redraw, shared by every contrast.
+        b_on_pool.clear();
+        b_on_pool.extend(pool.iter().map(|&i| pick(&b[i])));
         for (other, other_draws) in &others {
             let (mut n, mut net) = (0i64, 0i64);
-            for &i in &pool {
-                let sb = pick(&b[i]);
+            for (&i, sb) in pool.iter().zip(&b_on_pool) {
                 // A never wins on its own failing pool.
                 let so = if *other == Arm::A {
                     Some(false)
                 } else {
                     pick(&other_draws[i])
                 };
-                if let (Some(sb), Some(so)) = (sb, so) {
+                if let (Some(sb), Some(so)) = (*sb, so) {
                     n += 1;
                     net += sb as i64 - so as i64;
                 }

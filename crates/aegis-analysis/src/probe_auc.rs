@@ -2,7 +2,7 @@
 //! DeLong interval and a task-cluster bootstrap, and AUROC as a function of
 //! the read fraction — for every signal in the step-score table.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 
 use serde_json::{json, Value};
 
@@ -62,53 +62,60 @@ struct Episode {
     label: bool,
     /// (fraction, score) sorted by fraction.
     steps: Vec<(f64, f64)>,
+    /// `prefix[k]` = sum of the first `k` scores, in step order.
+    prefix: Vec<f64>,
 }
 
 impl Episode {
     /// Mean score over steps with fraction ≤ `f`.
     fn read(&self, f: f64) -> Option<f64> {
-        let taken: Vec<f64> = self
-            .steps
-            .iter()
-            .take_while(|(x, _)| *x <= f + EDGE)
-            .map(|(_, s)| *s)
-            .collect();
-        (!taken.is_empty()).then(|| taken.iter().sum::<f64>() / taken.len() as f64)
+        let k = self.steps.partition_point(|(x, _)| *x <= f + EDGE);
+        (k > 0).then(|| self.prefix[k] / k as f64)
     }
 }
 
 fn episodes_of(rows: &[&StepScore]) -> Result<(Vec<Episode>, usize)> {
-    let mut tasks: BTreeMap<&str, usize> = BTreeMap::new();
-    let mut by_episode: BTreeMap<(&str, &str), (Episode, u64)> = BTreeMap::new();
+    let mut tasks: HashMap<&str, usize> = HashMap::new();
+    // Episodes in order of first appearance; the index maps a key to its slot.
+    let mut index: HashMap<(&str, &str), usize> = HashMap::new();
+    let mut episodes: Vec<Episode> = Vec::new();
+    let mut first_line: Vec<u64> = Vec::new();
     for r in rows {
         let n_tasks = tasks.len();
         let task = *tasks.entry(r.task.as_str()).or_insert(n_tasks);
-        let entry = by_episode
+        let slot = *index
             .entry((r.task.as_str(), r.episode.as_str()))
             .or_insert_with(|| {
-                (
-                    Episode {
-                        task,
-                        label: r.label,
-                        steps: Vec::new(),
-                    },
-                    r.line,
-                )
+                episodes.push(Episode {
+                    task,
+                    label: r.label,
+                    steps: Vec::new(),
+                    prefix: Vec::new(),
+                });
+                first_line.push(r.line);
+                episodes.len() - 1
             });
-        if entry.0.label != r.label {
+        let e = &mut episodes[slot];
+        if e.label != r.label {
             return Err(AnalysisError::InvalidInput {
                 statistic: "step-score table",
                 reason: format!(
                     "line {}: episode {:?} of task {:?} has label {} here but {} at line {}",
-                    r.line, r.episode, r.task, r.label as u8, entry.0.label as u8, entry.1
+                    r.line, r.episode, r.task, r.label as u8, e.label as u8, first_line[slot]
                 ),
             });
         }
-        entry.0.steps.push((r.fraction, r.score));
+        e.steps.push((r.fraction, r.score));
     }
-    let mut episodes: Vec<Episode> = by_episode.into_values().map(|(e, _)| e).collect();
     for e in &mut episodes {
         e.steps.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut total = 0.0;
+        e.prefix.reserve(e.steps.len() + 1);
+        e.prefix.push(0.0);
+        for (_, s) in &e.steps {
+            total += s;
+            e.prefix.push(total);
+        }
     }
     Ok((episodes, tasks.len()))
 }

@@ -988,24 +988,25 @@ pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>
         name: "font".into(),
         reason: "the embedded DejaVu Sans did not load".into(),
     })?;
-    let mut figures = vec![
-        render(&RtrBars(s), dir)?,
-        render(&RecoveryCompute(s), dir)?,
-        render(&Forest(s), dir)?,
-        render(&StrataBars(s), dir)?,
+    type Job<'a> = Box<dyn Fn() -> Result<Figure> + Send + Sync + 'a>;
+    let mut jobs: Vec<Job<'_>> = vec![
+        Box::new(|| render(&RtrBars(s), dir)),
+        Box::new(|| render(&RecoveryCompute(s), dir)),
+        Box::new(|| render(&Forest(s), dir)),
+        Box::new(|| render(&StrataBars(s), dir)),
     ];
     let mut skipped = Vec::new();
     if s["auroc"]["early_window"].is_object() {
-        figures.push(render(&Roc(s), dir)?);
-        figures.push(render(&AurocByFraction(s), dir)?);
+        jobs.push(Box::new(|| render(&Roc(s), dir)));
+        jobs.push(Box::new(|| render(&AurocByFraction(s), dir)));
     } else {
         for n in ["roc", "auroc-fraction"] {
             skipped.push(Skipped::new(n, "no step-score table (--scores) was given"));
         }
     }
-    figures.push(render(&CostWedge(s), dir)?);
+    jobs.push(Box::new(|| render(&CostWedge(s), dir)));
     if s["robustness"]["contrasts"].is_object() {
-        figures.push(render(&Robustness(s), dir)?);
+        jobs.push(Box::new(|| render(&Robustness(s), dir)));
     } else {
         skipped.push(Skipped::new(
             "robustness",
@@ -1016,7 +1017,7 @@ pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>
         .as_array()
         .is_some_and(|e| !e.is_empty())
     {
-        figures.push(render(&Strip(s), dir)?);
+        jobs.push(Box::new(|| render(&Strip(s), dir)));
     } else {
         skipped.push(Skipped::new(
             "trajectory-strip",
@@ -1024,12 +1025,28 @@ pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>
         ));
     }
     if s["alpha_sweep"].as_array().is_some_and(|p| p.len() >= 2) {
-        figures.push(render(&AlphaSweep(s), dir)?);
+        jobs.push(Box::new(|| render(&AlphaSweep(s), dir)));
     } else {
         skipped.push(Skipped::new(
             "alpha-sweep",
             "needs B runs at several α (an `alpha` column in the cell table)",
         ));
     }
-    Ok((figures, skipped))
+    // Figures are independent: draw them on every core, keeping their order.
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(jobs.len())
+        .max(1);
+    let per_thread = jobs.len().div_ceil(threads);
+    let figures: Vec<Result<Figure>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = jobs
+            .chunks(per_thread)
+            .map(|chunk| scope.spawn(move || chunk.iter().map(|job| job()).collect::<Vec<_>>()))
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().expect("a figure thread panicked"))
+            .collect()
+    });
+    Ok((figures.into_iter().collect::<Result<Vec<_>>>()?, skipped))
 }
