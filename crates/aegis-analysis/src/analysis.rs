@@ -602,13 +602,17 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
     let k2 = !stratified && !beats_c && !beats_d;
     let b_duty = duty.get(&Arm::B).copied().flatten();
     let kill = json!({
-        "K2": {
-            "triggered": k2,
-            "why": format!(
-                "gain survives stratification: {stratified} (every stratum meeting the floor shows B > C and B > D: {}), \
-                 B>C won: {beats_c}, B>D won: {beats_d}",
-                if any_stratum_met { "checked" } else { "no stratum meets the floor" }
-            ),
+        "K2": if arms.contains(&Arm::B) && arms.contains(&Arm::C) && arms.contains(&Arm::D) {
+            json!({
+                "triggered": k2,
+                "why": format!(
+                    "gain survives stratification: {stratified} (every stratum meeting the floor shows B > C and B > D: {}), \
+                     B>C won: {beats_c}, B>D won: {beats_d}",
+                    if any_stratum_met { "checked" } else { "no stratum meets the floor" }
+                ),
+            })
+        } else {
+            json!({"triggered": Value::Null, "why": "needs arms B, C and D in the cell table"})
         },
         "K3": match b_duty {
             Some(r) => json!({"triggered": r > 0.5, "why": format!("B's duty cycle is {r:.4} (kill above 0.5)")}),

@@ -242,6 +242,24 @@ fn missing_arms_are_listed_and_duplicates_refused() {
 }
 
 #[test]
+fn k2_needs_the_control_arms() {
+    let cells: Vec<Cell> = (0..10)
+        .flat_map(|i| {
+            [
+                cell("t", i, Arm::A, false),
+                cell("t", i, Arm::B, i % 2 == 0),
+            ]
+        })
+        .collect();
+    let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
+    assert_eq!(s["kill"]["K2"]["triggered"], Value::Null);
+    assert!(s["kill"]["K2"]["why"]
+        .as_str()
+        .unwrap()
+        .contains("needs arms B, C and D"));
+}
+
+#[test]
 fn no_arm_a_is_an_error() {
     let cells: Vec<Cell> = (0..4).map(|i| cell("t", i, Arm::B, true)).collect();
     let err = analyze(&CellTable::new(cells).unwrap(), &small_boot())

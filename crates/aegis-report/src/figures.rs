@@ -610,7 +610,7 @@ impl Plot for CostWedge<'_> {
             f(&costs["probe"]).unwrap_or(0.0),
             f(&costs["strong"]).unwrap_or(4.14),
         );
-        let rho = f(&self.0["arms"]["B"]["duty_cycle"]).unwrap_or(0.0);
+        let rho = f(&self.0["arms"]["B"]["duty_cycle"]).ok_or("B's duty cycle is unknown")?;
         let top = cs.max(cw + cp + rho * cs) * 1.15;
         let mut chart = ChartBuilder::on(area)
             .caption(format!("Cost per step (ρ = {rho:.3})"), ("sans-serif", 22))
@@ -1004,7 +1004,14 @@ pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>
             skipped.push(Skipped::new(n, "no step-score table (--scores) was given"));
         }
     }
-    jobs.push(Box::new(|| render(&CostWedge(s), dir)));
+    if s["arms"]["B"]["duty_cycle"].is_number() {
+        jobs.push(Box::new(|| render(&CostWedge(s), dir)));
+    } else {
+        skipped.push(Skipped::new(
+            "cost-wedge",
+            "needs B's steps and strong_steps in the cell table",
+        ));
+    }
     if s["robustness"]["contrasts"].is_object() {
         jobs.push(Box::new(|| render(&Robustness(s), dir)));
     } else {
