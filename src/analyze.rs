@@ -63,6 +63,15 @@ pub struct AnalyzeArgs {
     /// of the α sweep, used only for the overhead/recovery curve.
     #[arg(long, default_value_t = 0.10)]
     alpha: f64,
+    /// Compute units per step of the weak policy, for the cost ratio (C_w).
+    #[arg(long = "cost-weak", default_value_t = 0.45)]
+    cost_weak: f64,
+    /// Compute units per step of one probe read (C_probe).
+    #[arg(long = "cost-probe", default_value_t = 0.0)]
+    cost_probe: f64,
+    /// Compute units per step of the strong policy (C_s).
+    #[arg(long = "cost-strong", default_value_t = 4.14)]
+    cost_strong: f64,
     /// Output directory (created if needed).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -256,6 +265,9 @@ struct PlanAnalysis {
     cluster_boot: Option<usize>,
     early_window: Option<f64>,
     alpha: Option<f64>,
+    cost_weak: Option<f64>,
+    cost_probe: Option<f64>,
+    cost_strong: Option<f64>,
 }
 
 /// Checks the plan's hash against the recorded one; returns the plan, its
@@ -351,7 +363,11 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
         floor_a_fail: p.floor_a_fail.unwrap_or(defaults.floor_a_fail),
         floor_episodes: p.floor_episodes.unwrap_or(defaults.floor_episodes),
         power_effect: p.power_effect.unwrap_or(defaults.power_effect),
-        ..defaults
+        costs: (
+            p.cost_weak.unwrap_or(args.cost_weak),
+            p.cost_probe.unwrap_or(args.cost_probe),
+            p.cost_strong.unwrap_or(args.cost_strong),
+        ),
     };
     let auroc_config = AurocConfig {
         cluster_boot: p.cluster_boot.unwrap_or(args.cluster_boot),
@@ -380,6 +396,13 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
             let (cells, sweep): (Vec<Cell>, Vec<Cell>) = read_cells(&args.cells)?
                 .into_iter()
                 .partition(|c| c.alpha.is_none_or(|a| (a - headline_alpha).abs() < 1e-12));
+            if !cells.iter().any(|c| c.arm == Arm::A) && sweep.iter().any(|c| c.arm == Arm::A) {
+                bail!(
+                    "{}: every arm-A row has an alpha other than the headline --alpha {headline_alpha}; \
+                     only B rows may carry another α",
+                    args.cells.display()
+                );
+            }
             // Row errors already name the file and line.
             let table = CellTable::new(cells)?;
             let summary = analyze(&table, &config)

@@ -119,6 +119,19 @@ fn analyze_writes_the_documented_summary_and_tables() {
         assert!(early.get(key).is_some(), "auroc.early_window lacks {key}");
     }
     assert_eq!(s["auroc"]["by_fraction"].as_array().unwrap().len(), 10);
+    // Present and filled in, not just present.
+    for c in s["primary"].as_array().unwrap() {
+        for key in ["p", "mid_p", "p_holm", "diff", "b_wins"] {
+            assert!(c[key].is_number(), "{}: {key} is {}", c["name"], c[key]);
+        }
+        assert!(c["ci"][0].is_number() && c["ci"][1].is_number());
+    }
+    assert!(s["arms"]["B"]["rtr"].is_number() && s["arms"]["B"]["wilson"][0].is_number());
+    assert!(
+        early["auroc"].is_number()
+            && early["delong_ci"][1].is_number()
+            && early["cluster_ci"][0].is_number()
+    );
     // The cell table carries B at five α: the sweep has five points, one of them the headline.
     let sweep = s["alpha_sweep"].as_array().unwrap();
     assert_eq!(sweep.len(), 5);

@@ -70,6 +70,16 @@ impl AnalysisConfig {
         if !open_unit(self.fwer) || !open_unit(self.fdr) {
             return Err(bad("the FWER and FDR levels must lie in (0, 1)"));
         }
+        let (cw, cp, cs) = self.costs;
+        if !(cw.is_finite()
+            && cp.is_finite()
+            && cs.is_finite()
+            && cw >= 0.0
+            && cp >= 0.0
+            && cs > 0.0)
+        {
+            return Err(bad("compute units are finite, >= 0, and C_s > 0"));
+        }
         if !open_unit(self.power_effect) {
             return Err(bad("the power effect must lie in (0, 1)"));
         }
@@ -154,6 +164,17 @@ fn bootstrap_diff(
     seed: u64,
     purpose: &str,
 ) -> Option<[f64; 2]> {
+    let mut diffs = bootstrap_draws(paired, resamples, seed, purpose)?;
+    Some(percentile_interval(&mut diffs))
+}
+
+/// The resampled RTR differences of [`bootstrap_diff`].
+fn bootstrap_draws(
+    paired: &[(bool, bool)],
+    resamples: usize,
+    seed: u64,
+    purpose: &str,
+) -> Option<Vec<f64>> {
     use rand_distr::{Binomial, Distribution};
     if paired.is_empty() {
         return None;
@@ -169,7 +190,7 @@ fn bootstrap_diff(
     };
     let mut s = stream(seed, purpose);
     let first = Binomial::new(n, p_plus).expect("a probability in [0, 1]");
-    let mut diffs: Vec<f64> = (0..resamples)
+    let diffs = (0..resamples)
         .map(|_| {
             let k_plus = first.sample(&mut s);
             let k_minus = Binomial::new(n - k_plus, p_minus_given_not_plus)
@@ -178,7 +199,7 @@ fn bootstrap_diff(
             (k_plus as f64 - k_minus as f64) / n as f64
         })
         .collect();
-    Some(percentile_interval(&mut diffs))
+    Some(diffs)
 }
 
 fn interval_json(i: Option<[f64; 2]>) -> Value {
@@ -267,6 +288,7 @@ fn contrast_json(c: &Contrast) -> Value {
     json!({
         "name": c.name,
         "test": c.test,
+        "tested": true,
         "b_wins": c.pairs.b_wins,
         "other_wins": c.pairs.other_wins,
         "n_pairs": c.pairs.n,
@@ -477,9 +499,17 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
             ));
         }
     }
-    let p_holm = holm(&primary.iter().map(|c| c.p).collect::<Vec<_>>());
+    // Holm runs over the pre-registered family of exactly three; an untested
+    // contrast (its arm is absent) enters with p = 1, so the family never shrinks.
+    let untested: Vec<Arm> = [Arm::A, Arm::C, Arm::D]
+        .into_iter()
+        .filter(|other| !primary.iter().any(|c| c.other == *other))
+        .collect();
+    let mut family_p: Vec<f64> = primary.iter().map(|c| c.p).collect();
+    family_p.extend(untested.iter().map(|_| 1.0));
+    let p_holm = holm(&family_p);
     let mut won: BTreeMap<Arm, bool> = BTreeMap::new();
-    let primary_json: Vec<Value> = primary
+    let mut primary_json: Vec<Value> = primary
         .iter()
         .zip(&p_holm)
         .map(|(c, ph)| {
@@ -501,6 +531,18 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
             v
         })
         .collect();
+    for other in &untested {
+        primary_json.push(json!({
+            "name": format!("B>{}", other.as_str()),
+            "test": if *other == Arm::A { "binomial" } else { "mcnemar" },
+            "tested": false,
+            "why": format!("arm {other} (or B) is absent from the cell table"),
+            "b_wins": Value::Null, "other_wins": Value::Null, "n_pairs": 0,
+            "p": 1.0, "mid_p": 1.0, "p_holm": 1.0, "diff": Value::Null, "ci": Value::Null, "won": false,
+        }));
+    }
+    // Report order: B>A, B>C, B>D.
+    primary_json.sort_by_key(|c| ["B>A", "B>C", "B>D"].iter().position(|n| c["name"] == *n));
 
     // Secondary family: B vs helm, B vs second_strong under BH.
     let secondary: Vec<Contrast> = [Arm::Helm, Arm::SecondStrong]
@@ -514,6 +556,11 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
         .map(|(c, pb)| {
             let mut v = contrast_json(c);
             v["p_bh"] = json!(pb);
+            // B is not expected to beat the stronger references: report how
+            // surprising the observed split is in either direction too.
+            let reverse = mcnemar_greater(c.pairs.other_wins, c.pairs.b_wins).p;
+            v["p_other_greater"] = json!(reverse);
+            v["p_two_sided"] = json!((2.0 * c.p.min(reverse)).min(1.0));
             v["won"] = json!(*pb < cfg.fdr && c.ci.is_some_and(|[lo, _]| lo > 0.0));
             v
         })
@@ -541,12 +588,18 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
                 let discordant = c.pairs.b_wins + c.pairs.other_wins;
                 let met = discordant >= cfg.floor_discordant;
                 floor_met_all &= met;
-                if met && c.other != Arm::A {
+                // K2's stratification rule: every contrast that meets the floor
+                // in a stratum (B>A included) must show a gain there.
+                if met {
                     any_stratum_met = true;
                     survives.push(c.diff > 0.0);
                 }
                 let mut v = contrast_json(c);
                 v["floor_met"] = json!(met);
+                if !met {
+                    // Below the floor only exact / mid-P are reported (SPEC §5.2).
+                    v["ci"] = Value::Null;
+                }
                 v["verdict"] = json!(if !met {
                     "below the discordant-pair floor: exact / mid-P only, not a within-stratum confirmation"
                 } else if c.diff > 0.0 {
@@ -557,10 +610,11 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
                 v
             })
             .collect();
+        let n_cells = stratum_of.iter().filter(|x| **x == Some(s)).count();
         strata_json.insert(
             s.as_str().into(),
             json!({
-                "n_cells": stratum_of.iter().filter(|x| **x == Some(s)).count(),
+                "n_cells": n_cells,
                 "n_a_fail": spool.len(),
                 "primary": list,
                 "floor_met": floor_met_all,
@@ -586,11 +640,26 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
         }
     }
     for s in Stratum::ALL {
-        if strata_json[s.as_str()]["floor_met"] == false {
+        if strata_json[s.as_str()]["n_cells"] == 0 {
+            power_note.push(format!("stratum {}: no cells", s.as_str()));
+        } else if strata_json[s.as_str()]["floor_met"] == false {
             power_note.push(format!(
                 "UNDERPOWERED: stratum {} misses the {}-discordant-pair floor for at least one primary contrast",
                 s.as_str(),
                 cfg.floor_discordant
+            ));
+        }
+    }
+
+    for c in &primary_json {
+        if let Some(power) = c["power"].as_f64() {
+            power_note.push(format!(
+                "{}: McNemar power {:.2} for a {:.0} pp RTR shift at one-sided α = {} with {} pairs (Connor 1987 approximation)",
+                c["name"].as_str().unwrap_or("?"),
+                power,
+                cfg.power_effect * 100.0,
+                cfg.fwer,
+                c["n_pairs"]
             ));
         }
     }
@@ -606,7 +675,7 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
             json!({
                 "triggered": k2,
                 "why": format!(
-                    "gain survives stratification: {stratified} (every stratum meeting the floor shows B > C and B > D: {}), \
+                    "gain survives stratification: {stratified} (every contrast meeting the floor in a stratum shows a gain there: {}), \
                      B>C won: {beats_c}, B>D won: {beats_d}",
                     if any_stratum_met { "checked" } else { "no stratum meets the floor" }
                 ),
@@ -847,4 +916,51 @@ fn consistency(
         checks.push(json!({"check": format!("{name}: recovered ≤ paired A-failing; pool + preserved + disrupted ≤ n"), "ok": ok}));
     }
     Ok(json!(checks))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The two-binomial draw has the law of resampling n cells with
+    /// replacement: the resampled difference has mean p₊ − p₋ and variance
+    /// [(p₊ + p₋) − (p₊ − p₋)²] / n. Checked over 200,000 draws, and against an
+    /// explicit index bootstrap's mean.
+    #[test]
+    fn multinomial_bootstrap_matches_the_index_bootstrap_moments() {
+        const DRAWS: usize = 200_000;
+        // 40 cells: 18 B-wins, 5 other-wins, 17 ties.
+        let mut paired = vec![(true, false); 18];
+        paired.extend(vec![(false, true); 5]);
+        paired.extend(vec![(true, true); 9]);
+        paired.extend(vec![(false, false); 8]);
+        let d = bootstrap_draws(&paired, DRAWS, 1, "moments").unwrap();
+        let n = paired.len() as f64;
+        let (pp, pm) = (18.0 / n, 5.0 / n);
+        let mean = d.iter().sum::<f64>() / DRAWS as f64;
+        let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (DRAWS - 1) as f64;
+        let want_var = ((pp + pm) - (pp - pm).powi(2)) / n;
+        assert!((mean - (pp - pm)).abs() < 5e-4, "mean {mean}");
+        assert!(
+            (var - want_var).abs() < 0.02 * want_var,
+            "variance {var} vs {want_var}"
+        );
+        let mut s = stream(2, "index");
+        let idx: Vec<f64> = (0..DRAWS / 10)
+            .map(|_| {
+                (0..paired.len())
+                    .map(|_| {
+                        let (b, o) = paired[s.next_below_u32(paired.len() as u32) as usize];
+                        b as i64 - o as i64
+                    })
+                    .sum::<i64>() as f64
+                    / n
+            })
+            .collect();
+        let idx_mean = idx.iter().sum::<f64>() / idx.len() as f64;
+        let idx_var =
+            idx.iter().map(|x| (x - idx_mean).powi(2)).sum::<f64>() / (idx.len() - 1) as f64;
+        assert!((idx_mean - mean).abs() < 2e-3, "{idx_mean} vs {mean}");
+        assert!((idx_var - var).abs() < 0.05 * var, "{idx_var} vs {var}");
+    }
 }

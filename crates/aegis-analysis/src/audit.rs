@@ -133,6 +133,11 @@ pub fn audit(t: &PublishedTable) -> Value {
         notes: Vec::new(),
     };
     let (n, pool) = (t.table.n_cells, t.table.n_a_fail);
+    if n == 0 || pool == 0 {
+        f.notes.push(format!(
+            "n_cells = {n}, n_a_fail = {pool}: rates over an empty pool are undefined, so rate checks are skipped"
+        ));
+    }
     let a_succ = n.saturating_sub(pool);
     let rt = t.table.rate_tolerance;
     f.check(pool <= n, || {
@@ -140,7 +145,7 @@ pub fn audit(t: &PublishedTable) -> Value {
     });
     for (name, a) in &t.arms {
         if let (Some(s), Some(m)) = (a.success, a.marginal) {
-            f.check((s as f64 / n as f64 - m).abs() <= rt, || {
+            f.check(n == 0 || (s as f64 / n as f64 - m).abs() <= rt, || {
                 format!(
                     "arm {name}: marginal {m} but success {s}/{n} = {:.4}",
                     s as f64 / n as f64
@@ -148,12 +153,15 @@ pub fn audit(t: &PublishedTable) -> Value {
             });
         }
         if let (Some(r), Some(rtr)) = (a.recovered, a.rtr) {
-            f.check((r as f64 / pool as f64 - rtr).abs() <= rt, || {
-                format!(
-                    "arm {name}: RTR {rtr} but recovered {r}/{pool} = {:.4}",
-                    r as f64 / pool as f64
-                )
-            });
+            f.check(
+                pool == 0 || (r as f64 / pool as f64 - rtr).abs() <= rt,
+                || {
+                    format!(
+                        "arm {name}: RTR {rtr} but recovered {r}/{pool} = {:.4}",
+                        r as f64 / pool as f64
+                    )
+                },
+            );
         }
         if let Some(r) = a.recovered {
             f.check(r <= pool, || {
@@ -201,6 +209,18 @@ pub fn audit(t: &PublishedTable) -> Value {
     let b = t.arms.get("B");
     let mut recomputed = Vec::new();
     for c in &t.contrasts {
+        f.check(c.family == "primary" || c.family == "secondary", || {
+            format!(
+                "{}: family {:?} is neither \"primary\" nor \"secondary\"",
+                c.name, c.family
+            )
+        });
+        f.check(t.arms.contains_key(&c.other) || c.b_wins.is_some(), || {
+            format!(
+                "{}: other arm {:?} has no [arms] entry and the contrast prints no counts",
+                c.name, c.other
+            )
+        });
         let other = t.arms.get(&c.other);
         let (rb, ro) = (b.and_then(|a| a.recovered), other.and_then(|a| a.recovered));
         if let (Some(bw), Some(ow)) = (c.b_wins, c.other_wins) {
@@ -231,18 +251,14 @@ pub fn audit(t: &PublishedTable) -> Value {
                 });
                 f.check(bw <= rb && ow <= ro, || {
                     format!(
-                        "{}: both-recover = B recovered {rb} − B wins {bw} = {}, and {} recovered {ro} should equal \
-                         both + {} wins = {}",
-                        c.name,
-                        rb as i64 - bw as i64,
-                        c.other,
-                        c.other,
-                        rb as i64 - bw as i64 + ow as i64
+                        "{}: impossible counts: B wins {bw} of B's {rb} recoveries and {} wins {ow} of its {ro}; \
+                         a side cannot win more cells than it recovered",
+                        c.name, c.other
                     )
                 });
             }
         }
-        if let (Some(d), Some(rb), Some(ro)) = (c.diff, rb, ro) {
+        if let (Some(d), Some(rb), Some(ro), true) = (c.diff, rb, ro, pool > 0) {
             let want = (rb as f64 - ro as f64) / pool as f64;
             f.check((d - want).abs() <= 2.0 * rt, || {
                 format!(
@@ -276,6 +292,12 @@ pub fn audit(t: &PublishedTable) -> Value {
             .filter(|(c, _)| c.family == family)
             .collect();
         let complete = members.iter().all(|(_, t)| t.is_some());
+        if family == "primary" && !members.is_empty() && members.len() != 3 {
+            f.notes.push(format!(
+                "the primary family lists {} contrasts; the pre-registered family is B>A, B>C, B>D (Holm over 3)",
+                members.len()
+            ));
+        }
         let ps: Vec<f64> = members.iter().filter_map(|(_, t)| t.map(|t| t.p)).collect();
         let adjusted = if !complete {
             if !members.is_empty() {

@@ -153,7 +153,8 @@ fn cluster_ci(
     let mut present: Vec<usize> = tasks.to_vec();
     present.sort_unstable();
     present.dedup();
-    if present.is_empty() {
+    // Resampling one task can only return the estimate itself: no interval.
+    if present.len() < 2 {
         return (None, 0);
     }
     let t = n_tasks;

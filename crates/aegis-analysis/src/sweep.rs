@@ -30,6 +30,24 @@ pub fn alpha_sweep(headline: &CellTable, headline_alpha: f64, sweep: &[Cell]) ->
             .and_then(|d| d.values().next())
             .map(|c| !c.success)
     };
+    let mut seen: BTreeMap<(&str, i64, u32, u64), &str> = BTreeMap::new();
+    for c in sweep {
+        let key = (
+            c.task.as_str(),
+            c.seed,
+            c.draw,
+            c.alpha.unwrap_or(f64::NAN).to_bits(),
+        );
+        if let Some(first) = seen.insert(key, c.origin.as_str()) {
+            return Err(AnalysisError::InvalidInput {
+                statistic: "α sweep",
+                reason: format!(
+                    "{}: duplicate row for task {:?}, seed {}, arm B, draw {}, α {:?} (first at {first})",
+                    c.origin, c.task, c.seed, c.draw, c.alpha
+                ),
+            });
+        }
+    }
     let mut by_alpha: BTreeMap<u64, Vec<&Cell>> = BTreeMap::new();
     for c in sweep {
         let a = c.alpha.expect("sweep rows carry an alpha");

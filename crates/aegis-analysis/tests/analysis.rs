@@ -389,3 +389,63 @@ fn mcnemar_power_matches_scipy() {
         );
     }
 }
+
+#[test]
+fn holm_always_runs_over_the_three_primary_contrasts() {
+    let mut cells = table();
+    cells.retain(|c| c.arm != Arm::D);
+    let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
+    let names: Vec<&str> = s["primary"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["B>A", "B>C", "B>D"]);
+    let bd = contrast(&s, "B>D");
+    assert_eq!(
+        (
+            bd["tested"].as_bool(),
+            bd["p"].as_f64(),
+            bd["won"].as_bool()
+        ),
+        (Some(false), Some(1.0), Some(false))
+    );
+    let ps = [
+        contrast(&s, "B>A")["p"].as_f64().unwrap(),
+        contrast(&s, "B>C")["p"].as_f64().unwrap(),
+        1.0,
+    ];
+    assert_eq!(contrast(&s, "B>C")["p_holm"], holm(&ps)[1]);
+}
+
+#[test]
+fn below_the_floor_a_stratum_reports_no_interval() {
+    let s = analyze(&CellTable::new(table()).unwrap(), &small_boot()).unwrap();
+    let mut below = 0;
+    for st in ["easy", "medium", "hard"] {
+        for c in s["strata"][st]["primary"].as_array().unwrap() {
+            if c["floor_met"] == false {
+                below += 1;
+                assert_eq!(c["ci"], Value::Null, "{st} {}", c["name"]);
+            }
+        }
+    }
+    assert!(below > 0);
+}
+
+#[test]
+fn costs_are_settings_and_enter_the_cost_ratio() {
+    let cfg = AnalysisConfig {
+        costs: (1.0, 0.5, 10.0),
+        ..small_boot()
+    };
+    let s = analyze(&CellTable::new(table()).unwrap(), &cfg).unwrap();
+    let cost = s["cost_relative_to_always_strong"].as_f64().unwrap();
+    assert!((cost - (1.0 + 0.5 + 0.3 * 10.0) / 10.0).abs() < 1e-12);
+    let zero_strong = AnalysisConfig {
+        costs: (1.0, 0.0, 0.0),
+        ..small_boot()
+    };
+    assert!(analyze(&CellTable::new(table()).unwrap(), &zero_strong).is_err());
+}

@@ -354,12 +354,33 @@ impl Plot for StrataBars<'_> {
         area: &DrawingArea<DB, Shift>,
     ) -> std::result::Result<(), String> {
         let strata = ["easy", "medium", "hard"];
+        // The y range covers every drawn bar and interval, at least [−0.5, 1].
+        let (mut y_lo, mut y_hi) = (-0.5f64, 1.0f64);
+        for st in strata {
+            for c in self.0["strata"][st]["primary"]
+                .as_array()
+                .into_iter()
+                .flatten()
+            {
+                for v in [
+                    f(&c["diff"]),
+                    c["ci"].get(0).and_then(Value::as_f64),
+                    c["ci"].get(1).and_then(Value::as_f64),
+                ]
+                .into_iter()
+                .flatten()
+                {
+                    y_lo = y_lo.min(v - 0.05);
+                    y_hi = y_hi.max(v + 0.05);
+                }
+            }
+        }
         let mut chart = ChartBuilder::on(area)
             .caption("Within-stratum RTR differences", ("sans-serif", 22))
             .margin(14)
             .x_label_area_size(50)
             .y_label_area_size(60)
-            .build_cartesian_2d(-0.5..2.5, -0.5..1.0)
+            .build_cartesian_2d(-0.5..2.5, y_lo..y_hi)
             .map_err(e)?;
         chart
             .configure_mesh()
@@ -383,16 +404,20 @@ impl Plot for StrataBars<'_> {
             )))
             .map_err(e)?;
         let colours = [BLUE, GREEN, ORANGE];
+        let slot = |name: &str| ["B>A", "B>C", "B>D"].iter().position(|n| *n == name);
         for (si, st) in strata.iter().enumerate() {
-            for (ci, c) in self.0["strata"][*st]["primary"]
+            for c in self.0["strata"][*st]["primary"]
                 .as_array()
                 .into_iter()
                 .flatten()
-                .enumerate()
             {
-                let Some(diff) = f(&c["diff"]) else { continue };
+                let (Some(diff), Some(ci)) =
+                    (f(&c["diff"]), slot(c["name"].as_str().unwrap_or("")))
+                else {
+                    continue;
+                };
                 let x = si as f64 - 0.25 + 0.25 * ci as f64;
-                let colour = colours[ci % 3];
+                let colour = colours[ci];
                 let style = if c["floor_met"] == true {
                     colour.filled()
                 } else {
@@ -516,7 +541,7 @@ impl Plot for AurocByFraction<'_> {
             .margin(14)
             .x_label_area_size(50)
             .y_label_area_size(60)
-            .build_cartesian_2d(0.05..1.05, 0.3..1.0)
+            .build_cartesian_2d(0.05..1.05, 0.0..1.0)
             .map_err(e)?;
         chart
             .configure_mesh()
@@ -530,7 +555,7 @@ impl Plot for AurocByFraction<'_> {
             .map_err(e)?;
         chart
             .draw_series(DashedLineSeries::new(
-                vec![(0.3, 0.3), (0.3, 1.0)],
+                vec![(0.3, 0.0), (0.3, 1.0)],
                 6,
                 4,
                 GREY.stroke_width(2),

@@ -75,7 +75,7 @@ pub fn build_tables(s: &Value) -> Vec<Table> {
         name: "confirm-rtr".into(),
         caption: format!(
             "Recovered-task rate on the {} A-failing cells: one-sided exact tests (primary family Holm-adjusted, secondary BH), \
-             RTR difference B − other with a paired bootstrap 95% CI over whole cells; won = adjusted p < 0.05 and CI > 0",
+             RTR difference B − other with a paired bootstrap 95% CI over whole cells; won = adjusted p below its level (Holm 0.05, BH 0.10) and CI > 0",
             int(&s["n_a_fail"])
         ),
         columns: columns(&["contrast", "test", "B wins", "other wins", "p", "mid-P", "adjusted p", "RTR diff", "95% CI", "won"]),
