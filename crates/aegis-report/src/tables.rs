@@ -91,7 +91,12 @@ pub fn build_tables(s: &Value) -> Vec<Table> {
                 arm.clone(),
                 int(&a["n"]),
                 num(&a["marginal"], 3),
-                interval(&a["wilson"], 3),
+                // Clopper–Pearson for small cells, Wilson otherwise (the analysis names which).
+                if a["marginal_interval"] == "clopper_pearson" {
+                    format!("{} CP", interval(&a["clopper_pearson"], 3))
+                } else {
+                    interval(&a["wilson"], 3)
+                },
                 int(&a["recovered"]),
                 num(&a["rtr"], 3),
                 interval(&a["rtr_wilson"], 3),
@@ -105,11 +110,11 @@ pub fn build_tables(s: &Value) -> Vec<Table> {
         .collect();
     let harm = Table {
         name: "harm".into(),
-        caption: "Per arm against A: marginal success (Wilson 95%), A-failures recovered (RTR, Wilson 95%), \
+        caption: "Per arm against A: marginal success (Wilson 95%; CP marks Clopper–Pearson for small cells), A-failures recovered (RTR, Wilson 95%), \
                   A-successes preserved and disrupted, recover:disrupt, net, and the step-weighted strong duty cycle"
             .into(),
         columns: columns(&[
-            "arm", "n", "success", "Wilson 95%", "recovered", "RTR", "RTR Wilson 95%", "preserved", "disrupted",
+            "arm", "n", "success", "95% CI", "recovered", "RTR", "RTR Wilson 95%", "preserved", "disrupted",
             "recover:disrupt", "net", "duty cycle",
         ]),
         rows: harm_rows,
