@@ -275,7 +275,14 @@ fn signal_summary(rows: &[&StepScore], cfg: &AurocConfig, signal: &str) -> Resul
                 "n_tasks": n_tasks,
             })
         }
-        Err(e) => json!({"auroc": Value::Null, "why": e.to_string(), "n_episodes": labels.len()}),
+        Err(e) => json!({
+            "auroc": Value::Null,
+            "delong_ci": Value::Null,
+            "cluster_ci": Value::Null,
+            "n_episodes": labels.len(),
+            "n_failed": labels.iter().filter(|l| **l).count(),
+            "why": e.to_string(),
+        }),
     };
     let by_fraction: Vec<Value> = READ_FRACTIONS
         .iter()
