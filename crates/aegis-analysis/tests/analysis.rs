@@ -451,3 +451,58 @@ fn costs_are_settings_and_enter_the_cost_ratio() {
     };
     assert!(analyze(&CellTable::new(table()).unwrap(), &zero_strong).is_err());
 }
+
+/// 100 A-failing cells in one stratum. B and C (and D) each recover 25 cells
+/// the other does not, so every contrast meets the floor with no gain: the
+/// gain neither survives stratification nor beats C or D, and K2 fires.
+#[test]
+fn k2_fires_when_the_gain_is_a_difficulty_thermometer() {
+    let mut cells = Vec::new();
+    for i in 0..100i64 {
+        let mut push = |arm, ok| {
+            let mut c = cell("t", i, arm, ok);
+            c.stratum = Some(Stratum::Medium);
+            cells.push(c);
+        };
+        push(Arm::A, false);
+        push(Arm::B, i < 25);
+        push(Arm::C, (25..50).contains(&i));
+        push(Arm::D, (25..50).contains(&i));
+        push(Arm::Helm, (25..60).contains(&i));
+    }
+    let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
+    assert_eq!(contrast(&s, "B>C")["won"], false);
+    let medium_bc = &s["strata"]["medium"]["primary"][1];
+    assert_eq!(
+        (medium_bc["name"].as_str(), medium_bc["floor_met"].as_bool()),
+        (Some("B>C"), Some(true))
+    );
+    assert_eq!(
+        s["kill"]["K2"]["triggered"], true,
+        "{}",
+        s["kill"]["K2"]["why"]
+    );
+    // The secondary contrast against helm, which wins 35 : 25 here.
+    let helm = &s["secondary"][0];
+    assert_eq!(
+        (helm["b_wins"].as_u64(), helm["other_wins"].as_u64()),
+        (Some(25), Some(35))
+    );
+    assert!(helm["p"].as_f64().unwrap() > 0.5 && helm["p_other_greater"].as_f64().unwrap() < 0.5);
+    let two = helm["p_two_sided"].as_f64().unwrap();
+    assert!((two - 2.0 * helm["p_other_greater"].as_f64().unwrap()).abs() < 1e-12);
+    assert_eq!(
+        helm["p_bh"], helm["p"],
+        "one secondary contrast: BH leaves p alone"
+    );
+}
+
+#[test]
+fn small_cells_quote_clopper_pearson() {
+    let cells: Vec<Cell> = (0..30)
+        .flat_map(|i| [cell("t", i, Arm::A, i < 3), cell("t", i, Arm::B, i < 15)])
+        .collect();
+    let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
+    assert_eq!(s["arms"]["A"]["marginal_interval"], "clopper_pearson");
+    assert_eq!(s["arms"]["B"]["marginal_interval"], "wilson");
+}
