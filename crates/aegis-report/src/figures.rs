@@ -81,6 +81,42 @@ fn arm_label(arm: &str) -> String {
     }
 }
 
+/// Title size and label areas of one chart.
+struct Layout {
+    font: u32,
+    margin: u32,
+    x_label: u32,
+    y_label: u32,
+}
+
+/// The standard chart frame.
+const STANDARD: Layout = Layout {
+    font: 22,
+    margin: 14,
+    x_label: 50,
+    y_label: 60,
+};
+
+type Cartesian =
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>;
+
+/// A titled chart over `x × y`.
+fn cartesian<'a, DB: DrawingBackend, T: AsRef<str>>(
+    area: &'a DrawingArea<DB, Shift>,
+    title: T,
+    layout: Layout,
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+) -> std::result::Result<ChartContext<'a, DB, Cartesian>, String> {
+    ChartBuilder::on(area)
+        .caption(title.as_ref(), ("sans-serif", layout.font))
+        .margin(layout.margin)
+        .x_label_area_size(layout.x_label)
+        .y_label_area_size(layout.y_label)
+        .build_cartesian_2d(x, y)
+        .map_err(e)
+}
+
 /// The legend box every chart with labelled series uses.
 fn legend<'a, DB: DrawingBackend + 'a>(
     chart: &mut ChartContext<
@@ -155,16 +191,13 @@ impl Plot for RtrBars<'_> {
             .filter_map(|(k, a)| Some((k.clone(), f(&a["rtr"])?, pair(&a["rtr_wilson"]))))
             .collect();
         let n = arms.len().max(1) as f64;
-        let mut chart = ChartBuilder::on(area)
-            .caption(
-                "Recovered-task rate on the A-failing pool",
-                ("sans-serif", 22),
-            )
-            .margin(14)
-            .x_label_area_size(50)
-            .y_label_area_size(60)
-            .build_cartesian_2d(-0.5..n - 0.5, 0.0..1.0)
-            .map_err(e)?;
+        let mut chart = cartesian(
+            area,
+            "Recovered-task rate on the A-failing pool",
+            STANDARD,
+            -0.5..n - 0.5,
+            0.0..1.0,
+        )?;
         let labels: Vec<String> = arms.iter().map(|(a, _, _)| arm_label(a)).collect();
         chart
             .configure_mesh()
@@ -208,13 +241,13 @@ impl Plot for RecoveryCompute<'_> {
         &self,
         area: &DrawingArea<DB, Shift>,
     ) -> std::result::Result<(), String> {
-        let mut chart = ChartBuilder::on(area)
-            .caption("Recovery vs strong-policy compute", ("sans-serif", 22))
-            .margin(14)
-            .x_label_area_size(50)
-            .y_label_area_size(60)
-            .build_cartesian_2d(-0.02..1.02, 0.0..1.0)
-            .map_err(e)?;
+        let mut chart = cartesian(
+            area,
+            "Recovery vs strong-policy compute",
+            STANDARD,
+            -0.02..1.02,
+            0.0..1.0,
+        )?;
         chart
             .configure_mesh()
             .x_desc("duty cycle ρ (strong steps / executed steps)")
@@ -275,13 +308,18 @@ impl Plot for Forest<'_> {
             .flatten()
             .collect();
         let rows = tasks.len() as f64 + 1.0;
-        let mut chart = ChartBuilder::on(area)
-            .caption("B's recovered-task rate by task", ("sans-serif", 22))
-            .margin(14)
-            .x_label_area_size(50)
-            .y_label_area_size(110)
-            .build_cartesian_2d(0.0..1.0, -0.5..rows - 0.5)
-            .map_err(e)?;
+        let mut chart = cartesian(
+            area,
+            "B's recovered-task rate by task",
+            Layout {
+                font: 22,
+                margin: 14,
+                x_label: 50,
+                y_label: 110,
+            },
+            0.0..1.0,
+            -0.5..rows - 0.5,
+        )?;
         let names: Vec<String> = tasks
             .iter()
             .map(|t| {
@@ -375,13 +413,13 @@ impl Plot for StrataBars<'_> {
                 }
             }
         }
-        let mut chart = ChartBuilder::on(area)
-            .caption("Within-stratum RTR differences", ("sans-serif", 22))
-            .margin(14)
-            .x_label_area_size(50)
-            .y_label_area_size(60)
-            .build_cartesian_2d(-0.5..2.5, y_lo..y_hi)
-            .map_err(e)?;
+        let mut chart = cartesian(
+            area,
+            "Within-stratum RTR differences",
+            STANDARD,
+            -0.5..2.5,
+            y_lo..y_hi,
+        )?;
         chart
             .configure_mesh()
             .disable_x_mesh()
@@ -478,13 +516,7 @@ impl Plot for Roc<'_> {
         &self,
         area: &DrawingArea<DB, Shift>,
     ) -> std::result::Result<(), String> {
-        let mut chart = ChartBuilder::on(area)
-            .caption("Early-window ROC", ("sans-serif", 22))
-            .margin(14)
-            .x_label_area_size(50)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..1.0, 0.0..1.0)
-            .map_err(e)?;
+        let mut chart = cartesian(area, "Early-window ROC", STANDARD, 0.0..1.0, 0.0..1.0)?;
         chart
             .configure_mesh()
             .x_desc("false-positive rate")
@@ -536,13 +568,13 @@ impl Plot for AurocByFraction<'_> {
         &self,
         area: &DrawingArea<DB, Shift>,
     ) -> std::result::Result<(), String> {
-        let mut chart = ChartBuilder::on(area)
-            .caption("AUROC vs read fraction", ("sans-serif", 22))
-            .margin(14)
-            .x_label_area_size(50)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.05..1.05, 0.0..1.0)
-            .map_err(e)?;
+        let mut chart = cartesian(
+            area,
+            "AUROC vs read fraction",
+            STANDARD,
+            0.05..1.05,
+            0.0..1.0,
+        )?;
         chart
             .configure_mesh()
             .x_desc("read fraction f (steps with t ≤ fT)")
@@ -637,13 +669,13 @@ impl Plot for CostWedge<'_> {
         );
         let rho = f(&self.0["arms"]["B"]["duty_cycle"]).ok_or("B's duty cycle is unknown")?;
         let top = cs.max(cw + cp + rho * cs) * 1.15;
-        let mut chart = ChartBuilder::on(area)
-            .caption(format!("Cost per step (ρ = {rho:.3})"), ("sans-serif", 22))
-            .margin(14)
-            .x_label_area_size(50)
-            .y_label_area_size(60)
-            .build_cartesian_2d(-0.5..1.5, 0.0..top)
-            .map_err(e)?;
+        let mut chart = cartesian(
+            area,
+            format!("Cost per step (ρ = {rho:.3})"),
+            STANDARD,
+            -0.5..1.5,
+            0.0..top,
+        )?;
         let names = ["always strong", "AEGIS (B)"];
         chart
             .configure_mesh()
@@ -722,13 +754,18 @@ impl Plot for Robustness<'_> {
                 .collect();
             let top = counts.iter().cloned().fold(1.0, f64::max) * 1.1;
             let hi = lo + width * counts.len() as f64;
-            let mut chart = ChartBuilder::on(panel)
-                .caption(name.as_str(), ("sans-serif", 18))
-                .margin(10)
-                .x_label_area_size(40)
-                .y_label_area_size(45)
-                .build_cartesian_2d(lo.min(0.0)..hi.max(0.0) + 1e-9, 0.0..top)
-                .map_err(e)?;
+            let mut chart = cartesian(
+                panel,
+                name.as_str(),
+                Layout {
+                    font: 18,
+                    margin: 10,
+                    x_label: 40,
+                    y_label: 45,
+                },
+                lo.min(0.0)..hi.max(0.0) + 1e-9,
+                0.0..top,
+            )?;
             chart
                 .configure_mesh()
                 .x_desc("RTR gap")
@@ -786,13 +823,13 @@ impl Plot for AlphaSweep<'_> {
             })
             .collect();
         let x_max = points.iter().map(|p| p.1).fold(0.05, f64::max) * 1.25;
-        let mut chart = ChartBuilder::on(area)
-            .caption("α sweep: overhead vs recovery", ("sans-serif", 22))
-            .margin(14)
-            .x_label_area_size(50)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..x_max, 0.0..1.0)
-            .map_err(e)?;
+        let mut chart = cartesian(
+            area,
+            "α sweep: overhead vs recovery",
+            STANDARD,
+            0.0..x_max,
+            0.0..1.0,
+        )?;
         chart
             .configure_mesh()
             .x_desc("duty cycle ρ of B (overhead)")
@@ -897,13 +934,18 @@ impl Plot for Strip<'_> {
                 )
             })
             .collect();
-        let mut chart = ChartBuilder::on(area)
-            .caption("Trajectory strip", ("sans-serif", 22))
-            .margin(14)
-            .x_label_area_size(45)
-            .y_label_area_size(150)
-            .build_cartesian_2d(0.0..max_step, -0.5..rows - 0.5)
-            .map_err(e)?;
+        let mut chart = cartesian(
+            area,
+            "Trajectory strip",
+            Layout {
+                font: 22,
+                margin: 14,
+                x_label: 45,
+                y_label: 150,
+            },
+            0.0..max_step,
+            -0.5..rows - 0.5,
+        )?;
         chart
             .configure_mesh()
             .disable_mesh()
