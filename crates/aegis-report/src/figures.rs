@@ -430,7 +430,7 @@ impl Plot for StrataBars<'_> {
                     .map(|s| s.to_string())
                     .unwrap_or_default()
             })
-            .y_label_formatter(&|y: &f64| format!("{:.1}", y + 0.0))
+            .y_label_formatter(&|y: &f64| format!("{:.1}", if y.abs() < 1e-9 { 0.0 } else { *y }))
             .y_desc("RTR difference (B − other)")
             .label_style(("sans-serif", 14))
             .draw()
