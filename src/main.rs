@@ -6,6 +6,7 @@ mod calibrate;
 mod csv_table;
 mod output;
 mod replay;
+mod world;
 
 use clap::{Parser, Subcommand};
 
@@ -30,6 +31,9 @@ enum Command {
     /// The runtime gate, offline.
     #[command(subcommand)]
     Gate(GateCommand),
+    /// The embedded default world.
+    #[command(subcommand)]
+    World(world::WorldCommand),
 }
 
 #[derive(Subcommand, Debug)]
@@ -48,6 +52,7 @@ fn main() {
         },
         Command::Calibrate(args) => calibrate::run(args),
         Command::Gate(GateCommand::Replay(args)) => replay::run(args),
+        Command::World(command) => world::run(command),
     };
     if let Err(e) = result {
         eprintln!("aegis: error: {e:#}");

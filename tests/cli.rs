@@ -424,3 +424,23 @@ fn every_command_explains_itself() {
         "{text}"
     );
 }
+
+#[test]
+fn world_list_prints_the_ten_tasks_as_text_and_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = aegis(&["world", "list", "--json"], dir.path());
+    assert!(out.status.success());
+    let tasks: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let tasks = tasks.as_array().unwrap();
+    assert_eq!(tasks.len(), 10);
+    for (i, t) in tasks.iter().enumerate() {
+        assert_eq!(t["id"], i);
+        assert_eq!(t["horizon"], 280);
+        assert!(t["instruction"]
+            .as_str()
+            .unwrap()
+            .starts_with("pick up the black bowl "));
+    }
+    let text = String::from_utf8(aegis(&["world", "list"], dir.path()).stdout).unwrap();
+    assert!(text.contains("pick up the black bowl on the cookie box and place it on the plate"));
+}
