@@ -20,7 +20,8 @@ use crate::output::write_json;
 /// CELLS is the cell table of SPEC §10.1: required columns `task`, `seed`,
 /// `arm` (A, B, C, D, always_strong, helm, safe, second_strong), `success`
 /// (0/1); optional `draw`, `steps`, `horizon`, `strong_steps`, `fires`,
-/// `halted`, `stratum` (easy/medium/hard), `host`, `compute`. SCORES is the
+/// `halted`, `stratum` (easy/medium/hard), `host`, `compute`, and `alpha`
+/// (B rows at another calibration level feed only the α sweep). SCORES is the
 /// step-score table of §10.2 (`task,episode,label,fraction,score[,signal]`)
 /// for the probe precondition (early-window AUROC, K1).
 #[derive(clap::Args, Debug)]
