@@ -1,7 +1,9 @@
 //! `aegis analyze`: the pre-registered analysis from a cell table (and a
 //! step-score table), for our runs or anyone's.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use aegis_analysis::probe_auc::{auroc_summary, AurocConfig, StepScore};
 use aegis_analysis::traces::TraceStep;
@@ -202,8 +204,19 @@ fn read_traces(path: &Path) -> Result<Vec<TraceStep>> {
     Ok(out)
 }
 
+/// One shared copy of each distinct name.
+fn intern(names: &mut HashMap<Box<str>, Arc<str>>, text: &str) -> Arc<str> {
+    if let Some(shared) = names.get(text) {
+        return shared.clone();
+    }
+    let shared: Arc<str> = Arc::from(text);
+    names.insert(text.into(), shared.clone());
+    shared
+}
+
 fn read_scores(path: &Path) -> Result<Vec<StepScore>> {
     let mut out = Vec::new();
+    let mut names: HashMap<Box<str>, Arc<str>> = HashMap::new();
     CsvTable::stream(
         path,
         |t| {
@@ -226,12 +239,12 @@ fn read_scores(path: &Path) -> Result<Vec<StepScore>> {
                 return Err(row.error(score, "scores in the step-score table must be finite"));
             }
             out.push(StepScore {
-                task: row.text(task).to_string(),
-                episode: row.text(episode).to_string(),
+                task: intern(&mut names, row.text(task)),
+                episode: intern(&mut names, row.text(episode)),
                 label: row.flag(label)?,
                 fraction: f,
                 score: s,
-                signal: signal.map_or("probe", |c| row.text(c)).to_string(),
+                signal: intern(&mut names, signal.map_or("probe", |c| row.text(c))),
                 line: row.line,
             });
             Ok(())

@@ -175,31 +175,81 @@ fn bootstrap_draws(
     seed: u64,
     purpose: &str,
 ) -> Option<Vec<f64>> {
-    use rand_distr::{Binomial, Distribution};
     if paired.is_empty() {
         return None;
     }
-    let n = paired.len() as u64;
-    let plus = paired.iter().filter(|(b, o)| *b && !*o).count() as u64;
-    let minus = paired.iter().filter(|(b, o)| !*b && *o).count() as u64;
+    let n = paired.len();
+    let plus = paired.iter().filter(|(b, o)| *b && !*o).count();
+    let minus = paired.iter().filter(|(b, o)| !*b && *o).count();
     let p_plus = plus as f64 / n as f64;
-    let p_minus_given_not_plus = if n == plus {
+    let q = if n == plus {
         0.0
     } else {
         minus as f64 / (n - plus) as f64
     };
+    // Inverse-CDF tables of Binomial(n, p₊) and of Binomial(m, q) for every
+    // m = n − k₊ that can occur: two uniform draws and two binary searches per
+    // resample, where a general binomial sampler would do more work each time.
+    // The second tables are built on first use: k₊ stays within a few
+    // standard deviations of its mean, so only a few dozen are ever needed.
+    let first = BinomialTable::new(n, p_plus);
+    let mut second: Vec<Option<BinomialTable>> = (0..=n).map(|_| None).collect();
     let mut s = stream(seed, purpose);
-    let first = Binomial::new(n, p_plus).expect("a probability in [0, 1]");
     let diffs = (0..resamples)
         .map(|_| {
-            let k_plus = first.sample(&mut s);
-            let k_minus = Binomial::new(n - k_plus, p_minus_given_not_plus)
-                .expect("a probability in [0, 1]")
-                .sample(&mut s);
+            let k_plus = first.sample(s.next_open01());
+            let m = n - k_plus;
+            let table = second[m].get_or_insert_with(|| BinomialTable::new(m, q));
+            let k_minus = table.sample(s.next_open01());
             (k_plus as f64 - k_minus as f64) / n as f64
         })
         .collect();
     Some(diffs)
+}
+
+/// The CDF of a binomial distribution, for sampling by inversion.
+struct BinomialTable {
+    cdf: Vec<f64>,
+}
+
+impl BinomialTable {
+    /// Probabilities computed from the mode outward by the pmf ratio
+    /// recurrence, then normalised, so large `m` cannot underflow them.
+    fn new(m: usize, p: f64) -> BinomialTable {
+        if p <= 0.0 || m == 0 {
+            return BinomialTable { cdf: vec![1.0] };
+        }
+        if p >= 1.0 {
+            let mut cdf = vec![0.0; m + 1];
+            cdf[m] = 1.0;
+            return BinomialTable { cdf };
+        }
+        let mode = (((m + 1) as f64 * p).floor() as usize).min(m);
+        let ratio = p / (1.0 - p);
+        let mut pmf = vec![0.0f64; m + 1];
+        pmf[mode] = 1.0;
+        for k in mode..m {
+            pmf[k + 1] = pmf[k] * (m - k) as f64 / (k + 1) as f64 * ratio;
+        }
+        for k in (0..mode).rev() {
+            pmf[k] = pmf[k + 1] * (k + 1) as f64 / (m - k) as f64 / ratio;
+        }
+        let total: f64 = pmf.iter().sum();
+        let mut acc = 0.0;
+        let cdf = pmf
+            .iter()
+            .map(|v| {
+                acc += v / total;
+                acc
+            })
+            .collect();
+        BinomialTable { cdf }
+    }
+
+    /// The smallest k with CDF(k) ≥ u, for u in (0, 1).
+    fn sample(&self, u: f64) -> usize {
+        self.cdf.partition_point(|c| *c < u).min(self.cdf.len() - 1)
+    }
 }
 
 fn interval_json(i: Option<[f64; 2]>) -> Value {

@@ -3,6 +3,7 @@
 //! the read fraction — for every signal in the step-score table.
 
 use std::collections::{BTreeMap, HashMap};
+use std::sync::Arc;
 
 use serde_json::{json, Value};
 
@@ -10,13 +11,15 @@ use crate::error::{AnalysisError, Result};
 use crate::resample::{percentile_interval, stream};
 use crate::stats::{auroc, delong};
 
-/// One row of the step-score table (SPEC §10.2).
+/// One row of the step-score table (SPEC §10.2). The strings are shared
+/// (`Arc<str>`): a table repeats each task, episode and signal name on
+/// thousands of rows.
 #[derive(Clone, Debug, PartialEq)]
 pub struct StepScore {
     /// Task.
-    pub task: String,
+    pub task: Arc<str>,
     /// Episode id within the task.
-    pub episode: String,
+    pub episode: Arc<str>,
     /// 1 = the episode failed.
     pub label: bool,
     /// `t/T ∈ [0, 1]`.
@@ -24,7 +27,7 @@ pub struct StepScore {
     /// The signal's value at this boundary (finite).
     pub score: f64,
     /// Which signal (`probe`, `chunk_delta`, …).
-    pub signal: String,
+    pub signal: Arc<str>,
     /// The row's line in its file, for messages (the caller names the file).
     pub line: u64,
 }
@@ -82,19 +85,17 @@ fn episodes_of(rows: &[&StepScore]) -> Result<(Vec<Episode>, usize)> {
     let mut first_line: Vec<u64> = Vec::new();
     for r in rows {
         let n_tasks = tasks.len();
-        let task = *tasks.entry(r.task.as_str()).or_insert(n_tasks);
-        let slot = *index
-            .entry((r.task.as_str(), r.episode.as_str()))
-            .or_insert_with(|| {
-                episodes.push(Episode {
-                    task,
-                    label: r.label,
-                    steps: Vec::new(),
-                    prefix: Vec::new(),
-                });
-                first_line.push(r.line);
-                episodes.len() - 1
+        let task = *tasks.entry(&*r.task).or_insert(n_tasks);
+        let slot = *index.entry((&*r.task, &*r.episode)).or_insert_with(|| {
+            episodes.push(Episode {
+                task,
+                label: r.label,
+                steps: Vec::new(),
+                prefix: Vec::new(),
             });
+            first_line.push(r.line);
+            episodes.len() - 1
+        });
         let e = &mut episodes[slot];
         if e.label != r.label {
             return Err(AnalysisError::InvalidInput {
@@ -305,11 +306,35 @@ fn signal_summary(rows: &[&StepScore], cfg: &AurocConfig, signal: &str) -> Resul
 pub fn auroc_summary(scores: &[StepScore], cfg: &AurocConfig) -> Result<(Value, Value)> {
     let mut by_signal: BTreeMap<&str, Vec<&StepScore>> = BTreeMap::new();
     for s in scores {
-        by_signal.entry(s.signal.as_str()).or_default().push(s);
+        by_signal.entry(&*s.signal).or_default().push(s);
     }
+    // Signals are independent (each has its own keyed streams): one thread
+    // each, up to the cores available; the result does not depend on how many.
+    let jobs: Vec<(&str, &Vec<&StepScore>)> = by_signal.iter().map(|(k, v)| (*k, v)).collect();
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .clamp(1, jobs.len().max(1));
+    let per_thread = jobs.len().div_ceil(threads).max(1);
+    let results: Vec<Result<Value>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = jobs
+            .chunks(per_thread)
+            .map(|chunk| {
+                scope.spawn(move || {
+                    chunk
+                        .iter()
+                        .map(|(name, rows)| signal_summary(rows, cfg, name))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().expect("an AUROC thread panicked"))
+            .collect()
+    });
     let mut signals = serde_json::Map::new();
-    for (name, rows) in &by_signal {
-        let mut v = signal_summary(rows, cfg, name)?;
+    for ((name, _), v) in jobs.iter().zip(results) {
+        let mut v = v?;
         if *name != cfg.primary_signal && *name != "probe" && name.starts_with("fused") {
             v["exploratory"] = json!(true);
         }

@@ -295,7 +295,7 @@ fn replicate_robustness_redraws_one_draw_per_cell() {
 fn step(task: &str, ep: usize, label: bool, fraction: f64, score: f64) -> StepScore {
     StepScore {
         task: task.into(),
-        episode: ep.to_string(),
+        episode: ep.to_string().into(),
         label,
         fraction,
         score,
