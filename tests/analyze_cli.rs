@@ -3,18 +3,30 @@
 
 mod common;
 
-use common::assert_one_line_error;
+use common::{aegis, assert_one_line_error};
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
 use serde_json::Value;
 
-fn aegis(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aegis"))
-        .current_dir(cwd)
-        .args(args)
-        .output()
-        .expect("runs aegis")
+/// `aegis analyze` on the shipped example with small resample counts.
+fn analyze_example(out: &Path, cwd: &Path) -> Output {
+    let (cells, scores) = (example("cells.csv"), example("scores.csv"));
+    let args = [
+        "analyze",
+        "--cells",
+        &cells,
+        "--scores",
+        &scores,
+        "--boot",
+        "500",
+        "--cluster-boot",
+        "100",
+        "--out",
+    ];
+    let mut all: Vec<&str> = args.to_vec();
+    all.push(out.to_str().unwrap());
+    aegis(&all, cwd)
 }
 
 fn example(name: &str) -> String {
@@ -25,22 +37,7 @@ fn example(name: &str) -> String {
 fn analyze_writes_the_documented_summary_and_tables() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("analysis");
-    let r = aegis(
-        &[
-            "analyze",
-            "--cells",
-            &example("cells.csv"),
-            "--scores",
-            &example("scores.csv"),
-            "--boot",
-            "500",
-            "--cluster-boot",
-            "100",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        dir.path(),
-    );
+    let r = analyze_example(&out, dir.path());
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let s: Value =
         serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
@@ -150,22 +147,7 @@ fn analyze_writes_the_documented_summary_and_tables() {
     }
     // Same inputs and seed: byte-identical summary.
     let again = dir.path().join("again");
-    let r = aegis(
-        &[
-            "analyze",
-            "--cells",
-            &example("cells.csv"),
-            "--scores",
-            &example("scores.csv"),
-            "--boot",
-            "500",
-            "--cluster-boot",
-            "100",
-            "--out",
-            again.to_str().unwrap(),
-        ],
-        dir.path(),
-    );
+    let r = analyze_example(&again, dir.path());
     assert!(r.status.success());
     let strip = |p: &Path| {
         let mut v: Value = serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap();

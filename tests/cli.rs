@@ -2,19 +2,11 @@
 
 mod common;
 
-use common::assert_one_line_error;
+use common::{aegis, assert_one_line_error};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use serde_json::Value;
-
-fn aegis(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aegis"))
-        .current_dir(cwd)
-        .args(args)
-        .output()
-        .expect("runs aegis")
-}
 
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);
