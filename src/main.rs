@@ -31,7 +31,7 @@ enum Command {
     /// The runtime gate, offline.
     #[command(subcommand)]
     Gate(GateCommand),
-    /// The embedded default world.
+    /// The embedded default world: list tasks, run and render episodes, evaluate.
     #[command(subcommand)]
     World(world::WorldCommand),
 }

@@ -1,10 +1,19 @@
 //! `aegis world …`: the embedded default world.
 
-use aegis_world::suite::Suite;
-use anyhow::Result;
-use serde_json::json;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
 
-/// The embedded tabletop world (the task suite; the physics scene is in progress).
+use aegis_analysis::stats::wilson;
+use aegis_world::render;
+use aegis_world::rollout::{expert_episode, Record, Rollout};
+use aegis_world::suite::Suite;
+use aegis_world::{ExpertConfig, FailureMode, Tabletop};
+use anyhow::{bail, Context, Result};
+use serde_json::{json, Value};
+
+/// The embedded tabletop world: ten LIBERO-Spatial-style tasks on rapier3d.
 #[derive(clap::Subcommand, Debug)]
 pub enum WorldCommand {
     /// List the tasks: id, instruction and horizon.
@@ -13,34 +22,433 @@ pub enum WorldCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Run one episode and report how it ended.
+    ///
+    /// A failed episode also reports the step from which the noiseless expert,
+    /// taking over from a snapshot, could no longer recover (see docs/world.md).
+    Rollout {
+        /// Task index (see `aegis world list`).
+        #[arg(long)]
+        task: usize,
+        /// Seed: the scene layout, physics jitter and noise all derive from it.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Who acts. `expert` is the scripted controller with privileged state.
+        #[arg(long, value_enum, default_value_t = Policy::Expert)]
+        policy: Policy,
+        /// Standard deviation of Gaussian noise on every action entry (actions are in [-1, 1]).
+        #[arg(long, default_value_t = 0.0)]
+        noise: f64,
+        /// Per-step probability of a three-step random shove.
+        #[arg(long, default_value_t = 0.0)]
+        perturb: f64,
+        /// Write an animated top-down GIF of the episode here.
+        #[arg(long)]
+        render: Option<PathBuf>,
+        /// Print JSON: {"task","seed","policy","success","steps","failure_mode",
+        /// "unrecoverable_step","events"}.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run many episodes: success per task and pooled (Wilson 95% intervals),
+    /// failure modes, and when each failure became unrecoverable.
+    Eval {
+        /// Who acts.
+        #[arg(long, value_enum, default_value_t = Policy::Expert)]
+        policy: Policy,
+        /// Seeds `A..B` (A up to B−1), run on every task.
+        #[arg(long)]
+        seeds: String,
+        /// Only these tasks (comma-separated indices); default all.
+        #[arg(long, value_delimiter = ',')]
+        tasks: Option<Vec<usize>>,
+        /// Standard deviation of Gaussian action noise.
+        #[arg(long, default_value_t = 0.0)]
+        noise: f64,
+        /// Per-step probability of a three-step random shove.
+        #[arg(long, default_value_t = 0.0)]
+        perturb: f64,
+        /// Worker threads (default: every core). Results do not depend on it.
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Skip the search for the step at which each failure became unrecoverable.
+        #[arg(long)]
+        no_onset: bool,
+        /// Print JSON: {"policy","pooled":{"success","n","rate","wilson"},"tasks":[…],
+        /// "failure_modes":{…},"unrecoverable":{…},"episodes":[…]}.
+        #[arg(long)]
+        json: bool,
+        /// Also write that JSON to this file.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+/// Who acts in the world.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Policy {
+    /// The scripted expert with privileged state.
+    Expert,
 }
 
 pub fn run(command: WorldCommand) -> Result<()> {
     match command {
-        WorldCommand::List { json } => {
-            let suite = Suite::libero_spatial();
+        WorldCommand::List { json } => list(json),
+        WorldCommand::Rollout {
+            task,
+            seed,
+            policy: Policy::Expert,
+            noise,
+            perturb,
+            render,
+            json,
+        } => {
+            let mut env = Tabletop::new();
+            let config = ExpertConfig { noise, perturb };
+            let record = Record {
+                frames: render.is_some(),
+                onset: true,
+            };
+            let (rollout, frames) = expert_episode(&mut env, task, seed, config, record)?;
+            if let Some(path) = &render {
+                let bytes = render::gif(&frames, 5)?;
+                aegis_gate::fsutil::write_atomic(path, &bytes)
+                    .with_context(|| format!("writing {}", path.display()))?;
+                eprintln!("wrote {} ({} frames)", path.display(), frames.len());
+            }
             if json {
-                let tasks: Vec<_> = suite
-                    .tasks()
-                    .iter()
-                    .map(|t| {
-                        json!({
-                            "id": t.id,
-                            "name": t.name,
-                            "instruction": t.instruction,
-                            "horizon": t.horizon,
-                            "relation": t.relation,
-                        })
-                    })
-                    .collect();
-                println!("{}", serde_json::to_string_pretty(&tasks)?);
+                println!("{}", serde_json::to_string_pretty(&rollout)?);
             } else {
-                println!("{:>2}  {:>7}  instruction", "id", "horizon");
-                for t in suite.tasks() {
-                    println!("{:>2}  {:>7}  {}", t.id, t.horizon, t.instruction);
-                }
+                print_rollout(&rollout);
             }
             Ok(())
         }
+        WorldCommand::Eval {
+            policy: Policy::Expert,
+            seeds,
+            tasks,
+            noise,
+            perturb,
+            threads,
+            no_onset,
+            json,
+            out,
+        } => {
+            let seeds = parse_seeds(&seeds)?;
+            let suite = Suite::libero_spatial();
+            let tasks = match tasks {
+                Some(t) => {
+                    for &id in &t {
+                        suite.task(id)?;
+                    }
+                    t
+                }
+                None => (0..suite.tasks().len()).collect(),
+            };
+            let config = ExpertConfig { noise, perturb };
+            aegis_world::Expert::new(config)?;
+            let threads = match threads {
+                Some(0) => bail!("--threads must be at least 1"),
+                Some(n) => n,
+                None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            };
+            let jobs: Vec<(usize, u64)> = tasks
+                .iter()
+                .flat_map(|&t| seeds.clone().map(move |s| (t, s)))
+                .collect();
+            let record = Record {
+                frames: false,
+                onset: !no_onset,
+            };
+            let rollouts = run_parallel(&jobs, threads, config, record)?;
+            let report = summarise(&rollouts, &tasks, &suite);
+            if let Some(path) = &out {
+                crate::output::write_json(path, &report)?;
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print_summary(&report);
+            }
+            Ok(())
+        }
+    }
+}
+
+fn list(json: bool) -> Result<()> {
+    let suite = Suite::libero_spatial();
+    if json {
+        let tasks: Vec<_> = suite
+            .tasks()
+            .iter()
+            .map(|t| {
+                json!({
+                    "id": t.id,
+                    "name": t.name,
+                    "instruction": t.instruction,
+                    "horizon": t.horizon,
+                    "relation": t.relation,
+                })
+            })
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&tasks)?);
+    } else {
+        println!("{:>2}  {:>7}  instruction", "id", "horizon");
+        for t in suite.tasks() {
+            println!("{:>2}  {:>7}  {}", t.id, t.horizon, t.instruction);
+        }
+    }
+    Ok(())
+}
+
+/// Parses `A..B` (A up to B−1).
+pub fn parse_seeds(text: &str) -> Result<std::ops::Range<u64>> {
+    let bad =
+        || anyhow::anyhow!("--seeds {text:?}: expected A..B with whole numbers A < B, e.g. 0..50");
+    let (a, b) = text.split_once("..").ok_or_else(bad)?;
+    let a: u64 = a.trim().parse().map_err(|_| bad())?;
+    let b: u64 = b.trim().parse().map_err(|_| bad())?;
+    if a >= b {
+        return Err(bad());
+    }
+    Ok(a..b)
+}
+
+fn run_parallel(
+    jobs: &[(usize, u64)],
+    threads: usize,
+    config: ExpertConfig,
+    record: Record,
+) -> Result<Vec<Rollout>> {
+    let bar = indicatif::ProgressBar::new(jobs.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} episodes  {per_sec}  ETA {eta}",
+        )
+        .expect("a valid template"),
+    );
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Rollout>>> = Mutex::new(vec![None; jobs.len()]);
+    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
+    std::thread::scope(|scope| {
+        for _ in 0..threads.min(jobs.len()) {
+            scope.spawn(|| {
+                let mut env = Tabletop::new();
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(task, seed)) = jobs.get(i) else {
+                        break;
+                    };
+                    match expert_episode(&mut env, task, seed, config, record) {
+                        Ok((r, _)) => results.lock().expect("no worker panics")[i] = Some(r),
+                        Err(e) => {
+                            *failure.lock().expect("no worker panics") = Some(
+                                anyhow::Error::from(e).context(format!("task {task}, seed {seed}")),
+                            );
+                            next.store(jobs.len(), Ordering::Relaxed);
+                            break;
+                        }
+                    }
+                    bar.inc(1);
+                }
+            });
+        }
+    });
+    bar.finish_and_clear();
+    if let Some(e) = failure.into_inner().expect("no worker panics") {
+        return Err(e);
+    }
+    Ok(results
+        .into_inner()
+        .expect("no worker panics")
+        .into_iter()
+        .map(|r| r.expect("every job ran"))
+        .collect())
+}
+
+fn rate(k: usize, n: usize) -> Value {
+    let w = wilson(k as u64, n as u64);
+    json!({
+        "success": k,
+        "n": n,
+        "rate": if n > 0 { k as f64 / n as f64 } else { f64::NAN },
+        "wilson": w.map(|w| vec![w.lo, w.hi]),
+    })
+}
+
+/// Onset bins: tenths of the horizon.
+const ONSET_BINS: usize = 10;
+
+fn summarise(rollouts: &[Rollout], tasks: &[usize], suite: &Suite) -> Value {
+    let policy = rollouts
+        .first()
+        .map_or("expert".into(), |r| r.policy.clone());
+    let ok = rollouts.iter().filter(|r| r.success).count();
+    let per_task: Vec<Value> = tasks
+        .iter()
+        .map(|&t| {
+            let of: Vec<&Rollout> = rollouts.iter().filter(|r| r.task == t).collect();
+            let k = of.iter().filter(|r| r.success).count();
+            let mut v = rate(k, of.len());
+            v["task"] = json!(t);
+            v["name"] = json!(suite.tasks()[t].name);
+            v
+        })
+        .collect();
+    let failures: Vec<&Rollout> = rollouts.iter().filter(|r| !r.success).collect();
+    let mut modes: BTreeMap<&str, usize> = BTreeMap::new();
+    for m in FailureMode::ALL {
+        let n = failures
+            .iter()
+            .filter(|r| r.failure_mode == Some(m))
+            .count();
+        if n > 0 {
+            modes.insert(m.as_str(), n);
+        }
+    }
+    let horizon = suite.tasks()[0].horizon;
+    let onsets: Vec<usize> = failures
+        .iter()
+        .filter_map(|r| r.unrecoverable_step)
+        .collect();
+    let mut bins = vec![0usize; ONSET_BINS];
+    for &s in &onsets {
+        bins[(s * ONSET_BINS / horizon).min(ONSET_BINS - 1)] += 1;
+    }
+    let mut sorted = onsets.clone();
+    sorted.sort_unstable();
+    let median = (!sorted.is_empty()).then(|| sorted[sorted.len() / 2]);
+    let by_mode: BTreeMap<&str, Value> = FailureMode::ALL
+        .iter()
+        .filter_map(|m| {
+            let mut s: Vec<usize> = failures
+                .iter()
+                .filter(|r| r.failure_mode == Some(*m))
+                .filter_map(|r| r.unrecoverable_step)
+                .collect();
+            s.sort_unstable();
+            (!s.is_empty()).then(|| {
+                (
+                    m.as_str(),
+                    json!({"n": s.len(), "median": s[s.len() / 2], "min": s[0], "max": s[s.len() - 1]}),
+                )
+            })
+        })
+        .collect();
+    json!({
+        "policy": policy,
+        "pooled": rate(ok, rollouts.len()),
+        "tasks": per_task,
+        "failure_modes": modes,
+        "unrecoverable": {
+            "bin_width_steps": horizon / ONSET_BINS,
+            "histogram": bins,
+            "median_step": median,
+            "by_mode": by_mode,
+        },
+        "episodes": rollouts.iter().map(|r| json!({
+            "task": r.task,
+            "seed": r.seed,
+            "success": r.success,
+            "steps": r.steps,
+            "failure_mode": r.failure_mode,
+            "unrecoverable_step": r.unrecoverable_step,
+        })).collect::<Vec<_>>(),
+    })
+}
+
+fn pct_ci(v: &Value) -> String {
+    let w = &v["wilson"];
+    format!(
+        "{:>4}/{:<4} {:>6.1}%  [{:5.1}, {:5.1}]",
+        v["success"],
+        v["n"],
+        100.0 * v["rate"].as_f64().unwrap_or(f64::NAN),
+        100.0 * w[0].as_f64().unwrap_or(f64::NAN),
+        100.0 * w[1].as_f64().unwrap_or(f64::NAN),
+    )
+}
+
+fn print_summary(report: &Value) {
+    println!("policy {}", report["policy"].as_str().unwrap_or("?"));
+    println!("{:<46} success          rate  Wilson 95%", "task");
+    for t in report["tasks"].as_array().into_iter().flatten() {
+        println!(
+            "{:<46} {}",
+            format!("{} {}", t["task"], t["name"].as_str().unwrap_or("")),
+            pct_ci(t)
+        );
+    }
+    println!("{:<46} {}", "pooled", pct_ci(&report["pooled"]));
+    let failures: u64 = report["failure_modes"]
+        .as_object()
+        .map_or(0, |m| m.values().filter_map(Value::as_u64).sum());
+    if failures == 0 {
+        return;
+    }
+    println!("\nfailure modes ({failures} failures)");
+    for (mode, n) in report["failure_modes"].as_object().into_iter().flatten() {
+        let n = n.as_u64().unwrap_or(0);
+        println!(
+            "  {mode:<18} {n:>5}  {:5.1}%",
+            100.0 * n as f64 / failures as f64
+        );
+    }
+    let u = &report["unrecoverable"];
+    let hist: Vec<u64> = u["histogram"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(Value::as_u64)
+        .collect();
+    if hist.iter().sum::<u64>() == 0 {
+        return;
+    }
+    let width = u["bin_width_steps"].as_u64().unwrap_or(28);
+    println!(
+        "\nstep at which the failure became unrecoverable (median {})",
+        u["median_step"]
+    );
+    let most = *hist.iter().max().unwrap_or(&1) as f64;
+    for (i, n) in hist.iter().enumerate() {
+        let lo = i as u64 * width;
+        println!(
+            "  {:>3}–{:<3} {:>5}  {}",
+            lo,
+            lo + width - 1,
+            n,
+            "#".repeat((40.0 * *n as f64 / most).round() as usize)
+        );
+    }
+    for (mode, s) in u["by_mode"].as_object().into_iter().flatten() {
+        println!(
+            "  {mode:<18} n={:<4} median step {:<4} range {}–{}",
+            s["n"], s["median"], s["min"], s["max"]
+        );
+    }
+}
+
+fn print_rollout(r: &Rollout) {
+    match r.failure_mode {
+        None => println!(
+            "task {} seed {} ({}): success after {} steps",
+            r.task, r.seed, r.policy, r.steps
+        ),
+        Some(m) => {
+            println!(
+                "task {} seed {} ({}): failure {} after {} steps",
+                r.task,
+                r.seed,
+                r.policy,
+                m.as_str(),
+                r.steps
+            );
+            if let Some(s) = r.unrecoverable_step {
+                println!("  unrecoverable from step {s}");
+            }
+        }
+    }
+    for e in &r.events {
+        println!("  {}", serde_json::to_string(e).unwrap_or_default());
     }
 }

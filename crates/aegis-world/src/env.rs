@@ -30,6 +30,9 @@ pub enum WorldError {
         /// What failed.
         reason: String,
     },
+    /// A configuration value out of range.
+    #[error("{0}")]
+    Config(String),
     /// A backend outside Rust failed (a Python LIBERO env, say).
     #[error("backend: {0}")]
     Backend(String),
@@ -43,6 +46,9 @@ pub struct Observation {
     pub state: Vec<f32>,
     /// The task's instruction, as an index into the suite.
     pub instruction: usize,
+    /// A fixed embedding of the instruction's text (the same for every step
+    /// and seed of a task), standing in for a frozen language encoder.
+    pub instruction_embedding: Vec<f32>,
     /// Steps taken since the reset.
     pub step: usize,
 }

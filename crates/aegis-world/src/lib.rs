@@ -5,9 +5,11 @@
 //! the ten LIBERO-Spatial-style tasks and draws each `(task, seed)`'s scene
 //! layout from the keyed `env(task, seed)` stream.
 //!
-//! **Status.** This crate has the interface, the task suite and the layouts.
-//! The rigid-body scene that steps them (rapier3d), the scripted expert and
-//! the renderer are still to come. No `Environment` implementation ships yet.
+//! [`Tabletop`] is the embedded backend: the suite's scenes on rapier3d with
+//! a kinematic gripper, grasps that can fail and slip, and success and
+//! point-of-no-return detection. [`Expert`] is the scripted privileged
+//! controller, [`render`] draws top-down frames and GIFs, and [`rollout`]
+//! runs whole episodes and measures when a failure became unrecoverable.
 //!
 //! ```
 //! use aegis_world::suite::{Suite, Relation};
@@ -20,6 +22,12 @@
 //! ```
 
 mod env;
+pub mod expert;
+pub mod render;
+pub mod rollout;
 pub mod suite;
+pub mod tabletop;
 
 pub use env::{check_action, Environment, Observation, Step, WorldError};
+pub use expert::{Expert, ExpertConfig};
+pub use tabletop::{FailureMode, Tabletop};

@@ -53,7 +53,9 @@ impl Referent {
             Referent::Plate => 0.09,
             Referent::Ramekin => 0.04,
             Referent::CookieBox => 0.075,
-            Referent::WoodenCabinet => 0.11,
+            // The cabinet body stands behind its centre and the open top drawer in
+            // front (see `CABINET_BODY_OFFSET`); the circle covers both.
+            Referent::WoodenCabinet => 0.17,
             Referent::Stove => 0.10,
         }
     }
@@ -66,6 +68,17 @@ impl Referent {
             Referent::CookieBox => 0.05,
             Referent::WoodenCabinet => 0.22,
             Referent::Stove => 0.02,
+        }
+    }
+
+    /// Where a bowl stands "on" this referent: the centre of its top surface.
+    pub fn top_centre(self, pose: &Pose) -> (f64, f64) {
+        match self {
+            Referent::WoodenCabinet => (
+                pose.x + CABINET_BODY_OFFSET * pose.yaw.cos(),
+                pose.y + CABINET_BODY_OFFSET * pose.yaw.sin(),
+            ),
+            _ => (pose.x, pose.y),
         }
     }
 
@@ -85,8 +98,12 @@ impl Referent {
 pub const BOWL_RADIUS: f64 = 0.06;
 /// Height of the cabinet's top-drawer floor, metres.
 pub const DRAWER_FLOOR: f64 = 0.12;
-/// How far the open top drawer reaches out of the cabinet, along its facing.
-pub const DRAWER_REACH: f64 = 0.10;
+/// Where the open top drawer's centre lies from the cabinet's centre, along
+/// its facing (its yaw), metres.
+pub const DRAWER_REACH: f64 = 0.08;
+/// Where the cabinet body's centre (and so its top) lies from the cabinet's
+/// centre, along its facing, metres: the body stands behind, the drawer in front.
+pub const CABINET_BODY_OFFSET: f64 = -0.07;
 
 /// How the instruction singles out the target bowl.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -217,7 +234,10 @@ impl Layout {
                 pose.z == 0.0 && d(r) < self.referent(r).radius + BOWL_RADIUS + 0.06
             }
             Relation::TableCenter => pose.z == 0.0 && pose.x.hypot(pose.y) < 0.05,
-            Relation::On(r) => (pose.z - r.top()).abs() < 1e-9 && d(r) < 0.02,
+            Relation::On(r) => {
+                let (x, y) = r.top_centre(&self.referent(r).pose);
+                (pose.z - r.top()).abs() < 1e-9 && (pose.x - x).hypot(pose.y - y) < 0.02
+            }
             Relation::InTopDrawer => (pose.z - DRAWER_FLOOR).abs() < 1e-9,
         }
     }
@@ -395,10 +415,10 @@ impl Suite {
                 yaw: 0.0,
             }),
             Relation::On(r) => {
-                let base = find(&placed, r).pose;
+                let (x, y) = r.top_centre(&find(&placed, r).pose);
                 Some(Pose {
-                    x: base.x,
-                    y: base.y,
+                    x,
+                    y,
                     z: r.top(),
                     yaw: 0.0,
                 })

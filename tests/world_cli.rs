@@ -1,0 +1,164 @@
+//! `aegis world rollout` and `aegis world eval`.
+
+mod common;
+
+use common::{aegis, assert_one_line_error};
+use serde_json::Value;
+
+#[test]
+fn rollout_renders_a_gif_with_one_frame_per_step_and_prints_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = aegis(
+        &[
+            "world", "rollout", "--task", "7", "--seed", "3", "--policy", "expert", "--render",
+            "ep.gif", "--json",
+        ],
+        dir.path(),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in ["task", "seed", "policy", "success", "steps", "failure_mode"] {
+        assert!(v.get(key).is_some(), "{key} missing from {v}");
+    }
+    assert_eq!(v["task"], 7);
+    assert_eq!(v["seed"], 3);
+    assert_eq!(v["success"], true);
+    assert!(v["failure_mode"].is_null());
+    let steps = v["steps"].as_u64().unwrap() as usize;
+
+    let file = std::fs::File::open(dir.path().join("ep.gif")).unwrap();
+    let mut options = gif::DecodeOptions::new();
+    options.set_color_output(gif::ColorOutput::RGBA);
+    let mut decoder = options.read_info(file).unwrap();
+    let (w, h) = (decoder.width(), decoder.height());
+    assert_eq!(
+        (w as u32, h as u32),
+        (aegis_world::render::WIDTH, aegis_world::render::HEIGHT)
+    );
+    let mut frames = 0;
+    let mut first = None;
+    while let Some(frame) = decoder.read_next_frame().unwrap() {
+        assert_eq!((frame.width, frame.height), (w, h));
+        if first.is_none() {
+            first = Some(frame.buffer.to_vec());
+        }
+        frames += 1;
+    }
+    // The reset, then one frame per step.
+    assert_eq!(frames, steps + 1);
+    // The table's colour fills the middle of the first frame's top rows.
+    let px = first.unwrap();
+    let at = |x: usize, y: usize| &px[4 * (y * w as usize + x)..4 * (y * w as usize + x) + 3];
+    assert_eq!(at(20, 15), &[206, 172, 126]);
+}
+
+#[test]
+fn a_noisy_rollout_reports_its_failure_and_onset() {
+    let dir = tempfile::tempdir().unwrap();
+    // Find a failing seed at the documented noise, through the CLI itself.
+    let out = aegis(
+        &[
+            "world", "eval", "--seeds", "0..6", "--tasks", "2", "--noise", "0.4", "--json",
+        ],
+        dir.path(),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let failed = v["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["success"] == false)
+        .expect("a failure among six noisy episodes")
+        .clone();
+    let seed = failed["seed"].to_string();
+    let out = aegis(
+        &[
+            "world", "rollout", "--task", "2", "--seed", &seed, "--noise", "0.4", "--json",
+        ],
+        dir.path(),
+    );
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["success"], false);
+    assert_eq!(r["failure_mode"], failed["failure_mode"]);
+    assert_eq!(r["unrecoverable_step"], failed["unrecoverable_step"]);
+    assert!(r["failure_mode"].is_string());
+}
+
+#[test]
+fn eval_reports_pooled_and_per_task_success_with_wilson_intervals() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |threads: &str| {
+        let out = aegis(
+            &[
+                "world",
+                "eval",
+                "--policy",
+                "expert",
+                "--seeds",
+                "0..4",
+                "--tasks",
+                "0,9",
+                "--json",
+                "--threads",
+                threads,
+            ],
+            dir.path(),
+        );
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out.stdout
+    };
+    let one = run("1");
+    assert_eq!(
+        one,
+        run("2"),
+        "the result does not depend on the thread count"
+    );
+    let v: Value = serde_json::from_slice(&one).unwrap();
+    assert_eq!(v["policy"], "expert");
+    let pooled = &v["pooled"];
+    assert_eq!(pooled["n"], 8);
+    let k = pooled["success"].as_u64().unwrap();
+    assert!((pooled["rate"].as_f64().unwrap() - k as f64 / 8.0).abs() < 1e-12);
+    let w = pooled["wilson"].as_array().unwrap();
+    assert!(w[0].as_f64().unwrap() <= w[1].as_f64().unwrap());
+    let tasks = v["tasks"].as_array().unwrap();
+    assert_eq!(tasks.len(), 2);
+    assert_eq!(tasks[1]["task"], 9);
+    for t in tasks {
+        for key in ["task", "success", "n", "rate", "wilson"] {
+            assert!(t.get(key).is_some(), "{key} missing from {t}");
+        }
+    }
+}
+
+#[test]
+fn unknown_tasks_and_bad_seed_ranges_are_one_line_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = aegis(&["world", "rollout", "--task", "12"], dir.path());
+    assert_one_line_error(&out, &["unknown task 12", "0..=9", "0: spatial_00"]);
+    let out = aegis(&["world", "eval", "--seeds", "5..5"], dir.path());
+    assert_one_line_error(&out, &["--seeds \"5..5\"", "A < B"]);
+    let out = aegis(
+        &["world", "eval", "--seeds", "0..2", "--tasks", "3,40"],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["unknown task 40"]);
+    let out = aegis(
+        &["world", "rollout", "--task", "1", "--noise=-1"],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["noise", "-1"]);
+}
