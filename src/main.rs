@@ -7,6 +7,7 @@ mod csv_table;
 mod output;
 mod replay;
 mod world;
+mod world_study;
 
 use clap::{Parser, Subcommand};
 

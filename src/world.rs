@@ -6,6 +6,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 use aegis_analysis::stats::wilson;
+use aegis_policy::episode::{run_episode, Actors};
+use aegis_policy::recipes::{Network, Recipe, EXECUTE};
+use aegis_policy::saved;
 use aegis_world::render;
 use aegis_world::rollout::{expert_episode, Record, Rollout};
 use aegis_world::suite::Suite;
@@ -81,6 +84,33 @@ pub enum WorldCommand {
         /// Also write that JSON to this file.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// A learned policy's directory (`model.safetensors`, `config.json`),
+        /// as `aegis world train` writes it; default: the shipped weights.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+    },
+    /// Weak-only episodes with the weak policy's layer tapped: how many of its
+    /// failures a strong takeover at 0.3 T recovers, and whether an
+    /// early-window probe on the tap predicts failure (held-out AUROC).
+    Study(crate::world_study::StudyArgs),
+    /// Train a learned policy by behaviour cloning on scripted-expert
+    /// demonstrations; deterministic from its recipe (see docs/policies.md).
+    Train {
+        /// Which policy.
+        #[arg(long, value_enum)]
+        policy: Learned,
+        /// Directory to write `model.safetensors`, `config.json` and `train.json` into.
+        #[arg(long)]
+        out: PathBuf,
+        /// Two tasks, three seeds and 300 steps: checks the pipeline in seconds.
+        #[arg(long)]
+        quick: bool,
+        /// Override the recipe's optimiser steps.
+        #[arg(long)]
+        steps: Option<usize>,
+        /// Worker threads for the demonstrations (default: every core).
+        #[arg(long)]
+        threads: Option<usize>,
     },
 }
 
@@ -89,6 +119,34 @@ pub enum WorldCommand {
 pub enum Policy {
     /// The scripted expert with privileged state.
     Expert,
+    /// The weak flow-matching policy (small, few demonstrations).
+    Weak,
+    /// The strong flow-matching policy (larger, recovery data).
+    Strong,
+    /// The second strong policy (chunk regression, a different family).
+    SecondStrong,
+}
+
+impl Policy {
+    fn recipe(self) -> Option<Recipe> {
+        match self {
+            Policy::Expert => None,
+            Policy::Weak => Some(Recipe::Weak),
+            Policy::Strong => Some(Recipe::Strong),
+            Policy::SecondStrong => Some(Recipe::SecondStrong),
+        }
+    }
+}
+
+/// A learned policy: trains it, or loads its files.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Learned {
+    /// The weak flow-matching policy.
+    Weak,
+    /// The strong flow-matching policy.
+    Strong,
+    /// The chunk-regression policy.
+    SecondStrong,
 }
 
 pub fn run(command: WorldCommand) -> Result<()> {
@@ -97,12 +155,19 @@ pub fn run(command: WorldCommand) -> Result<()> {
         WorldCommand::Rollout {
             task,
             seed,
-            policy: Policy::Expert,
+            policy,
             noise,
             perturb,
             render,
             json,
         } => {
+            if policy != Policy::Expert {
+                bail!(
+                    "world rollout runs --policy expert; evaluate learned policies with \
+                     `aegis world eval --policy {} --weights DIR`",
+                    policy.recipe().map_or("expert", Recipe::id)
+                );
+            }
             let mut env = Tabletop::new();
             let config = ExpertConfig { noise, perturb };
             let record = Record {
@@ -123,8 +188,16 @@ pub fn run(command: WorldCommand) -> Result<()> {
             }
             Ok(())
         }
+        WorldCommand::Study(args) => crate::world_study::run(args),
+        WorldCommand::Train {
+            policy,
+            out,
+            quick,
+            steps,
+            threads,
+        } => train(policy, &out, quick, steps, threads),
         WorldCommand::Eval {
-            policy: Policy::Expert,
+            policy,
             seeds,
             tasks,
             noise,
@@ -133,6 +206,7 @@ pub fn run(command: WorldCommand) -> Result<()> {
             no_onset,
             json,
             out,
+            weights,
         } => {
             let seeds = parse_seeds(&seeds)?;
             let suite = Suite::libero_spatial();
@@ -147,10 +221,15 @@ pub fn run(command: WorldCommand) -> Result<()> {
             };
             let config = ExpertConfig { noise, perturb };
             aegis_world::Expert::new(config)?;
-            let threads = match threads {
-                Some(0) => bail!("--threads must be at least 1"),
-                Some(n) => n,
-                None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            let threads = thread_count(threads)?;
+            let actor = match policy.recipe() {
+                None => Actor::Expert(config),
+                Some(recipe) => {
+                    if noise != 0.0 || perturb != 0.0 {
+                        bail!("--noise and --perturb apply to the expert only");
+                    }
+                    Actor::Learned(LearnedFiles::read(recipe, weights.as_deref())?)
+                }
             };
             let jobs: Vec<(usize, u64)> = tasks
                 .iter()
@@ -160,7 +239,7 @@ pub fn run(command: WorldCommand) -> Result<()> {
                 frames: false,
                 onset: !no_onset,
             };
-            let rollouts = run_parallel(&jobs, threads, config, record)?;
+            let rollouts = run_parallel(&jobs, threads, &actor, record)?;
             let report = summarise(&rollouts, &tasks, &suite);
             if let Some(path) = &out {
                 crate::output::write_json(path, &report)?;
@@ -173,6 +252,110 @@ pub fn run(command: WorldCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn train(
+    policy: Learned,
+    out: &std::path::Path,
+    quick: bool,
+    steps: Option<usize>,
+    threads: Option<usize>,
+) -> Result<()> {
+    let recipe = match policy {
+        Learned::Weak => Recipe::Weak,
+        Learned::Strong => Recipe::Strong,
+        Learned::SecondStrong => Recipe::SecondStrong,
+    };
+    let threads = thread_count(threads)?;
+    let spec = recipe.demos(quick);
+    let mut tc = recipe.training(quick);
+    if let Some(n) = steps {
+        if n == 0 {
+            bail!("--steps must be at least 1");
+        }
+        tc.steps = n;
+    }
+    let started = std::time::Instant::now();
+    let episodes =
+        spec.tasks.len() * spec.noise.len() * (spec.seeds.end - spec.seeds.start) as usize;
+    let bar = indicatif::ProgressBar::new(episodes as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "demonstrations {bar:30} {pos}/{len} episodes  ETA {eta}",
+        )
+        .expect("a valid template"),
+    );
+    let data = aegis_policy::demos::generate(&spec, threads, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    let demo_seconds = started.elapsed().as_secs_f64();
+    eprintln!(
+        "{}: {} samples from {} episodes ({} solved by the driving expert) in {demo_seconds:.1} s",
+        recipe.id(),
+        data.len(),
+        data.episodes.0,
+        data.episodes.1
+    );
+    let bar = indicatif::ProgressBar::new(tc.steps as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "training {bar:30} {pos}/{len} steps  {msg}  ETA {eta}",
+        )
+        .expect("a valid template"),
+    );
+    let mut losses: Vec<(usize, f32)> = Vec::new();
+    let mut progress = |step: usize, loss: f32| {
+        bar.set_position(step as u64);
+        bar.set_message(format!("loss {loss:.4}"));
+        losses.push((step, loss));
+    };
+    let (weights, network, loss) = match recipe.network() {
+        Network::Flow(c) => {
+            let (_, w, c, l) = aegis_policy::train::train_flow(c, &data, &tc, &mut progress)?;
+            (w, Network::Flow(c), l)
+        }
+        Network::Regress(c) => {
+            let (_, w, c, l) = aegis_policy::train::train_regress(c, &data, &tc, &mut progress)?;
+            (w, Network::Regress(c), l)
+        }
+    };
+    bar.finish_and_clear();
+    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
+    aegis_gate::fsutil::write_atomic(&out.join(saved::WEIGHTS), &weights)?;
+    aegis_gate::fsutil::write_atomic(
+        &out.join(saved::CONFIG),
+        saved::config_json(&network).as_bytes(),
+    )?;
+    let report = json!({
+        "policy": recipe.id(),
+        "quick": quick,
+        "demonstrations": {
+            "tasks": spec.tasks,
+            "seeds": [spec.seeds.start, spec.seeds.end],
+            "noise": spec.noise,
+            "stride": spec.stride,
+            "episodes": data.episodes.0,
+            "solved": data.episodes.1,
+            "samples": data.len(),
+        },
+        "training": {
+            "steps": tc.steps,
+            "batch": tc.batch,
+            "lr": tc.lr,
+            "weight_decay": tc.weight_decay,
+            "seed": tc.seed,
+            "losses": losses,
+            "final_loss": loss,
+        },
+        "seconds": started.elapsed().as_secs_f64(),
+    });
+    crate::output::write_json(&out.join("train.json"), &report)?;
+    eprintln!(
+        "{}: final loss {loss:.4} after {} steps, {:.1} s in all",
+        recipe.id(),
+        tc.steps,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
 }
 
 fn list(json: bool) -> Result<()> {
@@ -214,10 +397,108 @@ pub fn parse_seeds(text: &str) -> Result<std::ops::Range<u64>> {
     Ok(a..b)
 }
 
+fn thread_count(threads: Option<usize>) -> Result<usize> {
+    Ok(match threads {
+        Some(0) => bail!("--threads must be at least 1"),
+        Some(n) => n,
+        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+    })
+}
+
+/// A learned policy's files, read once and parsed per worker thread.
+pub(crate) struct LearnedFiles {
+    weights: Vec<u8>,
+    config: String,
+    pub(crate) origin: String,
+}
+
+impl LearnedFiles {
+    pub(crate) fn read(recipe: Recipe, dir: Option<&std::path::Path>) -> Result<LearnedFiles> {
+        let Some(dir) = dir else {
+            let (weights, config) = aegis_policy::shipped::files(recipe);
+            return Ok(LearnedFiles {
+                weights: weights.to_vec(),
+                config: config.to_string(),
+                origin: format!("shipped {}", recipe.id()),
+            });
+        };
+        let read = |name: &str| {
+            let path = dir.join(name);
+            std::fs::read(&path).with_context(|| format!("{}: cannot read", path.display()))
+        };
+        let weights = read(saved::WEIGHTS)?;
+        let config = String::from_utf8(read(saved::CONFIG)?)
+            .with_context(|| format!("{}: not UTF-8", dir.join(saved::CONFIG).display()))?;
+        let files = LearnedFiles {
+            weights,
+            config,
+            origin: dir.display().to_string(),
+        };
+        let policy = files.policy()?;
+        if policy.id() != recipe.id() {
+            bail!(
+                "{}: holds the policy {:?}, not {:?}",
+                files.origin,
+                policy.id(),
+                recipe.id()
+            );
+        }
+        Ok(files)
+    }
+
+    pub(crate) fn policy(&self) -> Result<Box<dyn aegis_policy::Policy + Send>> {
+        Ok(saved::from_bytes(
+            &self.weights,
+            &self.config,
+            &self.origin,
+        )?)
+    }
+}
+
+/// Who acts in an evaluation.
+enum Actor {
+    Expert(ExpertConfig),
+    Learned(LearnedFiles),
+}
+
+fn learned_episode(
+    env: &mut Tabletop,
+    policy: &mut dyn aegis_policy::Policy,
+    task: usize,
+    seed: u64,
+) -> Result<Rollout> {
+    let name = env.suite().task(task)?.name.clone();
+    let out = run_episode(
+        env,
+        task,
+        &name,
+        seed,
+        Actors {
+            primary: policy,
+            backup: None,
+            execute: EXECUTE,
+            tap: None,
+        },
+    )?;
+    Ok(Rollout {
+        task,
+        seed,
+        policy: policy.id().to_string(),
+        success: out.success,
+        steps: out.steps,
+        failure_mode: out
+            .failure_mode
+            .as_deref()
+            .and_then(|m| FailureMode::ALL.into_iter().find(|f| f.as_str() == m)),
+        unrecoverable_step: None,
+        events: env.events().to_vec(),
+    })
+}
+
 fn run_parallel(
     jobs: &[(usize, u64)],
     threads: usize,
-    config: ExpertConfig,
+    actor: &Actor,
     record: Record,
 ) -> Result<Vec<Rollout>> {
     let bar = indicatif::ProgressBar::new(jobs.len() as u64);
@@ -234,17 +515,37 @@ fn run_parallel(
         for _ in 0..threads.min(jobs.len()) {
             scope.spawn(|| {
                 let mut env = Tabletop::new();
+                let mut learned = match actor {
+                    Actor::Learned(files) => match files.policy() {
+                        Ok(p) => Some(p),
+                        Err(e) => {
+                            *failure.lock().expect("no worker panics") = Some(e);
+                            return;
+                        }
+                    },
+                    Actor::Expert(_) => None,
+                };
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(&(task, seed)) = jobs.get(i) else {
                         break;
                     };
-                    match expert_episode(&mut env, task, seed, config, record) {
-                        Ok((r, _)) => results.lock().expect("no worker panics")[i] = Some(r),
+                    let result = match (actor, learned.as_mut()) {
+                        (Actor::Expert(config), _) => {
+                            expert_episode(&mut env, task, seed, *config, record)
+                                .map(|(r, _)| r)
+                                .map_err(anyhow::Error::from)
+                        }
+                        (Actor::Learned(_), Some(p)) => {
+                            learned_episode(&mut env, p.as_mut(), task, seed)
+                        }
+                        (Actor::Learned(_), None) => unreachable!("loaded above"),
+                    };
+                    match result {
+                        Ok(r) => results.lock().expect("no worker panics")[i] = Some(r),
                         Err(e) => {
-                            *failure.lock().expect("no worker panics") = Some(
-                                anyhow::Error::from(e).context(format!("task {task}, seed {seed}")),
-                            );
+                            *failure.lock().expect("no worker panics") =
+                                Some(e.context(format!("task {task}, seed {seed}")));
                             next.store(jobs.len(), Ordering::Relaxed);
                             break;
                         }

@@ -62,7 +62,7 @@ fn a_noisy_rollout_reports_its_failure_and_onset() {
     // Find a failing seed at the documented noise, through the CLI itself.
     let out = aegis(
         &[
-            "world", "eval", "--seeds", "0..6", "--tasks", "2", "--noise", "0.4", "--json",
+            "world", "eval", "--seeds", "0..6", "--tasks", "2", "--noise", "0.5", "--json",
         ],
         dir.path(),
     );
@@ -82,7 +82,7 @@ fn a_noisy_rollout_reports_its_failure_and_onset() {
     let seed = failed["seed"].to_string();
     let out = aegis(
         &[
-            "world", "rollout", "--task", "2", "--seed", &seed, "--noise", "0.4", "--json",
+            "world", "rollout", "--task", "2", "--seed", &seed, "--noise", "0.5", "--json",
         ],
         dir.path(),
     );
@@ -161,4 +161,105 @@ fn unknown_tasks_and_bad_seed_ranges_are_one_line_errors() {
         dir.path(),
     );
     assert_one_line_error(&out, &["noise", "-1"]);
+}
+
+#[test]
+fn quick_training_writes_a_policy_that_eval_runs_identically_on_one_and_two_threads() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = aegis(
+        &[
+            "world", "train", "--policy", "weak", "--quick", "--out", "weak",
+        ],
+        dir.path(),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in ["model.safetensors", "config.json", "train.json"] {
+        assert!(dir.path().join("weak").join(f).is_file(), "{f} missing");
+    }
+    let report: Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("weak/train.json")).unwrap())
+            .unwrap();
+    let losses = report["training"]["losses"].as_array().unwrap();
+    let first = losses[0][1].as_f64().unwrap();
+    let last = report["training"]["final_loss"].as_f64().unwrap();
+    assert!(last < 0.7 * first, "loss {first} -> {last}");
+
+    let eval = |rayon: &str, threads: &str| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_aegis"))
+            .current_dir(dir.path())
+            .env("RAYON_NUM_THREADS", rayon)
+            .args([
+                "world",
+                "eval",
+                "--policy",
+                "weak",
+                "--weights",
+                "weak",
+                "--seeds",
+                "0..2",
+                "--tasks",
+                "2,7",
+                "--json",
+                "--threads",
+                threads,
+            ])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out.stdout
+    };
+    let one = eval("1", "1");
+    assert_eq!(
+        one,
+        eval("2", "2"),
+        "1 and 2 threads give the same episodes"
+    );
+    let v: Value = serde_json::from_slice(&one).unwrap();
+    assert_eq!(v["policy"], "weak");
+    assert_eq!(v["pooled"]["n"], 4);
+
+    // The wrong policy's directory is refused by name.
+    let out = aegis(
+        &[
+            "world",
+            "eval",
+            "--policy",
+            "strong",
+            "--weights",
+            "weak",
+            "--seeds",
+            "0..1",
+        ],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["holds the policy \"weak\", not \"strong\""]);
+}
+
+#[test]
+fn study_reports_recoverability_and_the_early_window_probe_on_the_shipped_policies() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = aegis(&["world", "study", "--seeds", "0..2", "--json"], dir.path());
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["weak"]["n"], 20);
+    let failures = v["recoverability"]["failures"].as_u64().unwrap();
+    assert_eq!(20 - v["weak"]["success"].as_u64().unwrap(), failures);
+    assert!(v["recoverability"]["recovered"].as_u64().unwrap() <= failures);
+    assert_eq!(v["recoverability"]["takeover_step"], 90);
+    let auroc = v["signal"]["auroc"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&auroc));
+    assert_eq!(v["signal"]["layer"], "expert.layers.0.self_attn.o_proj");
+    assert!(v["signal"]["live_feature"]["mean_std"].as_f64().unwrap() > 0.0);
 }

@@ -39,13 +39,14 @@ impl Default for ExpertConfig {
 
 /// The noise level the docs and the failure-mode study use: enough that the
 /// expert fails often, gradually, and in several ways.
-pub const DOCUMENTED_NOISE: f64 = 0.4;
+pub const DOCUMENTED_NOISE: f64 = 0.5;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Phase {
     Approach,
     Descend,
     Close(u8),
+    Settle(u8),
     Reopen(u8),
     Lift,
     Carry,
@@ -69,6 +70,12 @@ const GAIN: f32 = 4.0;
 const TOL: f32 = 0.005;
 /// Grip-point height above a bowl's base when grasping, metres.
 const GRASP_HEIGHT: f32 = 0.03;
+/// Steps to hold still after a grasp forms, before lifting.
+const SETTLE_STEPS: u8 = 3;
+/// Slowest commanded approach speed until within [`FLOOR_BAND`], m/s.
+const MIN_SPEED: f32 = 0.1;
+/// Distance to the goal inside which the speed floor no longer applies, metres.
+const FLOOR_BAND: f32 = 0.003;
 
 impl Expert {
     /// An expert; the noise must be finite and ≥ 0 and the perturbation rate in `[0, 1]`.
@@ -96,6 +103,17 @@ impl Expert {
     /// The configuration.
     pub fn config(&self) -> ExpertConfig {
         self.config
+    }
+
+    /// The same expert, in the same phase of its plan, without noise or
+    /// perturbations: what it would do from here if it acted cleanly. Used to
+    /// label perturbed demonstrations.
+    pub fn noiseless(&self) -> Expert {
+        Expert {
+            config: ExpertConfig::default(),
+            shove: None,
+            ..self.clone()
+        }
     }
 
     /// Forgets the plan: the next action re-plans from the state it sees, as
@@ -136,7 +154,9 @@ impl Expert {
         let horizontal = |x: f32, y: f32| (x - ee[0]).hypot(y - ee[1]);
         // A grasp or a hold that ended unexpectedly: start over from the target.
         match self.phase {
-            Phase::Lift | Phase::Carry | Phase::Lower if !held => self.phase = Phase::Approach,
+            Phase::Settle(_) | Phase::Lift | Phase::Carry | Phase::Lower if !held => {
+                self.phase = Phase::Approach
+            }
             Phase::Approach | Phase::Descend if held => self.phase = Phase::Lift,
             _ => {}
         }
@@ -175,7 +195,7 @@ impl Expert {
                 Phase::Close(n) => {
                     if held {
                         self.grasp_height = ee[2] - s.target_base();
-                        self.phase = Phase::Lift;
+                        self.phase = Phase::Settle(0);
                         continue;
                     }
                     if n >= 6 {
@@ -183,6 +203,16 @@ impl Expert {
                         continue;
                     }
                     self.phase = Phase::Close(n + 1);
+                    break (ee, true);
+                }
+                Phase::Settle(n) => {
+                    // Hold still a moment with the grasp closed before lifting: a
+                    // clear pause is easier to imitate than an instant switch.
+                    if n >= SETTLE_STEPS {
+                        self.phase = Phase::Lift;
+                        continue;
+                    }
+                    self.phase = Phase::Settle(n + 1);
                     break (ee, true);
                 }
                 Phase::Reopen(n) => {
@@ -238,17 +268,27 @@ impl Expert {
                 }
             }
         };
-        let mut a = [0.0; 4];
-        for i in 0..3 {
-            let speed = GAIN * (goal[i] - ee[i]);
-            a[i] = (speed / MAX_SPEED).clamp(-1.0, 1.0);
-        }
-        // Near the goal, cancel the lagging velocity so the gripper stops there.
-        if (0..3).all(|i| (goal[i] - ee[i]).abs() < MAX_SPEED * CONTROL_DT) {
-            for i in 0..3 {
-                a[i] = ((GAIN * (goal[i] - ee[i]) - 0.5 * s.ee_velocity[i]) / MAX_SPEED)
-                    .clamp(-1.0, 1.0);
+        // Proportional speed with a floor, so the approach does not crawl
+        // (a crawl is easy to stall in when imitated).
+        let speed = |i: usize| {
+            let err = goal[i] - ee[i];
+            let p = GAIN * err;
+            if err.abs() > FLOOR_BAND {
+                p.signum() * p.abs().max(MIN_SPEED)
+            } else {
+                p
             }
+        };
+        // Near the goal, cancel the lagging velocity so the gripper stops there.
+        let near = (0..3).all(|i| (goal[i] - ee[i]).abs() < MAX_SPEED * CONTROL_DT);
+        let mut a = [0.0; 4];
+        for (i, v) in a.iter_mut().take(3).enumerate() {
+            let command = if near {
+                speed(i) - 0.5 * s.ee_velocity[i]
+            } else {
+                speed(i)
+            };
+            *v = (command / MAX_SPEED).clamp(-1.0, 1.0);
         }
         a[3] = if close { 1.0 } else { -1.0 };
         a

@@ -92,8 +92,10 @@ pub const EMBEDDING_DIM: usize = 16;
 pub const STATE_DIM: usize = 33;
 /// The state vector's layout: name and width of each field, in order.
 ///
-/// The two bowls appear in an order drawn per `(task, seed)`, so which of them
-/// is the target must be read from the instruction and the scene.
+/// With [`BowlOrder::TargetFirst`] (the default) bowl A is the target, as a
+/// language-grounded perception front end would report it; with
+/// [`BowlOrder::Shuffled`] the two appear in an order drawn per `(task, seed)`,
+/// so which one is the target must be read from the instruction and the scene.
 pub const STATE_FIELDS: [(&str, usize); 11] = [
     ("ee_position", 3),
     ("ee_velocity", 3),
@@ -284,6 +286,16 @@ struct Episode {
     events: Vec<Event>,
 }
 
+/// How the two bowls are ordered in the observation.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum BowlOrder {
+    /// The target first.
+    #[default]
+    TargetFirst,
+    /// A seed-drawn order: the policy must ground the relation itself.
+    Shuffled,
+}
+
 /// The physics state and the episode state, for rollback.
 #[derive(Clone)]
 pub struct Snapshot {
@@ -309,6 +321,7 @@ pub struct Tabletop {
     suite: Suite,
     world: PhysicsWorld,
     episode: Option<Episode>,
+    bowl_order: BowlOrder,
 }
 
 impl Default for Tabletop {
@@ -343,7 +356,14 @@ impl Tabletop {
             suite: Suite::libero_spatial(),
             world: PhysicsWorld::new(),
             episode: None,
+            bowl_order: BowlOrder::default(),
         }
+    }
+
+    /// The same world with the bowls ordered as `order` in observations.
+    pub fn with_bowl_order(mut self, order: BowlOrder) -> Tabletop {
+        self.bowl_order = order;
+        self
     }
 
     /// The suite.
@@ -672,10 +692,10 @@ impl Environment for Tabletop {
             (-0.30 + 0.04 * (s.next_open01() - 0.5)) as f32,
             (TRAVEL_HEIGHT as f64 + 0.04 * (s.next_open01() - 0.5)) as f32,
         );
-        let order = if s.next_open01() < 0.5 {
-            [0, 1]
-        } else {
-            [1, 0]
+        let swap = s.next_open01() < 0.5;
+        let order = match self.bowl_order {
+            BowlOrder::Shuffled if swap => [1, 0],
+            _ => [0, 1],
         };
         let handles = self.build(&layout, seed, ee);
         // Let the objects settle onto their supports before the first action.

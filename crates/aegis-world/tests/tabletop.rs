@@ -3,7 +3,7 @@
 
 use aegis_world::expert::DOCUMENTED_NOISE;
 use aegis_world::rollout::{expert_episode, Record};
-use aegis_world::tabletop::{Event, ACTION_DIM, STATE_DIM, STATE_FIELDS};
+use aegis_world::tabletop::{BowlOrder, Event, ACTION_DIM, STATE_DIM, STATE_FIELDS};
 use aegis_world::{Environment, Expert, ExpertConfig, FailureMode, Tabletop, WorldError};
 
 /// Everything a step exposes, as bits, so equality is bit-identity.
@@ -245,8 +245,10 @@ fn observations_have_the_documented_layout() {
     assert_eq!(obs.instruction_embedding, again.instruction_embedding);
     let other_task = env.reset(6, 9).unwrap();
     assert_ne!(obs.instruction_embedding, other_task.instruction_embedding);
-    // The bowls are shown in a seed-drawn order, so the slot does not give the target away.
+    // By default the target comes first; shuffled, the slot does not give it away.
     let p = env.privileged().unwrap();
+    assert_eq!(other_task.state[8..11], p.target.0);
+    let mut env = Tabletop::new().with_bowl_order(BowlOrder::Shuffled);
     let (mut first, mut second) = (0, 0);
     for seed in 0..40 {
         let obs = env.reset(1, seed).unwrap();

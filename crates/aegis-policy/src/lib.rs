@@ -1,0 +1,136 @@
+//! # aegis-policy: the policies the AEGIS runner drives
+//!
+//! [`Policy`] is the interface for every backend: the learned policies of the
+//! embedded world here, and LeRobot's SmolVLA / π0.5 through Python later.
+//! A policy predicts a chunk of `P ≥ H` actions from an observation and a
+//! keyed noise stream; an optional [`Tap`] receives every capture of one named
+//! layer during the call, which is what the AEGIS probe reads.
+//!
+//! - [`flow`]: a flow-matching action expert in candle, a small transformer
+//!   over the `P` action tokens conditioned on observation tokens, integrated
+//!   in 10 Euler steps from noise drawn from the policy's stream;
+//! - [`regress`]: a deterministic MLP that regresses the chunk directly (the
+//!   second-strong policy's different family);
+//! - [`params`]: deterministic initialisation, safetensors load and save;
+//! - [`demos`]: demonstrations from the scripted expert, with perturbation
+//!   (DART-style) recovery data labelled by the noiseless expert;
+//! - [`train`]: behaviour cloning with AdamW;
+//! - [`episode`]: one closed-loop episode of a policy in an [`Environment`].
+//!
+//! [`Environment`]: aegis_world::Environment
+
+pub mod demos;
+pub mod episode;
+pub mod flow;
+pub mod params;
+pub mod recipes;
+pub mod regress;
+pub mod saved;
+pub mod shipped;
+pub mod train;
+
+use aegis_streams::Stream;
+use aegis_world::Observation;
+
+/// Errors of policies, their files and their training.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PolicyError {
+    /// The tensor library failed.
+    #[error("tensor: {0}")]
+    Tensor(#[from] candle_core::Error),
+    /// A weights or config file is missing, malformed or does not match.
+    #[error("{0}")]
+    Format(String),
+    /// A configuration value out of range.
+    #[error("{0}")]
+    Config(String),
+    /// An observation the policy cannot read.
+    #[error("observation: {0}")]
+    Observation(String),
+    /// The environment failed during an episode or a demonstration.
+    #[error("environment: {0}")]
+    World(#[from] aegis_world::WorldError),
+    /// Reading or writing a file.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        source: std::io::Error,
+    },
+}
+
+/// Receives the captures of one layer during [`Policy::infer`].
+pub trait Tap {
+    /// The layer to capture, e.g. `expert.layers.1.self_attn.o_proj`.
+    fn layer(&self) -> &str;
+    /// One capture: `rows × cols` values, row-major (for the flow policies,
+    /// `P × d` once per integration step).
+    fn capture(&mut self, rows: usize, cols: usize, values: &[f32]);
+}
+
+/// A predicted chunk of actions.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Chunk {
+    /// `P` actions, each of the environment's action length.
+    pub actions: Vec<Vec<f32>>,
+}
+
+/// A policy the runner can drive.
+pub trait Policy {
+    /// A stable identifier, used in stream keys and logs (`weak`, `strong`, …).
+    fn id(&self) -> &str;
+    /// Actions per predicted chunk (`P`).
+    fn chunk_len(&self) -> usize;
+    /// Compute units of one chunk inference (millions of multiply-adds).
+    fn cost_units(&self) -> f64;
+    /// The names of the layers a [`Tap`] may ask for.
+    fn layers(&self) -> Vec<String>;
+    /// Forgets per-episode state.
+    fn reset(&mut self);
+    /// Predicts a chunk. `noise` is the policy's keyed stream for this chunk;
+    /// `tap`, when given, receives every capture of its layer.
+    fn infer(
+        &mut self,
+        observation: &Observation,
+        noise: &mut Stream,
+        tap: Option<&mut (dyn Tap + '_)>,
+    ) -> Result<Chunk, PolicyError>;
+}
+
+/// The policy's input: the world's state vector followed by the instruction embedding.
+pub fn input_vector(observation: &Observation) -> Vec<f32> {
+    let mut v = observation.state.clone();
+    v.extend_from_slice(&observation.instruction_embedding);
+    v
+}
+
+/// A tap that keeps every capture.
+#[derive(Clone, Debug, Default)]
+pub struct Recorder {
+    /// The layer it listens to.
+    pub layer: String,
+    /// `(rows, cols, values)` per capture.
+    pub captures: Vec<(usize, usize, Vec<f32>)>,
+}
+
+impl Recorder {
+    /// A recorder for `layer`.
+    pub fn new(layer: impl Into<String>) -> Recorder {
+        Recorder {
+            layer: layer.into(),
+            captures: Vec::new(),
+        }
+    }
+}
+
+impl Tap for Recorder {
+    fn layer(&self) -> &str {
+        &self.layer
+    }
+
+    fn capture(&mut self, rows: usize, cols: usize, values: &[f32]) {
+        self.captures.push((rows, cols, values.to_vec()));
+    }
+}

@@ -1,0 +1,145 @@
+//! Parameters: created from keyed streams, saved and loaded as safetensors.
+//!
+//! candle's own initialisers draw from a thread-local generator, which would
+//! make training depend on the process. Here every tensor is drawn from the
+//! stream keyed by `(policy, parameter name)`, so a model's initial weights
+//! depend only on its name and seed.
+
+use std::collections::BTreeMap;
+
+use aegis_streams::StreamKey;
+use candle_core::{DType, Device, Tensor, Var};
+
+use crate::PolicyError;
+
+/// How a new parameter starts.
+#[derive(Clone, Copy, Debug)]
+pub enum Init {
+    /// Uniform in `±1/√fan_in` (PyTorch's default for linear layers).
+    Uniform {
+        /// Inputs per output.
+        fan_in: usize,
+    },
+    /// A constant.
+    Const(f32),
+    /// Normal with this standard deviation.
+    Normal(f32),
+}
+
+/// A named set of trainable tensors.
+pub struct Store {
+    key: StreamKey,
+    vars: BTreeMap<String, Var>,
+    loaded: bool,
+}
+
+impl Store {
+    /// An empty store whose new parameters draw from streams under `key`.
+    pub fn new(key: StreamKey) -> Store {
+        Store {
+            key,
+            vars: BTreeMap::new(),
+            loaded: false,
+        }
+    }
+
+    /// A store holding the tensors of a safetensors file; every parameter a
+    /// model asks for must be there with the right shape.
+    pub fn from_safetensors(bytes: &[u8]) -> Result<Store, PolicyError> {
+        let tensors = candle_core::safetensors::load_buffer(bytes, &Device::Cpu)?;
+        let mut vars = BTreeMap::new();
+        for (name, t) in tensors {
+            if t.dtype() != DType::F32 {
+                return Err(PolicyError::Format(format!(
+                    "tensor {name} is {:?}; policy weights are f32",
+                    t.dtype()
+                )));
+            }
+            vars.insert(name, Var::from_tensor(&t)?);
+        }
+        Ok(Store {
+            key: StreamKey::new("loaded"),
+            vars,
+            loaded: true,
+        })
+    }
+
+    /// The parameter `name` of `shape`: the stored one, or a new one drawn by `init`.
+    pub fn get(&mut self, name: &str, shape: &[usize], init: Init) -> Result<Tensor, PolicyError> {
+        if let Some(v) = self.vars.get(name) {
+            if v.dims() != shape {
+                return Err(PolicyError::Format(format!(
+                    "tensor {name} has shape {:?}, the model expects {shape:?}",
+                    v.dims()
+                )));
+            }
+            return Ok(v.as_tensor().clone());
+        }
+        if self.loaded {
+            return Err(PolicyError::Format(format!(
+                "tensor {name} (shape {shape:?}) is missing from the weights file"
+            )));
+        }
+        let n: usize = shape.iter().product();
+        let mut s = self.key.clone().with_str(name).stream();
+        let values: Vec<f32> = match init {
+            Init::Uniform { fan_in } => {
+                let bound = 1.0 / (fan_in as f64).sqrt();
+                (0..n)
+                    .map(|_| (bound * (2.0 * s.next_open01() - 1.0)) as f32)
+                    .collect()
+            }
+            Init::Const(c) => vec![c; n],
+            Init::Normal(sd) => (0..n).map(|_| sd * s.next_normal() as f32).collect(),
+        };
+        let var = Var::from_tensor(&Tensor::from_vec(values, shape, &Device::Cpu)?)?;
+        let t = var.as_tensor().clone();
+        self.vars.insert(name.to_string(), var);
+        Ok(t)
+    }
+
+    /// Every trainable tensor, in name order.
+    pub fn vars(&self) -> Vec<Var> {
+        self.vars.values().cloned().collect()
+    }
+
+    /// Number of scalars.
+    pub fn count(&self) -> usize {
+        self.vars.values().map(|v| v.elem_count()).sum()
+    }
+
+    /// Serialises every tensor as safetensors.
+    pub fn to_safetensors(&self) -> Result<Vec<u8>, PolicyError> {
+        let tensors: Vec<(String, Tensor)> = self
+            .vars
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+            .collect();
+        safetensors::serialize(tensors, None)
+            .map_err(|e| PolicyError::Format(format!("serialising weights: {e}")))
+    }
+}
+
+/// A linear layer `y = x Wᵀ + b` whose parameters are `{name}.weight` and `{name}.bias`.
+pub fn linear(
+    store: &mut Store,
+    name: &str,
+    inputs: usize,
+    outputs: usize,
+) -> Result<candle_nn::Linear, PolicyError> {
+    let init = Init::Uniform { fan_in: inputs };
+    let w = store.get(&format!("{name}.weight"), &[outputs, inputs], init)?;
+    let b = store.get(&format!("{name}.bias"), &[outputs], init)?;
+    Ok(candle_nn::Linear::new(w, Some(b)))
+}
+
+/// A layer norm whose parameters are `{name}.weight` and `{name}.bias`.
+pub fn layer_norm(
+    store: &mut Store,
+    name: &str,
+    width: usize,
+) -> Result<candle_nn::LayerNorm, PolicyError> {
+    let w = store.get(&format!("{name}.weight"), &[width], Init::Const(1.0))?;
+    let b = store.get(&format!("{name}.bias"), &[width], Init::Const(0.0))?;
+    Ok(candle_nn::LayerNorm::new(w, b, 1e-5))
+}

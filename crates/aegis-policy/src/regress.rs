@@ -1,0 +1,214 @@
+//! The second-strong policy's family: a deterministic MLP that regresses the
+//! whole chunk from the observation in one pass. It ignores the noise stream.
+//! Its hidden layers are named `regress.layers.{i}` (after the activation); a
+//! [`Tap`] on one receives a `1 × width` capture per chunk.
+
+use aegis_streams::Stream;
+use candle_core::{Device, Tensor};
+use candle_nn::{Linear, Module};
+use serde::{Deserialize, Serialize};
+
+use crate::flow::checked_input;
+use crate::params::{linear, Store};
+use crate::{Chunk, Policy, PolicyError, Tap};
+
+/// Shape and normalisation of a regression policy.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RegressConfig {
+    /// Identifier (`second_strong`).
+    pub id: String,
+    /// Widths of the hidden layers.
+    pub hidden: Vec<usize>,
+    /// Actions per chunk, `P`.
+    pub chunk: usize,
+    /// Entries per action.
+    pub action_dim: usize,
+    /// Length of the input vector.
+    pub input_dim: usize,
+    /// Seed of the initial weights.
+    pub seed: u64,
+    /// Per-entry mean of the inputs.
+    pub input_mean: Vec<f32>,
+    /// Per-entry standard deviation of the inputs.
+    pub input_std: Vec<f32>,
+}
+
+impl RegressConfig {
+    /// Checks the fields against each other.
+    pub fn validate(&self) -> Result<(), PolicyError> {
+        let bad = |m: String| {
+            Err(PolicyError::Config(format!(
+                "regression policy {}: {m}",
+                self.id
+            )))
+        };
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad(format!(
+                "hidden widths {:?} must be non-empty and positive",
+                self.hidden
+            ));
+        }
+        if self.chunk == 0 || self.action_dim == 0 || self.input_dim == 0 {
+            return bad("chunk, action_dim and input_dim must be at least 1".into());
+        }
+        if self.input_mean.len() != self.input_dim || self.input_std.len() != self.input_dim {
+            return bad(format!(
+                "input_mean has {} and input_std {} entries; input_dim is {}",
+                self.input_mean.len(),
+                self.input_std.len(),
+                self.input_dim
+            ));
+        }
+        if let Some(i) = self
+            .input_std
+            .iter()
+            .position(|s| !(s.is_finite() && *s > 0.0))
+        {
+            return bad(format!("input_std[{i}] is {}", self.input_std[i]));
+        }
+        Ok(())
+    }
+}
+
+/// The regression network.
+pub struct RegressModel {
+    config: RegressConfig,
+    layers: Vec<(String, Linear)>,
+    out: Linear,
+}
+
+impl RegressModel {
+    /// Builds the network from (or into) `store`.
+    pub fn new(config: RegressConfig, store: &mut Store) -> Result<RegressModel, PolicyError> {
+        config.validate()?;
+        let mut layers = Vec::new();
+        let mut width = config.input_dim;
+        for (i, &h) in config.hidden.iter().enumerate() {
+            let name = format!("regress.layers.{i}");
+            layers.push((
+                name.clone(),
+                linear(store, &format!("{name}.fc"), width, h)?,
+            ));
+            width = h;
+        }
+        let out = linear(
+            store,
+            "regress.out",
+            width,
+            config.chunk * config.action_dim,
+        )?;
+        Ok(RegressModel {
+            config,
+            layers,
+            out,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &RegressConfig {
+        &self.config
+    }
+
+    /// Normalises raw input rows into a tensor.
+    pub fn inputs(&self, rows: &[f32], batch: usize) -> Result<Tensor, PolicyError> {
+        let c = &self.config;
+        let v: Vec<f32> = rows
+            .iter()
+            .enumerate()
+            .map(|(i, x)| {
+                let j = i % c.input_dim;
+                (x - c.input_mean[j]) / c.input_std[j]
+            })
+            .collect();
+        Ok(Tensor::from_vec(v, (batch, c.input_dim), &Device::Cpu)?)
+    }
+
+    /// The chunk (`B × P × A`) for normalised inputs `B × input_dim`.
+    pub fn forward(
+        &self,
+        obs: &Tensor,
+        mut tap: Option<&mut (dyn Tap + '_)>,
+    ) -> Result<Tensor, PolicyError> {
+        let mut h = obs.clone();
+        for (name, l) in &self.layers {
+            h = l.forward(&h)?.gelu()?;
+            if let Some(tap) = tap.as_deref_mut() {
+                if tap.layer() == name {
+                    let width = h.dim(1)?;
+                    for row in h.to_vec2::<f32>()? {
+                        tap.capture(1, width, &row);
+                    }
+                }
+            }
+        }
+        let b = obs.dim(0)?;
+        Ok(self
+            .out
+            .forward(&h)?
+            .reshape((b, self.config.chunk, self.config.action_dim))?)
+    }
+}
+
+/// A regression policy ready to act.
+pub struct RegressPolicy {
+    model: RegressModel,
+}
+
+impl RegressPolicy {
+    /// Wraps a model.
+    pub fn new(model: RegressModel) -> RegressPolicy {
+        RegressPolicy { model }
+    }
+
+    /// Loads weights (safetensors) and their JSON config.
+    pub fn load(weights: &[u8], config_json: &str) -> Result<RegressPolicy, PolicyError> {
+        let config: RegressConfig = serde_json::from_str(config_json)
+            .map_err(|e| PolicyError::Format(format!("regression policy config: {e}")))?;
+        let mut store = Store::from_safetensors(weights)?;
+        Ok(RegressPolicy::new(RegressModel::new(config, &mut store)?))
+    }
+}
+
+impl Policy for RegressPolicy {
+    fn id(&self) -> &str {
+        &self.model.config.id
+    }
+
+    fn chunk_len(&self) -> usize {
+        self.model.config.chunk
+    }
+
+    fn cost_units(&self) -> f64 {
+        let c = &self.model.config;
+        let mut macs = 0;
+        let mut width = c.input_dim;
+        for &h in &c.hidden {
+            macs += width * h;
+            width = h;
+        }
+        (macs + width * c.chunk * c.action_dim) as f64 / 1e6
+    }
+
+    fn layers(&self) -> Vec<String> {
+        self.model.layers.iter().map(|(n, _)| n.clone()).collect()
+    }
+
+    fn reset(&mut self) {}
+
+    fn infer(
+        &mut self,
+        observation: &aegis_world::Observation,
+        _noise: &mut Stream,
+        tap: Option<&mut (dyn Tap + '_)>,
+    ) -> Result<Chunk, PolicyError> {
+        let input = checked_input(observation, self.model.config.input_dim)?;
+        let obs = self.model.inputs(&input, 1)?;
+        let rows = self
+            .model
+            .forward(&obs, tap)?
+            .squeeze(0)?
+            .to_vec2::<f32>()?;
+        Ok(Chunk { actions: rows })
+    }
+}
