@@ -1,6 +1,7 @@
 //! The trained policies that ship with AEGIS, embedded in the binary so the
-//! demo needs no training and no files. `aegis world train` rebuilds each one
-//! bit for bit from its recipe (see docs/policies.md).
+//! demo needs no training and no files. `aegis world train` rebuilds them from
+//! their recipes; docs/policies.md records which rebuilds were checked byte
+//! for byte.
 
 use crate::recipes::Recipe;
 use crate::{saved, Policy, PolicyError};
