@@ -2,8 +2,6 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 use aegis_analysis::stats::wilson;
 use aegis_policy::episode::{run_episode, Actors};
@@ -501,70 +499,23 @@ fn run_parallel(
     actor: &Actor,
     record: Record,
 ) -> Result<Vec<Rollout>> {
-    let bar = indicatif::ProgressBar::new(jobs.len() as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} episodes  {per_sec}  ETA {eta}",
-        )
-        .expect("a valid template"),
-    );
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Rollout>>> = Mutex::new(vec![None; jobs.len()]);
-    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
-    std::thread::scope(|scope| {
-        for _ in 0..threads.min(jobs.len()) {
-            scope.spawn(|| {
-                let mut env = Tabletop::new();
-                let mut learned = match actor {
-                    Actor::Learned(files) => match files.policy() {
-                        Ok(p) => Some(p),
-                        Err(e) => {
-                            *failure.lock().expect("no worker panics") = Some(e);
-                            return;
-                        }
-                    },
-                    Actor::Expert(_) => None,
-                };
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&(task, seed)) = jobs.get(i) else {
-                        break;
-                    };
-                    let result = match (actor, learned.as_mut()) {
-                        (Actor::Expert(config), _) => {
-                            expert_episode(&mut env, task, seed, *config, record)
-                                .map(|(r, _)| r)
-                                .map_err(anyhow::Error::from)
-                        }
-                        (Actor::Learned(_), Some(p)) => {
-                            learned_episode(&mut env, p.as_mut(), task, seed)
-                        }
-                        (Actor::Learned(_), None) => unreachable!("loaded above"),
-                    };
-                    match result {
-                        Ok(r) => results.lock().expect("no worker panics")[i] = Some(r),
-                        Err(e) => {
-                            *failure.lock().expect("no worker panics") =
-                                Some(e.context(format!("task {task}, seed {seed}")));
-                            next.store(jobs.len(), Ordering::Relaxed);
-                            break;
-                        }
-                    }
-                    bar.inc(1);
-                }
-            });
-        }
-    });
-    bar.finish_and_clear();
-    if let Some(e) = failure.into_inner().expect("no worker panics") {
-        return Err(e);
-    }
-    Ok(results
-        .into_inner()
-        .expect("no worker panics")
-        .into_iter()
-        .map(|r| r.expect("every job ran"))
-        .collect())
+    crate::world_study::parallel(
+        jobs,
+        threads,
+        "eval",
+        &|env, learned: &mut Option<Box<dyn aegis_policy::Policy + Send>>, task, seed| match (
+            actor,
+            learned.as_mut(),
+        ) {
+            (Actor::Expert(config), _) => Ok(expert_episode(env, task, seed, *config, record)?.0),
+            (Actor::Learned(_), Some(p)) => learned_episode(env, p.as_mut(), task, seed),
+            (Actor::Learned(_), None) => unreachable!("loaded by the worker"),
+        },
+        &|| match actor {
+            Actor::Learned(files) => files.policy().map(Some),
+            Actor::Expert(_) => Ok(None),
+        },
+    )
 }
 
 fn rate(k: usize, n: usize) -> Value {

@@ -53,13 +53,15 @@ pub struct StudyArgs {
     json: bool,
 }
 
-/// Runs `f` on every job over `threads` threads, keeping job order.
-fn parallel<T: Send>(
+/// Runs `f` on every `(task, seed)` job over `threads` threads, each with its
+/// own world and the worker state `make` builds, keeping job order; the first
+/// error stops the run and names its job.
+pub(crate) fn parallel<T: Send, W>(
     jobs: &[(usize, u64)],
     threads: usize,
     label: &str,
-    f: &(dyn Fn(&mut Tabletop, &mut Worker, usize, u64) -> Result<T> + Sync),
-    make: &(dyn Fn() -> Result<Worker> + Sync),
+    f: &(dyn Fn(&mut Tabletop, &mut W, usize, u64) -> Result<T> + Sync),
+    make: &(dyn Fn() -> Result<W> + Sync),
 ) -> Result<Vec<T>> {
     let bar = indicatif::ProgressBar::new(jobs.len() as u64);
     bar.set_style(
@@ -230,7 +232,7 @@ pub fn run(args: StudyArgs) -> Result<()> {
         &jobs,
         threads,
         "weak only",
-        &|env, w, task, seed| {
+        &|env, w: &mut Worker, task, seed| {
             let name = env.suite().task(task)?.name.clone();
             let mut tap = MeanTap::new(layer.clone());
             Ok(run_episode(
@@ -260,7 +262,7 @@ pub fn run(args: StudyArgs) -> Result<()> {
         &failed,
         threads,
         "strong takeover",
-        &|env, w, task, seed| {
+        &|env, w: &mut Worker, task, seed| {
             let name = env.suite().task(task)?.name.clone();
             Ok(run_episode(
                 env,

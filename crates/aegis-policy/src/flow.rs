@@ -84,26 +84,9 @@ impl FlowConfig {
                 return bad(format!("{name} must be at least 1"));
             }
         }
-        if self.input_mean.len() != self.input_dim || self.input_std.len() != self.input_dim {
-            return bad(format!(
-                "input_mean has {} and input_std {} entries; input_dim is {}",
-                self.input_mean.len(),
-                self.input_std.len(),
-                self.input_dim
-            ));
-        }
-        if let Some(i) = self
-            .input_std
-            .iter()
-            .position(|s| !(s.is_finite() && *s > 0.0))
+        if let Err(m) = crate::check_input_stats(&self.input_mean, &self.input_std, self.input_dim)
         {
-            return bad(format!(
-                "input_std[{i}] is {}; it must be finite and > 0",
-                self.input_std[i]
-            ));
-        }
-        if let Some(i) = self.input_mean.iter().position(|m| !m.is_finite()) {
-            return bad(format!("input_mean[{i}] is {}", self.input_mean[i]));
+            return bad(m);
         }
         Ok(())
     }
@@ -219,15 +202,7 @@ impl FlowModel {
     /// Normalises raw input rows (`B × input_dim`, row-major) into a tensor.
     pub fn inputs(&self, rows: &[f32], batch: usize) -> Result<Tensor, PolicyError> {
         let c = &self.config;
-        let v: Vec<f32> = rows
-            .iter()
-            .enumerate()
-            .map(|(i, x)| {
-                let j = i % c.input_dim;
-                (x - c.input_mean[j]) / c.input_std[j]
-            })
-            .collect();
-        Ok(Tensor::from_vec(v, (batch, c.input_dim), &Device::Cpu)?)
+        crate::standardise(rows, batch, &c.input_mean, &c.input_std)
     }
 
     /// The sinusoidal features of each τ, `B × 2·TIME_FREQS`.

@@ -99,6 +99,48 @@ pub trait Policy {
     ) -> Result<Chunk, PolicyError>;
 }
 
+/// Checks a policy's input statistics against its input length; the message
+/// names the bad entry.
+pub(crate) fn check_input_stats(mean: &[f32], std: &[f32], dim: usize) -> Result<(), String> {
+    if mean.len() != dim || std.len() != dim {
+        return Err(format!(
+            "input_mean has {} and input_std {} entries; input_dim is {dim}",
+            mean.len(),
+            std.len()
+        ));
+    }
+    if let Some(i) = std.iter().position(|s| !(s.is_finite() && *s > 0.0)) {
+        return Err(format!(
+            "input_std[{i}] is {}; it must be finite and > 0",
+            std[i]
+        ));
+    }
+    if let Some(i) = mean.iter().position(|m| !m.is_finite()) {
+        return Err(format!("input_mean[{i}] is {}", mean[i]));
+    }
+    Ok(())
+}
+
+/// Standardises raw input rows (`batch × mean.len()`, row-major) into a tensor.
+pub(crate) fn standardise(
+    rows: &[f32],
+    batch: usize,
+    mean: &[f32],
+    std: &[f32],
+) -> Result<candle_core::Tensor, PolicyError> {
+    let dim = mean.len();
+    let v: Vec<f32> = rows
+        .iter()
+        .enumerate()
+        .map(|(i, x)| (x - mean[i % dim]) / std[i % dim])
+        .collect();
+    Ok(candle_core::Tensor::from_vec(
+        v,
+        (batch, dim),
+        &candle_core::Device::Cpu,
+    )?)
+}
+
 /// The policy's input: the world's state vector followed by the instruction embedding.
 pub fn input_vector(observation: &Observation) -> Vec<f32> {
     let mut v = observation.state.clone();

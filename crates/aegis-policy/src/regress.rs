@@ -4,7 +4,7 @@
 //! [`Tap`] on one receives a `1 × width` capture per chunk.
 
 use aegis_streams::Stream;
-use candle_core::{Device, Tensor};
+use candle_core::Tensor;
 use candle_nn::{Linear, Module};
 use serde::{Deserialize, Serialize};
 
@@ -52,20 +52,9 @@ impl RegressConfig {
         if self.chunk == 0 || self.action_dim == 0 || self.input_dim == 0 {
             return bad("chunk, action_dim and input_dim must be at least 1".into());
         }
-        if self.input_mean.len() != self.input_dim || self.input_std.len() != self.input_dim {
-            return bad(format!(
-                "input_mean has {} and input_std {} entries; input_dim is {}",
-                self.input_mean.len(),
-                self.input_std.len(),
-                self.input_dim
-            ));
-        }
-        if let Some(i) = self
-            .input_std
-            .iter()
-            .position(|s| !(s.is_finite() && *s > 0.0))
+        if let Err(m) = crate::check_input_stats(&self.input_mean, &self.input_std, self.input_dim)
         {
-            return bad(format!("input_std[{i}] is {}", self.input_std[i]));
+            return bad(m);
         }
         Ok(())
     }
@@ -113,15 +102,7 @@ impl RegressModel {
     /// Normalises raw input rows into a tensor.
     pub fn inputs(&self, rows: &[f32], batch: usize) -> Result<Tensor, PolicyError> {
         let c = &self.config;
-        let v: Vec<f32> = rows
-            .iter()
-            .enumerate()
-            .map(|(i, x)| {
-                let j = i % c.input_dim;
-                (x - c.input_mean[j]) / c.input_std[j]
-            })
-            .collect();
-        Ok(Tensor::from_vec(v, (batch, c.input_dim), &Device::Cpu)?)
+        crate::standardise(rows, batch, &c.input_mean, &c.input_std)
     }
 
     /// The chunk (`B × P × A`) for normalised inputs `B × input_dim`.
