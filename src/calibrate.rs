@@ -21,8 +21,19 @@ use crate::output::{fmt_threshold, write_json};
 #[derive(clap::Args, Debug)]
 pub struct CalibrateArgs {
     /// CSV of calibration scores (episode,fraction,score[,stratum][,label][,signal]).
-    #[arg(long, value_name = "S.csv")]
-    scores: PathBuf,
+    #[arg(
+        long,
+        value_name = "S.csv",
+        required_unless_present = "run",
+        conflicts_with = "run"
+    )]
+    scores: Option<PathBuf>,
+    /// Instead of a score file: the calibration phase of a protocol run
+    /// (thresholds from the successful validation-split trajectories of its
+    /// probe collection, per stratum, at α and every α of the sweep; the
+    /// settings come from the run's aegis.toml).
+    #[arg(long, value_name = "DIR")]
+    run: Option<PathBuf>,
     /// Target per-step false-trigger rate α in (0, 1).
     #[arg(long, default_value_t = 0.10)]
     alpha: f64,
@@ -42,8 +53,22 @@ pub struct CalibrateArgs {
     #[arg(long, value_name = "H.csv")]
     heldout: Option<PathBuf>,
     /// Output JSON (`-` for standard output).
-    #[arg(long, value_name = "T.json")]
+    #[arg(long, value_name = "T.json", required_unless_present = "run")]
+    out: Option<PathBuf>,
+}
+
+/// The arguments with the score file and output resolved.
+struct Resolved {
+    scores: PathBuf,
     out: PathBuf,
+    args: CalibrateArgs,
+}
+
+impl std::ops::Deref for Resolved {
+    type Target = CalibrateArgs;
+    fn deref(&self) -> &CalibrateArgs {
+        &self.args
+    }
 }
 
 struct Loaded {
@@ -129,6 +154,13 @@ fn load(path: &std::path::Path, signal: &str) -> Result<Loaded> {
 }
 
 pub fn run(args: CalibrateArgs) -> Result<()> {
+    if let Some(dir) = &args.run {
+        return crate::protocol_cli::calibrate_phase(dir);
+    }
+    let (Some(scores), Some(out)) = (args.scores.clone(), args.out.clone()) else {
+        bail!("--scores and --out are required (or --run DIR for a protocol run)");
+    };
+    let args = Resolved { scores, out, args };
     let calibrator = Calibrator::new(CalibrationConfig {
         alpha: args.alpha,
         bins: args.bins,

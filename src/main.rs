@@ -5,6 +5,7 @@ mod audit;
 mod calibrate;
 mod csv_table;
 mod output;
+mod protocol_cli;
 mod replay;
 mod world;
 mod world_study;
@@ -29,6 +30,24 @@ enum Command {
     Analyze(analyze::AnalyzeArgs),
     Audit(audit::AuditArgs),
     Calibrate(calibrate::CalibrateArgs),
+    /// Protocol phase 1: weak-only pilot rollouts; fixes the difficulty strata and the base rate.
+    Pilot(protocol_cli::RunArgs),
+    /// Protocol phase 2: weak-only rollouts with the weak policy's tapped layer logged.
+    Collect(protocol_cli::RunArgs),
+    /// Protocol phase 3: the failure probe.
+    #[command(subcommand)]
+    Probe(protocol_cli::ProbeCommand),
+    /// Protocol phase 5: the pre-registration.
+    #[command(subcommand)]
+    Prereg(protocol_cli::PreregCommand),
+    /// Protocol phase 6: the factorial of arms (A, B, C, D, always_strong, helm, safe, second_strong).
+    Main(protocol_cli::MainArgs),
+    /// Every phase in order (pilot, collect, probe train, calibrate, prereg freeze, main), then the analysis and report.
+    Run(protocol_cli::RunArgs),
+    /// Combine shard run directories into one (same configuration and plan required).
+    Merge(protocol_cli::MergeArgs),
+    /// The whole protocol on the embedded world with a reduced grid (ten tasks, fewer seeds), ending in the report.
+    Demo(protocol_cli::DemoArgs),
     /// The runtime gate, offline.
     #[command(subcommand)]
     Gate(GateCommand),
@@ -43,6 +62,12 @@ enum GateCommand {
 }
 
 fn main() {
+    // Episodes run in parallel on our own worker threads; candle's thread pool
+    // inside each small forward pass only adds contention (measured: the demo
+    // takes 1.5x as long with it). Results are identical either way.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Analyze(args) => analyze::run(args),
@@ -52,6 +77,14 @@ fn main() {
             Err(e) => Err(e),
         },
         Command::Calibrate(args) => calibrate::run(args),
+        Command::Pilot(args) => protocol_cli::pilot(args),
+        Command::Collect(args) => protocol_cli::collect(args),
+        Command::Probe(c) => protocol_cli::probe(c),
+        Command::Prereg(c) => protocol_cli::prereg(c),
+        Command::Main(args) => protocol_cli::main_phase(args),
+        Command::Run(args) => protocol_cli::run_all(args),
+        Command::Merge(args) => protocol_cli::merge(args),
+        Command::Demo(args) => protocol_cli::demo(args),
         Command::Gate(GateCommand::Replay(args)) => replay::run(args),
         Command::World(command) => world::run(command),
     };

@@ -111,7 +111,7 @@ impl Recipe {
     /// The optimisation; `quick` runs a few hundred steps.
     pub fn training(self, quick: bool) -> TrainConfig {
         let (steps, batch, lr) = match self {
-            Recipe::Weak => (3000, 128, 2e-3),
+            Recipe::Weak => (3600, 128, 2e-3),
             Recipe::Strong => (6000, 128, 1e-3),
             Recipe::SecondStrong => (4000, 256, 1e-3),
         };

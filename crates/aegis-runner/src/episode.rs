@@ -1,0 +1,599 @@
+//! One episode of one arm on one cell, logged.
+//!
+//! At every chunk boundary `t = cH` the weak policy runs on the current
+//! observation with the noise of `policy(task, seed, weak, c, 0)` (so its
+//! chunk is the same in every arm until the arms' paths part), its tapped
+//! layer is pooled into `h_c`, the probe scores it, and the arm decides whose
+//! chunk runs from `t`. The strong policy's noise is `policy(task, seed,
+//! strong, c, 0)`; C's and D's draws come from `arm(task, seed, arm)`.
+//! A draw `d > 0` (a re-roll of the cell) appends `d` to the policy and arm
+//! keys; the scene, from `env(task, seed)`, is the same in every draw.
+
+use std::collections::VecDeque;
+
+use aegis_gate::signals::{chunk_delta, mad_k, stac_var, ChunkShape};
+use aegis_gate::{ChunkPooler, Event, Gate, Mode, PoolingMode, Probe};
+use aegis_policy::{Chunk, Policy, Tap};
+use aegis_streams::{Stream, StreamKey};
+use aegis_world::{Environment, Tabletop};
+
+use crate::arms::{ArmKind, BCell, BReduction};
+use crate::error::{Result, RunnerError};
+use crate::log::EpisodeLog;
+
+/// The three policies, one set per worker thread.
+pub struct Actors {
+    /// The weak policy (drives by default, supplies the score).
+    pub weak: Box<dyn Policy + Send>,
+    /// The strong policy.
+    pub strong: Box<dyn Policy + Send>,
+    /// The second strong policy (another family).
+    pub second: Box<dyn Policy + Send>,
+}
+
+/// How the control arms and HELM are driven on this cell.
+#[derive(Clone, Debug)]
+pub enum Control<'a> {
+    /// Nothing beyond the arm's own rule.
+    None,
+    /// C: `(start chunk, hold chunks)` per escalation.
+    Schedule(Vec<(usize, usize)>),
+    /// D: B's pooled rate and segments; the cell's B bucket.
+    Random {
+        /// The reduction over B.
+        reduction: &'a BReduction,
+        /// B's record on this cell.
+        cell: &'a BCell,
+    },
+    /// HELM: the cap on extra compute (B's on the cell) and `R_max`.
+    Helm {
+        /// B's extra compute on the cell.
+        cap: f64,
+        /// Rollbacks at most.
+        r_max: usize,
+    },
+}
+
+/// Compute units per chunk.
+#[derive(Clone, Copy, Debug)]
+pub struct Costs {
+    /// C_w.
+    pub weak: f64,
+    /// C_probe.
+    pub probe: f64,
+    /// C_s of the strong policy.
+    pub strong: f64,
+    /// C_s of the second strong policy.
+    pub second_strong: f64,
+}
+
+/// One episode to run.
+pub struct Job<'a> {
+    /// `pilot`, `collect` or `main`.
+    pub phase: &'a str,
+    /// Task index.
+    pub task: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Draw.
+    pub draw: u64,
+    /// Arm.
+    pub arm: ArmKind,
+    /// The gate's α (for the log).
+    pub alpha: f64,
+    /// Whether this is an α-sweep B run.
+    pub sweep: bool,
+    /// The task's stratum.
+    pub stratum: &'a str,
+    /// The gate (its table decides the gated arms; its `t_min`/`K_max` bound D).
+    pub gate: &'a Gate,
+    /// The probe (absent before the probe build).
+    pub probe: Option<&'a Probe>,
+    /// The tapped layer.
+    pub layer: &'a str,
+    /// How captures are pooled.
+    pub pooling: PoolingMode,
+    /// Keep the pooled features in the log.
+    pub record_features: bool,
+    /// `mad_k` samples per boundary (< 2: off).
+    pub mad_samples: usize,
+    /// `stac_var` window.
+    pub stac_m: usize,
+    /// Costs.
+    pub costs: Costs,
+    /// The control arm's draws.
+    pub control: Control<'a>,
+}
+
+/// Pools a tap's captures into the chunk feature.
+struct PoolTap<'a> {
+    layer: &'a str,
+    chunk: usize,
+    mode: PoolingMode,
+    pooler: Option<ChunkPooler>,
+    error: Option<aegis_gate::GateError>,
+}
+
+impl Tap for PoolTap<'_> {
+    fn layer(&self) -> &str {
+        self.layer
+    }
+
+    fn capture(&mut self, rows: usize, cols: usize, values: &[f32]) {
+        if self.error.is_some() {
+            return;
+        }
+        if self.pooler.is_none() {
+            match ChunkPooler::new(cols, self.chunk, self.mode) {
+                Ok(p) => self.pooler = Some(p),
+                Err(e) => {
+                    self.error = Some(e);
+                    return;
+                }
+            }
+        }
+        let pooler = self.pooler.as_mut().expect("created above");
+        if let Err(e) = pooler.push_capture(values, rows) {
+            self.error = Some(e);
+        }
+    }
+}
+
+fn keyed(key: StreamKey, draw: u64) -> Stream {
+    if draw == 0 {
+        key.stream()
+    } else {
+        key.with_str("draw").with_u64(draw).stream()
+    }
+}
+
+fn flat(chunk: &Chunk) -> Vec<f32> {
+    chunk.actions.iter().flatten().copied().collect()
+}
+
+/// The weak policy's pass at a boundary.
+struct WeakPass {
+    chunk: Chunk,
+    feature: Vec<f32>,
+    score: f32,
+}
+
+/// Per-episode recording shared by the arm loops.
+struct Recorder {
+    log: EpisodeLog,
+    recent: VecDeque<Vec<f32>>,
+}
+
+impl Recorder {
+    fn boundary(
+        &mut self,
+        t: usize,
+        pass: &WeakPass,
+        shape: ChunkShape,
+        job: &Job<'_>,
+        mad: f32,
+    ) -> Result<()> {
+        let cur = flat(&pass.chunk);
+        let delta = match self.recent.back() {
+            Some(prev) => chunk_delta(shape, prev, &cur)?.unwrap_or(f32::NAN),
+            None => f32::NAN,
+        };
+        self.recent.push_back(cur);
+        while self.recent.len() > job.stac_m {
+            self.recent.pop_front();
+        }
+        let window: Vec<&[f32]> = self.recent.iter().map(|v| v.as_slice()).collect();
+        let stac = stac_var(shape, &window)?.unwrap_or(f32::NAN);
+        let l = &mut self.log;
+        l.boundary_steps.push(t as i32);
+        l.probe.push(pass.score);
+        l.chunk_delta.push(delta);
+        l.stac_var.push(stac);
+        l.mad_k.push(mad);
+        if job.record_features {
+            l.feature_dim = pass.feature.len();
+            l.features.extend_from_slice(&pass.feature);
+        }
+        l.weak_chunks += 1;
+        Ok(())
+    }
+
+    /// Drops everything logged from step `from` on (a HELM rollback).
+    fn truncate(&mut self, from: usize) {
+        let l = &mut self.log;
+        l.signal_trace.truncate(from);
+        l.source_is_strong.truncate(from);
+        let keep = l
+            .boundary_steps
+            .iter()
+            .take_while(|s| (**s as usize) < from)
+            .count();
+        l.boundary_steps.truncate(keep);
+        l.probe.truncate(keep);
+        l.chunk_delta.truncate(keep);
+        l.stac_var.truncate(keep);
+        l.mad_k.truncate(keep);
+        if l.feature_dim > 0 {
+            l.features.truncate(keep * l.feature_dim);
+        }
+        l.steps = from;
+        self.recent.clear();
+    }
+}
+
+/// The weak policy's pass at a boundary: `(actors, observation, chunk, replan generation, sample)`.
+type WeakPassFn<'f> =
+    dyn Fn(&mut Actors, &aegis_world::Observation, usize, u64, u64) -> Result<WeakPass> + 'f;
+
+/// Runs one episode and returns its log.
+pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<EpisodeLog> {
+    let gate = job.gate;
+    let cfg = gate.config();
+    let h = cfg.chunk;
+    let spec = env.suite().task(job.task)?.clone();
+    let task_name = spec.name.clone();
+    let horizon = env.horizon(job.task)?;
+    if horizon != cfg.horizon {
+        return Err(RunnerError::Order(format!(
+            "the gate was built for T = {} but task {task_name} has T = {horizon}",
+            cfg.horizon
+        )));
+    }
+    let mut obs = env.reset(job.task, job.seed)?;
+    actors.weak.reset();
+    actors.strong.reset();
+    actors.second.reset();
+    let shape = ChunkShape::new(actors.weak.chunk_len(), h, env.action_dim())?;
+    let mut rec = Recorder {
+        log: EpisodeLog {
+            phase: job.phase.into(),
+            task: task_name.clone(),
+            task_index: job.task,
+            seed: job.seed,
+            arm: job.arm.as_str().into(),
+            draw: job.draw,
+            alpha: job.alpha,
+            sweep: job.sweep,
+            stratum: job.stratum.into(),
+            horizon,
+            ..EpisodeLog::default()
+        },
+        recent: VecDeque::new(),
+    };
+    let mut arm_stream = keyed(
+        StreamKey::arm(&task_name, job.seed, job.arm.as_str()),
+        job.draw,
+    );
+    let use_second = job.arm == ArmKind::SecondStrong;
+    let strong_cost = if use_second {
+        job.costs.second_strong
+    } else {
+        job.costs.strong
+    };
+    let probe_cost = if job.arm.gated() {
+        job.costs.probe
+    } else {
+        0.0
+    };
+
+    // The weak policy's pass at boundary `c`, replan generation `generation`.
+    let weak_pass = |actors: &mut Actors,
+                     obs: &aegis_world::Observation,
+                     c: usize,
+                     generation: u64,
+                     sample: u64|
+     -> Result<WeakPass> {
+        let mut key = StreamKey::policy(&task_name, job.seed, actors.weak.id(), c as u64, sample);
+        if generation > 0 {
+            key = key.with_str("replan").with_u64(generation);
+        }
+        let mut noise = keyed(key, job.draw);
+        let mut tap = PoolTap {
+            layer: job.layer,
+            chunk: h,
+            mode: job.pooling,
+            pooler: None,
+            error: None,
+        };
+        let chunk = actors
+            .weak
+            .infer(obs, &mut noise, Some(&mut tap as &mut dyn Tap))?;
+        if let Some(e) = tap.error {
+            return Err(e.into());
+        }
+        let Some(mut pooler) = tap.pooler else {
+            return Err(RunnerError::Order(format!(
+                "the tap on `{}` captured nothing; the weak policy's layers are {:?}",
+                job.layer,
+                actors.weak.layers()
+            )));
+        };
+        let feature = pooler.finish()?.to_vec();
+        let score = match job.probe {
+            Some(p) => p.score(&feature)?,
+            None => f32::NAN,
+        };
+        Ok(WeakPass {
+            chunk,
+            feature,
+            score,
+        })
+    };
+    let mad = |actors: &mut Actors,
+               obs: &aegis_world::Observation,
+               c: usize,
+               first: &Chunk|
+     -> Result<f32> {
+        if job.mad_samples < 2 {
+            return Ok(f32::NAN);
+        }
+        let mut samples = vec![flat(first)];
+        for s in 1..job.mad_samples as u64 {
+            let mut noise = keyed(
+                StreamKey::policy(&task_name, job.seed, actors.weak.id(), c as u64, s),
+                job.draw,
+            );
+            samples.push(flat(&actors.weak.infer(obs, &mut noise, None)?));
+        }
+        let refs: Vec<&[f32]> = samples.iter().map(|v| v.as_slice()).collect();
+        Ok(mad_k(shape, &refs)?)
+    };
+
+    if job.arm == ArmKind::Helm {
+        let Control::Helm { cap, r_max } = job.control else {
+            return Err(RunnerError::Order("HELM needs its compute cap".into()));
+        };
+        return run_helm(env, actors, job, rec, shape, &weak_pass, obs, cap, r_max);
+    }
+
+    if let Control::Schedule(s) = &job.control {
+        rec.log.planned_fires = s.len();
+    }
+    let mut episode = gate.episode();
+    let mut mode = Mode::Weak;
+    let mut seg_start = 0usize;
+    let mut hold_left = 0usize;
+    let mut next_scheduled = 0usize;
+    let mut c = 0usize;
+    let mut done = false;
+    while !done {
+        let t = c * h;
+        if t >= horizon {
+            break;
+        }
+        let pass = if job.arm == ArmKind::AlwaysStrong {
+            None
+        } else {
+            let pass = weak_pass(actors, &obs, c, 0, 0)?;
+            let m = if job.arm == ArmKind::A {
+                mad(actors, &obs, c, &pass.chunk)?
+            } else {
+                f32::NAN
+            };
+            rec.boundary(t, &pass, shape, job, m)?;
+            Some(pass)
+        };
+        let score = pass.as_ref().map_or(f32::NAN, |p| p.score);
+        let before = mode;
+        let eligible = before == Mode::Weak && t >= gate.t_min() && rec.log.fires < gate.k_max();
+        let mut fired = false;
+        let mut returned = false;
+        match job.arm {
+            ArmKind::A => {}
+            ArmKind::AlwaysStrong => mode = Mode::Strong,
+            ArmKind::B | ArmKind::Safe | ArmKind::SecondStrong => {
+                if eligible {
+                    rec.log.eligible_boundaries += 1;
+                }
+                let d = episode.decide(score)?;
+                if d.fault {
+                    rec.log.fault_steps.push(t as i32);
+                }
+                match d.event {
+                    Some(Event::Fire) => fired = true,
+                    Some(Event::Deescalate) => returned = true,
+                    Some(Event::Halt) => {
+                        rec.log.halted = true;
+                        break;
+                    }
+                    None => {}
+                }
+                mode = d.mode;
+            }
+            ArmKind::C | ArmKind::D => {
+                if eligible {
+                    rec.log.eligible_boundaries += 1;
+                }
+                if mode == Mode::Strong && hold_left == 0 {
+                    mode = Mode::Weak;
+                    returned = true;
+                }
+                if mode == Mode::Weak && !returned {
+                    let fire_now = match &job.control {
+                        Control::Schedule(s) => {
+                            s.get(next_scheduled).is_some_and(|(start, _)| *start == c)
+                        }
+                        Control::Random { reduction, .. } => {
+                            eligible && arm_stream.next_open01() < reduction.rate
+                        }
+                        _ => {
+                            return Err(RunnerError::Order(format!(
+                                "arm {} needs its draws from B",
+                                job.arm.as_str()
+                            )))
+                        }
+                    };
+                    if fire_now {
+                        hold_left = match &job.control {
+                            Control::Schedule(s) => s[next_scheduled].1,
+                            Control::Random { reduction, cell } => {
+                                reduction.draw_segment(cell.bucket, &mut arm_stream)
+                            }
+                            _ => unreachable!("checked above"),
+                        };
+                        next_scheduled += 1;
+                        mode = Mode::Strong;
+                        fired = true;
+                    }
+                }
+                if mode == Mode::Strong {
+                    hold_left -= 1;
+                }
+            }
+            ArmKind::Helm => unreachable!("handled above"),
+        }
+        if returned {
+            rec.log.return_steps.push(t as i32);
+            rec.log.segment_chunks.push((c - seg_start) as i32);
+        }
+        if fired {
+            rec.log.fires += 1;
+            rec.log.handoff_steps.push(t as i32);
+            seg_start = c;
+            if job.arm == ArmKind::Safe {
+                rec.log.halted = true;
+                break;
+            }
+        }
+        let chunk = if mode == Mode::Strong {
+            rec.log.strong_chunks += 1;
+            let policy: &mut dyn Policy = if use_second {
+                &mut *actors.second
+            } else {
+                &mut *actors.strong
+            };
+            let mut noise = keyed(
+                StreamKey::policy(&task_name, job.seed, policy.id(), c as u64, 0),
+                job.draw,
+            );
+            policy.infer(&obs, &mut noise, None)?
+        } else {
+            pass.expect("the weak policy ran at this boundary").chunk
+        };
+        let strong = mode == Mode::Strong;
+        for action in chunk.actions.iter().take(h.min(horizon - t)) {
+            let step = env.step(action)?;
+            rec.log.steps += 1;
+            rec.log.signal_trace.push(score);
+            rec.log.source_is_strong.push(strong);
+            if strong {
+                rec.log.strong_steps += 1;
+            }
+            obs = step.observation;
+            if step.done {
+                rec.log.success = step.success;
+                rec.log.failure_mode = step.failure_mode.unwrap_or_default();
+                done = true;
+                break;
+            }
+        }
+        c += 1;
+    }
+    if mode == Mode::Strong && !rec.log.halted && job.arm != ArmKind::AlwaysStrong {
+        rec.log.segment_chunks.push((c - seg_start) as i32);
+    }
+    if rec.log.halted {
+        rec.log.success = false;
+        if rec.log.failure_mode.is_empty() {
+            rec.log.failure_mode = "halted".into();
+        }
+    }
+    rec.log.compute = (job.costs.weak + probe_cost) * rec.log.weak_chunks as f64
+        + strong_cost * rec.log.strong_chunks as f64;
+    rec.log.check().map_err(RunnerError::Order)?;
+    Ok(rec.log)
+}
+
+/// HELM-style: the same gate's fire rule (guard, cap, upper threshold), but a
+/// fire restores the scene to the boundary `k` chunks earlier (or the start)
+/// and the weak policy replans from there with fresh noise. At most `r_max`
+/// rollbacks; a rollback whose discarded weak passes would take HELM's extra
+/// compute over `cap` (B's on the cell) is not taken.
+#[allow(clippy::too_many_arguments)]
+fn run_helm(
+    env: &mut Tabletop,
+    actors: &mut Actors,
+    job: &Job<'_>,
+    mut rec: Recorder,
+    shape: ChunkShape,
+    weak_pass: &WeakPassFn<'_>,
+    mut obs: aegis_world::Observation,
+    cap: f64,
+    r_max: usize,
+) -> Result<EpisodeLog> {
+    let gate = job.gate;
+    let (h, k, horizon) = (
+        gate.config().chunk,
+        gate.config().hold,
+        gate.config().horizon,
+    );
+    let table = gate.table();
+    let unit = job.costs.weak + job.costs.probe;
+    // The scene at every boundary of the current path (a rollback may reach
+    // back past an earlier rollback's target).
+    let mut snapshots: Vec<(aegis_world::tabletop::Snapshot, aegis_world::Observation)> =
+        Vec::new();
+    let mut generation = 0u64;
+    let mut extra = 0.0f64;
+    let mut weak_calls = 0usize;
+    let mut c = 0usize;
+    'episode: loop {
+        let t = c * h;
+        if t >= horizon {
+            break;
+        }
+        snapshots.truncate(c);
+        snapshots.push((env.snapshot()?, obs.clone()));
+        let pass = weak_pass(actors, &obs, c, generation, 0)?;
+        weak_calls += 1;
+        let s = if pass.score.is_finite() {
+            pass.score
+        } else {
+            f32::INFINITY
+        };
+        if !pass.score.is_finite() {
+            rec.log.fault_steps.push(t as i32);
+        }
+        let b = aegis_gate::conformal::bin_of_step(t, horizon, table.bins());
+        let eligible = t >= gate.t_min() && rec.log.fires < r_max.min(gate.k_max());
+        if eligible {
+            rec.log.eligible_boundaries += 1;
+        }
+        if eligible && s >= table.upper[b] {
+            let target = c.saturating_sub(k);
+            let cost = (c - target + 1) as f64 * unit;
+            if extra + cost <= cap + 1e-9 {
+                let (snap, o) = snapshots[target].clone();
+                env.restore(&snap)?;
+                obs = o;
+                rec.truncate(target * h);
+                extra += cost;
+                generation += 1;
+                rec.log.fires += 1;
+                rec.log.handoff_steps.push(t as i32);
+                c = target;
+                continue 'episode;
+            }
+        }
+        rec.boundary(t, &pass, shape, job, f32::NAN)?;
+        for action in pass.chunk.actions.iter().take(h.min(horizon - t)) {
+            let step = env.step(action)?;
+            rec.log.steps += 1;
+            rec.log.signal_trace.push(pass.score);
+            rec.log.source_is_strong.push(false);
+            obs = step.observation;
+            if step.done {
+                rec.log.success = step.success;
+                rec.log.failure_mode = step.failure_mode.unwrap_or_default();
+                break 'episode;
+            }
+        }
+        c += 1;
+    }
+    rec.log.weak_chunks = weak_calls;
+    rec.log.extra_compute = extra;
+    rec.log.compute_cap = cap;
+    rec.log.compute = unit * weak_calls as f64;
+    rec.log.check().map_err(RunnerError::Order)?;
+    Ok(rec.log)
+}

@@ -1,0 +1,76 @@
+//! The runner's error type. Every message names the file, field or value at fault.
+
+use std::path::PathBuf;
+
+/// What can go wrong while running the protocol.
+#[derive(Debug, thiserror::Error)]
+pub enum RunnerError {
+    /// A configuration field is out of range or inconsistent.
+    #[error("{file}: field `{field}`: {message}")]
+    Config {
+        /// The configuration file (or `<default>`).
+        file: String,
+        /// The dotted field name, e.g. `gate.alpha`.
+        field: String,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// A file could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// A log or table is truncated, corrupt or inconsistent.
+    #[error("{}: {message}", path.display())]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// A phase was started before the phase it needs finished.
+    #[error("{0}")]
+    Order(String),
+    /// The run directory holds a different configuration or plan.
+    #[error("{0}")]
+    Mismatch(String),
+    /// The gate refused a value.
+    #[error(transparent)]
+    Gate(#[from] aegis_gate::GateError),
+    /// A policy failed.
+    #[error(transparent)]
+    Policy(#[from] aegis_policy::PolicyError),
+    /// The environment failed.
+    #[error(transparent)]
+    World(#[from] aegis_world::WorldError),
+    /// The NN library failed while training the probe.
+    #[error("probe training: {0}")]
+    Candle(#[from] candle_core::Error),
+    /// A statistic could not be computed.
+    #[error(transparent)]
+    Analysis(#[from] aegis_analysis::AnalysisError),
+}
+
+/// The runner's result type.
+pub type Result<T> = std::result::Result<T, RunnerError>;
+
+impl RunnerError {
+    /// An I/O error on `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> RunnerError {
+        RunnerError::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// A corrupt file.
+    pub fn corrupt(path: impl Into<PathBuf>, message: impl Into<String>) -> RunnerError {
+        RunnerError::Corrupt {
+            path: path.into(),
+            message: message.into(),
+        }
+    }
+}

@@ -1,0 +1,23 @@
+//! # aegis-runner: the AEGIS protocol, end to end
+//!
+//! The phases of SPEC §5 on a run directory — pilot, probe collection, probe
+//! build, calibration, pre-registration, and the factorial of SPEC §4 (A, B,
+//! C, D, always_strong, HELM, SAFE, second_strong) — each resumable and
+//! sharded, every episode logged as an NPZ (SPEC §8) and every table written
+//! atomically. The embedded world and its learned policies are the default
+//! backend; the runtime gate comes from `aegis-gate` unchanged.
+
+pub mod arms;
+pub mod config;
+pub mod episode;
+mod error;
+pub mod log;
+pub mod parquet;
+pub mod probe_train;
+pub mod protocol;
+
+pub use arms::{ArmKind, BReduction};
+pub use config::RunConfig;
+pub use error::{Result, RunnerError};
+pub use log::EpisodeLog;
+pub use protocol::{Progress, RunDir, RunOptions, Shard, Silent, Stage};

@@ -1,0 +1,486 @@
+//! The per-episode log (SPEC §8), stored as an NPZ that `numpy.load` opens:
+//! a stored zip of `.npy` arrays under the paper's key names
+//! (`signal_trace`, `source_is_strong`, `handoff_steps`, …).
+//!
+//! The `.npy` encoding is npyz's and the container is the zip crate's; the
+//! file is written atomically, and reading checks every array's length
+//! against the episode's own counts, so a truncated or corrupt log is an
+//! error that names the file and the array.
+
+use std::io::{Cursor, Read, Write};
+use std::path::Path;
+
+use npyz::WriterBuilder;
+
+use crate::error::{Result, RunnerError};
+
+/// Everything logged about one episode.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EpisodeLog {
+    /// `pilot`, `collect` or `main`.
+    pub phase: String,
+    /// The task's name (e.g. `spatial_03`).
+    pub task: String,
+    /// The task's index in the suite.
+    pub task_index: usize,
+    /// The seed.
+    pub seed: u64,
+    /// The arm's cell-table name.
+    pub arm: String,
+    /// The draw (re-rolls of a cell).
+    pub draw: u64,
+    /// The gate's α for this episode (B runs of the α sweep differ).
+    pub alpha: f64,
+    /// Whether this is a B episode of the α sweep rather than the headline α.
+    pub sweep: bool,
+    /// The task's difficulty stratum (empty before the pilot fixed them).
+    pub stratum: String,
+    /// Whether the task was solved.
+    pub success: bool,
+    /// Whether a SAFE-style halt (or a fault under `halt`) stopped it.
+    pub halted: bool,
+    /// The environment's failure mode, empty on success.
+    pub failure_mode: String,
+    /// Executed steps.
+    pub steps: usize,
+    /// `T`.
+    pub horizon: usize,
+    /// Weak→strong switches (for HELM: rollbacks).
+    pub fires: usize,
+    /// Steps whose action came from the strong policy.
+    pub strong_steps: usize,
+    /// Chunks predicted by the strong policy.
+    pub strong_chunks: usize,
+    /// Chunks predicted by the weak policy (every boundary it ran at).
+    pub weak_chunks: usize,
+    /// Compute units spent.
+    pub compute: f64,
+    /// C: escalations its schedule planned (B's fire count, less any that fell past the last boundary).
+    pub planned_fires: usize,
+    /// Boundaries where the gate could have fired (weak, `t ≥ t_min`, below `K_max`).
+    pub eligible_boundaries: usize,
+    /// HELM: its extra compute over weak-only, and the cap it ran under.
+    pub extra_compute: f64,
+    /// HELM: B's extra compute on the cell (the cap); 0 elsewhere.
+    pub compute_cap: f64,
+    /// Per step: the trigger score of the chunk covering the step (NaN where none).
+    pub signal_trace: Vec<f32>,
+    /// Per step: whether the strong policy acted.
+    pub source_is_strong: Vec<bool>,
+    /// Steps of each fire (weak→strong, or a HELM rollback).
+    pub handoff_steps: Vec<i32>,
+    /// Steps of each return to the weak policy.
+    pub return_steps: Vec<i32>,
+    /// Strong chunks of each escalation (to the return or the episode's end).
+    pub segment_chunks: Vec<i32>,
+    /// Steps whose score was non-finite.
+    pub fault_steps: Vec<i32>,
+    /// Boundary steps where the weak policy ran on the executed path.
+    pub boundary_steps: Vec<i32>,
+    /// Per boundary: the probe's score.
+    pub probe: Vec<f32>,
+    /// Per boundary: `chunk_delta` (NaN at the first).
+    pub chunk_delta: Vec<f32>,
+    /// Per boundary: `stac_var` (NaN until two chunks overlap).
+    pub stac_var: Vec<f32>,
+    /// Per boundary: `mad_k` (NaN when not computed).
+    pub mad_k: Vec<f32>,
+    /// Collection runs: the pooled tapped feature per boundary, `[boundaries × d]`.
+    pub features: Vec<f32>,
+    /// Width `d` of `features` (0 when none).
+    pub feature_dim: usize,
+}
+
+fn npy<T: npyz::AutoSerialize + Clone>(data: &[T], shape: &[u64]) -> std::io::Result<Vec<u8>> {
+    let mut buf = Vec::new();
+    {
+        let mut w = npyz::WriteOptions::new()
+            .default_dtype()
+            .shape(shape)
+            .writer(&mut buf)
+            .begin_nd()?;
+        w.extend(data.iter().cloned())?;
+        w.finish()?;
+    }
+    Ok(buf)
+}
+
+fn npy_str(s: &str) -> std::io::Result<Vec<u8>> {
+    let n = s.chars().count().max(1);
+    let dtype = npyz::DType::Plain(
+        format!("<U{n}")
+            .parse::<npyz::TypeStr>()
+            .expect("a valid type string"),
+    );
+    let mut buf = Vec::new();
+    {
+        let mut w = npyz::WriteOptions::<str>::new()
+            .dtype(dtype)
+            .shape(&[])
+            .writer(&mut buf)
+            .begin_nd()?;
+        w.push(s)?;
+        w.finish()?;
+    }
+    Ok(buf)
+}
+
+impl EpisodeLog {
+    /// The file name of this episode inside a phase's `episodes/` directory.
+    pub fn file_name(&self) -> String {
+        episode_file_name(
+            &self.task,
+            self.seed,
+            &self.arm,
+            self.alpha_tag(),
+            self.draw,
+        )
+    }
+
+    /// The α that tags the file name of an α-sweep episode.
+    fn alpha_tag(&self) -> Option<f64> {
+        if self.arm == "B" && self.sweep {
+            Some(self.alpha)
+        } else {
+            None
+        }
+    }
+
+    /// The NPZ bytes.
+    pub fn to_npz(&self) -> std::io::Result<Vec<u8>> {
+        let mut zip = zip::ZipWriter::new(Cursor::new(Vec::new()));
+        let opts = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Stored);
+        let mut put = |name: &str, bytes: Vec<u8>| -> std::io::Result<()> {
+            zip.start_file(format!("{name}.npy"), opts)
+                .map_err(std::io::Error::other)?;
+            zip.write_all(&bytes)
+        };
+        let scalar_i = |v: i64| npy(&[v], &[]);
+        put("phase", npy_str(&self.phase)?)?;
+        put("task", npy_str(&self.task)?)?;
+        put("arm", npy_str(&self.arm)?)?;
+        put("stratum", npy_str(&self.stratum)?)?;
+        put("failure_mode", npy_str(&self.failure_mode)?)?;
+        put("task_index", scalar_i(self.task_index as i64)?)?;
+        put("seed", scalar_i(self.seed as i64)?)?;
+        put("draw", scalar_i(self.draw as i64)?)?;
+        put("alpha", npy(&[self.alpha], &[])?)?;
+        put("sweep", npy(&[self.sweep], &[])?)?;
+        put("success", npy(&[self.success], &[])?)?;
+        put("halted", npy(&[self.halted], &[])?)?;
+        put("steps", scalar_i(self.steps as i64)?)?;
+        put("T", scalar_i(self.horizon as i64)?)?;
+        put("fires", scalar_i(self.fires as i64)?)?;
+        put("strong_steps", scalar_i(self.strong_steps as i64)?)?;
+        put("strong_chunks", scalar_i(self.strong_chunks as i64)?)?;
+        put("weak_chunks", scalar_i(self.weak_chunks as i64)?)?;
+        put(
+            "eligible_boundaries",
+            scalar_i(self.eligible_boundaries as i64)?,
+        )?;
+        put("planned_fires", scalar_i(self.planned_fires as i64)?)?;
+        put("compute", npy(&[self.compute], &[])?)?;
+        put("extra_compute", npy(&[self.extra_compute], &[])?)?;
+        put("compute_cap", npy(&[self.compute_cap], &[])?)?;
+        let len = |v: usize| [v as u64];
+        put(
+            "signal_trace",
+            npy(&self.signal_trace, &len(self.signal_trace.len()))?,
+        )?;
+        put(
+            "source_is_strong",
+            npy(&self.source_is_strong, &len(self.source_is_strong.len()))?,
+        )?;
+        for (name, v) in [
+            ("handoff_steps", &self.handoff_steps),
+            ("return_steps", &self.return_steps),
+            ("segment_chunks", &self.segment_chunks),
+            ("fault_steps", &self.fault_steps),
+            ("boundary_steps", &self.boundary_steps),
+        ] {
+            put(name, npy(v, &len(v.len()))?)?;
+        }
+        for (name, v) in [
+            ("probe", &self.probe),
+            ("chunk_delta", &self.chunk_delta),
+            ("stac_var", &self.stac_var),
+            ("mad_k", &self.mad_k),
+        ] {
+            put(name, npy(v, &len(v.len()))?)?;
+        }
+        let rows = self
+            .features
+            .len()
+            .checked_div(self.feature_dim)
+            .unwrap_or(0);
+        put(
+            "features",
+            npy(&self.features, &[rows as u64, self.feature_dim as u64])?,
+        )?;
+        let cursor = zip.finish().map_err(std::io::Error::other)?;
+        Ok(cursor.into_inner())
+    }
+
+    /// Writes the NPZ atomically.
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let bytes = self.to_npz().map_err(|e| RunnerError::io(path, e))?;
+        Ok(aegis_gate::fsutil::write_atomic(path, &bytes)?)
+    }
+
+    /// Reads and checks an NPZ written by [`Self::write`].
+    pub fn read(path: &Path) -> Result<EpisodeLog> {
+        let bytes = std::fs::read(path).map_err(|e| RunnerError::io(path, e))?;
+        EpisodeLog::from_npz(&bytes).map_err(|m| RunnerError::corrupt(path, m))
+    }
+
+    /// Parses NPZ bytes; the error says which array is missing or wrong.
+    pub fn from_npz(bytes: &[u8]) -> std::result::Result<EpisodeLog, String> {
+        let mut zip = zip::ZipArchive::new(Cursor::new(bytes))
+            .map_err(|e| format!("not a complete NPZ (zip) file: {e}"))?;
+        let mut raw = |name: &str| -> std::result::Result<npyz::NpyFile<Cursor<Vec<u8>>>, String> {
+            let mut f = zip
+                .by_name(&format!("{name}.npy"))
+                .map_err(|e| format!("array `{name}`: {e}"))?;
+            let mut buf = Vec::new();
+            f.read_to_end(&mut buf)
+                .map_err(|e| format!("array `{name}`: {e}"))?;
+            npyz::NpyFile::new(Cursor::new(buf)).map_err(|e| format!("array `{name}`: {e}"))
+        };
+        macro_rules! vec_of {
+            ($name:expr, $t:ty) => {{
+                let f = raw($name)?;
+                f.into_vec::<$t>()
+                    .map_err(|e| format!("array `{}`: {e}", $name))?
+            }};
+        }
+        let one_i = |v: Vec<i64>, name: &str| -> std::result::Result<i64, String> {
+            match v.as_slice() {
+                [x] => Ok(*x),
+                _ => Err(format!(
+                    "array `{name}` should hold one value, holds {}",
+                    v.len()
+                )),
+            }
+        };
+        let string = |v: Vec<String>, name: &str| -> std::result::Result<String, String> {
+            v.into_iter()
+                .next()
+                .ok_or_else(|| format!("array `{name}` is empty"))
+        };
+        let count = |name: &str, v: i64| -> std::result::Result<usize, String> {
+            usize::try_from(v).map_err(|_| format!("array `{name}` holds {v}, not a count"))
+        };
+        macro_rules! int {
+            ($name:expr) => {
+                one_i(vec_of!($name, i64), $name)?
+            };
+        }
+        macro_rules! cnt {
+            ($name:expr) => {
+                count($name, int!($name))?
+            };
+        }
+        macro_rules! f64_1 {
+            ($name:expr) => {{
+                let v = vec_of!($name, f64);
+                *v.first()
+                    .ok_or_else(|| format!("array `{}` is empty", $name))?
+            }};
+        }
+        macro_rules! bool_1 {
+            ($name:expr) => {{
+                let v = vec_of!($name, bool);
+                *v.first()
+                    .ok_or_else(|| format!("array `{}` is empty", $name))?
+            }};
+        }
+        let features_file = raw("features")?;
+        let shape = features_file.shape().to_vec();
+        let features = features_file
+            .into_vec::<f32>()
+            .map_err(|e| format!("array `features`: {e}"))?;
+        let log = EpisodeLog {
+            phase: string(vec_of!("phase", String), "phase")?,
+            task: string(vec_of!("task", String), "task")?,
+            arm: string(vec_of!("arm", String), "arm")?,
+            stratum: string(vec_of!("stratum", String), "stratum")?,
+            failure_mode: string(vec_of!("failure_mode", String), "failure_mode")?,
+            task_index: cnt!("task_index"),
+            seed: cnt!("seed") as u64,
+            draw: cnt!("draw") as u64,
+            alpha: f64_1!("alpha"),
+            sweep: bool_1!("sweep"),
+            success: bool_1!("success"),
+            halted: bool_1!("halted"),
+            steps: cnt!("steps"),
+            horizon: cnt!("T"),
+            fires: cnt!("fires"),
+            strong_steps: cnt!("strong_steps"),
+            strong_chunks: cnt!("strong_chunks"),
+            weak_chunks: cnt!("weak_chunks"),
+            eligible_boundaries: cnt!("eligible_boundaries"),
+            planned_fires: cnt!("planned_fires"),
+            compute: f64_1!("compute"),
+            extra_compute: f64_1!("extra_compute"),
+            compute_cap: f64_1!("compute_cap"),
+            signal_trace: vec_of!("signal_trace", f32),
+            source_is_strong: vec_of!("source_is_strong", bool),
+            handoff_steps: vec_of!("handoff_steps", i32),
+            return_steps: vec_of!("return_steps", i32),
+            segment_chunks: vec_of!("segment_chunks", i32),
+            fault_steps: vec_of!("fault_steps", i32),
+            boundary_steps: vec_of!("boundary_steps", i32),
+            probe: vec_of!("probe", f32),
+            chunk_delta: vec_of!("chunk_delta", f32),
+            stac_var: vec_of!("stac_var", f32),
+            mad_k: vec_of!("mad_k", f32),
+            feature_dim: shape.get(1).copied().unwrap_or(0) as usize,
+            features,
+        };
+        log.check()?;
+        Ok(log)
+    }
+
+    /// Internal consistency: per-step arrays have `steps` entries, per-boundary
+    /// arrays one per boundary, counts agree with the arrays.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        if self.horizon == 0 || self.steps > self.horizon {
+            return Err(format!("steps {} against T {}", self.steps, self.horizon));
+        }
+        for (name, n) in [
+            ("signal_trace", self.signal_trace.len()),
+            ("source_is_strong", self.source_is_strong.len()),
+        ] {
+            if n != self.steps {
+                return Err(format!(
+                    "array `{name}` has {n} entries; steps is {}",
+                    self.steps
+                ));
+            }
+        }
+        let strong = self.source_is_strong.iter().filter(|s| **s).count();
+        if strong != self.strong_steps {
+            return Err(format!(
+                "`source_is_strong` marks {strong} steps; strong_steps is {}",
+                self.strong_steps
+            ));
+        }
+        let nb = self.boundary_steps.len();
+        for (name, n) in [
+            ("probe", self.probe.len()),
+            ("chunk_delta", self.chunk_delta.len()),
+            ("stac_var", self.stac_var.len()),
+            ("mad_k", self.mad_k.len()),
+        ] {
+            if n != nb {
+                return Err(format!(
+                    "array `{name}` has {n} entries; boundary_steps has {nb}"
+                ));
+            }
+        }
+        if self.feature_dim > 0 && self.features.len() != nb * self.feature_dim {
+            return Err(format!(
+                "array `features` has {} values; {nb} boundaries × d {} expected",
+                self.features.len(),
+                self.feature_dim
+            ));
+        }
+        if self.arm != "helm" && self.handoff_steps.len() != self.fires {
+            return Err(format!(
+                "array `handoff_steps` has {} entries; fires is {}",
+                self.handoff_steps.len(),
+                self.fires
+            ));
+        }
+        if self.phase.is_empty() || self.task.is_empty() || self.arm.is_empty() {
+            return Err("phase, task or arm is empty".into());
+        }
+        Ok(())
+    }
+}
+
+/// `<task>__s<seed>__<arm>[@<alpha>]__d<draw>.npz`.
+pub fn episode_file_name(
+    task: &str,
+    seed: u64,
+    arm: &str,
+    alpha: Option<f64>,
+    draw: u64,
+) -> String {
+    match alpha {
+        Some(a) => format!("{task}__s{seed:06}__{arm}@{a}__d{draw}.npz"),
+        None => format!("{task}__s{seed:06}__{arm}__d{draw}.npz"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> EpisodeLog {
+        EpisodeLog {
+            phase: "main".into(),
+            task: "spatial_03".into(),
+            task_index: 3,
+            seed: 12,
+            arm: "B".into(),
+            draw: 0,
+            alpha: 0.1,
+            sweep: false,
+            stratum: "medium".into(),
+            success: true,
+            halted: false,
+            failure_mode: String::new(),
+            steps: 25,
+            horizon: 280,
+            fires: 1,
+            strong_steps: 10,
+            strong_chunks: 1,
+            weak_chunks: 3,
+            compute: 5.49,
+            eligible_boundaries: 1,
+            planned_fires: 0,
+            extra_compute: 0.0,
+            compute_cap: 0.0,
+            signal_trace: (0..25).map(|i| i as f32 * 0.01).collect(),
+            source_is_strong: (0..25).map(|i| (10..20).contains(&i)).collect(),
+            handoff_steps: vec![10],
+            return_steps: vec![20],
+            segment_chunks: vec![1],
+            fault_steps: vec![],
+            boundary_steps: vec![0, 10, 20],
+            probe: vec![0.1, 0.9, 0.2],
+            chunk_delta: vec![f32::NAN, 0.5, 0.25],
+            stac_var: vec![f32::NAN, 0.1, 0.2],
+            mad_k: vec![f32::NAN; 3],
+            features: (0..6).map(|i| i as f32).collect(),
+            feature_dim: 2,
+        }
+    }
+
+    #[test]
+    fn an_npz_round_trips_bit_for_bit() {
+        let log = sample();
+        let bytes = log.to_npz().unwrap();
+        let back = EpisodeLog::from_npz(&bytes).unwrap();
+        // NaN != NaN, so compare the re-encoded bytes.
+        assert_eq!(back.to_npz().unwrap(), bytes);
+        assert_eq!(back.signal_trace, log.signal_trace);
+        assert_eq!(back.task, "spatial_03");
+        assert_eq!(back.feature_dim, 2);
+    }
+
+    #[test]
+    fn a_truncated_or_inconsistent_npz_is_an_error_naming_the_problem() {
+        let bytes = sample().to_npz().unwrap();
+        for cut in [10, bytes.len() / 2, bytes.len() - 3] {
+            let e = EpisodeLog::from_npz(&bytes[..cut]).unwrap_err();
+            assert!(!e.is_empty());
+        }
+        let mut bad = sample();
+        bad.signal_trace.pop();
+        let e = EpisodeLog::from_npz(&bad.to_npz().unwrap()).unwrap_err();
+        assert!(e.contains("signal_trace"), "{e}");
+    }
+}

@@ -1,0 +1,141 @@
+//! The cell table as Parquet (SPEC §10.1), the same columns as `cells.csv`,
+//! through the parquet crate's column writer with Snappy compression.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use parquet::basic::Compression;
+use parquet::data_type::{ByteArray, ByteArrayType, DoubleType, Int64Type};
+use parquet::file::properties::WriterProperties;
+use parquet::file::writer::SerializedFileWriter;
+use parquet::schema::parser::parse_message_type;
+
+use crate::error::{Result, RunnerError};
+use crate::log::EpisodeLog;
+
+const SCHEMA: &str = "message cells {
+  REQUIRED BYTE_ARRAY task (UTF8);
+  REQUIRED INT64 seed;
+  REQUIRED BYTE_ARRAY arm (UTF8);
+  REQUIRED INT64 draw;
+  REQUIRED INT64 success;
+  REQUIRED INT64 steps;
+  REQUIRED INT64 horizon;
+  REQUIRED INT64 strong_steps;
+  REQUIRED INT64 fires;
+  REQUIRED INT64 halted;
+  REQUIRED BYTE_ARRAY stratum (UTF8);
+  REQUIRED DOUBLE compute;
+  OPTIONAL DOUBLE alpha;
+  REQUIRED BYTE_ARRAY failure_mode (UTF8);
+}";
+
+/// The column names, in order.
+pub const COLUMNS: [&str; 14] = [
+    "task",
+    "seed",
+    "arm",
+    "draw",
+    "success",
+    "steps",
+    "horizon",
+    "strong_steps",
+    "fires",
+    "halted",
+    "stratum",
+    "compute",
+    "alpha",
+    "failure_mode",
+];
+
+fn bytes(logs: &[EpisodeLog], f: impl Fn(&EpisodeLog) -> &str) -> Vec<ByteArray> {
+    logs.iter().map(|l| ByteArray::from(f(l))).collect()
+}
+
+/// Encodes the cell table of `logs` (one row each).
+pub fn encode_cells(logs: &[EpisodeLog]) -> parquet::errors::Result<Vec<u8>> {
+    let schema = Arc::new(parse_message_type(SCHEMA)?);
+    let props = Arc::new(
+        WriterProperties::builder()
+            .set_compression(Compression::SNAPPY)
+            .set_created_by("aegis".into())
+            .build(),
+    );
+    let mut buf = Vec::new();
+    let mut writer = SerializedFileWriter::new(&mut buf, schema, props)?;
+    let mut group = writer.next_row_group()?;
+    let ints: [&dyn Fn(&EpisodeLog) -> i64; 8] = [
+        &|l| l.seed as i64,
+        &|l| l.draw as i64,
+        &|l| l.success as i64,
+        &|l| l.steps as i64,
+        &|l| l.horizon as i64,
+        &|l| l.strong_steps as i64,
+        &|l| l.fires as i64,
+        &|l| l.halted as i64,
+    ];
+    let mut column = 0usize;
+    while let Some(mut col) = group.next_column()? {
+        match COLUMNS[column] {
+            "task" => {
+                col.typed::<ByteArrayType>()
+                    .write_batch(&bytes(logs, |l| &l.task), None, None)?
+            }
+            "arm" => {
+                col.typed::<ByteArrayType>()
+                    .write_batch(&bytes(logs, |l| &l.arm), None, None)?
+            }
+            "stratum" => col.typed::<ByteArrayType>().write_batch(
+                &bytes(logs, |l| &l.stratum),
+                None,
+                None,
+            )?,
+            "failure_mode" => col.typed::<ByteArrayType>().write_batch(
+                &bytes(logs, |l| &l.failure_mode),
+                None,
+                None,
+            )?,
+            "compute" => {
+                let v: Vec<f64> = logs.iter().map(|l| l.compute).collect();
+                col.typed::<DoubleType>().write_batch(&v, None, None)?
+            }
+            "alpha" => {
+                let v: Vec<f64> = logs.iter().filter(|l| l.sweep).map(|l| l.alpha).collect();
+                let def: Vec<i16> = logs.iter().map(|l| l.sweep as i16).collect();
+                col.typed::<DoubleType>()
+                    .write_batch(&v, Some(&def), None)?
+            }
+            _ => {
+                let f = ints[column_int(column)];
+                let v: Vec<i64> = logs.iter().map(f).collect();
+                col.typed::<Int64Type>().write_batch(&v, None, None)?
+            }
+        };
+        col.close()?;
+        column += 1;
+    }
+    group.close()?;
+    writer.close()?;
+    Ok(buf)
+}
+
+/// The index into the integer getters of column `c`.
+fn column_int(c: usize) -> usize {
+    match COLUMNS[c] {
+        "seed" => 0,
+        "draw" => 1,
+        "success" => 2,
+        "steps" => 3,
+        "horizon" => 4,
+        "strong_steps" => 5,
+        "fires" => 6,
+        "halted" => 7,
+        other => unreachable!("{other} is not an integer column"),
+    }
+}
+
+/// Writes `cells.parquet` atomically.
+pub fn write_cells(path: &Path, logs: &[EpisodeLog]) -> Result<()> {
+    let bytes = encode_cells(logs).map_err(|e| RunnerError::io(path, std::io::Error::other(e)))?;
+    Ok(aegis_gate::fsutil::write_atomic(path, &bytes)?)
+}

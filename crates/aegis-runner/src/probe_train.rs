@@ -1,0 +1,277 @@
+//! The probe build (SPEC §1, §5 step 2): an MLP `[d → hidden → 1]` (or a
+//! logistic-regression probe) on standardised early-window features, trained
+//! with class-weighted binary cross-entropy in candle (full batch, AdamW),
+//! early-stopped on the validation split's early-window AUROC.
+//!
+//! Initial weights come from the keyed stream `probe-init(seed)`, so a build
+//! is deterministic. The episode score is the mean of the episode's
+//! early-window step scores (SPEC §6).
+
+use aegis_analysis::stats::auroc;
+use aegis_gate::{Normaliser, ProbeParams};
+use aegis_streams::StreamKey;
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+
+use crate::config::{ProbeKind, ProbeSettings};
+use crate::error::{Result, RunnerError};
+
+/// One episode's early-window features and its label.
+#[derive(Clone, Debug)]
+pub struct ProbeEpisode {
+    /// `[chunks × d]`, row-major, early-window boundaries only.
+    pub features: Vec<f32>,
+    /// Whether the episode failed.
+    pub failed: bool,
+}
+
+/// What the build measured.
+#[derive(Clone, Debug)]
+pub struct TrainReport {
+    /// Epochs run before the early stop.
+    pub epochs: usize,
+    /// The epoch whose parameters were kept (1-based).
+    pub best_epoch: usize,
+    /// Validation early-window AUROC of the kept parameters.
+    pub val_auroc: f64,
+    /// Training loss at the kept epoch.
+    pub train_loss: f64,
+}
+
+/// Per-dimension mean and std of the training rows (a zero std becomes 1).
+pub fn normaliser(rows: &[f32], d: usize) -> Normaliser {
+    let n = (rows.len() / d).max(1) as f64;
+    let mut mean = vec![0.0f64; d];
+    for r in rows.chunks_exact(d) {
+        for (m, x) in mean.iter_mut().zip(r) {
+            *m += *x as f64;
+        }
+    }
+    mean.iter_mut().for_each(|m| *m /= n);
+    let mut var = vec![0.0f64; d];
+    for r in rows.chunks_exact(d) {
+        for ((v, x), m) in var.iter_mut().zip(r).zip(&mean) {
+            *v += (*x as f64 - m).powi(2);
+        }
+    }
+    Normaliser {
+        mean: mean.iter().map(|m| *m as f32).collect(),
+        std: var
+            .iter()
+            .map(|v| {
+                let s = (v / n).sqrt() as f32;
+                if s > 1e-6 && s.is_finite() {
+                    s
+                } else {
+                    1.0
+                }
+            })
+            .collect(),
+    }
+}
+
+fn standardise(rows: &[f32], norm: &Normaliser) -> Vec<f32> {
+    let d = norm.mean.len();
+    rows.iter()
+        .enumerate()
+        .map(|(i, x)| (x - norm.mean[i % d]) / norm.std[i % d])
+        .collect()
+}
+
+fn init(shape: (usize, usize), fan_in: usize, stream: &mut aegis_streams::Stream) -> Result<Var> {
+    let bound = 1.0 / (fan_in as f64).sqrt();
+    let v: Vec<f32> = (0..shape.0 * shape.1)
+        .map(|_| ((2.0 * stream.next_open01() - 1.0) * bound) as f32)
+        .collect();
+    Ok(Var::from_tensor(&Tensor::from_vec(
+        v,
+        shape,
+        &Device::Cpu,
+    )?)?)
+}
+
+struct Net {
+    layers: Vec<(Var, Var)>,
+}
+
+impl Net {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for (i, (w, b)) in self.layers.iter().enumerate() {
+            h = h
+                .matmul(&w.as_tensor().t()?)?
+                .broadcast_add(b.as_tensor())?;
+            if i + 1 < self.layers.len() {
+                h = h.relu()?;
+            }
+        }
+        Ok(h.squeeze(1)?)
+    }
+
+    fn vars(&self) -> Vec<Var> {
+        self.layers
+            .iter()
+            .flat_map(|(w, b)| [w.clone(), b.clone()])
+            .collect()
+    }
+
+    fn snapshot(&self) -> Result<Vec<Vec<f32>>> {
+        let mut out = Vec::new();
+        for (w, b) in &self.layers {
+            out.push(w.as_tensor().flatten_all()?.to_vec1::<f32>()?);
+            out.push(b.as_tensor().flatten_all()?.to_vec1::<f32>()?);
+        }
+        Ok(out)
+    }
+}
+
+/// Episode scores: the mean of each episode's early-window step scores.
+fn episode_scores(
+    net: &Net,
+    episodes: &[ProbeEpisode],
+    norm: &Normaliser,
+    d: usize,
+) -> Result<Vec<f64>> {
+    let mut rows = Vec::new();
+    let mut counts = Vec::with_capacity(episodes.len());
+    for e in episodes {
+        rows.extend_from_slice(&e.features);
+        counts.push(e.features.len() / d);
+    }
+    let n = rows.len() / d;
+    let x = Tensor::from_vec(standardise(&rows, norm), (n, d), &Device::Cpu)?;
+    let logits = net.forward(&x)?.to_vec1::<f32>()?;
+    let mut out = Vec::with_capacity(episodes.len());
+    let mut at = 0;
+    for c in counts {
+        let s: f64 = logits[at..at + c]
+            .iter()
+            .map(|z| 1.0 / (1.0 + (-(*z as f64)).exp()))
+            .sum();
+        out.push(if c == 0 { 0.5 } else { s / c as f64 });
+        at += c;
+    }
+    Ok(out)
+}
+
+/// AUROC of episode scores, or an error naming the split when one class is missing.
+pub fn split_auroc(split: &str, labels: &[bool], scores: &[f64]) -> Result<f64> {
+    auroc(labels, scores).map_err(|e| RunnerError::Order(format!("the {split} split: {e}")))
+}
+
+/// Trains the probe; `d` is the feature width.
+pub fn train(
+    settings: &ProbeSettings,
+    d: usize,
+    train: &[ProbeEpisode],
+    val: &[ProbeEpisode],
+    seed: u64,
+) -> Result<(ProbeParams, Normaliser, TrainReport)> {
+    let mut rows = Vec::new();
+    let mut labels = Vec::new();
+    for e in train {
+        rows.extend_from_slice(&e.features);
+        labels.extend(std::iter::repeat_n(
+            if e.failed { 1.0f32 } else { 0.0 },
+            e.features.len() / d,
+        ));
+    }
+    let n = labels.len();
+    let pos = labels.iter().filter(|y| **y > 0.5).count();
+    if pos == 0 || pos == n {
+        return Err(RunnerError::Order(format!(
+            "the training split has {pos} failing of {n} early-window steps; the probe needs both outcomes \
+             (collect more episodes: grid.n_collect)"
+        )));
+    }
+    let val_labels: Vec<bool> = val.iter().map(|e| e.failed).collect();
+    if val_labels.iter().all(|l| *l) || val_labels.iter().all(|l| !*l) {
+        return Err(RunnerError::Order(
+            "the validation split holds only one outcome, so early stopping has no AUROC to read \
+             (collect more episodes: grid.n_collect)"
+                .into(),
+        ));
+    }
+    let norm = normaliser(&rows, d);
+    let x = Tensor::from_vec(standardise(&rows, &norm), (n, d), &Device::Cpu)?;
+    let y = Tensor::from_vec(labels.clone(), n, &Device::Cpu)?;
+    // Class weights: each class carries half the total weight.
+    let (wp, wn) = (
+        n as f32 / (2.0 * pos as f32),
+        n as f32 / (2.0 * (n - pos) as f32),
+    );
+    let w: Vec<f32> = labels
+        .iter()
+        .map(|l| if *l > 0.5 { wp } else { wn })
+        .collect();
+    let w = Tensor::from_vec(w, n, &Device::Cpu)?;
+    let mut stream = StreamKey::new("probe-init").with_u64(seed).stream();
+    let widths: Vec<usize> = match settings.kind {
+        ProbeKind::Mlp => vec![d, settings.hidden, 1],
+        ProbeKind::Linear => vec![d, 1],
+    };
+    let mut layers = Vec::new();
+    for pair in widths.windows(2) {
+        let wv = init((pair[1], pair[0]), pair[0], &mut stream)?;
+        let bv = init((1, pair[1]), pair[0], &mut stream)?;
+        let bv = Var::from_tensor(&bv.as_tensor().squeeze(0)?)?;
+        layers.push((wv, bv));
+    }
+    let net = Net { layers };
+    let mut opt = AdamW::new(
+        net.vars(),
+        ParamsAdamW {
+            lr: settings.learning_rate,
+            weight_decay: settings.weight_decay,
+            ..ParamsAdamW::default()
+        },
+    )?;
+    let mut best = (f64::NEG_INFINITY, 0usize, net.snapshot()?, f64::NAN);
+    let mut epochs = 0;
+    for epoch in 1..=settings.epochs {
+        epochs = epoch;
+        let z = net.forward(&x)?;
+        // Stable BCE with logits: max(z, 0) − z·y + log(1 + e^{−|z|}).
+        let loss = (z.relu()? - (&z * &y)? + z.abs()?.neg()?.exp()?.affine(1.0, 1.0)?.log()?)?;
+        let loss = ((loss * &w)?.sum_all()? / n as f64)?;
+        opt.backward_step(&loss)?;
+        let val_auc = split_auroc(
+            "validation",
+            &val_labels,
+            &episode_scores(&net, val, &norm, d)?,
+        )?;
+        if val_auc > best.0 {
+            best = (
+                val_auc,
+                epoch,
+                net.snapshot()?,
+                loss.to_dtype(DType::F64)?.to_scalar::<f64>()?,
+            );
+        } else if epoch - best.1 >= settings.patience {
+            break;
+        }
+    }
+    let (val_auroc, best_epoch, p, train_loss) = best;
+    let params = match settings.kind {
+        ProbeKind::Mlp => ProbeParams::Mlp {
+            fc1_weight: p[0].clone(),
+            fc1_bias: p[1].clone(),
+            fc2_weight: p[2].clone(),
+            fc2_bias: p[3][0],
+        },
+        ProbeKind::Linear => ProbeParams::Linear {
+            weight: p[0].clone(),
+            bias: p[1][0],
+        },
+    };
+    Ok((
+        params,
+        norm,
+        TrainReport {
+            epochs,
+            best_epoch,
+            val_auroc,
+            train_loss,
+        },
+    ))
+}

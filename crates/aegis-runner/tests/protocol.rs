@@ -1,0 +1,554 @@
+//! The protocol on a small grid of the embedded world: the arms' defining
+//! properties (SPEC §4), resuming, and sharding.
+//!
+//! One fixture runs pilot → collect → probe → calibrate → prereg once (at
+//! α = 0.3, so that the small calibration split yields finite thresholds and
+//! B fires), then the main factorial; the tests read its logs.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use aegis_runner::protocol::{self, Stage};
+use aegis_runner::{BReduction, EpisodeLog, RunConfig, RunDir, RunOptions, Shard, Silent};
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    /// After `prereg freeze`, before the main factorial.
+    frozen: PathBuf,
+    /// The complete run.
+    full: PathBuf,
+}
+
+fn config() -> RunConfig {
+    let mut c = RunConfig::default();
+    c.grid.tasks = vec![0, 1, 2, 6];
+    c.grid.seeds = 5;
+    c.grid.n_pilot = 2;
+    c.grid.n_collect = 16;
+    c.gate.alpha = 0.3;
+    c.arms.alpha_sweep = vec![0.4];
+    c.signals.mad_samples = 2;
+    c.probe.epochs = 150;
+    c.analysis.boot = 200;
+    c
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        let dest = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &dest);
+        } else {
+            std::fs::copy(e.path(), dest).unwrap();
+        }
+    }
+}
+
+fn options(threads: usize) -> RunOptions {
+    RunOptions {
+        threads,
+        ..RunOptions::default()
+    }
+}
+
+fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        // One candle thread per worker, as the binary sets it.
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+        let dir = tempfile::tempdir().unwrap();
+        let frozen = dir.path().join("frozen");
+        let run = RunDir::open(&frozen, Some(config())).unwrap();
+        let o = options(2);
+        protocol::pilot(&run, &o, &Silent)
+            .unwrap()
+            .expect("the pilot is complete");
+        protocol::collect(&run, &o, &Silent).unwrap();
+        protocol::probe_train(&run, &Silent).unwrap();
+        protocol::calibrate(&run).unwrap();
+        protocol::prereg_freeze(&run).unwrap();
+        let full = dir.path().join("full");
+        copy_dir(&frozen, &full);
+        let run = RunDir::open(&full, None).unwrap();
+        let out = protocol::main_phase(&run, Stage::Both, &o, &Silent).unwrap();
+        assert!(out.complete);
+        Fixture {
+            _dir: dir,
+            frozen,
+            full,
+        }
+    })
+}
+
+/// Headline-α, draw-0 logs by (task, seed, arm).
+fn logs(dir: &Path) -> BTreeMap<(String, u64, String), EpisodeLog> {
+    let run = RunDir::open(dir, None).unwrap();
+    protocol::main_logs(&run)
+        .unwrap()
+        .into_iter()
+        .filter(|l| !l.sweep && l.draw == 0)
+        .map(|l| ((l.task.clone(), l.seed, l.arm.clone()), l))
+        .collect()
+}
+
+fn arm<'a>(
+    logs: &'a BTreeMap<(String, u64, String), EpisodeLog>,
+    name: &str,
+) -> Vec<&'a EpisodeLog> {
+    logs.values().filter(|l| l.arm == name).collect()
+}
+
+fn get<'a>(
+    logs: &'a BTreeMap<(String, u64, String), EpisodeLog>,
+    l: &EpisodeLog,
+    arm: &str,
+) -> &'a EpisodeLog {
+    &logs[&(l.task.clone(), l.seed, arm.to_string())]
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+#[test]
+fn a_and_b_are_bit_identical_up_to_bs_first_fire() {
+    let logs = logs(&fixture().full);
+    let b = arm(&logs, "B");
+    assert_eq!(b.len(), 20);
+    let fired = b.iter().filter(|l| l.fires > 0).count();
+    assert!(
+        fired >= 3,
+        "only {fired} B episodes fired; the test would say little"
+    );
+    for bl in b {
+        let a = get(&logs, bl, "A");
+        let until = bl.handoff_steps.first().map_or(bl.steps, |s| *s as usize);
+        assert!(a.steps >= until.min(a.steps));
+        let n = until.min(a.steps);
+        assert_eq!(
+            bits(&a.signal_trace[..n]),
+            bits(&bl.signal_trace[..n]),
+            "{} {}",
+            bl.task,
+            bl.seed
+        );
+        let nb = bl
+            .boundary_steps
+            .iter()
+            .filter(|s| (**s as usize) <= until)
+            .count()
+            .min(a.boundary_steps.len());
+        assert_eq!(bits(&a.probe[..nb]), bits(&bl.probe[..nb]));
+        assert_eq!(bits(&a.chunk_delta[..nb]), bits(&bl.chunk_delta[..nb]));
+        assert!(bl.source_is_strong[..n].iter().all(|s| !s));
+        if bl.fires == 0 {
+            assert_eq!((a.steps, a.success), (bl.steps, bl.success));
+        } else {
+            assert!(bl.source_is_strong[until], "B's fire step is a strong step");
+        }
+    }
+}
+
+#[test]
+fn c_fires_as_often_as_b_on_each_cell_at_b_like_times() {
+    let logs = logs(&fixture().full);
+    let mut b_fracs = Vec::new();
+    let mut c_fracs = Vec::new();
+    for c in arm(&logs, "C") {
+        let b = get(&logs, c, "B");
+        assert_eq!(c.planned_fires, b.fires, "{} seed {}", c.task, c.seed);
+        assert!(c.fires <= c.planned_fires);
+        b_fracs.extend(b.handoff_steps.iter().map(|t| *t as f64 / b.horizon as f64));
+        c_fracs.extend(c.handoff_steps.iter().map(|t| *t as f64 / c.horizon as f64));
+        assert_eq!(
+            c.strong_steps,
+            c.source_is_strong.iter().filter(|s| **s).count()
+        );
+    }
+    assert!(!b_fracs.is_empty());
+    // Two-sample Kolmogorov–Smirnov on the fire fractions of the grid.
+    let p = ks_p(&b_fracs, &c_fracs);
+    assert!(p > 0.01, "C's fire times differ from B's: KS p = {p}");
+}
+
+/// C's sampler on a larger synthetic grid: 4,000 cells with one fire each
+/// draw their fire fraction from B's pool in their bucket.
+#[test]
+fn c_fire_fractions_follow_bs_bucket_cdf_on_a_larger_grid() {
+    let run = RunDir::open(&fixture().full, None).unwrap();
+    let b: Vec<EpisodeLog> = protocol::main_logs(&run)
+        .unwrap()
+        .into_iter()
+        .filter(|l| l.arm == "B" && !l.sweep)
+        .collect();
+    let r = BReduction::from_logs(&b, 4, 4.14);
+    let (bucket, pool) = r
+        .fire_fractions
+        .iter()
+        .enumerate()
+        .max_by_key(|(_, p)| p.len())
+        .unwrap();
+    assert!(pool.len() >= 3);
+    let cell = aegis_runner::arms::BCell {
+        fires: 1,
+        bucket,
+        extra_compute: 0.0,
+    };
+    let drawn: Vec<f64> = (0..4000u64)
+        .map(|i| {
+            let mut s = aegis_streams::StreamKey::new("c-test").with_u64(i).stream();
+            let sched = r.c_schedule(&cell, 280, 10, &mut s);
+            sched[0].0 as f64 * 10.0 / 280.0
+        })
+        .collect();
+    // The drawn fractions take exactly the pool's values, at the pool's frequencies.
+    let p = ks_p(pool, &drawn);
+    assert!(p > 0.01, "KS p = {p}");
+    for f in &drawn {
+        assert!(pool.iter().any(|x| (x - f).abs() < 1e-9));
+    }
+}
+
+/// Asymptotic two-sample KS p-value (Kolmogorov's series), as
+/// `scipy.stats.ks_2samp(method="asymp")` computes it.
+fn ks_p(a: &[f64], b: &[f64]) -> f64 {
+    let mut xs: Vec<f64> = a.iter().chain(b).copied().collect();
+    xs.sort_by(f64::total_cmp);
+    let cdf = |v: &[f64], x: f64| v.iter().filter(|y| **y <= x).count() as f64 / v.len() as f64;
+    let d = xs
+        .iter()
+        .map(|x| (cdf(a, *x) - cdf(b, *x)).abs())
+        .fold(0.0, f64::max);
+    let (n, m) = (a.len() as f64, b.len() as f64);
+    let en = (n * m / (n + m)).sqrt();
+    let lambda = (en + 0.12 + 0.11 / en) * d;
+    let mut p = 0.0;
+    for k in 1..100 {
+        let k = k as f64;
+        p += 2.0 * (-1f64).powf(k - 1.0) * (-2.0 * k * k * lambda * lambda).exp();
+    }
+    p.clamp(0.0, 1.0)
+}
+
+#[test]
+fn d_fires_at_bs_pooled_rate_per_eligible_boundary() {
+    let logs = logs(&fixture().full);
+    let b = arm(&logs, "B");
+    let (bf, be): (usize, usize) = b
+        .iter()
+        .fold((0, 0), |(f, e), l| (f + l.fires, e + l.eligible_boundaries));
+    let p = bf as f64 / be as f64;
+    let d = arm(&logs, "D");
+    let (df, de): (usize, usize) = d
+        .iter()
+        .fold((0, 0), |(f, e), l| (f + l.fires, e + l.eligible_boundaries));
+    let z = (df as f64 - de as f64 * p) / (de as f64 * p * (1.0 - p)).sqrt();
+    assert!(
+        z.abs() < 3.5,
+        "D fired {df} of {de} eligible boundaries; B's rate {p:.3} predicts {:.1} (z = {z:.2})",
+        de as f64 * p
+    );
+}
+
+#[test]
+fn helm_never_exceeds_r_max_nor_bs_extra_compute() {
+    let logs = logs(&fixture().full);
+    let cfg = config();
+    let mut rolled = 0;
+    for h in arm(&logs, "helm") {
+        let b = get(&logs, h, "B");
+        assert!(h.fires <= cfg.arms.r_max);
+        let cap = b.strong_chunks as f64 * cfg.costs.strong;
+        assert!((h.compute_cap - cap).abs() < 1e-9);
+        assert!(
+            h.extra_compute <= cap + 1e-9,
+            "{} {}: {} > {cap}",
+            h.task,
+            h.seed,
+            h.extra_compute
+        );
+        assert_eq!(h.strong_steps, 0);
+        assert!(
+            (h.compute - (h.weak_chunks as f64) * (cfg.costs.weak + cfg.costs.probe)).abs() < 1e-9
+        );
+        rolled += h.fires;
+    }
+    assert!(
+        rolled > 0,
+        "HELM never rolled back; the test would say little"
+    );
+}
+
+#[test]
+fn safe_halts_at_bs_first_fire() {
+    let logs = logs(&fixture().full);
+    for s in arm(&logs, "safe") {
+        let b = get(&logs, s, "B");
+        let a = get(&logs, s, "A");
+        match b.handoff_steps.first() {
+            Some(t) => {
+                assert!(s.halted && !s.success);
+                assert_eq!(s.steps, *t as usize);
+                assert_eq!(s.fires, 1);
+                assert_eq!(s.strong_steps, 0);
+            }
+            None => {
+                assert!(!s.halted);
+                assert_eq!((s.success, s.steps), (a.success, a.steps));
+            }
+        }
+    }
+}
+
+#[test]
+fn the_duty_cycle_is_step_weighted() {
+    let f = fixture();
+    let logs = logs(&f.full);
+    let run = RunDir::open(&f.full, None).unwrap();
+    let s = protocol::summary(&run).unwrap();
+    for name in ["B", "C", "D", "always_strong", "second_strong"] {
+        let of = arm(&logs, name);
+        let strong: usize = of.iter().map(|l| l.strong_steps).sum();
+        let steps: usize = of.iter().map(|l| l.steps).sum();
+        let got = s["arms"][name]["duty_cycle"].as_f64().unwrap();
+        assert_eq!(got, strong as f64 / steps as f64, "{name}");
+        for l in &of {
+            assert_eq!(
+                l.strong_steps,
+                l.source_is_strong.iter().filter(|x| **x).count()
+            );
+        }
+    }
+    assert_eq!(s["arms"]["always_strong"]["duty_cycle"].as_f64(), Some(1.0));
+    assert_eq!(s["arms"]["A"]["duty_cycle"].as_f64(), Some(0.0));
+}
+
+fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        out.insert(
+            e.file_name().to_string_lossy().to_string(),
+            std::fs::read(e.path()).unwrap(),
+        );
+    }
+    out
+}
+
+#[test]
+fn shards_merged_equal_one_unsharded_run_bit_for_bit() {
+    let f = fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    let shard_dirs: Vec<PathBuf> = (0..3).map(|i| tmp.path().join(format!("s{i}"))).collect();
+    // Stage 1 on three shards, merged; stage 2 on three shards of the merge, merged.
+    for (i, d) in shard_dirs.iter().enumerate() {
+        copy_dir(&f.frozen, d);
+        let run = RunDir::open(d, None).unwrap();
+        let o = RunOptions {
+            shard: Shard::new(i, 3).unwrap(),
+            ..options(1)
+        };
+        let out = protocol::main_phase(&run, Stage::Both, &o, &Silent).unwrap();
+        assert!(!out.complete, "a shard alone cannot complete the grid");
+    }
+    let m1 = tmp.path().join("m1");
+    protocol::merge(&m1, &shard_dirs, &Silent).unwrap();
+    let stage2: Vec<PathBuf> = (0..3).map(|i| tmp.path().join(format!("t{i}"))).collect();
+    for (i, d) in stage2.iter().enumerate() {
+        copy_dir(&m1, d);
+        let run = RunDir::open(d, None).unwrap();
+        let o = RunOptions {
+            shard: Shard::new(i, 3).unwrap(),
+            ..options(2)
+        };
+        protocol::main_phase(&run, Stage::Two, &o, &Silent).unwrap();
+    }
+    let merged = tmp.path().join("merged");
+    let record = protocol::merge(&merged, &stage2, &Silent).unwrap();
+    assert_eq!(record["tables_written"], true);
+    assert!(record["rerolls"].as_array().unwrap().is_empty());
+    let want = files(&f.full.join("main/episodes"));
+    let got = files(&merged.join("main/episodes"));
+    assert_eq!(
+        want.keys().collect::<Vec<_>>(),
+        got.keys().collect::<Vec<_>>()
+    );
+    assert!(
+        want == got,
+        "the merged episodes differ from the unsharded run's"
+    );
+    for table in ["cells.csv", "cells.parquet", "scores.csv", "traces.csv"] {
+        assert_eq!(
+            std::fs::read(f.full.join("main").join(table)).unwrap(),
+            std::fs::read(merged.join("main").join(table)).unwrap(),
+            "{table}"
+        );
+    }
+}
+
+#[test]
+fn merge_refuses_shards_of_another_configuration_or_plan() {
+    let f = fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    let other = tmp.path().join("other");
+    let mut c = config();
+    c.analysis.boot = 300;
+    RunDir::open(&other, Some(c)).unwrap();
+    let e = protocol::merge(
+        &tmp.path().join("m"),
+        &[f.full.clone(), other.clone()],
+        &Silent,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("another configuration") && e.contains("other"),
+        "{e}"
+    );
+    // Same configuration, a different frozen plan.
+    let changed = tmp.path().join("changed");
+    copy_dir(&f.frozen, &changed);
+    let p = changed.join("prereg.toml");
+    let text = std::fs::read_to_string(&p)
+        .unwrap()
+        .replace("boot = 200", "boot = 201");
+    std::fs::write(&p, text).unwrap();
+    let e = protocol::merge(
+        &tmp.path().join("m2"),
+        &[f.frozen.clone(), changed],
+        &Silent,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("prereg.toml") && e.contains("different plans"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_changed_preregistration_stops_the_main_factorial() {
+    let f = fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("r");
+    copy_dir(&f.frozen, &d);
+    let p = d.join("prereg.toml");
+    let text = std::fs::read_to_string(&p)
+        .unwrap()
+        .replace("fwer = 0.05", "fwer = 0.1");
+    std::fs::write(&p, text).unwrap();
+    let run = RunDir::open(&d, None).unwrap();
+    let e = protocol::main_phase(&run, Stage::Both, &options(1), &Silent)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("changed after it was frozen"), "{e}");
+}
+
+#[test]
+fn a_truncated_or_corrupt_episode_is_detected_and_rerun_identically() {
+    let f = fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("r");
+    copy_dir(&f.full, &d);
+    let episodes = d.join("main/episodes");
+    let mut names: Vec<PathBuf> = std::fs::read_dir(&episodes)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    names.sort();
+    let truncated = names[3].clone();
+    let bytes = std::fs::read(&truncated).unwrap();
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
+    let flipped = names[10].clone();
+    let mut b2 = std::fs::read(&flipped).unwrap();
+    let at = b2.len() - 200;
+    b2[at] ^= 0x55;
+    std::fs::write(&flipped, &b2).unwrap();
+    let removed = names[20].clone();
+    std::fs::remove_file(&removed).unwrap();
+    // A stray temporary file from a killed writer.
+    std::fs::write(episodes.join(".x.npz.tmp-999"), b"partial").unwrap();
+    std::fs::write(
+        d.join("main/cells.csv"),
+        b"task,seed,arm,success\nspatial_00,0,A",
+    )
+    .unwrap();
+    let run = RunDir::open(&d, None).unwrap();
+    struct Notes(std::sync::Mutex<Vec<String>>);
+    impl aegis_runner::Progress for Notes {
+        fn start(&self, _: &str, _: usize, _: usize) {}
+        fn episode(&self) {}
+        fn note(&self, m: &str) {
+            self.0.lock().unwrap().push(m.to_string());
+        }
+        fn finish(&self, _: &str) {}
+    }
+    let notes = Notes(Default::default());
+    let out = protocol::main_phase(&run, Stage::Both, &options(2), &notes).unwrap();
+    assert!(out.complete);
+    let notes = notes.0.into_inner().unwrap().join("\n");
+    assert!(
+        notes.contains(&truncated.file_name().unwrap().to_string_lossy().to_string()),
+        "{notes}"
+    );
+    assert_eq!(files(&episodes), files(&f.full.join("main/episodes")));
+    assert_eq!(
+        std::fs::read(d.join("main/cells.csv")).unwrap(),
+        std::fs::read(f.full.join("main/cells.csv")).unwrap()
+    );
+}
+
+#[test]
+fn one_and_two_threads_write_identical_logs() {
+    let f = fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("r");
+    copy_dir(&f.frozen, &d);
+    let run = RunDir::open(&d, None).unwrap();
+    protocol::main_phase(&run, Stage::Both, &options(1), &Silent).unwrap();
+    assert!(files(&d.join("main/episodes")) == files(&f.full.join("main/episodes")));
+}
+
+#[test]
+fn the_probe_build_reports_its_test_auroc_and_the_tables_have_the_documented_columns() {
+    let f = fixture();
+    let run = RunDir::open(&f.full, None).unwrap();
+    let r = protocol::probe_report(&run).unwrap();
+    let auc = r["test"]["early_auroc"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&auc));
+    assert!(r["test"]["delong_ci"][0].as_f64().unwrap() <= auc);
+    assert!(
+        r["live_feature"]["mean_std"].as_f64().unwrap()
+            > r["live_feature"]["floor"].as_f64().unwrap()
+    );
+    let cells = std::fs::read_to_string(f.full.join("main/cells.csv")).unwrap();
+    let header = cells.lines().next().unwrap();
+    for col in [
+        "task",
+        "seed",
+        "arm",
+        "success",
+        "draw",
+        "steps",
+        "horizon",
+        "strong_steps",
+        "fires",
+        "halted",
+        "stratum",
+        "compute",
+    ] {
+        assert!(
+            header.split(',').any(|c| c == col),
+            "{col} missing from {header}"
+        );
+    }
+    // 20 cells × 8 arms + 20 α-sweep B rows.
+    assert_eq!(cells.lines().count() - 1, 20 * 8 + 20);
+    // The parquet twin holds the same rows.
+    let bytes = bytes::Bytes::from(std::fs::read(f.full.join("main/cells.parquet")).unwrap());
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let reader = SerializedFileReader::new(bytes).unwrap();
+    assert_eq!(reader.metadata().file_metadata().num_rows(), 180);
+}

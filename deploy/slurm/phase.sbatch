@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# One phase of the AEGIS protocol as a Slurm job array: array task i of N runs
+# shard i/N (aegis reads SLURM_ARRAY_TASK_ID and SLURM_ARRAY_TASK_COUNT) in its
+# own directory RUN/shards/i; merge.sbatch combines them into RUN.
+#
+#   sbatch --array=0-15 --export=ALL,RUN=/scratch/aegis-run,PHASE=pilot deploy/slurm/phase.sbatch
+#
+# PHASE is one of: pilot, collect, "main --stage 1", "main --stage 2".
+#SBATCH --job-name=aegis-phase
+#SBATCH --cpus-per-task=2
+#SBATCH --mem=4G
+#SBATCH --time=04:00:00
+#SBATCH --requeue
+set -euo pipefail
+: "${RUN:?set RUN to the run directory}" "${PHASE:?set PHASE}"
+AEGIS=${AEGIS:-aegis}
+here=$(dirname "$(readlink -f "$0")")/..
+shard_dir="$RUN/shards/$SLURM_ARRAY_TASK_ID"
+with_main=""
+case "$PHASE" in *"--stage 2"*) with_main=yes;; esac
+"$here/prepare-shard.sh" "$RUN" "$shard_dir" $with_main
+# shellcheck disable=SC2086
+"$AEGIS" $PHASE --run "$shard_dir" --threads "${SLURM_CPUS_PER_TASK:-2}" --quiet

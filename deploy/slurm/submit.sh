@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Submits the whole protocol as a chain of Slurm jobs on N shards:
+# pilot, collect (arrays, each merged), the probe build, calibration and
+# pre-registration (one job), the main factorial's stage 1 and stage 2
+# (arrays, each merged), then the analysis.
+#   deploy/slurm/submit.sh RUN N [aegis.toml]
+set -euo pipefail
+run=$1 n=$2 config=${3:-}
+here=$(dirname "$(readlink -f "$0")")
+AEGIS=${AEGIS:-aegis}
+mkdir -p "$run/logs"
+# The run directory records its configuration; every shard copies it.
+if [ -n "$config" ]; then cp "$config" "$run/aegis.toml"; fi
+dep=""
+submit() { sbatch --parsable --output="$run/logs/%x-%A_%a.out" ${dep:+--dependency=afterok:$dep} "$@"; }
+for phase in pilot collect; do
+  dep=$(submit --array=0-$((n - 1)) --export=ALL,RUN="$run",PHASE="$phase",AEGIS="$AEGIS" "$here/phase.sbatch")
+  dep=$(submit --export=ALL,RUN="$run",AEGIS="$AEGIS" "$here/merge.sbatch")
+done
+dep=$(submit --job-name=aegis-probe --cpus-per-task=2 --wrap \
+  "$AEGIS probe train --run $run --quiet && $AEGIS calibrate --run $run && $AEGIS prereg freeze --run $run")
+for stage in 1 2; do
+  dep=$(submit --array=0-$((n - 1)) --export=ALL,RUN="$run",PHASE="main --stage $stage",AEGIS="$AEGIS" "$here/phase.sbatch")
+  dep=$(submit --export=ALL,RUN="$run",AEGIS="$AEGIS" "$here/merge.sbatch")
+done
+submit --job-name=aegis-analyze --wrap \
+  "$AEGIS analyze --cells $run/main/cells.csv --scores $run/main/scores.csv --traces $run/main/traces.csv --plan $run/prereg.toml --out $run/report"
+echo "submitted; logs in $run/logs"

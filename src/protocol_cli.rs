@@ -1,0 +1,426 @@
+//! The protocol's commands: `pilot`, `collect`, `probe train`, `calibrate
+//! --run`, `prereg freeze`, `main`, `run` (all of them), `merge` and `demo`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use aegis_runner::protocol::{self, MainOutcome};
+use aegis_runner::{Progress, RunConfig, RunDir, RunOptions, Shard, Stage};
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::Value;
+
+/// Where a phase runs and how.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RunArgs {
+    /// The run directory (created if needed; every phase reads and writes it).
+    #[arg(long = "run", value_name = "DIR", default_value = "aegis-run")]
+    dir: PathBuf,
+    /// Configuration (aegis.toml). Defaults to the one recorded in the run
+    /// directory, or the paper's settings for a new run.
+    #[arg(long, value_name = "aegis.toml")]
+    config: Option<PathBuf>,
+    /// Run only shard i of N (cells whose grid index is i mod N). Defaults to
+    /// SLURM_ARRAY_TASK_ID/SLURM_ARRAY_TASK_COUNT or JOB_COMPLETION_INDEX/AEGIS_SHARD_COUNT.
+    #[arg(long, value_name = "i/N")]
+    shard: Option<String>,
+    /// Worker threads (default: every core). Logs do not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// No progress bars.
+    #[arg(long)]
+    quiet: bool,
+    /// Stop after this many new episodes (to test resuming).
+    #[arg(long = "stop-after", hide = true)]
+    stop_after: Option<usize>,
+}
+
+/// The main factorial's options.
+#[derive(clap::Args, Debug)]
+pub struct MainArgs {
+    #[command(flatten)]
+    run: RunArgs,
+    /// 1: A, B, always_strong, safe, second_strong (and the α sweep);
+    /// 2: C, D, HELM from the reduction over B; all: both.
+    #[arg(long, default_value = "all", value_parser = ["1", "2", "all"])]
+    stage: String,
+    /// Re-roll every cell with fresh policy noise under this draw number (0 = the first).
+    #[arg(long, default_value_t = 0)]
+    draw: u64,
+}
+
+/// `aegis probe …`.
+#[derive(clap::Subcommand, Debug)]
+pub enum ProbeCommand {
+    /// Train the failure probe on the collected early-window features
+    /// (trajectory-level 70/15/15 split, class-weighted BCE, early stop on
+    /// validation early-window AUROC, live-feature guard). Writes
+    /// probe/probe.safetensors, probe/probe.json and probe/report.json with
+    /// the test split's early-window AUROC and its DeLong CI.
+    Train(RunArgs),
+}
+
+/// `aegis prereg …`.
+#[derive(clap::Subcommand, Debug)]
+pub enum PreregCommand {
+    /// Freeze the pre-registration (prereg.toml: estimand, contrasts, α_FWER,
+    /// bootstrap size, floors, kill criteria, strata rule, seeds, and the
+    /// hashes of the probe, thresholds and strata) and record its SHA-256 in
+    /// main/plan.sha256. `aegis main` and `aegis analyze --plan` re-check it.
+    Freeze(RunArgs),
+}
+
+/// Combine shard directories into one run.
+#[derive(clap::Args, Debug)]
+pub struct MergeArgs {
+    /// The merged run directory.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Shard run directories. They must hold the same configuration and plan.
+    #[arg(required = true, value_name = "SHARD")]
+    shards: Vec<PathBuf>,
+    /// No messages.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// The whole protocol on a reduced grid, ending in the report.
+#[derive(clap::Args, Debug)]
+pub struct DemoArgs {
+    /// Output directory: the run, and the report under DIR/report.
+    #[arg(long, value_name = "DIR", default_value = "aegis-demo")]
+    out: PathBuf,
+    /// Main-factorial seeds per task (the paper runs 70).
+    #[arg(long, default_value_t = 20)]
+    seeds: u64,
+    /// Worker threads (default: every core).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// No progress bars.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// Draws one progress bar per phase on standard error.
+struct Bars {
+    quiet: bool,
+    bar: std::sync::Mutex<Option<ProgressBar>>,
+}
+
+impl Bars {
+    fn new(quiet: bool) -> Bars {
+        Bars {
+            quiet,
+            bar: std::sync::Mutex::new(None),
+        }
+    }
+}
+
+impl Progress for Bars {
+    fn start(&self, phase: &str, total: usize, done: usize) {
+        if self.quiet {
+            return;
+        }
+        let bar = ProgressBar::new(total as u64);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{prefix:>8} [{bar:30}] {pos}/{len} episodes  {per_sec}  ETA {eta}",
+            )
+            .expect("a valid template")
+            .progress_chars("=> "),
+        );
+        bar.set_prefix(phase.to_string());
+        bar.set_position(done as u64);
+        bar.reset_eta();
+        *self.bar.lock().expect("lock") = Some(bar);
+    }
+
+    fn episode(&self) {
+        if let Some(b) = self.bar.lock().expect("lock").as_ref() {
+            b.inc(1);
+        }
+    }
+
+    fn note(&self, message: &str) {
+        if self.quiet {
+            return;
+        }
+        match self.bar.lock().expect("lock").as_ref() {
+            Some(b) => b.println(message),
+            None => eprintln!("{message}"),
+        }
+    }
+
+    fn finish(&self, _phase: &str) {
+        if let Some(b) = self.bar.lock().expect("lock").take() {
+            b.finish();
+        }
+    }
+}
+
+fn options(args: &RunArgs) -> Result<RunOptions> {
+    let shard = match &args.shard {
+        Some(s) => Shard::parse(s)?,
+        None => Shard::from_env(|k| std::env::var(k).ok())?.unwrap_or(Shard::ALL),
+    };
+    let mut o = RunOptions {
+        shard,
+        stop_after: args.stop_after,
+        ..RunOptions::default()
+    };
+    if let Some(t) = args.threads {
+        if t == 0 {
+            bail!("--threads must be at least 1");
+        }
+        o.threads = t;
+    }
+    Ok(o)
+}
+
+fn open(args: &RunArgs) -> Result<RunDir> {
+    let config = match &args.config {
+        Some(p) => Some(RunConfig::load(p)?),
+        None => None,
+    };
+    Ok(RunDir::open(&args.dir, config)?)
+}
+
+/// `aegis pilot`.
+pub fn pilot(args: RunArgs) -> Result<()> {
+    let run = open(&args)?;
+    let bars = Bars::new(args.quiet);
+    match protocol::pilot(&run, &options(&args)?, &bars)? {
+        Some(s) => eprintln!(
+            "pilot: weak base rate {:.3} over {} episodes; strata in {}",
+            s["base_rate"].as_f64().unwrap_or(f64::NAN),
+            s["episodes"],
+            run.phase_dir("pilot").join("strata.json").display()
+        ),
+        None => eprintln!("pilot: this shard is done"),
+    }
+    Ok(())
+}
+
+/// `aegis collect`.
+pub fn collect(args: RunArgs) -> Result<()> {
+    let run = open(&args)?;
+    let n = protocol::collect(&run, &options(&args)?, &Bars::new(args.quiet))?;
+    eprintln!(
+        "collect: {n} new episodes in {}",
+        run.phase_dir("collect").display()
+    );
+    Ok(())
+}
+
+fn print_probe(report: &Value) {
+    let t = &report["test"];
+    eprintln!(
+        "probe: test-split early-window AUROC {:.3} (DeLong 95% CI {:.3}–{:.3}, {} failing / {} successful trajectories); {}",
+        t["early_auroc"].as_f64().unwrap_or(f64::NAN),
+        t["delong_ci"][0].as_f64().unwrap_or(f64::NAN),
+        t["delong_ci"][1].as_f64().unwrap_or(f64::NAN),
+        t["positives"],
+        t["negatives"],
+        report["precondition"]["verdict"].as_str().unwrap_or("")
+    );
+}
+
+/// `aegis probe train`.
+pub fn probe(command: ProbeCommand) -> Result<()> {
+    let ProbeCommand::Train(args) = command;
+    let run = open(&args)?;
+    let report = protocol::probe_train(&run, &Bars::new(args.quiet))?;
+    print_probe(&report);
+    Ok(())
+}
+
+/// `aegis calibrate --run DIR`.
+pub fn calibrate_phase(dir: &Path) -> Result<()> {
+    let run = RunDir::open(dir, None)?;
+    let report = protocol::calibrate(&run)?;
+    print_calibration(&report, &run);
+    Ok(())
+}
+
+fn print_calibration(report: &Value, run: &RunDir) {
+    let alpha = format!("{}", run.config.gate.alpha);
+    let a = &report["alphas"][&alpha];
+    eprintln!(
+        "calibrate: {} scores; strata {}; realised false-trigger rate at α = {alpha}: {}",
+        report["calibration_scores"],
+        a["stratum_source"],
+        a["false_trigger_rate"]["rate"]
+            .as_f64()
+            .map_or("n/a".into(), |r| format!("{r:.3}"))
+    );
+}
+
+/// `aegis prereg freeze`.
+pub fn prereg(command: PreregCommand) -> Result<()> {
+    let PreregCommand::Freeze(args) = command;
+    let run = open(&args)?;
+    let hash = protocol::prereg_freeze(&run)?;
+    eprintln!(
+        "prereg: frozen {} (SHA-256 {hash})",
+        run.root.join(protocol::PREREG_FILE).display()
+    );
+    Ok(())
+}
+
+/// `aegis main`.
+pub fn main_phase(args: MainArgs) -> Result<()> {
+    let run = open(&args.run)?;
+    let stage = match args.stage.as_str() {
+        "1" => Stage::One,
+        "2" => Stage::Two,
+        _ => Stage::Both,
+    };
+    let opts = RunOptions {
+        draw: args.draw,
+        ..options(&args.run)?
+    };
+    let started = Instant::now();
+    let out = protocol::main_phase(&run, stage, &opts, &Bars::new(args.run.quiet))?;
+    finish_main(&run, &out, started.elapsed().as_secs_f64())
+}
+
+fn finish_main(run: &RunDir, out: &MainOutcome, seconds: f64) -> Result<()> {
+    eprintln!("main: {} new episodes in {seconds:.1} s", out.ran);
+    if out.complete {
+        eprintln!(
+            "main: tables in {} (cells.csv, cells.parquet, scores.csv, traces.csv)",
+            run.phase_dir("main").display()
+        );
+    }
+    Ok(())
+}
+
+fn analyze_run(run: &RunDir, out: &Path) -> Result<()> {
+    let main = run.phase_dir("main");
+    let c = &run.config;
+    let mut argv: Vec<String> = vec![
+        "analyze".into(),
+        "--cells".into(),
+        main.join("cells.csv").display().to_string(),
+        "--scores".into(),
+        main.join("scores.csv").display().to_string(),
+        "--traces".into(),
+        main.join("traces.csv").display().to_string(),
+        "--plan".into(),
+        run.root.join(protocol::PREREG_FILE).display().to_string(),
+        "--alpha".into(),
+        format!("{}", c.gate.alpha),
+        "--out".into(),
+        out.display().to_string(),
+    ];
+    argv.insert(0, "aegis".into());
+    #[derive(clap::Parser)]
+    struct Wrap {
+        #[command(subcommand)]
+        cmd: WrapCmd,
+    }
+    #[derive(clap::Subcommand)]
+    enum WrapCmd {
+        Analyze(crate::analyze::AnalyzeArgs),
+    }
+    use clap::Parser;
+    let WrapCmd::Analyze(args) = Wrap::try_parse_from(argv)?.cmd;
+    crate::analyze::run(args)
+}
+
+fn print_summary(run: &RunDir, report: &Path) -> Result<()> {
+    let s = protocol::summary(run)?;
+    eprintln!();
+    eprintln!(
+        "{:<14} {:>9} {:>8} {:>14} {:>8} {:>6}",
+        "arm", "success", "rate", "RTR (A fails)", "duty", "fires"
+    );
+    for (arm, v) in s["arms"].as_object().into_iter().flatten() {
+        eprintln!(
+            "{:<14} {:>4}/{:<4} {:>8.3} {:>14} {:>8.3} {:>6}",
+            arm,
+            v["success"],
+            v["n"],
+            v["rate"].as_f64().unwrap_or(f64::NAN),
+            v["rtr"].as_f64().map_or("undefined".into(), |r| format!(
+                "{r:.3} of {}",
+                v["a_fail_pool"]
+            )),
+            v["duty_cycle"].as_f64().unwrap_or(f64::NAN),
+            v["fires"]
+        );
+        if let Some(r) = v.get("extra_compute_ratio").and_then(Value::as_f64) {
+            eprintln!("{:<14} extra compute {r:.3} of B's on the same cells", "");
+        }
+    }
+    let probe = protocol::probe_report(run)?;
+    print_probe(&probe);
+    eprintln!("report: {}", report.join("report.html").display());
+    Ok(())
+}
+
+/// `aegis run`: every phase in order, then the analysis and report.
+pub fn run_all(args: RunArgs) -> Result<()> {
+    if args.shard.is_some() {
+        bail!("aegis run does every phase of the whole grid; to shard, run the phases one by one (see deploy/)");
+    }
+    let run = open(&args)?;
+    let report = run.root.join("report");
+    run_protocol(&run, &options(&args)?, args.quiet, &report)
+}
+
+fn run_protocol(run: &RunDir, opts: &RunOptions, quiet: bool, report: &Path) -> Result<()> {
+    let bars = Bars::new(quiet);
+    let started = Instant::now();
+    protocol::pilot(run, opts, &bars)?;
+    protocol::collect(run, opts, &bars)?;
+    let probe = protocol::probe_train(run, &bars)?;
+    if !quiet {
+        print_probe(&probe);
+    }
+    let cal = protocol::calibrate(run)?;
+    if !quiet {
+        print_calibration(&cal, run);
+    }
+    protocol::prereg_freeze(run)?;
+    let out = protocol::main_phase(run, Stage::Both, opts, &bars)?;
+    if !out.complete {
+        bail!("the main factorial did not complete");
+    }
+    analyze_run(run, report).context("analysing the run")?;
+    print_summary(run, report)?;
+    eprintln!("total: {:.1} s", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// `aegis merge`.
+pub fn merge(args: MergeArgs) -> Result<()> {
+    let record = protocol::merge(&args.out, &args.shards, &Bars::new(args.quiet))?;
+    eprintln!(
+        "merge: {} episodes copied, {} identical duplicates, {} re-rolls kept as draws; tables written: {}",
+        record["episodes_copied"],
+        record["identical_duplicates"],
+        record["rerolls"].as_array().map_or(0, Vec::len),
+        record["tables_written"]
+    );
+    Ok(())
+}
+
+/// The demo's configuration: the paper's settings on a reduced grid.
+pub fn demo_config(seeds: u64) -> RunConfig {
+    let mut c = RunConfig::default();
+    c.grid.seeds = seeds;
+    c
+}
+
+/// `aegis demo`.
+pub fn demo(args: DemoArgs) -> Result<()> {
+    let config = demo_config(args.seeds);
+    config.validate("<demo>")?;
+    let run = RunDir::open(&args.out.join("run"), Some(config))?;
+    let mut opts = RunOptions::default();
+    if let Some(t) = args.threads {
+        opts.threads = t.max(1);
+    }
+    run_protocol(&run, &opts, args.quiet, &args.out.join("report"))
+}

@@ -1,0 +1,187 @@
+//! The protocol through the binary: `aegis run` end to end, the phases one by
+//! one, and a main factorial killed with SIGKILL and restarted.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const CONFIG: &str = r#"
+[grid]
+tasks = [0, 6]
+seeds = 3
+n_pilot = 2
+n_collect = 12
+[gate]
+alpha = 0.3
+[arms]
+alpha_sweep = []
+[signals]
+mad_samples = 2
+[probe]
+epochs = 100
+[analysis]
+boot = 100
+redraws = 20
+cluster_boot = 20
+"#;
+
+fn aegis(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_aegis"))
+        .args(args)
+        .env("RAYON_NUM_THREADS", "1")
+        .output()
+        .expect("aegis runs")
+}
+
+fn ok(args: &[&str]) {
+    let out = aegis(args);
+    assert!(
+        out.status.success(),
+        "aegis {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn npz_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| {
+            (
+                e.file_name().to_string_lossy().to_string(),
+                std::fs::read(e.path()).unwrap(),
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn a_run_killed_mid_phase_resumes_to_the_same_logs_as_an_uninterrupted_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let config = tmp.path().join("aegis.toml");
+    std::fs::write(&config, CONFIG).unwrap();
+    let (cfg, full, killed) = (
+        config.to_str().unwrap(),
+        tmp.path().join("full"),
+        tmp.path().join("killed"),
+    );
+    let (full_s, killed_s) = (full.to_str().unwrap(), killed.to_str().unwrap());
+
+    // The uninterrupted reference, every phase and the report.
+    ok(&["run", "--run", full_s, "--config", cfg, "--quiet"]);
+    for f in [
+        "report/summary.json",
+        "report/report.html",
+        "main/cells.csv",
+        "main/cells.parquet",
+        "main/scores.csv",
+        "prereg.toml",
+    ] {
+        assert!(full.join(f).is_file(), "{f} missing");
+    }
+
+    // The phases one by one; the main factorial refuses to start unfrozen.
+    ok(&["pilot", "--run", killed_s, "--config", cfg, "--quiet"]);
+    ok(&["collect", "--run", killed_s, "--quiet"]);
+    ok(&["probe", "train", "--run", killed_s, "--quiet"]);
+    ok(&["calibrate", "--run", killed_s]);
+    let early = aegis(&["main", "--run", killed_s]);
+    assert!(!early.status.success());
+    let msg = String::from_utf8_lossy(&early.stderr);
+    assert!(
+        msg.contains("prereg.toml") && msg.contains("prereg freeze"),
+        "{msg}"
+    );
+    ok(&["prereg", "freeze", "--run", killed_s]);
+    // Another configuration is refused in a started run.
+    let other = tmp.path().join("other.toml");
+    std::fs::write(&other, CONFIG.replace("boot = 100", "boot = 101")).unwrap();
+    let refused = aegis(&[
+        "main",
+        "--run",
+        killed_s,
+        "--config",
+        other.to_str().unwrap(),
+    ]);
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("another configuration"));
+
+    // Kill the main factorial once some episodes are on disk.
+    let episodes = killed.join("main/episodes");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_aegis"))
+        .args(["main", "--run", killed_s, "--threads", "2", "--quiet"])
+        .env("RAYON_NUM_THREADS", "1")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    loop {
+        let n = std::fs::read_dir(&episodes)
+            .map(|d| {
+                d.flatten()
+                    .filter(|e| e.file_name().to_string_lossy().ends_with(".npz"))
+                    .count()
+            })
+            .unwrap_or(0);
+        if n >= 5 {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(300),
+            "no episodes appeared"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let partial = npz_files(&episodes).len();
+    assert!(
+        partial < 6 * 8,
+        "the run finished before it was killed ({partial} files)"
+    );
+
+    ok(&["main", "--run", killed_s, "--quiet"]);
+    let got = npz_files(&episodes);
+    assert!(
+        got.iter().all(|(n, _)| !n.starts_with('.')),
+        "a temporary file survived"
+    );
+    assert_eq!(
+        got.len(),
+        6 * 8,
+        "one log per cell and arm, none duplicated"
+    );
+    assert!(
+        got == npz_files(&full.join("main/episodes")),
+        "the resumed logs differ"
+    );
+    assert_eq!(
+        std::fs::read(killed.join("main/cells.csv")).unwrap(),
+        std::fs::read(full.join("main/cells.csv")).unwrap()
+    );
+}
+
+#[test]
+fn a_bad_configuration_is_refused_naming_the_file_and_field() {
+    let tmp = tempfile::tempdir().unwrap();
+    let config = tmp.path().join("bad.toml");
+    std::fs::write(&config, "[gate]\nhold = 0\n").unwrap();
+    let run = tmp.path().join("r");
+    let out = aegis(&[
+        "pilot",
+        "--run",
+        run.to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let msg = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        msg.contains("bad.toml") && msg.contains("gate.hold"),
+        "{msg}"
+    );
+    let out = aegis(&["main", "--run", run.to_str().unwrap(), "--shard", "3/2"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("3/2"));
+}
