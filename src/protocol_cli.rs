@@ -104,7 +104,7 @@ pub struct DemoArgs {
 /// Draws one progress bar per phase on standard error.
 struct Bars {
     quiet: bool,
-    bar: std::sync::Mutex<Option<ProgressBar>>,
+    bar: std::sync::Mutex<Option<(ProgressBar, usize)>>,
 }
 
 impl Bars {
@@ -117,14 +117,14 @@ impl Bars {
 }
 
 impl Progress for Bars {
-    fn start(&self, phase: &str, total: usize, done: usize) {
+    fn start(&self, phase: &str, total: usize, done: usize, per_cell: usize) {
         if self.quiet {
             return;
         }
         let bar = ProgressBar::new(total as u64);
         bar.set_style(
             ProgressStyle::with_template(
-                "{prefix:>8} [{bar:30}] {pos}/{len} episodes  {per_sec}  ETA {eta}",
+                "{prefix:>8} [{bar:30}] {msg} cells, {pos}/{len} episodes  {per_sec}  ETA {eta}",
             )
             .expect("a valid template")
             .progress_chars("=> "),
@@ -132,12 +132,20 @@ impl Progress for Bars {
         bar.set_prefix(phase.to_string());
         bar.set_position(done as u64);
         bar.reset_eta();
-        *self.bar.lock().expect("lock") = Some(bar);
+        let per_cell = per_cell.max(1);
+        bar.set_message(format!("{}/{}", done / per_cell, total / per_cell));
+        *self.bar.lock().expect("lock") = Some((bar, per_cell));
     }
 
     fn episode(&self) {
-        if let Some(b) = self.bar.lock().expect("lock").as_ref() {
+        if let Some((b, per_cell)) = self.bar.lock().expect("lock").as_ref() {
             b.inc(1);
+            let len = b.length().unwrap_or(0) as usize;
+            b.set_message(format!(
+                "{}/{}",
+                b.position() as usize / per_cell,
+                len / per_cell
+            ));
         }
     }
 
@@ -146,13 +154,13 @@ impl Progress for Bars {
             return;
         }
         match self.bar.lock().expect("lock").as_ref() {
-            Some(b) => b.println(message),
+            Some((b, _)) => b.println(message),
             None => eprintln!("{message}"),
         }
     }
 
     fn finish(&self, _phase: &str) {
-        if let Some(b) = self.bar.lock().expect("lock").take() {
+        if let Some((b, _)) = self.bar.lock().expect("lock").take() {
             b.finish();
         }
     }

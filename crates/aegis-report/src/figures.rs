@@ -308,18 +308,6 @@ impl Plot for Forest<'_> {
             .flatten()
             .collect();
         let rows = tasks.len() as f64 + 1.0;
-        let mut chart = cartesian(
-            area,
-            "B's recovered-task rate by task",
-            Layout {
-                font: 22,
-                margin: 14,
-                x_label: 50,
-                y_label: 110,
-            },
-            0.0..1.0,
-            -0.5..rows - 0.5,
-        )?;
         let names: Vec<String> = tasks
             .iter()
             .map(|t| {
@@ -331,6 +319,20 @@ impl Plot for Forest<'_> {
             })
             .collect();
         let names: Vec<String> = std::iter::once("pooled".to_string()).chain(names).collect();
+        // Room for the longest task name (about 7 px per character at the tick font).
+        let widest = names.iter().map(|l| l.chars().count()).max().unwrap_or(0) as u32;
+        let mut chart = cartesian(
+            area,
+            "B's recovered-task rate by task",
+            Layout {
+                font: 22,
+                margin: 14,
+                x_label: 50,
+                y_label: (widest * 7 + 16).clamp(110, 420),
+            },
+            0.0..1.0,
+            -0.5..rows - 0.5,
+        )?;
         chart
             .configure_mesh()
             .disable_y_mesh()
@@ -934,6 +936,8 @@ impl Plot for Strip<'_> {
                 )
             })
             .collect();
+        // Room for the longest label (about 7 px per character at the tick font).
+        let widest = labels.iter().map(|l| l.chars().count()).max().unwrap_or(0) as u32;
         let mut chart = cartesian(
             area,
             "Trajectory strip",
@@ -941,7 +945,7 @@ impl Plot for Strip<'_> {
                 font: 22,
                 margin: 14,
                 x_label: 45,
-                y_label: 150,
+                y_label: (widest * 7 + 16).clamp(150, 420),
             },
             0.0..max_step,
             -0.5..rows - 0.5,

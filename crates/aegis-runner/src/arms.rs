@@ -128,13 +128,29 @@ pub fn length_bucket(steps: usize, horizon: usize, buckets: usize) -> usize {
 impl BReduction {
     /// Pools B's episodes (headline α only, draw 0 ordering is the caller's).
     pub fn from_logs(logs: &[EpisodeLog], buckets: usize, strong_cost: f64) -> BReduction {
-        let mut r = BReduction {
+        let mut r = BReduction::empty(buckets);
+        for log in logs {
+            r.add(log, strong_cost);
+        }
+        r.finish();
+        r
+    }
+
+    /// A reduction over no episodes; [`Self::add`] them one at a time, then [`Self::finish`].
+    pub fn empty(buckets: usize) -> BReduction {
+        BReduction {
             buckets,
             fire_fractions: vec![Vec::new(); buckets],
             segments: vec![Vec::new(); buckets],
             ..BReduction::default()
-        };
-        for log in logs {
+        }
+    }
+
+    /// Adds one B episode.
+    pub fn add(&mut self, log: &EpisodeLog, strong_cost: f64) {
+        let buckets = self.buckets;
+        let r = self;
+        {
             let b = length_bucket(log.steps, log.horizon, buckets);
             for &t in &log.handoff_steps {
                 r.fire_fractions[b].push(t as f64 / log.horizon as f64);
@@ -154,12 +170,15 @@ impl BReduction {
                 },
             );
         }
-        r.rate = if r.eligible == 0 {
+    }
+
+    /// Sets D's rate from the pooled counts.
+    pub fn finish(&mut self) {
+        self.rate = if self.eligible == 0 {
             0.0
         } else {
-            r.fires as f64 / r.eligible as f64
+            self.fires as f64 / self.eligible as f64
         };
-        r
     }
 
     /// A segment length for an escalation in `bucket`: from B's segments there,

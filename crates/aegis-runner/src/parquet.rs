@@ -48,12 +48,94 @@ pub const COLUMNS: [&str; 14] = [
     "failure_mode",
 ];
 
-fn bytes(logs: &[EpisodeLog], f: impl Fn(&EpisodeLog) -> &str) -> Vec<ByteArray> {
+/// One row of the cell table: what the tables keep of an episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CellRow {
+    /// Task name.
+    pub task: String,
+    /// Seed.
+    pub seed: u64,
+    /// Arm.
+    pub arm: String,
+    /// Draw.
+    pub draw: u64,
+    /// Solved.
+    pub success: bool,
+    /// Executed steps.
+    pub steps: usize,
+    /// T.
+    pub horizon: usize,
+    /// Strong steps.
+    pub strong_steps: usize,
+    /// Fires (HELM: rollbacks).
+    pub fires: usize,
+    /// Halted.
+    pub halted: bool,
+    /// Stratum.
+    pub stratum: String,
+    /// Compute units.
+    pub compute: f64,
+    /// The α of an α-sweep B row.
+    pub alpha: Option<f64>,
+    /// Failure mode (empty on success).
+    pub failure_mode: String,
+    /// HELM's extra compute.
+    pub extra_compute: f64,
+    /// HELM's cap.
+    pub compute_cap: f64,
+}
+
+impl CellRow {
+    /// The row of one episode.
+    pub fn from_log(l: &EpisodeLog) -> CellRow {
+        CellRow {
+            task: l.task.clone(),
+            seed: l.seed,
+            arm: l.arm.clone(),
+            draw: l.draw,
+            success: l.success,
+            steps: l.steps,
+            horizon: l.horizon,
+            strong_steps: l.strong_steps,
+            fires: l.fires,
+            halted: l.halted,
+            stratum: l.stratum.clone(),
+            compute: l.compute,
+            alpha: l.sweep.then_some(l.alpha),
+            failure_mode: l.failure_mode.clone(),
+            extra_compute: l.extra_compute,
+            compute_cap: l.compute_cap,
+        }
+    }
+
+    /// The `cells.csv` line, in [`COLUMNS`] order.
+    pub fn csv(&self) -> String {
+        format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            self.task,
+            self.seed,
+            self.arm,
+            self.draw,
+            self.success as u8,
+            self.steps,
+            self.horizon,
+            self.strong_steps,
+            self.fires,
+            self.halted as u8,
+            self.stratum,
+            self.compute,
+            self.alpha.map_or(String::new(), |a| format!("{a}")),
+            self.failure_mode
+        )
+    }
+}
+
+fn bytes(logs: &[CellRow], f: impl Fn(&CellRow) -> &str) -> Vec<ByteArray> {
     logs.iter().map(|l| ByteArray::from(f(l))).collect()
 }
 
-/// Encodes the cell table of `logs` (one row each).
-pub fn encode_cells(logs: &[EpisodeLog]) -> parquet::errors::Result<Vec<u8>> {
+/// Encodes the cell table (one row per episode).
+pub fn encode_cells(logs: &[CellRow]) -> parquet::errors::Result<Vec<u8>> {
     let schema = Arc::new(parse_message_type(SCHEMA)?);
     let props = Arc::new(
         WriterProperties::builder()
@@ -64,7 +146,7 @@ pub fn encode_cells(logs: &[EpisodeLog]) -> parquet::errors::Result<Vec<u8>> {
     let mut buf = Vec::new();
     let mut writer = SerializedFileWriter::new(&mut buf, schema, props)?;
     let mut group = writer.next_row_group()?;
-    let ints: [&dyn Fn(&EpisodeLog) -> i64; 8] = [
+    let ints: [&dyn Fn(&CellRow) -> i64; 8] = [
         &|l| l.seed as i64,
         &|l| l.draw as i64,
         &|l| l.success as i64,
@@ -100,8 +182,8 @@ pub fn encode_cells(logs: &[EpisodeLog]) -> parquet::errors::Result<Vec<u8>> {
                 col.typed::<DoubleType>().write_batch(&v, None, None)?
             }
             "alpha" => {
-                let v: Vec<f64> = logs.iter().filter(|l| l.sweep).map(|l| l.alpha).collect();
-                let def: Vec<i16> = logs.iter().map(|l| l.sweep as i16).collect();
+                let v: Vec<f64> = logs.iter().filter_map(|l| l.alpha).collect();
+                let def: Vec<i16> = logs.iter().map(|l| l.alpha.is_some() as i16).collect();
                 col.typed::<DoubleType>()
                     .write_batch(&v, Some(&def), None)?
             }
@@ -135,7 +217,7 @@ fn column_int(c: usize) -> usize {
 }
 
 /// Writes `cells.parquet` atomically.
-pub fn write_cells(path: &Path, logs: &[EpisodeLog]) -> Result<()> {
+pub fn write_cells(path: &Path, logs: &[CellRow]) -> Result<()> {
     let bytes = encode_cells(logs).map_err(|e| RunnerError::io(path, std::io::Error::other(e)))?;
     Ok(aegis_gate::fsutil::write_atomic(path, &bytes)?)
 }

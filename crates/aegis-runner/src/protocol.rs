@@ -110,8 +110,8 @@ impl Shard {
 
 /// Reports progress; the binary draws a bar, tests stay silent.
 pub trait Progress: Sync {
-    /// A phase starts with `total` episodes of which `done` are already complete.
-    fn start(&self, phase: &str, total: usize, done: usize);
+    /// A phase starts with `total` episodes (`per_cell` per cell) of which `done` are already complete.
+    fn start(&self, phase: &str, total: usize, done: usize, per_cell: usize);
     /// One more episode finished.
     fn episode(&self);
     /// A message (a re-run corrupt file, a skipped product).
@@ -124,7 +124,7 @@ pub trait Progress: Sync {
 pub struct Silent;
 
 impl Progress for Silent {
-    fn start(&self, _: &str, _: usize, _: usize) {}
+    fn start(&self, _: &str, _: usize, _: usize, _: usize) {}
     fn episode(&self) {}
     fn note(&self, _: &str) {}
     fn finish(&self, _: &str) {}
@@ -432,9 +432,16 @@ fn run_owed(
         Some(n) => todo.into_iter().take(n).collect(),
         None => todo,
     };
-    progress.start(plan.phase, plan.owed.len(), plan.owed.len() - todo.len());
+    progress.start(
+        plan.phase,
+        plan.owed.len(),
+        plan.owed.len() - todo.len(),
+        per_cell(&plan.owed),
+    );
     let next = AtomicUsize::new(0);
     let failure: Mutex<Option<RunnerError>> = Mutex::new(None);
+    // Seconds per arm on a worker thread; kept out of the logs, which stay bit-identical.
+    let timing: Mutex<BTreeMap<String, (u64, f64)>> = Mutex::new(BTreeMap::new());
     let threads = opts.threads.clamp(1, todo.len().max(1));
     std::thread::scope(|scope| {
         for _ in 0..threads {
@@ -521,8 +528,19 @@ fn run_owed(
                             costs: run.costs(),
                             control,
                         };
+                        let t0 = std::time::Instant::now();
                         let log = episode::run(&mut env, &mut actors, &job)?;
+                        let took = t0.elapsed().as_secs_f64();
                         log.write(&owed_path(&dir, &suite, o, opts.draw))?;
+                        let arm_key = if o.sweep {
+                            "B (alpha sweep)".to_string()
+                        } else {
+                            o.arm.as_str().to_string()
+                        };
+                        let mut tm = timing.lock().expect("lock");
+                        let e = tm.entry(arm_key).or_insert((0, 0.0));
+                        e.0 += 1;
+                        e.1 += took;
                         progress.episode();
                     }
                 };
@@ -536,7 +554,45 @@ fn run_owed(
     if let Some(e) = failure.into_inner().expect("lock") {
         return Err(e);
     }
+    record_timing(
+        run,
+        plan.phase,
+        &timing.into_inner().expect("lock"),
+        threads,
+    )?;
     Ok(todo.len())
+}
+
+/// Adds this invocation's per-arm episode times to `<phase>/timing.json`.
+fn record_timing(
+    run: &RunDir,
+    phase: &str,
+    timing: &BTreeMap<String, (u64, f64)>,
+    threads: usize,
+) -> Result<()> {
+    if timing.is_empty() {
+        return Ok(());
+    }
+    let path = run.phase_dir(phase).join("timing.json");
+    let mut v = if path.is_file() {
+        read_json(&path).unwrap_or(json!({}))
+    } else {
+        json!({})
+    };
+    if !v["arms"].is_object() {
+        v = json!({"arms": {}});
+    }
+    for (arm, (n, secs)) in timing {
+        let e = &mut v["arms"][arm];
+        let n_all = e["episodes"].as_u64().unwrap_or(0) + n;
+        let s_all = e["seconds"].as_f64().unwrap_or(0.0) + secs;
+        *e = json!({"episodes": n_all, "seconds": s_all, "episodes_per_second_per_worker": n_all as f64 / s_all});
+    }
+    v["note"] =
+        json!("wall seconds per episode on one worker thread, summed; not part of the logs");
+    v["threads"] = json!(threads);
+    v["host"] = json!(host_name());
+    write_json(&path, &v)
 }
 
 fn arm_stream(task: &str, seed: u64, arm: &str, draw: u64) -> aegis_streams::Stream {
@@ -576,6 +632,15 @@ fn read_owed(
             }
         })
         .collect()
+}
+
+/// How many of the owed episodes have no file yet (nothing is read).
+fn missing_owed(run: &RunDir, phase: &str, owed: &[Owed], draw: u64) -> usize {
+    let suite = Suite::libero_spatial();
+    let dir = run.episodes_dir(phase);
+    owed.iter()
+        .filter(|o| !owed_path(&dir, &suite, o, draw).is_file())
+        .count()
 }
 
 fn all_present(logs: Vec<Option<EpisodeLog>>, what: &str) -> Result<Vec<EpisodeLog>> {
@@ -1172,16 +1237,24 @@ pub fn main_phase(
             .filter(|o| o.arm == ArmKind::B && !o.sweep)
             .cloned()
             .collect();
-        let b_logs = read_owed(run, "main", &b_owed, opts.draw)?;
-        if b_logs.iter().any(|l| l.is_none()) {
+        if missing_owed(run, "main", &b_owed, opts.draw) > 0 {
             progress.note("main: stage 2 (C, D, HELM) waits until every B episode is present; merge the shards and run `aegis main` again");
             return Ok(MainOutcome {
                 ran,
                 complete: false,
             });
         }
-        let b_logs: Vec<EpisodeLog> = b_logs.into_iter().flatten().collect();
-        let reduction = BReduction::from_logs(&b_logs, c.arms.length_buckets, c.costs.strong);
+        // One B log in memory at a time.
+        let suite = Suite::libero_spatial();
+        let dir = run.episodes_dir("main");
+        let mut reduction = BReduction::empty(c.arms.length_buckets);
+        for o in &b_owed {
+            reduction.add(
+                &EpisodeLog::read(&owed_path(&dir, &suite, o, opts.draw))?,
+                c.costs.strong,
+            );
+        }
+        reduction.finish();
         write_json(
             &run.phase_dir("main")
                 .join(format!("b_reduction_d{}.json", opts.draw)),
@@ -1233,116 +1306,142 @@ pub fn main_logs(run: &RunDir) -> Result<Vec<EpisodeLog>> {
     names.iter().map(|p| EpisodeLog::read(p)).collect()
 }
 
+/// A text file written in pieces, then renamed into place.
+struct AtomicText {
+    path: PathBuf,
+    tmp: PathBuf,
+    out: std::io::BufWriter<std::fs::File>,
+}
+
+impl AtomicText {
+    fn create(path: PathBuf, header: &str) -> Result<AtomicText> {
+        let tmp = path.with_file_name(format!(
+            ".{}.tmp-{}",
+            path.file_name()
+                .map_or("table".into(), |n| n.to_string_lossy()),
+            std::process::id()
+        ));
+        let file = std::fs::File::create(&tmp).map_err(|e| RunnerError::io(&tmp, e))?;
+        let mut t = AtomicText {
+            path,
+            tmp,
+            out: std::io::BufWriter::new(file),
+        };
+        t.line(header)?;
+        Ok(t)
+    }
+
+    fn line(&mut self, text: &str) -> Result<()> {
+        writeln!(self.out, "{text}").map_err(|e| RunnerError::io(&self.tmp, e))
+    }
+
+    fn finish(self) -> Result<()> {
+        let AtomicText { path, tmp, out } = self;
+        out.into_inner()
+            .map_err(|e| RunnerError::io(&tmp, e.into_error()))?
+            .sync_all()
+            .map_err(|e| RunnerError::io(&tmp, e))?;
+        std::fs::rename(&tmp, &path).map_err(|e| RunnerError::io(&path, e))
+    }
+}
+
 /// Writes `main/cells.csv`, `main/cells.parquet`, `main/scores.csv` and
-/// `main/traces.csv` when every owed episode of draw 0 is present.
+/// `main/traces.csv` when every owed episode of draw 0 is present. The logs
+/// are read one at a time and their rows streamed to disk, so memory does
+/// not grow with the per-step arrays of the grid (the cell rows are kept for
+/// the Parquet file, about 100 bytes each).
 pub fn write_tables(run: &RunDir) -> Result<bool> {
     let mut owed = main_owed(run, 1);
     owed.extend(main_owed(run, 2));
-    if read_owed(run, "main", &owed, 0)?
-        .iter()
-        .any(|l| l.is_none())
-    {
+    if missing_owed(run, "main", &owed, 0) > 0 {
         return Ok(false);
     }
-    let logs = main_logs(run)?;
     let dir = run.phase_dir("main");
-    let headline = run.config.gate.alpha;
-    let mut cells = String::from(
-        "task,seed,arm,draw,success,steps,horizon,strong_steps,fires,halted,stratum,compute,alpha,failure_mode\n",
-    );
-    for l in &logs {
-        let alpha = if l.sweep {
-            format!("{}", l.alpha)
-        } else {
-            String::new()
-        };
-        let _ = headline;
-        cells.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-            l.task,
-            l.seed,
-            l.arm,
-            l.draw,
-            l.success as u8,
-            l.steps,
-            l.horizon,
-            l.strong_steps,
-            l.fires,
-            l.halted as u8,
-            l.stratum,
-            l.compute,
-            alpha,
-            l.failure_mode
-        ));
-    }
-    write_text(&dir.join("cells.csv"), &cells)?;
-    crate::parquet::write_cells(&dir.join("cells.parquet"), &logs)?;
+    let mut cells = AtomicText::create(dir.join("cells.csv"), &crate::parquet::COLUMNS.join(","))?;
     // The step-score table (SPEC §10.2): arm A's boundaries, every signal.
-    let mut scores = String::from("task,episode,label,fraction,score,signal\n");
-    for l in logs.iter().filter(|l| l.arm == "A" && l.draw == 0) {
-        for (name, values) in [
-            ("probe", &l.probe),
-            ("chunk_delta", &l.chunk_delta),
-            ("stac_var", &l.stac_var),
-            ("mad_k", &l.mad_k),
-        ] {
-            for (t, v) in l.boundary_steps.iter().zip(values.iter()) {
-                if v.is_finite() {
-                    scores.push_str(&format!(
-                        "{},{}/{},{},{},{},{name}\n",
-                        l.task,
-                        l.task,
-                        l.seed,
-                        (!l.success) as u8,
-                        *t as f64 / l.horizon as f64,
-                        v
-                    ));
+    let mut scores = AtomicText::create(
+        dir.join("scores.csv"),
+        "task,episode,label,fraction,score,signal",
+    )?;
+    // Per-step traces of A and B (the report's trajectory strip).
+    let mut traces = AtomicText::create(
+        dir.join("traces.csv"),
+        "task,seed,arm,step,score,strong,fire",
+    )?;
+    let mut rows = Vec::new();
+    for path in npz_files(&run.episodes_dir("main")) {
+        let l = EpisodeLog::read(&path)?;
+        let row = crate::parquet::CellRow::from_log(&l);
+        cells.line(&row.csv())?;
+        rows.push(row);
+        if l.arm == "A" && l.draw == 0 {
+            for (name, values) in [
+                ("probe", &l.probe),
+                ("chunk_delta", &l.chunk_delta),
+                ("stac_var", &l.stac_var),
+                ("mad_k", &l.mad_k),
+            ] {
+                for (t, v) in l.boundary_steps.iter().zip(values.iter()) {
+                    if v.is_finite() {
+                        scores.line(&format!(
+                            "{},{}/{},{},{},{},{name}",
+                            l.task,
+                            l.task,
+                            l.seed,
+                            (!l.success) as u8,
+                            *t as f64 / l.horizon as f64,
+                            v
+                        ))?;
+                    }
                 }
             }
         }
-    }
-    write_text(&dir.join("scores.csv"), &scores)?;
-    // Per-step traces of A and B (the report's trajectory strip).
-    let mut traces = String::from("task,seed,arm,step,score,strong,fire\n");
-    for l in logs
-        .iter()
-        .filter(|l| (l.arm == "A" || l.arm == "B") && !l.sweep && l.draw == 0)
-    {
-        for (step, (score, strong)) in l.signal_trace.iter().zip(&l.source_is_strong).enumerate() {
-            let fire = l.handoff_steps.contains(&(step as i32));
-            let score = if score.is_finite() {
-                format!("{score}")
-            } else {
-                "nan".into()
-            };
-            traces.push_str(&format!(
-                "{},{},{},{},{},{},{}\n",
-                l.task, l.seed, l.arm, step, score, *strong as u8, fire as u8
-            ));
+        if (l.arm == "A" || l.arm == "B") && !l.sweep && l.draw == 0 {
+            for (step, (score, strong)) in
+                l.signal_trace.iter().zip(&l.source_is_strong).enumerate()
+            {
+                let fire = l.handoff_steps.contains(&(step as i32));
+                let score = if score.is_finite() {
+                    format!("{score}")
+                } else {
+                    "nan".into()
+                };
+                traces.line(&format!(
+                    "{},{},{},{},{},{},{}",
+                    l.task, l.seed, l.arm, step, score, *strong as u8, fire as u8
+                ))?;
+            }
         }
     }
-    write_text(&dir.join("traces.csv"), &traces)?;
+    cells.finish()?;
+    scores.finish()?;
+    traces.finish()?;
+    crate::parquet::write_cells(&dir.join("cells.parquet"), &rows)?;
     Ok(true)
 }
 
 /// One line per arm: success, RTR on the A-failing pool, duty cycle, and
-/// HELM's achieved compute ratio; from the main logs of draw 0.
+/// HELM's achieved compute ratio; from the main logs of draw 0, read one at a time.
 pub fn summary(run: &RunDir) -> Result<Value> {
-    let logs: Vec<EpisodeLog> = main_logs(run)?
-        .into_iter()
-        .filter(|l| l.draw == 0 && !l.sweep)
-        .collect();
-    let a_fail: std::collections::BTreeSet<(String, u64)> = logs
+    let mut rows = Vec::new();
+    for path in npz_files(&run.episodes_dir("main")) {
+        let l = EpisodeLog::read(&path)?;
+        if l.draw == 0 && !l.sweep {
+            rows.push(crate::parquet::CellRow::from_log(&l));
+        }
+    }
+    let a_fail: std::collections::BTreeSet<(String, u64)> = rows
         .iter()
         .filter(|l| l.arm == "A" && !l.success)
         .map(|l| (l.task.clone(), l.seed))
         .collect();
     let mut arms = serde_json::Map::new();
     for arm in &run.config.arms.run {
-        let of: Vec<&EpisodeLog> = logs.iter().filter(|l| l.arm == arm.as_str()).collect();
+        let of: Vec<&crate::parquet::CellRow> =
+            rows.iter().filter(|l| l.arm == arm.as_str()).collect();
         let n = of.len();
         let success = of.iter().filter(|l| l.success).count();
-        let pool: Vec<&&EpisodeLog> = of
+        let pool: Vec<&&crate::parquet::CellRow> = of
             .iter()
             .filter(|l| a_fail.contains(&(l.task.clone(), l.seed)))
             .collect();

@@ -478,7 +478,7 @@ fn a_truncated_or_corrupt_episode_is_detected_and_rerun_identically() {
     let run = RunDir::open(&d, None).unwrap();
     struct Notes(std::sync::Mutex<Vec<String>>);
     impl aegis_runner::Progress for Notes {
-        fn start(&self, _: &str, _: usize, _: usize) {}
+        fn start(&self, _: &str, _: usize, _: usize, _: usize) {}
         fn episode(&self) {}
         fn note(&self, m: &str) {
             self.0.lock().unwrap().push(m.to_string());
