@@ -59,7 +59,7 @@ impl Default for GridConfig {
             tasks: Vec::new(),
             seeds: 70,
             n_pilot: 5,
-            n_collect: 30,
+            n_collect: 60,
             main_seed_start: 0,
             pilot_seed_start: 100_000,
             collect_seed_start: 200_000,
