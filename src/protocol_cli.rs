@@ -357,6 +357,9 @@ fn print_summary(run: &RunDir, report: &Path) -> Result<()> {
             v["duty_cycle"].as_f64().unwrap_or(f64::NAN),
             v["fires"]
         );
+        if let Some(r) = v.get("strong_steps_vs_b").and_then(Value::as_f64) {
+            eprintln!("{:<14} strong steps {r:.3} of B's", "");
+        }
         if let Some(r) = v.get("extra_compute_ratio").and_then(Value::as_f64) {
             eprintln!("{:<14} extra compute {r:.3} of B's on the same cells", "");
         }

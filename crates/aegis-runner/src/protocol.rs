@@ -249,6 +249,7 @@ impl RunDir {
                 &json!({
                     "config_sha256": run.config.hash(),
                     "aegis_version": env!("CARGO_PKG_VERSION"),
+                    "policies": run.policy_hashes()?,
                     "host": host_name(),
                     "os": std::env::consts::OS,
                     "arch": std::env::consts::ARCH,
@@ -256,6 +257,25 @@ impl RunDir {
             )?;
         }
         Ok(run)
+    }
+
+    /// SHA-256 of each policy's weights, shipped or from a directory.
+    fn policy_hashes(&self) -> Result<Value> {
+        let p = &self.config.policies;
+        let mut out = serde_json::Map::new();
+        for (name, spec, recipe) in [
+            ("weak", &p.weak, Recipe::Weak),
+            ("strong", &p.strong, Recipe::Strong),
+            ("second_strong", &p.second_strong, Recipe::SecondStrong),
+        ] {
+            let hash = if spec == "shipped" {
+                hex(&Sha256::digest(aegis_policy::shipped::files(recipe).0))
+            } else {
+                sha256_file(&Path::new(spec).join(aegis_policy::saved::WEIGHTS))?
+            };
+            out.insert(name.into(), json!({"source": spec, "weights_sha256": hash}));
+        }
+        Ok(Value::Object(out))
     }
 
     /// `<root>/<phase>`.
@@ -1096,6 +1116,11 @@ pub fn prereg_freeze(run: &RunDir) -> Result<String> {
         write_text(&path, &text)?;
     }
     write_text(&record, &format!("{hash}\n"))?;
+    // The run record names the frozen plan too.
+    let run_json = run.root.join("run.json");
+    let mut v = read_json(&run_json)?;
+    v["plan_sha256"] = json!(hash);
+    write_json(&run_json, &v)?;
     Ok(hash)
 }
 
@@ -1457,6 +1482,7 @@ pub fn summary(run: &RunDir) -> Result<Value> {
             "rtr": if pool.is_empty() { Value::Null } else { json!(recovered as f64 / pool.len() as f64) },
             "duty_cycle": if steps > 0 { strong as f64 / steps as f64 } else { 0.0 },
             "fires": of.iter().map(|l| l.fires).sum::<usize>(),
+            "strong_steps": strong,
             "compute": of.iter().map(|l| l.compute).sum::<f64>(),
         });
         if *arm == ArmKind::Helm {
@@ -1471,6 +1497,21 @@ pub fn summary(run: &RunDir) -> Result<Value> {
             };
         }
         arms.insert(arm.as_str().into(), entry);
+    }
+    // C's and D's realised strong-step budget against B's, over the grid.
+    let b_strong = arms
+        .get("B")
+        .and_then(|b| b["strong_steps"].as_u64())
+        .unwrap_or(0);
+    for name in ["C", "D"] {
+        if let Some(e) = arms.get_mut(name) {
+            let own = e["strong_steps"].as_u64().unwrap_or(0);
+            e["strong_steps_vs_b"] = if b_strong > 0 {
+                json!(own as f64 / b_strong as f64)
+            } else {
+                Value::Null
+            };
+        }
     }
     Ok(json!({"arms": arms, "a_fail": a_fail.len()}))
 }
@@ -1555,6 +1596,15 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
             }
             aegis_gate::fsutil::write_atomic(&dest, &bytes)?;
         }
+    }
+    let plan_record = out.join("main/plan.sha256");
+    if plan_record.is_file() {
+        let hash =
+            std::fs::read_to_string(&plan_record).map_err(|e| RunnerError::io(&plan_record, e))?;
+        let run_json = out.join("run.json");
+        let mut v = read_json(&run_json)?;
+        v["plan_sha256"] = json!(hash.trim());
+        write_json(&run_json, &v)?;
     }
     let mut copied = 0usize;
     let mut duplicates = 0usize;

@@ -523,6 +523,24 @@ fn the_probe_build_reports_its_test_auroc_and_the_tables_have_the_documented_col
         r["live_feature"]["mean_std"].as_f64().unwrap()
             > r["live_feature"]["floor"].as_f64().unwrap()
     );
+    // The run record names the configuration, the frozen plan, the policies' weights and the host.
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(f.full.join("run.json")).unwrap()).unwrap();
+    let plan = std::fs::read_to_string(f.full.join("main/plan.sha256")).unwrap();
+    assert_eq!(record["plan_sha256"].as_str(), Some(plan.trim()));
+    assert_eq!(
+        record["config_sha256"].as_str(),
+        Some(config().hash().as_str())
+    );
+    assert_eq!(
+        record["policies"]["weak"]["weights_sha256"]
+            .as_str()
+            .map(str::len),
+        Some(64)
+    );
+    assert!(record["host"].is_string());
+    let s = protocol::summary(&run).unwrap();
+    assert!(s["arms"]["C"]["strong_steps_vs_b"].as_f64().unwrap() > 0.0);
     let cells = std::fs::read_to_string(f.full.join("main/cells.csv")).unwrap();
     let header = cells.lines().next().unwrap();
     for col in [
