@@ -8,7 +8,9 @@
 set -euo pipefail
 run=$1 shard=$2 with_main=${3:-}
 mkdir -p "$shard"
-(cd "$run" && tar cf - --exclude='./*/episodes' --exclude='./report' --exclude='./shards' .) | (cd "$shard" && tar xf - --skip-old-files)
+(cd "$run" && tar cf - --exclude='./*/episodes' --exclude='./report' --exclude='./shards' \
+  --exclude='./logs' --exclude='./merge.json' --exclude='./run.json' --exclude='./*/timing.json' --exclude='./main/cells.*' \
+  --exclude='./main/scores.csv' --exclude='./main/traces.csv' .) | (cd "$shard" && tar xf - --skip-old-files)
 if [ -n "$with_main" ] && [ -d "$run/main/episodes" ]; then
   mkdir -p "$shard/main"
   (cd "$run/main" && tar cf - episodes) | (cd "$shard/main" && tar xf - --skip-old-files)

@@ -161,6 +161,34 @@ fn a_run_killed_mid_phase_resumes_to_the_same_logs_as_an_uninterrupted_one() {
         std::fs::read(killed.join("main/cells.csv")).unwrap(),
         std::fs::read(full.join("main/cells.csv")).unwrap()
     );
+
+    // The Slurm chain of deploy/, run locally on two shards, merges to the same logs.
+    let slurm = tmp.path().join("slurm");
+    let out = Command::new("bash")
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/deploy/slurm/local.sh"
+        ))
+        .args([slurm.to_str().unwrap(), "2", cfg])
+        .env("AEGIS", env!("CARGO_BIN_EXE_aegis"))
+        .env("RAYON_NUM_THREADS", "1")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(slurm.join("shards/1/main/episodes").is_dir());
+    assert!(npz_files(&slurm.join("main/episodes")) == npz_files(&full.join("main/episodes")));
+    for table in ["main/cells.csv", "main/cells.parquet", "main/scores.csv"] {
+        assert_eq!(
+            std::fs::read(slurm.join(table)).unwrap(),
+            std::fs::read(full.join(table)).unwrap(),
+            "{table}"
+        );
+    }
+    assert!(slurm.join("report/summary.json").is_file());
 }
 
 #[test]
