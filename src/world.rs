@@ -34,9 +34,13 @@ pub enum WorldCommand {
         /// Seed: the scene layout, physics jitter and noise all derive from it.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Who acts. `expert` is the scripted controller with privileged state.
+        /// Who acts. `expert` is the scripted controller with privileged state;
+        /// the learned policies act from observations (the shipped weights, or --weights).
         #[arg(long, value_enum, default_value_t = Policy::Expert)]
         policy: Policy,
+        /// A learned policy's directory (`model.safetensors`, `config.json`) instead of the shipped weights.
+        #[arg(long)]
+        weights: Option<PathBuf>,
         /// Standard deviation of Gaussian noise on every action entry (actions are in [-1, 1]).
         #[arg(long, default_value_t = 0.0)]
         noise: f64,
@@ -154,25 +158,30 @@ pub fn run(command: WorldCommand) -> Result<()> {
             task,
             seed,
             policy,
+            weights,
             noise,
             perturb,
             render,
             json,
         } => {
-            if policy != Policy::Expert {
-                bail!(
-                    "world rollout runs --policy expert; evaluate learned policies with \
-                     `aegis world eval --policy {} --weights DIR`",
-                    policy.recipe().map_or("expert", Recipe::id)
-                );
-            }
             let mut env = Tabletop::new();
-            let config = ExpertConfig { noise, perturb };
-            let record = Record {
-                frames: render.is_some(),
-                onset: true,
+            let (rollout, frames) = match policy.recipe() {
+                None => {
+                    let config = ExpertConfig { noise, perturb };
+                    let record = Record {
+                        frames: render.is_some(),
+                        onset: true,
+                    };
+                    expert_episode(&mut env, task, seed, config, record)?
+                }
+                Some(recipe) => {
+                    if noise != 0.0 || perturb != 0.0 {
+                        bail!("--noise and --perturb apply to the expert only");
+                    }
+                    let mut learned = LearnedFiles::read(recipe, weights.as_deref())?.policy()?;
+                    learned_rollout(&mut env, &mut *learned, task, seed, render.is_some())?
+                }
             };
-            let (rollout, frames) = expert_episode(&mut env, task, seed, config, record)?;
             if let Some(path) = &render {
                 let bytes = render::gif(&frames, 5)?;
                 aegis_gate::fsutil::write_atomic(path, &bytes)
@@ -459,15 +468,86 @@ enum Actor {
     Learned(LearnedFiles),
 }
 
+/// The tabletop, recording a rendered frame after the reset and after every step.
+struct Filming<'a> {
+    env: &'a mut Tabletop,
+    horizon: usize,
+    frames: Option<Vec<render::Frame>>,
+}
+
+impl Filming<'_> {
+    fn film(&mut self) -> Result<(), aegis_world::WorldError> {
+        if let Some(frames) = self.frames.as_mut() {
+            frames.push(render::frame(
+                &self.env.privileged()?,
+                render::Controller::Primary,
+                self.horizon,
+            )?);
+        }
+        Ok(())
+    }
+}
+
+impl aegis_world::Environment for Filming<'_> {
+    type Snapshot = aegis_world::tabletop::Snapshot;
+    fn task_count(&self) -> usize {
+        self.env.task_count()
+    }
+    fn horizon(&self, task: usize) -> Result<usize, aegis_world::WorldError> {
+        self.env.horizon(task)
+    }
+    fn action_dim(&self) -> usize {
+        self.env.action_dim()
+    }
+    fn reset(
+        &mut self,
+        task: usize,
+        seed: u64,
+    ) -> Result<aegis_world::Observation, aegis_world::WorldError> {
+        let obs = self.env.reset(task, seed)?;
+        self.film()?;
+        Ok(obs)
+    }
+    fn step(&mut self, action: &[f32]) -> Result<aegis_world::Step, aegis_world::WorldError> {
+        let step = self.env.step(action)?;
+        self.film()?;
+        Ok(step)
+    }
+    fn snapshot(&self) -> Result<Self::Snapshot, aegis_world::WorldError> {
+        self.env.snapshot()
+    }
+    fn restore(&mut self, snapshot: &Self::Snapshot) -> Result<(), aegis_world::WorldError> {
+        self.env.restore(snapshot)
+    }
+}
+
 fn learned_episode(
     env: &mut Tabletop,
     policy: &mut dyn aegis_policy::Policy,
     task: usize,
     seed: u64,
 ) -> Result<Rollout> {
+    Ok(learned_rollout(env, policy, task, seed, false)?.0)
+}
+
+/// One episode of a learned policy (the noise of chunk c from its keyed
+/// stream, H = 10), optionally with one frame per step.
+fn learned_rollout(
+    env: &mut Tabletop,
+    policy: &mut dyn aegis_policy::Policy,
+    task: usize,
+    seed: u64,
+    frames: bool,
+) -> Result<(Rollout, Vec<render::Frame>)> {
     let name = env.suite().task(task)?.name.clone();
-    let out = run_episode(
+    let horizon = aegis_world::Environment::horizon(env, task)?;
+    let mut filming = Filming {
         env,
+        horizon,
+        frames: frames.then(Vec::new),
+    };
+    let out = run_episode(
+        &mut filming,
         task,
         &name,
         seed,
@@ -478,19 +558,23 @@ fn learned_episode(
             tap: None,
         },
     )?;
-    Ok(Rollout {
-        task,
-        seed,
-        policy: policy.id().to_string(),
-        success: out.success,
-        steps: out.steps,
-        failure_mode: out
-            .failure_mode
-            .as_deref()
-            .and_then(|m| FailureMode::ALL.into_iter().find(|f| f.as_str() == m)),
-        unrecoverable_step: None,
-        events: env.events().to_vec(),
-    })
+    let frames = filming.frames.take().unwrap_or_default();
+    Ok((
+        Rollout {
+            task,
+            seed,
+            policy: policy.id().to_string(),
+            success: out.success,
+            steps: out.steps,
+            failure_mode: out
+                .failure_mode
+                .as_deref()
+                .and_then(|m| FailureMode::ALL.into_iter().find(|f| f.as_str() == m)),
+            unrecoverable_step: None,
+            events: env.events().to_vec(),
+        },
+        frames,
+    ))
 }
 
 fn run_parallel(

@@ -263,3 +263,53 @@ fn study_reports_recoverability_and_the_early_window_probe_on_the_shipped_polici
     assert_eq!(v["signal"]["layer"], "expert.layers.0.self_attn.o_proj");
     assert!(v["signal"]["live_feature"]["mean_std"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn rollout_runs_a_learned_policy_with_one_frame_per_step_and_matches_eval() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = aegis(
+        &[
+            "world", "rollout", "--task", "0", "--seed", "3", "--policy", "weak", "--render",
+            "weak.gif", "--json",
+        ],
+        dir.path(),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["policy"], "weak");
+    let steps = v["steps"].as_u64().unwrap() as usize;
+    let file = std::fs::File::open(dir.path().join("weak.gif")).unwrap();
+    let mut decoder = gif::DecodeOptions::new().read_info(file).unwrap();
+    let mut frames = 0;
+    while decoder.read_next_frame().unwrap().is_some() {
+        frames += 1;
+    }
+    assert_eq!(
+        frames,
+        steps + 1,
+        "one frame for the reset and one per step"
+    );
+    // The same episode as `world eval` runs it.
+    let eval = aegis(
+        &[
+            "world", "eval", "--policy", "weak", "--seeds", "3..4", "--tasks", "0", "--json",
+        ],
+        dir.path(),
+    );
+    let e: Value = serde_json::from_slice(&eval.stdout).unwrap();
+    assert_eq!(
+        e["pooled"]["success"].as_u64(),
+        Some(v["success"].as_bool().unwrap() as u64)
+    );
+    let noisy = aegis(
+        &[
+            "world", "rollout", "--task", "0", "--policy", "weak", "--noise", "0.1",
+        ],
+        dir.path(),
+    );
+    assert!(String::from_utf8_lossy(&noisy.stderr).contains("expert only"));
+}
