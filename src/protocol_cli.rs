@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use aegis_runner::parquet::CellRow;
 use aegis_runner::protocol::{self, MainOutcome};
 use aegis_runner::{Progress, RunConfig, RunDir, RunOptions, Shard, Stage};
 use anyhow::{bail, Context, Result};
@@ -306,7 +307,8 @@ fn finish_main(run: &RunDir, out: &MainOutcome, seconds: f64) -> Result<()> {
 fn analyze_run(run: &RunDir, out: &Path) -> Result<()> {
     let main = run.phase_dir("main");
     let c = &run.config;
-    let mut argv: Vec<String> = vec![
+    let argv: Vec<String> = vec![
+        "aegis".into(),
         "analyze".into(),
         "--cells".into(),
         main.join("cells.csv").display().to_string(),
@@ -321,7 +323,6 @@ fn analyze_run(run: &RunDir, out: &Path) -> Result<()> {
         "--out".into(),
         out.display().to_string(),
     ];
-    argv.insert(0, "aegis".into());
     #[derive(clap::Parser)]
     struct Wrap {
         #[command(subcommand)]
@@ -336,8 +337,8 @@ fn analyze_run(run: &RunDir, out: &Path) -> Result<()> {
     crate::analyze::run(args)
 }
 
-fn print_summary(run: &RunDir, report: &Path) -> Result<()> {
-    let s = protocol::summary(run)?;
+fn print_summary(run: &RunDir, rows: &[CellRow], report: &Path) -> Result<()> {
+    let s = protocol::summary_of(&run.config, rows);
     eprintln!();
     eprintln!(
         "{:<14} {:>9} {:>8} {:>14} {:>8} {:>6}",
@@ -399,7 +400,7 @@ fn run_protocol(run: &RunDir, opts: &RunOptions, quiet: bool, report: &Path) -> 
         bail!("the main factorial did not complete");
     }
     analyze_run(run, report).context("analysing the run")?;
-    print_summary(run, report)?;
+    print_summary(run, &out.rows, report)?;
     eprintln!("total: {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
 }

@@ -140,6 +140,31 @@ fn optimise(
     Ok(last)
 }
 
+/// What both trainers do first: check the data against the schedule, take
+/// its input statistics into the config, check the chunk shape, and open the
+/// parameter store keyed by the policy's id and seed.
+fn prepare(
+    tc: &TrainConfig,
+    data: &Dataset,
+    (mean, std, dim): (&mut Vec<f32>, &mut Vec<f32>, &mut usize),
+    (chunk, action_dim): (usize, usize),
+    id: &str,
+    seed: u64,
+) -> Result<Store, PolicyError> {
+    tc.validate(data)?;
+    (*mean, *std) = data.input_stats();
+    *dim = data.input_dim;
+    if (chunk, action_dim) != (data.chunk, data.action_dim) {
+        return Err(PolicyError::Config(format!(
+            "the policy predicts {chunk} × {action_dim} chunks, the data holds {} × {}",
+            data.chunk, data.action_dim
+        )));
+    }
+    Ok(Store::new(
+        StreamKey::new("init").with_str(id).with_u64(seed),
+    ))
+}
+
 /// Trains a flow policy on `data`; `config`'s input statistics are replaced
 /// by the data's. Returns the policy, its weights (safetensors), its config
 /// and the mean loss of the last report interval.
@@ -149,20 +174,18 @@ pub fn train_flow(
     tc: &TrainConfig,
     progress: Progress<'_>,
 ) -> Result<(FlowPolicy, Vec<u8>, FlowConfig, f32), PolicyError> {
-    tc.validate(data)?;
-    (config.input_mean, config.input_std) = data.input_stats();
-    config.input_dim = data.input_dim;
-    if (config.chunk, config.action_dim) != (data.chunk, data.action_dim) {
-        return Err(PolicyError::Config(format!(
-            "the policy predicts {} × {} chunks, the data holds {} × {}",
-            config.chunk, config.action_dim, data.chunk, data.action_dim
-        )));
-    }
-    let mut store = Store::new(
-        StreamKey::new("init")
-            .with_str(&config.id)
-            .with_u64(config.seed),
-    );
+    let mut store = prepare(
+        tc,
+        data,
+        (
+            &mut config.input_mean,
+            &mut config.input_std,
+            &mut config.input_dim,
+        ),
+        (config.chunk, config.action_dim),
+        &config.id,
+        config.seed,
+    )?;
     let model = FlowModel::new(config.clone(), &mut store)?;
     let (p, a) = (config.chunk, config.action_dim);
     let loss = optimise(&store, &config.id, data, tc, progress, |b, s| {
@@ -200,20 +223,18 @@ pub fn train_regress(
     tc: &TrainConfig,
     progress: Progress<'_>,
 ) -> Result<(RegressPolicy, Vec<u8>, RegressConfig, f32), PolicyError> {
-    tc.validate(data)?;
-    (config.input_mean, config.input_std) = data.input_stats();
-    config.input_dim = data.input_dim;
-    if (config.chunk, config.action_dim) != (data.chunk, data.action_dim) {
-        return Err(PolicyError::Config(format!(
-            "the policy predicts {} × {} chunks, the data holds {} × {}",
-            config.chunk, config.action_dim, data.chunk, data.action_dim
-        )));
-    }
-    let mut store = Store::new(
-        StreamKey::new("init")
-            .with_str(&config.id)
-            .with_u64(config.seed),
-    );
+    let mut store = prepare(
+        tc,
+        data,
+        (
+            &mut config.input_mean,
+            &mut config.input_std,
+            &mut config.input_dim,
+        ),
+        (config.chunk, config.action_dim),
+        &config.id,
+        config.seed,
+    )?;
     let model = RegressModel::new(config.clone(), &mut store)?;
     let (p, a) = (config.chunk, config.action_dim);
     let loss = optimise(&store, &config.id, data, tc, progress, |b, _| {

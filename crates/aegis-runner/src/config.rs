@@ -103,15 +103,18 @@ pub struct GateSettings {
 }
 
 impl Default for GateSettings {
+    /// The gate's and the calibrator's defaults (SPEC §3).
     fn default() -> Self {
+        let g = aegis_gate::GateConfig::for_horizon(1);
+        let c = aegis_gate::CalibrationConfig::default();
         GateSettings {
-            alpha: 0.10,
-            bins: 10,
-            q_low: 0.5,
-            t_min_fraction: 0.20,
-            k_max_fraction: 0.05,
-            hold: 3,
-            chunk: 10,
+            alpha: c.alpha,
+            bins: c.bins,
+            q_low: c.q_low,
+            t_min_fraction: g.t_min_fraction,
+            k_max_fraction: g.k_max_fraction,
+            hold: g.hold,
+            chunk: g.chunk,
             n_min: 0,
             fault_policy: FaultSetting::Infinite,
         }
@@ -234,12 +237,14 @@ pub struct CostSettings {
 }
 
 impl Default for CostSettings {
+    /// The gate's default compute units; the second strong policy costs as much as the first.
     fn default() -> Self {
+        let c = aegis_gate::CostUnits::default();
         CostSettings {
-            weak: 0.45,
-            probe: 0.0,
-            strong: 4.14,
-            second_strong: 4.14,
+            weak: c.weak,
+            probe: c.probe,
+            strong: c.strong,
+            second_strong: c.strong,
         }
     }
 }
@@ -271,18 +276,20 @@ pub struct AnalysisSettings {
 }
 
 impl Default for AnalysisSettings {
+    /// The analysis crate's pre-registered defaults.
     fn default() -> Self {
+        let a = aegis_analysis::AnalysisConfig::default();
         AnalysisSettings {
-            boot: 10_000,
-            redraws: 2_000,
-            cluster_boot: 2_000,
-            seed: 0,
-            fwer: 0.05,
-            fdr: 0.10,
-            floor_discordant: 20,
-            floor_a_fail: 250,
-            floor_episodes: 700,
-            power_effect: 0.10,
+            boot: a.boot,
+            redraws: a.redraws,
+            cluster_boot: aegis_analysis::probe_auc::AurocConfig::default().cluster_boot,
+            seed: a.seed,
+            fwer: a.fwer,
+            fdr: a.fdr,
+            floor_discordant: a.floor_discordant,
+            floor_a_fail: a.floor_a_fail,
+            floor_episodes: a.floor_episodes,
+            power_effect: a.power_effect,
         }
     }
 }

@@ -18,6 +18,7 @@ use aegis_streams::{Stream, StreamKey};
 use aegis_world::{Environment, Tabletop};
 
 use crate::arms::{ArmKind, BCell, BReduction};
+use crate::config::CostSettings;
 use crate::error::{Result, RunnerError};
 use crate::log::EpisodeLog;
 
@@ -54,19 +55,6 @@ pub enum Control<'a> {
     },
 }
 
-/// Compute units per chunk.
-#[derive(Clone, Copy, Debug)]
-pub struct Costs {
-    /// C_w.
-    pub weak: f64,
-    /// C_probe.
-    pub probe: f64,
-    /// C_s of the strong policy.
-    pub strong: f64,
-    /// C_s of the second strong policy.
-    pub second_strong: f64,
-}
-
 /// One episode to run.
 pub struct Job<'a> {
     /// `pilot`, `collect` or `main`.
@@ -99,8 +87,8 @@ pub struct Job<'a> {
     pub mad_samples: usize,
     /// `stac_var` window.
     pub stac_m: usize,
-    /// Costs.
-    pub costs: Costs,
+    /// Compute units per chunk.
+    pub costs: &'a CostSettings,
     /// The control arm's draws.
     pub control: Control<'a>,
 }

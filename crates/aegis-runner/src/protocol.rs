@@ -30,7 +30,7 @@ use sha2::{Digest, Sha256};
 
 use crate::arms::{ArmKind, BReduction};
 use crate::config::{hex, FaultSetting, RunConfig};
-use crate::episode::{self, Actors, Control, Costs, Job};
+use crate::episode::{self, Actors, Control, Job};
 use crate::error::{Result, RunnerError};
 use crate::log::{episode_file_name, EpisodeLog};
 use crate::probe_train::{self, ProbeEpisode};
@@ -307,16 +307,6 @@ impl RunDir {
         }
     }
 
-    fn costs(&self) -> Costs {
-        let c = &self.config.costs;
-        Costs {
-            weak: c.weak,
-            probe: c.probe,
-            strong: c.strong,
-            second_strong: c.second_strong,
-        }
-    }
-
     fn actors(&self) -> Result<Actors> {
         let load = |spec: &str, recipe: Recipe| -> Result<Box<dyn Policy + Send>> {
             Ok(if spec == "shipped" {
@@ -545,7 +535,7 @@ fn run_owed(
                                 0
                             },
                             stac_m: run.config.signals.stac_m,
-                            costs: run.costs(),
+                            costs: &run.config.costs,
                             control,
                         };
                         let t0 = std::time::Instant::now();
@@ -1209,6 +1199,8 @@ pub struct MainOutcome {
     pub ran: usize,
     /// Whether every episode of the grid is present and the tables were written.
     pub complete: bool,
+    /// The cell table's rows, when the tables were written.
+    pub rows: Vec<crate::parquet::CellRow>,
 }
 
 /// Phase 6: the factorial.
@@ -1246,6 +1238,7 @@ pub fn main_phase(
             return Ok(MainOutcome {
                 ran,
                 complete: false,
+                rows: Vec::new(),
             });
         }
     }
@@ -1253,6 +1246,7 @@ pub fn main_phase(
         return Ok(MainOutcome {
             ran,
             complete: false,
+            rows: Vec::new(),
         });
     }
     let owed2 = main_owed(run, 2);
@@ -1267,6 +1261,7 @@ pub fn main_phase(
             return Ok(MainOutcome {
                 ran,
                 complete: false,
+                rows: Vec::new(),
             });
         }
         // One B log in memory at a time.
@@ -1301,8 +1296,12 @@ pub fn main_phase(
         };
         ran += run_owed(run, &plan, &budget, progress)?;
     }
-    let complete = write_tables(run)?;
-    Ok(MainOutcome { ran, complete })
+    let rows = write_tables(run)?;
+    Ok(MainOutcome {
+        ran,
+        complete: rows.is_some(),
+        rows: rows.unwrap_or_default(),
+    })
 }
 
 /// The episode logs in `dir` (not temporaries), sorted by name; none if it does not exist.
@@ -1374,12 +1373,13 @@ impl AtomicText {
 /// `main/traces.csv` when every owed episode of draw 0 is present. The logs
 /// are read one at a time and their rows streamed to disk, so memory does
 /// not grow with the per-step arrays of the grid (the cell rows are kept for
-/// the Parquet file, about 100 bytes each).
-pub fn write_tables(run: &RunDir) -> Result<bool> {
+/// the Parquet file, about 100 bytes each). Returns those rows, or `None`
+/// while episodes are missing.
+pub fn write_tables(run: &RunDir) -> Result<Option<Vec<crate::parquet::CellRow>>> {
     let mut owed = main_owed(run, 1);
     owed.extend(main_owed(run, 2));
     if missing_owed(run, "main", &owed, 0) > 0 {
-        return Ok(false);
+        return Ok(None);
     }
     let dir = run.phase_dir("main");
     let mut cells = AtomicText::create(dir.join("cells.csv"), &crate::parquet::COLUMNS.join(","))?;
@@ -1442,7 +1442,7 @@ pub fn write_tables(run: &RunDir) -> Result<bool> {
     scores.finish()?;
     traces.finish()?;
     crate::parquet::write_cells(&dir.join("cells.parquet"), &rows)?;
-    Ok(true)
+    Ok(Some(rows))
 }
 
 /// One line per arm: success, RTR on the A-failing pool, duty cycle, and
@@ -1450,20 +1450,29 @@ pub fn write_tables(run: &RunDir) -> Result<bool> {
 pub fn summary(run: &RunDir) -> Result<Value> {
     let mut rows = Vec::new();
     for path in npz_files(&run.episodes_dir("main")) {
-        let l = EpisodeLog::read(&path)?;
-        if l.draw == 0 && !l.sweep {
-            rows.push(crate::parquet::CellRow::from_log(&l));
-        }
+        rows.push(crate::parquet::CellRow::from_log(&EpisodeLog::read(&path)?));
     }
+    Ok(summary_of(&run.config, &rows))
+}
+
+/// [`summary`] from cell rows already in hand (e.g. [`MainOutcome::rows`]).
+pub fn summary_of(config: &RunConfig, rows: &[crate::parquet::CellRow]) -> Value {
+    let rows: Vec<&crate::parquet::CellRow> = rows
+        .iter()
+        .filter(|l| l.draw == 0 && l.alpha.is_none())
+        .collect();
     let a_fail: std::collections::BTreeSet<(String, u64)> = rows
         .iter()
         .filter(|l| l.arm == "A" && !l.success)
         .map(|l| (l.task.clone(), l.seed))
         .collect();
     let mut arms = serde_json::Map::new();
-    for arm in &run.config.arms.run {
-        let of: Vec<&crate::parquet::CellRow> =
-            rows.iter().filter(|l| l.arm == arm.as_str()).collect();
+    for arm in &config.arms.run {
+        let of: Vec<&crate::parquet::CellRow> = rows
+            .iter()
+            .copied()
+            .filter(|l| l.arm == arm.as_str())
+            .collect();
         let n = of.len();
         let success = of.iter().filter(|l| l.success).count();
         let pool: Vec<&&crate::parquet::CellRow> = of
@@ -1513,7 +1522,7 @@ pub fn summary(run: &RunDir) -> Result<Value> {
             };
         }
     }
-    Ok(json!({"arms": arms, "a_fail": a_fail.len()}))
+    json!({"arms": arms, "a_fail": a_fail.len()})
 }
 
 /// `aegis merge`: combines shard directories into `out`. Every shard must
@@ -1669,11 +1678,7 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
             &strata_from_pilot(&logs),
         )?;
     }
-    let tables = if run.root.join(PREREG_FILE).is_file() {
-        write_tables(&run)?
-    } else {
-        false
-    };
+    let tables = run.root.join(PREREG_FILE).is_file() && write_tables(&run)?.is_some();
     let record = json!({
         "shards": shards.iter().map(|s| s.display().to_string()).collect::<Vec<_>>(),
         "episodes_copied": copied,
@@ -1683,9 +1688,4 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
     });
     write_json(&out.join("merge.json"), &record)?;
     Ok(record)
-}
-
-/// Writes a line to a writer, ignoring a closed pipe.
-pub fn say(w: &mut dyn Write, line: &str) {
-    let _ = writeln!(w, "{line}");
 }
