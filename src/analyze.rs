@@ -1,11 +1,9 @@
 //! `aegis analyze`: the pre-registered analysis from a cell table (and a
 //! step-score table), for our runs or anyone's.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
-use aegis_analysis::probe_auc::{auroc_summary, AurocConfig, StepScore};
+use aegis_analysis::probe_auc::{auroc_summary, AurocConfig, ScoreRow, ScoreTable};
 use aegis_analysis::traces::TraceStep;
 use aegis_analysis::{analyze, AnalysisConfig, Arm, Cell, CellTable, Stratum};
 use anyhow::{bail, Context, Result};
@@ -204,19 +202,11 @@ fn read_traces(path: &Path) -> Result<Vec<TraceStep>> {
     Ok(out)
 }
 
-/// One shared copy of each distinct name.
-fn intern(names: &mut HashMap<Box<str>, Arc<str>>, text: &str) -> Arc<str> {
-    if let Some(shared) = names.get(text) {
-        return shared.clone();
-    }
-    let shared: Arc<str> = Arc::from(text);
-    names.insert(text.into(), shared.clone());
-    shared
-}
-
-fn read_scores(path: &Path) -> Result<Vec<StepScore>> {
-    let mut out = Vec::new();
-    let mut names: HashMap<Box<str>, Arc<str>> = HashMap::new();
+fn read_scores(path: &Path) -> Result<ScoreTable> {
+    // A row of the documented table takes at least ~30 bytes: reserve for
+    // the file's size over 40 rather than growing seven columns repeatedly.
+    let guess = std::fs::metadata(path).map_or(0, |m| m.len() as usize / 40);
+    let mut out = ScoreTable::with_capacity(guess);
     CsvTable::stream(
         path,
         |t| {
@@ -238,13 +228,13 @@ fn read_scores(path: &Path) -> Result<Vec<StepScore>> {
             if !s.is_finite() {
                 return Err(row.error(score, "scores in the step-score table must be finite"));
             }
-            out.push(StepScore {
-                task: intern(&mut names, row.text(task)),
-                episode: intern(&mut names, row.text(episode)),
+            out.push(ScoreRow {
+                task: row.text(task),
+                episode: row.text(episode),
                 label: row.flag(label)?,
                 fraction: f,
                 score: s,
-                signal: intern(&mut names, signal.map_or("probe", |c| row.text(c))),
+                signal: signal.map_or("probe", |c| row.text(c)),
                 line: row.line,
             });
             Ok(())

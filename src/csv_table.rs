@@ -54,12 +54,13 @@ impl CsvTable {
     }
 
     /// The header, with an open reader positioned at the first data row.
-    fn open(path: &Path) -> Result<(CsvTable, csv::Reader<std::io::BufReader<std::fs::File>>)> {
+    fn open(path: &Path) -> Result<(CsvTable, csv::Reader<std::fs::File>)> {
         let file = std::fs::File::open(path)
             .with_context(|| format!("{}: cannot open", path.display()))?;
         // Fields are trimmed when read (`Row::text`): trimming every field of
         // every record in the parser costs more than the rest of the parse.
-        let mut reader = csv::ReaderBuilder::new().from_reader(std::io::BufReader::new(file));
+        // The csv reader buffers its input itself.
+        let mut reader = csv::ReaderBuilder::new().from_reader(file);
         let header: Vec<String> = reader
             .headers()
             .with_context(|| format!("{}: cannot read the header", path.display()))?
@@ -145,7 +146,13 @@ pub struct Row<'a> {
 impl Row<'_> {
     /// The raw text of a column.
     pub fn text(&self, column: usize) -> &str {
-        self.record.get(column).unwrap_or("").trim()
+        let field = self.record.get(column).unwrap_or("");
+        // Most fields have nothing to trim: an ASCII non-space at both ends
+        // settles it without the general Unicode scan.
+        match (field.as_bytes().first(), field.as_bytes().last()) {
+            (Some(a), Some(b)) if a.is_ascii_graphic() && b.is_ascii_graphic() => field,
+            _ => field.trim(),
+        }
     }
 
     fn name(&self, column: usize) -> &str {

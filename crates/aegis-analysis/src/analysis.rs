@@ -207,48 +207,72 @@ fn bootstrap_draws(
     Some(diffs)
 }
 
-/// The CDF of a binomial distribution, for sampling by inversion.
+/// The CDF of a binomial distribution, for sampling by inversion, with a
+/// guide table (Chen and Asau 1974): `guide[j]` is the smallest `k` with
+/// `CDF(k) ≥ j/G`, so a draw starts its scan there and takes about one step
+/// instead of a binary search. The result is the same `k` either way.
 struct BinomialTable {
     cdf: Vec<f64>,
+    guide: Vec<u32>,
 }
 
 impl BinomialTable {
     /// Probabilities computed from the mode outward by the pmf ratio
     /// recurrence, then normalised, so large `m` cannot underflow them.
     fn new(m: usize, p: f64) -> BinomialTable {
-        if p <= 0.0 || m == 0 {
-            return BinomialTable { cdf: vec![1.0] };
-        }
-        if p >= 1.0 {
+        let cdf = if p <= 0.0 || m == 0 {
+            vec![1.0]
+        } else if p >= 1.0 {
             let mut cdf = vec![0.0; m + 1];
             cdf[m] = 1.0;
-            return BinomialTable { cdf };
+            cdf
+        } else {
+            let mode = (((m + 1) as f64 * p).floor() as usize).min(m);
+            let ratio = p / (1.0 - p);
+            let mut pmf = vec![0.0f64; m + 1];
+            pmf[mode] = 1.0;
+            for k in mode..m {
+                pmf[k + 1] = pmf[k] * (m - k) as f64 / (k + 1) as f64 * ratio;
+            }
+            for k in (0..mode).rev() {
+                pmf[k] = pmf[k + 1] * (k + 1) as f64 / (m - k) as f64 / ratio;
+            }
+            let total: f64 = pmf.iter().sum();
+            let mut acc = 0.0;
+            pmf.iter()
+                .map(|v| {
+                    acc += v / total;
+                    acc
+                })
+                .collect()
+        };
+        let slots = cdf.len();
+        let mut guide = Vec::with_capacity(slots);
+        let mut k = 0;
+        for j in 0..slots {
+            let u = j as f64 / slots as f64;
+            while k + 1 < slots && cdf[k] < u {
+                k += 1;
+            }
+            guide.push(k as u32);
         }
-        let mode = (((m + 1) as f64 * p).floor() as usize).min(m);
-        let ratio = p / (1.0 - p);
-        let mut pmf = vec![0.0f64; m + 1];
-        pmf[mode] = 1.0;
-        for k in mode..m {
-            pmf[k + 1] = pmf[k] * (m - k) as f64 / (k + 1) as f64 * ratio;
-        }
-        for k in (0..mode).rev() {
-            pmf[k] = pmf[k + 1] * (k + 1) as f64 / (m - k) as f64 / ratio;
-        }
-        let total: f64 = pmf.iter().sum();
-        let mut acc = 0.0;
-        let cdf = pmf
-            .iter()
-            .map(|v| {
-                acc += v / total;
-                acc
-            })
-            .collect();
-        BinomialTable { cdf }
+        BinomialTable { cdf, guide }
     }
 
-    /// The smallest k with CDF(k) ≥ u, for u in (0, 1).
+    /// The smallest k with CDF(k) ≥ u, for u in (0, 1) (the last k if
+    /// rounding left CDF(m) below u).
     fn sample(&self, u: f64) -> usize {
-        self.cdf.partition_point(|c| *c < u).min(self.cdf.len() - 1)
+        let slots = self.cdf.len();
+        // guide[j] ≤ the answer for every u ≥ j/slots; the backward scan
+        // covers a product u·slots that rounded up to the next integer.
+        let mut k = self.guide[((u * slots as f64) as usize).min(slots - 1)] as usize;
+        while k + 1 < slots && self.cdf[k] < u {
+            k += 1;
+        }
+        while k > 0 && self.cdf[k - 1] >= u {
+            k -= 1;
+        }
+        k
     }
 }
 
@@ -820,68 +844,112 @@ fn arms_success(table: &CellTable, arm: Arm) -> u64 {
         .count() as u64
 }
 
+/// One arm's draws over the pairing units, as bit planes of 64 cells a word:
+/// a redraw picks every two-draw cell's draw with one random bit, so a redraw
+/// of 700 cells costs eleven random words and a few word operations instead of
+/// a branch per cell.
+struct DrawPlanes {
+    /// Bit set where the arm ran on the cell.
+    present: Vec<u64>,
+    /// Success of draw 0 (of the only draw, for one-draw cells).
+    first: Vec<u64>,
+    /// Success of draw 1 (equal to `first` for one-draw cells).
+    second: Vec<u64>,
+    /// Cells with more than two draws: (cell, the draws' successes).
+    many: Vec<(usize, Vec<bool>)>,
+}
+
+impl DrawPlanes {
+    fn new(table: &CellTable, arm: Arm) -> DrawPlanes {
+        let words = table.by_key.len().div_ceil(64);
+        let mut planes = DrawPlanes {
+            present: vec![0; words],
+            first: vec![0; words],
+            second: vec![0; words],
+            many: Vec::new(),
+        };
+        for (i, m) in table.by_key.values().enumerate() {
+            let Some(draws) = m.get(&arm).filter(|d| !d.is_empty()) else {
+                continue;
+            };
+            let (w, bit) = (i / 64, 1u64 << (i % 64));
+            planes.present[w] |= bit;
+            let s: Vec<bool> = draws.values().map(|c| c.success).collect();
+            match s.len() {
+                1 | 2 => {
+                    if s[0] {
+                        planes.first[w] |= bit;
+                    }
+                    if s[s.len() - 1] {
+                        planes.second[w] |= bit;
+                    }
+                }
+                _ => planes.many.push((i, s)),
+            }
+        }
+        planes
+    }
+
+    /// Successes of one redraw (bits outside `present` are 0).
+    fn redraw(&self, s: &mut aegis_streams::Stream, out: &mut [u64]) {
+        for (w, o) in out.iter_mut().enumerate() {
+            let r = rand_core::RngCore::next_u64(s);
+            *o = (r & self.second[w]) | (!r & self.first[w]);
+        }
+        for (i, d) in &self.many {
+            let (w, bit) = (i / 64, 1u64 << (i % 64));
+            if d[s.next_below_u32(d.len() as u32) as usize] {
+                out[w] |= bit;
+            } else {
+                out[w] &= !bit;
+            }
+        }
+    }
+}
+
 /// Redraws one available draw per (cell, arm) and rebuilds the primary gaps:
 /// A's draw fixes the A-failing pool, then B's and the other arm's draws on it.
 fn robustness(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
-    // Per arm, per cell: the successes of its draws (empty when the arm is absent).
-    let draws_of = |arm: Arm| -> Vec<Vec<bool>> {
-        table
-            .by_key
-            .values()
-            .map(|m| {
-                m.get(&arm)
-                    .map_or_else(Vec::new, |d| d.values().map(|c| c.success).collect())
-            })
-            .collect()
-    };
-    let a = draws_of(Arm::A);
-    let b = draws_of(Arm::B);
-    let others: Vec<(Arm, Vec<Vec<bool>>)> = [Arm::A, Arm::C, Arm::D]
+    let arms = table.arms();
+    let a = DrawPlanes::new(table, Arm::A);
+    let b = DrawPlanes::new(table, Arm::B);
+    let others: Vec<(Arm, DrawPlanes)> = [Arm::A, Arm::C, Arm::D]
         .into_iter()
-        .filter(|arm| table.arms().contains(arm) && table.arms().contains(&Arm::B))
-        .map(|arm| (arm, draws_of(arm)))
+        .filter(|arm| arms.contains(arm) && arms.contains(&Arm::B))
+        .map(|arm| (arm, DrawPlanes::new(table, arm)))
         .collect();
+    let words = a.present.len();
     let mut s = stream(cfg.seed, "robustness");
-    // Two draws per cell is the common case: one random bit picks between them.
-    let (mut bits, mut left) = (0u64, 0u32);
-    let mut pick = |draws: &[bool]| -> Option<bool> {
-        match draws.len() {
-            0 => None,
-            1 => Some(draws[0]),
-            2 => {
-                if left == 0 {
-                    bits = rand_core::RngCore::next_u64(&mut s);
-                    left = 64;
-                }
-                let bit = (bits & 1) as usize;
-                bits >>= 1;
-                left -= 1;
-                Some(draws[bit])
-            }
-            n => Some(draws[s.next_below_u32(n as u32) as usize]),
-        }
-    };
     let mut gaps: BTreeMap<Arm, Vec<f64>> = BTreeMap::new();
-    let mut pool = Vec::with_capacity(a.len());
-    let mut b_on_pool: Vec<Option<bool>> = Vec::with_capacity(a.len());
+    let (mut a_won, mut pool, mut b_won, mut o_won) = (
+        vec![0u64; words],
+        vec![0u64; words],
+        vec![0u64; words],
+        vec![0u64; words],
+    );
     for _ in 0..cfg.redraws {
-        pool.clear();
-        pool.extend((0..a.len()).filter(|&i| pick(&a[i]) == Some(false)));
+        a.redraw(&mut s, &mut a_won);
+        for w in 0..words {
+            // The A-failing pool, restricted to cells where B ran.
+            pool[w] = a.present[w] & !a_won[w] & b.present[w];
+        }
         // One draw of B per cell per redraw, shared by every contrast.
-        b_on_pool.clear();
-        b_on_pool.extend(pool.iter().map(|&i| pick(&b[i])));
-        for (other, other_draws) in &others {
+        b.redraw(&mut s, &mut b_won);
+        for (other, planes) in &others {
             let (mut n, mut net) = (0i64, 0i64);
-            for (&i, sb) in pool.iter().zip(&b_on_pool) {
+            if *other == Arm::A {
                 // A never wins on its own failing pool.
-                let so = if *other == Arm::A {
-                    Some(false)
-                } else {
-                    pick(&other_draws[i])
-                };
-                if let (Some(sb), Some(so)) = (*sb, so) {
-                    n += 1;
-                    net += sb as i64 - so as i64;
+                for w in 0..words {
+                    n += pool[w].count_ones() as i64;
+                    net += (pool[w] & b_won[w]).count_ones() as i64;
+                }
+            } else {
+                planes.redraw(&mut s, &mut o_won);
+                for w in 0..words {
+                    let both = pool[w] & planes.present[w];
+                    n += both.count_ones() as i64;
+                    net += (both & b_won[w]).count_ones() as i64
+                        - (both & o_won[w]).count_ones() as i64;
                 }
             }
             if n > 0 {
@@ -971,6 +1039,36 @@ fn consistency(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The guide-table draw is the binary-search inversion, draw for draw.
+    #[test]
+    fn guided_binomial_inversion_equals_binary_search() {
+        let mut s = stream(5, "guide");
+        for (m, p) in [
+            (1, 0.5),
+            (7, 0.01),
+            (40, 0.3),
+            (700, 0.19),
+            (700, 0.999),
+            (3, 1.0),
+            (9, 0.0),
+        ] {
+            let t = BinomialTable::new(m, p);
+            let mut us: Vec<f64> = (0..20_000).map(|_| s.next_open01()).collect();
+            // The table's own CDF values and their neighbours, where ties bite.
+            for &c in &t.cdf {
+                us.extend(
+                    [c, c.next_down(), c.next_up()]
+                        .into_iter()
+                        .filter(|u| *u > 0.0 && *u < 1.0),
+                );
+            }
+            for u in us {
+                let want = t.cdf.partition_point(|c| *c < u).min(t.cdf.len() - 1);
+                assert_eq!(t.sample(u), want, "m = {m}, p = {p}, u = {u}");
+            }
+        }
+    }
 
     /// The two-binomial draw has the law of resampling n cells with
     /// replacement: the resampled difference has mean p₊ − p₋ and variance

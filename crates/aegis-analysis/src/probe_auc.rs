@@ -11,9 +11,8 @@ use crate::error::{AnalysisError, Result};
 use crate::resample::{percentile_interval, stream};
 use crate::stats::{auroc, delong};
 
-/// One row of the step-score table (SPEC §10.2). The strings are shared
-/// (`Arc<str>`): a table repeats each task, episode and signal name on
-/// thousands of rows.
+/// One row of the step-score table (SPEC §10.2), owned. Tables are held
+/// by column in a [`ScoreTable`]; this is the row type for building one.
 #[derive(Clone, Debug, PartialEq)]
 pub struct StepScore {
     /// Task.
@@ -30,6 +29,131 @@ pub struct StepScore {
     pub signal: Arc<str>,
     /// The row's line in its file, for messages (the caller names the file).
     pub line: u64,
+}
+
+/// One row of the step-score table, borrowed from the reader's buffer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScoreRow<'a> {
+    /// Task.
+    pub task: &'a str,
+    /// Episode id within the task.
+    pub episode: &'a str,
+    /// 1 = the episode failed.
+    pub label: bool,
+    /// `t/T ∈ [0, 1]`.
+    pub fraction: f64,
+    /// The signal's value at this boundary (finite).
+    pub score: f64,
+    /// Which signal.
+    pub signal: &'a str,
+    /// The row's line in its file, for messages.
+    pub line: u64,
+}
+
+/// The step-score table by column. A table repeats each task, episode and
+/// signal name on thousands of rows, so names are stored once and rows hold
+/// their indices; consecutive rows usually share all three names, so a name
+/// equal to one of the column's two most recent names skips the lookup.
+#[derive(Clone, Debug, Default)]
+pub struct ScoreTable {
+    names: Vec<Box<str>>,
+    index: HashMap<Box<str>, u32>,
+    recent: [[u32; 2]; 3],
+    task: Vec<u32>,
+    episode: Vec<u32>,
+    signal: Vec<u32>,
+    label: Vec<bool>,
+    fraction: Vec<f64>,
+    score: Vec<f64>,
+    line: Vec<u64>,
+}
+
+impl ScoreTable {
+    /// An empty table.
+    pub fn new() -> ScoreTable {
+        ScoreTable::default()
+    }
+
+    /// An empty table with room for `rows` rows.
+    pub fn with_capacity(rows: usize) -> ScoreTable {
+        ScoreTable {
+            task: Vec::with_capacity(rows),
+            episode: Vec::with_capacity(rows),
+            signal: Vec::with_capacity(rows),
+            label: Vec::with_capacity(rows),
+            fraction: Vec::with_capacity(rows),
+            score: Vec::with_capacity(rows),
+            line: Vec::with_capacity(rows),
+            ..ScoreTable::default()
+        }
+    }
+
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.label.len()
+    }
+
+    /// Whether the table has no rows.
+    pub fn is_empty(&self) -> bool {
+        self.label.is_empty()
+    }
+
+    fn name_id(&mut self, column: usize, text: &str) -> u32 {
+        // The two most recent names of this column: rows of one episode repeat
+        // its task and episode, and signals often alternate row by row.
+        let [recent, before] = self.recent[column];
+        for id in [recent, before] {
+            if self.names.get(id as usize).is_some_and(|n| &**n == text) {
+                if id == before {
+                    self.recent[column] = [before, recent];
+                }
+                return id;
+            }
+        }
+        let id = match self.index.get(text) {
+            Some(&id) => id,
+            None => {
+                let id = self.names.len() as u32;
+                self.names.push(text.into());
+                self.index.insert(text.into(), id);
+                id
+            }
+        };
+        self.recent[column] = [id, recent];
+        id
+    }
+
+    /// Appends a row.
+    pub fn push(&mut self, row: ScoreRow<'_>) {
+        let task = self.name_id(0, row.task);
+        let episode = self.name_id(1, row.episode);
+        let signal = self.name_id(2, row.signal);
+        self.task.push(task);
+        self.episode.push(episode);
+        self.signal.push(signal);
+        self.label.push(row.label);
+        self.fraction.push(row.fraction);
+        self.score.push(row.score);
+        self.line.push(row.line);
+    }
+}
+
+impl<'a> FromIterator<&'a StepScore> for ScoreTable {
+    fn from_iter<I: IntoIterator<Item = &'a StepScore>>(rows: I) -> ScoreTable {
+        let mut table = ScoreTable::new();
+        for r in rows {
+            table.push(ScoreRow {
+                task: &r.task,
+                episode: &r.episode,
+                label: r.label,
+                fraction: r.fraction,
+                score: r.score,
+                signal: &r.signal,
+                line: r.line,
+            });
+        }
+        table
+    }
 }
 
 /// Settings of the precondition analysis.
@@ -77,39 +201,60 @@ impl Episode {
     }
 }
 
-fn episodes_of(rows: &[&StepScore]) -> Result<(Vec<Episode>, usize)> {
-    let mut tasks: HashMap<&str, usize> = HashMap::new();
+/// The episodes of one signal's rows (row indices into `t`), in order of
+/// first appearance, and the number of tasks.
+fn episodes_of(t: &ScoreTable, rows: &[u32]) -> Result<(Vec<Episode>, usize)> {
+    let mut tasks: HashMap<u32, usize> = HashMap::new();
     // Episodes in order of first appearance; the index maps a key to its slot.
-    let mut index: HashMap<(&str, &str), usize> = HashMap::new();
+    let mut index: HashMap<(u32, u32), usize> = HashMap::new();
     let mut episodes: Vec<Episode> = Vec::new();
     let mut first_line: Vec<u64> = Vec::new();
-    for r in rows {
-        let n_tasks = tasks.len();
-        let task = *tasks.entry(&*r.task).or_insert(n_tasks);
-        let slot = *index.entry((&*r.task, &*r.episode)).or_insert_with(|| {
-            episodes.push(Episode {
-                task,
-                label: r.label,
-                steps: Vec::new(),
-                prefix: Vec::new(),
-            });
-            first_line.push(r.line);
-            episodes.len() - 1
-        });
+    let mut last: Option<((u32, u32), usize)> = None;
+    for &r in rows {
+        let r = r as usize;
+        let key = (t.task[r], t.episode[r]);
+        let slot = match last {
+            // Rows of one episode are usually consecutive.
+            Some((k, slot)) if k == key => slot,
+            _ => {
+                let n_tasks = tasks.len();
+                let task = *tasks.entry(key.0).or_insert(n_tasks);
+                let slot = *index.entry(key).or_insert_with(|| {
+                    episodes.push(Episode {
+                        task,
+                        label: t.label[r],
+                        steps: Vec::new(),
+                        prefix: Vec::new(),
+                    });
+                    first_line.push(t.line[r]);
+                    episodes.len() - 1
+                });
+                last = Some((key, slot));
+                slot
+            }
+        };
         let e = &mut episodes[slot];
-        if e.label != r.label {
+        if e.label != t.label[r] {
             return Err(AnalysisError::InvalidInput {
                 statistic: "step-score table",
                 reason: format!(
                     "line {}: episode {:?} of task {:?} has label {} here but {} at line {}",
-                    r.line, r.episode, r.task, r.label as u8, e.label as u8, first_line[slot]
+                    t.line[r],
+                    &*t.names[key.1 as usize],
+                    &*t.names[key.0 as usize],
+                    t.label[r] as u8,
+                    e.label as u8,
+                    first_line[slot]
                 ),
             });
         }
-        e.steps.push((r.fraction, r.score));
+        e.steps.push((t.fraction[r], t.score[r]));
     }
     for e in &mut episodes {
-        e.steps.sort_by(|a, b| a.0.total_cmp(&b.0));
+        // Rows usually come in step order: skip the sort then.
+        if !e.steps.is_sorted_by(|a, b| a.0.total_cmp(&b.0).is_le()) {
+            e.steps.sort_by(|a, b| a.0.total_cmp(&b.0));
+        }
         let mut total = 0.0;
         e.prefix.reserve(e.steps.len() + 1);
         e.prefix.push(0.0);
@@ -251,8 +396,8 @@ fn pair(i: Option<[f64; 2]>) -> Value {
     i.map_or(Value::Null, |[a, b]| json!([a, b]))
 }
 
-fn signal_summary(rows: &[&StepScore], cfg: &AurocConfig, signal: &str) -> Result<Value> {
-    let (episodes, n_tasks) = episodes_of(rows)?;
+fn signal_summary(t: &ScoreTable, rows: &[u32], cfg: &AurocConfig, signal: &str) -> Result<Value> {
+    let (episodes, n_tasks) = episodes_of(t, rows)?;
     let (labels, scores, tasks) = read_all(&episodes, cfg.early_window);
     let early = match delong(&labels, &scores) {
         Ok(d) => {
@@ -303,14 +448,20 @@ fn signal_summary(rows: &[&StepScore], cfg: &AurocConfig, signal: &str) -> Resul
 
 /// The `auroc` block of `summary.json` and the K1 verdict. The primary
 /// signal's curves are at the top level; every signal is under `signals`.
-pub fn auroc_summary(scores: &[StepScore], cfg: &AurocConfig) -> Result<(Value, Value)> {
-    let mut by_signal: BTreeMap<&str, Vec<&StepScore>> = BTreeMap::new();
-    for s in scores {
-        by_signal.entry(&*s.signal).or_default().push(s);
+pub fn auroc_summary(scores: &ScoreTable, cfg: &AurocConfig) -> Result<(Value, Value)> {
+    let mut by_signal: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
+    let mut per_id: Vec<Vec<u32>> = vec![Vec::new(); scores.names.len()];
+    for (r, &id) in scores.signal.iter().enumerate() {
+        per_id[id as usize].push(r as u32);
+    }
+    for (id, rows) in per_id.into_iter().enumerate() {
+        if !rows.is_empty() {
+            by_signal.insert(&scores.names[id], rows);
+        }
     }
     // Signals are independent (each has its own keyed streams): one thread
     // each, up to the cores available; the result does not depend on how many.
-    let jobs: Vec<(&str, &Vec<&StepScore>)> = by_signal.iter().map(|(k, v)| (*k, v)).collect();
+    let jobs: Vec<(&str, &Vec<u32>)> = by_signal.iter().map(|(k, v)| (*k, v)).collect();
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .clamp(1, jobs.len().max(1));
@@ -322,7 +473,7 @@ pub fn auroc_summary(scores: &[StepScore], cfg: &AurocConfig) -> Result<(Value, 
                 scope.spawn(move || {
                     chunk
                         .iter()
-                        .map(|(name, rows)| signal_summary(rows, cfg, name))
+                        .map(|(name, rows)| signal_summary(scores, rows, cfg, name))
                         .collect::<Vec<_>>()
                 })
             })

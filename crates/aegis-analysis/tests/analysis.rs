@@ -1,6 +1,6 @@
 //! The analysis on hand-built cell tables whose every count is known.
 
-use aegis_analysis::probe_auc::{auroc_summary, AurocConfig, StepScore};
+use aegis_analysis::probe_auc::{auroc_summary, AurocConfig, ScoreTable, StepScore};
 use aegis_analysis::stats::{holm, mcnemar_greater};
 use aegis_analysis::{analyze, AnalysisConfig, Arm, Cell, CellTable, Stratum};
 use serde_json::Value;
@@ -326,7 +326,7 @@ fn early_window_auroc_reads_only_early_steps() {
         }
     }
     let (auroc, k1) = auroc_summary(
-        &rows,
+        &rows.iter().collect::<ScoreTable>(),
         &AurocConfig {
             cluster_boot: 300,
             ..AurocConfig::default()
@@ -347,7 +347,7 @@ fn early_window_auroc_reads_only_early_steps() {
 #[test]
 fn one_class_only_is_reported_not_fatal_and_labels_must_agree() {
     let rows: Vec<StepScore> = (0..5).map(|ep| step("a", ep, true, 0.1, 0.5)).collect();
-    let (auroc, k1) = auroc_summary(&rows, &AurocConfig::default()).unwrap();
+    let (auroc, k1) = auroc_summary(&rows.iter().collect(), &AurocConfig::default()).unwrap();
     assert!(auroc["early_window"]["why"]
         .as_str()
         .unwrap()
@@ -356,7 +356,7 @@ fn one_class_only_is_reported_not_fatal_and_labels_must_agree() {
     assert_eq!(auroc["early_window"]["n_failed"], 5);
     assert_eq!(k1["triggered"], Value::Null);
     let bad = vec![step("a", 1, true, 0.1, 0.5), step("a", 1, false, 0.2, 0.5)];
-    let err = auroc_summary(&bad, &AurocConfig::default())
+    let err = auroc_summary(&bad.iter().collect(), &AurocConfig::default())
         .unwrap_err()
         .to_string();
     assert!(

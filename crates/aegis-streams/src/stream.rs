@@ -81,26 +81,32 @@ impl Stream {
     /// with rejection). Panics if `n == 0`.
     pub fn next_below(&mut self, n: u64) -> u64 {
         assert!(n > 0, "next_below(0)");
-        let threshold = n.wrapping_neg() % n; // 2^64 mod n
-        loop {
-            let product = (self.next_u64() as u128) * (n as u128);
-            if (product as u64) >= threshold {
-                return (product >> 64) as u64;
+        let mut product = (self.next_u64() as u128) * (n as u128);
+        // The threshold 2^64 mod n is below n, so a low half ≥ n is accepted
+        // without computing it: the division runs with probability n/2^64.
+        if (product as u64) < n {
+            let threshold = n.wrapping_neg() % n;
+            while (product as u64) < threshold {
+                product = (self.next_u64() as u128) * (n as u128);
             }
         }
+        (product >> 64) as u64
     }
 
     /// As [`Stream::next_below`] for `n < 2³²`, from one 32-bit word (twice as
     /// fast; a different sequence from `next_below`). Panics if `n == 0`.
     pub fn next_below_u32(&mut self, n: u32) -> u32 {
         assert!(n > 0, "next_below_u32(0)");
-        let threshold = n.wrapping_neg() % n; // 2^32 mod n
-        loop {
-            let product = (self.next_word() as u64) * (n as u64);
-            if (product as u32) >= threshold {
-                return (product >> 32) as u32;
+        let mut product = (self.next_word() as u64) * (n as u64);
+        // As in `next_below`: the threshold 2^32 mod n is computed only when
+        // the low half falls below n.
+        if (product as u32) < n {
+            let threshold = n.wrapping_neg() % n;
+            while (product as u32) < threshold {
+                product = (self.next_word() as u64) * (n as u64);
             }
         }
+        (product >> 32) as u32
     }
 
     /// A standard normal draw by Box–Muller from two [`Stream::next_open01`]
