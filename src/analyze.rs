@@ -470,7 +470,12 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
             started.elapsed().as_secs_f64()
         );
     }
-    write_json(&args.out.join("summary.json"), &summary)
+    write_json(&args.out.join("summary.json"), &summary)?;
+    // The process exits next: returning the cell table's and the summary's
+    // many small allocations one by one took about 6 ms of a 110 ms run
+    // (measured on the paper-size bench input), for memory the exit frees anyway.
+    std::mem::forget((table, sweep, summary));
+    Ok(())
 }
 
 fn print_headline(s: &Value) {

@@ -357,9 +357,7 @@ fn cluster_ci(
             if weight[a] == 0.0 {
                 continue;
             }
-            let row = &pairs[a * t..(a + 1) * t];
-            let inner: f64 = (0..t).map(|b| weight[b] * row[b]).sum();
-            u_stat += weight[a] * inner;
+            u_stat += weight[a] * exact_dot(&weight, &pairs[a * t..(a + 1) * t]);
         }
         values.push(u_stat / (positives * negatives));
     }
@@ -367,6 +365,27 @@ fn cluster_ci(
         return (None, skipped);
     }
     (Some(percentile_interval(&mut values)), skipped)
+}
+
+/// `Σ w[i]·m[i]` for integer weights and half-integer counts. Every partial
+/// sum is a multiple of ½ far below 2⁵³, so it is exact in any order: four
+/// independent accumulators give the same bits as a left-to-right sum, and
+/// let the compiler keep four lanes busy.
+fn exact_dot(w: &[f64], m: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let (wc, mc) = (w.chunks_exact(4), m.chunks_exact(4));
+    let tail: f64 = wc
+        .remainder()
+        .iter()
+        .zip(mc.remainder())
+        .map(|(a, b)| a * b)
+        .sum();
+    for (a, b) in wc.zip(mc) {
+        for k in 0..4 {
+            acc[k] += a[k] * b[k];
+        }
+    }
+    acc[0] + acc[1] + acc[2] + acc[3] + tail
 }
 
 /// The empirical ROC curve `[fpr, tpr]`, one point per distinct threshold,

@@ -201,6 +201,7 @@ impl Plot for RtrBars<'_> {
         let labels: Vec<String> = arms.iter().map(|(a, _, _)| arm_label(a)).collect();
         chart
             .configure_mesh()
+            .max_light_lines(0)
             .disable_x_mesh()
             .x_labels(arms.len())
             .x_label_formatter(&|x: &f64| {
@@ -250,6 +251,7 @@ impl Plot for RecoveryCompute<'_> {
         )?;
         chart
             .configure_mesh()
+            .max_light_lines(0)
             .x_desc("duty cycle ρ (strong steps / executed steps)")
             .y_desc("RTR")
             .label_style(("sans-serif", 14))
@@ -335,6 +337,7 @@ impl Plot for Forest<'_> {
         )?;
         chart
             .configure_mesh()
+            .max_light_lines(0)
             .disable_y_mesh()
             .y_labels(names.len())
             .y_label_formatter(&|y: &f64| {
@@ -424,6 +427,7 @@ impl Plot for StrataBars<'_> {
         )?;
         chart
             .configure_mesh()
+            .max_light_lines(0)
             .disable_x_mesh()
             .x_labels(3)
             .x_label_formatter(&|x: &f64| {
@@ -521,6 +525,7 @@ impl Plot for Roc<'_> {
         let mut chart = cartesian(area, "Early-window ROC", STANDARD, 0.0..1.0, 0.0..1.0)?;
         chart
             .configure_mesh()
+            .max_light_lines(0)
             .x_desc("false-positive rate")
             .y_desc("true-positive rate (failures caught)")
             .label_style(("sans-serif", 14))
@@ -579,6 +584,7 @@ impl Plot for AurocByFraction<'_> {
         )?;
         chart
             .configure_mesh()
+            .max_light_lines(0)
             .x_desc("read fraction f (steps with t ≤ fT)")
             .y_desc("AUROC")
             .label_style(("sans-serif", 14))
@@ -681,6 +687,7 @@ impl Plot for CostWedge<'_> {
         let names = ["always strong", "AEGIS (B)"];
         chart
             .configure_mesh()
+            .max_light_lines(0)
             .disable_x_mesh()
             .x_labels(2)
             .x_label_formatter(&|x: &f64| {
@@ -770,6 +777,7 @@ impl Plot for Robustness<'_> {
             )?;
             chart
                 .configure_mesh()
+                .max_light_lines(0)
                 .x_desc("RTR gap")
                 .y_desc("redraws")
                 .x_labels(4)
@@ -834,6 +842,7 @@ impl Plot for AlphaSweep<'_> {
         )?;
         chart
             .configure_mesh()
+            .max_light_lines(0)
             .x_desc("duty cycle ρ of B (overhead)")
             .y_desc("RTR of B")
             .label_style(("sans-serif", 14))
@@ -952,6 +961,7 @@ impl Plot for Strip<'_> {
         )?;
         chart
             .configure_mesh()
+            .max_light_lines(0)
             .disable_mesh()
             .y_labels(episodes.len().max(1))
             .y_label_formatter(&|y: &f64| {
