@@ -8,6 +8,8 @@ use anyhow::{bail, Context, Result};
 /// A CSV file read whole, with its header mapped to column indices.
 pub struct CsvTable {
     path: PathBuf,
+    /// `path` as displayed, computed once: every row's origin starts with it.
+    shown: String,
     columns: HashMap<String, usize>,
     header: Vec<String>,
     rows: Vec<(u64, csv::StringRecord)>,
@@ -78,6 +80,7 @@ impl CsvTable {
         }
         let table = CsvTable {
             path: path.to_path_buf(),
+            shown: path.display().to_string(),
             columns,
             header,
             rows: Vec::new(),
@@ -195,7 +198,11 @@ impl Row<'_> {
 
     /// The file and line, as `path: line N` (the form every error uses).
     pub fn origin(&self) -> String {
-        format!("{}: line {}", self.table.path.display(), self.line)
+        use std::fmt::Write;
+        let mut origin = String::with_capacity(self.table.shown.len() + 12);
+        origin.push_str(&self.table.shown);
+        let _ = write!(origin, ": line {}", self.line);
+        origin
     }
 
     /// A non-negative integer.

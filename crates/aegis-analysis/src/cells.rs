@@ -145,39 +145,71 @@ pub struct Cell {
     pub origin: String,
 }
 
+/// The sort key of a row: pairing unit, arm, draw.
+fn key(c: &Cell) -> (&str, i64, Arm, u32) {
+    (c.task.as_str(), c.seed, c.arm, c.draw)
+}
+
 /// The (task, seed) a cell belongs to: the unit of pairing.
 pub type CellKey = (String, i64);
 
 /// A validated cell table, indexed by pairing unit, arm and draw.
 #[derive(Clone, Debug)]
 pub struct CellTable {
-    /// `(task, seed) → arm → draw → cell`.
-    pub by_key: BTreeMap<CellKey, BTreeMap<Arm, BTreeMap<u32, Cell>>>,
+    /// `(task, seed) → arm → draw → cell`. Cells are boxed: a map node holds
+    /// eleven values, so unboxed ~200-byte cells made every one- or two-draw
+    /// map cost 2 KB (13 MB for a paper-size table, against 3 MB boxed).
+    pub by_key: BTreeMap<CellKey, BTreeMap<Arm, BTreeMap<u32, Box<Cell>>>>,
     /// Rows read.
     pub rows: usize,
 }
 
 impl CellTable {
     /// Indexes the rows; a duplicate `(task, seed, arm, draw)` is an error naming both rows.
-    pub fn new(cells: Vec<Cell>) -> Result<CellTable> {
+    pub fn new(mut cells: Vec<Cell>) -> Result<CellTable> {
         let rows = cells.len();
-        let mut by_key: BTreeMap<CellKey, BTreeMap<Arm, BTreeMap<u32, Cell>>> = BTreeMap::new();
-        for cell in cells {
-            let slot = by_key
-                .entry((cell.task.clone(), cell.seed))
-                .or_default()
-                .entry(cell.arm)
-                .or_default();
-            if let Some(previous) = slot.get(&cell.draw) {
-                return Err(AnalysisError::InvalidInput {
-                    statistic: "cell table",
-                    reason: format!(
-                        "{}: duplicate row for task {:?}, seed {}, arm {}, draw {} (first at {})",
-                        cell.origin, cell.task, cell.seed, cell.arm, cell.draw, previous.origin
-                    ),
-                });
+        // Sorting once and filling the maps in key order is several times
+        // faster than inserting rows in file order into nested maps. The sort
+        // is stable, so equal keys keep their file order: the first of two
+        // duplicates is the earlier row.
+        let mut order: Vec<usize> = (0..rows).collect();
+        order.sort_by(|&a, &b| key(&cells[a]).cmp(&key(&cells[b])));
+        // Of all duplicate pairs, report the one whose later row comes first
+        // in the file, as reading the file row by row would.
+        let duplicate = order
+            .windows(2)
+            .filter(|w| key(&cells[w[0]]) == key(&cells[w[1]]))
+            .min_by_key(|w| w[1]);
+        if let Some(w) = duplicate {
+            let (previous, cell) = (&cells[w[0]], &cells[w[1]]);
+            return Err(AnalysisError::InvalidInput {
+                statistic: "cell table",
+                reason: format!(
+                    "{}: duplicate row for task {:?}, seed {}, arm {}, draw {} (first at {})",
+                    cell.origin, cell.task, cell.seed, cell.arm, cell.draw, previous.origin
+                ),
+            });
+        }
+        // Move the cells out in key order.
+        let mut slots: Vec<Option<Cell>> = cells.drain(..).map(Some).collect();
+        let mut sorted = order
+            .iter()
+            .map(|&i| slots[i].take().expect("each row is taken once"))
+            .peekable();
+        let mut by_key: BTreeMap<CellKey, BTreeMap<Arm, BTreeMap<u32, Box<Cell>>>> =
+            BTreeMap::new();
+        while let Some(first) = sorted.next() {
+            let (task, seed) = (first.task.clone(), first.seed);
+            let mut arms: BTreeMap<Arm, BTreeMap<u32, Box<Cell>>> = BTreeMap::new();
+            let mut pending = Some(first);
+            while let Some(cell) = pending.take().or_else(|| {
+                sorted.next_if(|c| c.task == task && c.seed == seed)
+            }) {
+                arms.entry(cell.arm)
+                    .or_default()
+                    .insert(cell.draw, Box::new(cell));
             }
-            slot.insert(cell.draw, cell);
+            by_key.insert((task, seed), arms);
         }
         Ok(CellTable { by_key, rows })
     }
