@@ -22,23 +22,31 @@ cargo run --release --quiet --example make_analyze_example -- --seeds 70 --score
 pin=""
 command -v taskset >/dev/null && pin="taskset -c 0"
 
-runs=5
+runs=7
 # Median wall time of `aegis analyze` over $runs runs, with an optional CPU pin.
+# Each run writes into a fresh output directory, and `sync` before each run
+# flushes what the previous one wrote, so that no run pays for another's
+# disk writeback. One untimed run first warms the page cache for the binary.
 time_rust() {
   local times=()
+  $1 target/release/aegis analyze --cells "$data/cells.csv" --scores "$data/scores.csv" --out "$data/out" 2>/dev/null
   for _ in $(seq $runs); do
+    rm -rf "$data/out"
+    sync
     local start end
     start=$(date +%s.%N)
     $1 target/release/aegis analyze --cells "$data/cells.csv" --scores "$data/scores.csv" --out "$data/out" 2>/dev/null
     end=$(date +%s.%N)
     times+=("$(echo "$end - $start" | bc -l)")
   done
+  echo "  $( [ -n "$1" ] && echo pinned || echo 'all cores'): $(printf '%s ' "${times[@]}")" >&2
   printf '%s\n' "${times[@]}" | sort -g | sed -n "$(( (runs + 1) / 2 ))p"
 }
+sync
 rust_one=$(time_rust "$pin")
 rust_all=$(time_rust "")
 
-$pin "$venv/bin/python" benches/analysis_reference.py --cells "$data/cells.csv" --scores "$data/scores.csv" --repeat 3 > "$data/reference.json"
+$pin "$venv/bin/python" benches/analysis_reference.py --cells "$data/cells.csv" --scores "$data/scores.csv" --repeat 5 > "$data/reference.json"
 "$venv/bin/python" - "$rust_one" "$rust_all" "$data/reference.json" <<'PY'
 import json, os, sys
 one, every = float(sys.argv[1]), float(sys.argv[2])

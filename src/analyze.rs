@@ -9,7 +9,7 @@ use aegis_analysis::{analyze, AnalysisConfig, Arm, Cell, CellTable, Stratum};
 use anyhow::{bail, Context, Result};
 use serde_json::Value;
 
-use crate::csv_table::CsvTable;
+use crate::csv_table::{CsvTable, Row};
 use crate::output::write_json;
 
 /// Analyse a rollout set: RTR on the A-failing pool, the primary family
@@ -78,102 +78,144 @@ pub struct AnalyzeArgs {
     out: PathBuf,
 }
 
-fn read_cells(path: &Path) -> Result<Vec<Cell>> {
-    let t = CsvTable::read(path)?;
-    let task = t.require("task")?;
-    let seed = t.require("seed")?;
-    let arm = t.require("arm")?;
-    let success = t.require("success")?;
-    let opt = |name: &str| t.optional(name);
-    let (draw, steps, horizon, strong, fires, halted, stratum, host, compute) = (
-        opt("draw"),
-        opt("steps"),
-        opt("horizon"),
-        opt("strong_steps"),
-        opt("fires"),
-        opt("halted"),
-        opt("stratum"),
-        opt("host"),
-        opt("compute"),
-    );
-    let alpha = opt("alpha");
-    let mut cells = Vec::with_capacity(t.len());
-    for row in t.rows() {
-        let count = |c: Option<usize>| -> Result<Option<u64>> {
-            match c {
-                Some(c) if !row.text(c).is_empty() => Ok(Some(row.count(c)? as u64)),
-                _ => Ok(None),
+/// The cell table's rows: those at the headline α (or without an `alpha`)
+/// and, second, the B rows of the α sweep at other levels.
+fn read_cells(path: &Path, headline_alpha: f64) -> Result<(Vec<Cell>, Vec<Cell>)> {
+    // A row takes at least ~20 bytes: reserve rather than grow.
+    let guess = std::fs::metadata(path).map_or(0, |m| m.len() as usize / 40);
+    let (mut cells, mut sweep) = (Vec::with_capacity(guess), Vec::new());
+    CsvTable::stream(
+        path,
+        |t| columns(t),
+        |c, row| {
+            let cell = cell_of(c, &row)?;
+            if cell
+                .alpha
+                .is_none_or(|a| (a - headline_alpha).abs() < 1e-12)
+            {
+                cells.push(cell);
+            } else {
+                sweep.push(cell);
             }
-        };
-        let task_name = row.text(task);
-        if task_name.is_empty() {
-            return Err(row.error(task, "a task name is required"));
-        }
-        let arm_value = Arm::parse(row.text(arm)).map_err(|e| row.error(arm, &e.to_string()))?;
-        let stratum_value = match stratum {
-            Some(c) if !row.text(c).is_empty() => {
-                Some(Stratum::parse(row.text(c)).map_err(|e| row.error(c, &e.to_string()))?)
-            }
-            _ => None,
-        };
-        let compute_value = match compute {
-            Some(c) if !row.text(c).is_empty() => {
-                let v = row.float(c)?;
-                if !v.is_finite() || v < 0.0 {
-                    return Err(row.error(c, "compute units are finite and >= 0"));
-                }
-                Some(v)
-            }
-            _ => None,
-        };
-        let draw_value = count(draw)?.unwrap_or(0);
-        let alpha_value = match alpha {
-            Some(c) if !row.text(c).is_empty() => {
-                let v = row.float(c)?;
-                if !(v > 0.0 && v < 1.0) {
-                    return Err(row.error(c, "α lies in (0, 1)"));
-                }
-                Some(v)
-            }
-            _ => None,
-        };
-        let cell = Cell {
-            task: task_name.to_string(),
-            seed: row.integer(seed)?,
-            arm: arm_value,
-            draw: u32::try_from(draw_value)
-                .map_err(|_| row.error(draw.expect("draw column"), "too large"))?,
-            success: row.flag(success)?,
-            steps: count(steps)?,
-            horizon: count(horizon)?,
-            strong_steps: count(strong)?,
-            fires: count(fires)?,
-            halted: match halted {
-                Some(c) if !row.text(c).is_empty() => row.flag(c)?,
-                _ => false,
-            },
-            stratum: stratum_value,
-            host: host
-                .map(|c| row.text(c).to_string())
-                .filter(|h| !h.is_empty()),
-            compute: compute_value,
-            alpha: alpha_value,
-            origin: row.origin(),
-        };
-        if let (Some(s), Some(k)) = (cell.steps, cell.strong_steps) {
-            if k > s {
-                return Err(row.error(
-                    strong.expect("strong_steps column"),
-                    &format!("exceeds steps = {s}"),
-                ));
-            }
-        }
-        cells.push(cell);
-    }
-    if cells.is_empty() {
+            Ok(())
+        },
+    )?;
+    if cells.is_empty() && sweep.is_empty() {
         bail!("{}: the cell table has no rows", path.display());
     }
-    Ok(cells)
+    Ok((cells, sweep))
+}
+
+/// Column indices of the cell table: required, then optional.
+struct CellColumns {
+    task: usize,
+    seed: usize,
+    arm: usize,
+    success: usize,
+    draw: Option<usize>,
+    steps: Option<usize>,
+    horizon: Option<usize>,
+    strong: Option<usize>,
+    fires: Option<usize>,
+    halted: Option<usize>,
+    stratum: Option<usize>,
+    host: Option<usize>,
+    compute: Option<usize>,
+    alpha: Option<usize>,
+}
+
+fn columns(t: &CsvTable) -> Result<CellColumns> {
+    Ok(CellColumns {
+        task: t.require("task")?,
+        seed: t.require("seed")?,
+        arm: t.require("arm")?,
+        success: t.require("success")?,
+        draw: t.optional("draw"),
+        steps: t.optional("steps"),
+        horizon: t.optional("horizon"),
+        strong: t.optional("strong_steps"),
+        fires: t.optional("fires"),
+        halted: t.optional("halted"),
+        stratum: t.optional("stratum"),
+        host: t.optional("host"),
+        compute: t.optional("compute"),
+        alpha: t.optional("alpha"),
+    })
+}
+
+/// One row of the cell table, validated.
+fn cell_of(c: &CellColumns, row: &Row<'_>) -> Result<Cell> {
+    let count = |col: Option<usize>| -> Result<Option<u64>> {
+        match col {
+            Some(col) if !row.text(col).is_empty() => Ok(Some(row.count(col)? as u64)),
+            _ => Ok(None),
+        }
+    };
+    let task_name = row.text(c.task);
+    if task_name.is_empty() {
+        return Err(row.error(c.task, "a task name is required"));
+    }
+    let arm = Arm::parse(row.text(c.arm)).map_err(|e| row.error(c.arm, &e.to_string()))?;
+    let stratum = match c.stratum {
+        Some(col) if !row.text(col).is_empty() => {
+            Some(Stratum::parse(row.text(col)).map_err(|e| row.error(col, &e.to_string()))?)
+        }
+        _ => None,
+    };
+    let compute = match c.compute {
+        Some(col) if !row.text(col).is_empty() => {
+            let v = row.float(col)?;
+            if !v.is_finite() || v < 0.0 {
+                return Err(row.error(col, "compute units are finite and >= 0"));
+            }
+            Some(v)
+        }
+        _ => None,
+    };
+    let draw = count(c.draw)?.unwrap_or(0);
+    let alpha = match c.alpha {
+        Some(col) if !row.text(col).is_empty() => {
+            let v = row.float(col)?;
+            if !(v > 0.0 && v < 1.0) {
+                return Err(row.error(col, "α lies in (0, 1)"));
+            }
+            Some(v)
+        }
+        _ => None,
+    };
+    let cell = Cell {
+        task: task_name.to_string(),
+        seed: row.integer(c.seed)?,
+        arm,
+        draw: u32::try_from(draw)
+            .map_err(|_| row.error(c.draw.expect("draw column"), "too large"))?,
+        success: row.flag(c.success)?,
+        steps: count(c.steps)?,
+        horizon: count(c.horizon)?,
+        strong_steps: count(c.strong)?,
+        fires: count(c.fires)?,
+        halted: match c.halted {
+            Some(col) if !row.text(col).is_empty() => row.flag(col)?,
+            _ => false,
+        },
+        stratum,
+        host: c
+            .host
+            .map(|col| row.text(col).to_string())
+            .filter(|h| !h.is_empty()),
+        compute,
+        alpha,
+        origin: row.origin(),
+    };
+    if let (Some(s), Some(k)) = (cell.steps, cell.strong_steps) {
+        if k > s {
+            return Err(row.error(
+                c.strong.expect("strong_steps column"),
+                &format!("exceeds steps = {s}"),
+            ));
+        }
+    }
+    Ok(cell)
 }
 
 fn read_traces(path: &Path) -> Result<Vec<TraceStep>> {
@@ -397,9 +439,7 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
             })
         });
         let cells_part = (|| -> Result<(CellTable, Vec<Cell>, Value)> {
-            let (cells, sweep): (Vec<Cell>, Vec<Cell>) = read_cells(&args.cells)?
-                .into_iter()
-                .partition(|c| c.alpha.is_none_or(|a| (a - headline_alpha).abs() < 1e-12));
+            let (cells, sweep) = read_cells(&args.cells, headline_alpha)?;
             if !cells.iter().any(|c| c.arm == Arm::A) && sweep.iter().any(|c| c.arm == Arm::A) {
                 bail!(
                     "{}: every arm-A row has an alpha other than the headline --alpha {headline_alpha}; \

@@ -202,9 +202,10 @@ impl CellTable {
             let (task, seed) = (first.task.clone(), first.seed);
             let mut arms: BTreeMap<Arm, BTreeMap<u32, Box<Cell>>> = BTreeMap::new();
             let mut pending = Some(first);
-            while let Some(cell) = pending.take().or_else(|| {
-                sorted.next_if(|c| c.task == task && c.seed == seed)
-            }) {
+            while let Some(cell) = pending
+                .take()
+                .or_else(|| sorted.next_if(|c| c.task == task && c.seed == seed))
+            {
                 arms.entry(cell.arm)
                     .or_default()
                     .insert(cell.draw, Box::new(cell));

@@ -304,8 +304,11 @@ fn cluster_ci(
         return (None, 0);
     }
     let t = n_tasks;
-    let mut order: Vec<usize> = (0..scores.len()).collect();
-    order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]));
+    // Within a run of tied scores the order is moot: every sum below is of
+    // whole and half counts, exact in any order.
+    let mut sorted: Vec<(f64, usize)> = scores.iter().copied().zip(0..).collect();
+    sorted.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    let order: Vec<usize> = sorted.iter().map(|&(_, i)| i).collect();
     let mut pairs = vec![0.0f64; t * t]; // M[t][u], row = positive's task
     let mut neg_below = vec![0.0f64; t];
     let mut neg_here = vec![0.0f64; t];
@@ -339,6 +342,7 @@ fn cluster_ci(
     }
     let mut s = stream(cfg.seed, purpose);
     let mut weight = vec![0.0f64; t];
+    let mut drawn: Vec<usize> = Vec::with_capacity(t);
     let mut values = Vec::with_capacity(cfg.cluster_boot);
     let mut skipped = 0;
     for _ in 0..cfg.cluster_boot {
@@ -352,12 +356,17 @@ fn cluster_ci(
             skipped += 1;
             continue;
         }
+        // Only drawn tasks contribute: the pairs of their rows and columns.
+        // Weights are whole and pair counts half-integers, so every partial
+        // sum is a multiple of ½ far below 2⁵³: skipping the zero terms gives
+        // the full sum bit for bit.
+        drawn.clear();
+        drawn.extend((0..t).filter(|&k| weight[k] != 0.0));
         let mut u_stat = 0.0;
-        for a in 0..t {
-            if weight[a] == 0.0 {
-                continue;
-            }
-            u_stat += weight[a] * exact_dot(&weight, &pairs[a * t..(a + 1) * t]);
+        for &a in &drawn {
+            let row = &pairs[a * t..(a + 1) * t];
+            let inner: f64 = drawn.iter().map(|&b| weight[b] * row[b]).sum();
+            u_stat += weight[a] * inner;
         }
         values.push(u_stat / (positives * negatives));
     }
@@ -365,27 +374,6 @@ fn cluster_ci(
         return (None, skipped);
     }
     (Some(percentile_interval(&mut values)), skipped)
-}
-
-/// `Σ w[i]·m[i]` for integer weights and half-integer counts. Every partial
-/// sum is a multiple of ½ far below 2⁵³, so it is exact in any order: four
-/// independent accumulators give the same bits as a left-to-right sum, and
-/// let the compiler keep four lanes busy.
-fn exact_dot(w: &[f64], m: &[f64]) -> f64 {
-    let mut acc = [0.0f64; 4];
-    let (wc, mc) = (w.chunks_exact(4), m.chunks_exact(4));
-    let tail: f64 = wc
-        .remainder()
-        .iter()
-        .zip(mc.remainder())
-        .map(|(a, b)| a * b)
-        .sum();
-    for (a, b) in wc.zip(mc) {
-        for k in 0..4 {
-            acc[k] += a[k] * b[k];
-        }
-    }
-    acc[0] + acc[1] + acc[2] + acc[3] + tail
 }
 
 /// The empirical ROC curve `[fpr, tpr]`, one point per distinct threshold,

@@ -56,7 +56,11 @@ pub fn alpha_sweep(headline: &CellTable, headline_alpha: f64, sweep: &[Cell]) ->
     let headline_b: Vec<&Cell> = headline
         .by_key
         .values()
-        .filter_map(|m| m.get(&Arm::B).and_then(|d| d.values().next()).map(Box::as_ref))
+        .filter_map(|m| {
+            m.get(&Arm::B)
+                .and_then(|d| d.values().next())
+                .map(Box::as_ref)
+        })
         .collect();
     by_alpha
         .entry(headline_alpha.to_bits())

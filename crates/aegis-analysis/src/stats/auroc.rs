@@ -24,17 +24,19 @@ pub struct Delong {
 
 /// Midranks (1-based, ties share the mean rank) of `values`.
 fn midranks(values: &[f64]) -> Vec<f64> {
-    let mut order: Vec<usize> = (0..values.len()).collect();
-    order.sort_by(|&a, &b| values[a].total_cmp(&values[b]));
+    // Sorting (value, index) pairs in place is faster than sorting indices
+    // through the values; tied values share one rank, so their order is moot.
+    let mut order: Vec<(f64, usize)> = values.iter().copied().zip(0..).collect();
+    order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
     let mut ranks = vec![0.0; values.len()];
     let mut i = 0;
     while i < order.len() {
         let mut j = i;
-        while j + 1 < order.len() && values[order[j + 1]] == values[order[i]] {
+        while j + 1 < order.len() && order[j + 1].0 == order[i].0 {
             j += 1;
         }
         let rank = (i + j) as f64 / 2.0 + 1.0;
-        for &o in &order[i..=j] {
+        for &(_, o) in &order[i..=j] {
             ranks[o] = rank;
         }
         i = j + 1;
