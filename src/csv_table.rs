@@ -175,8 +175,11 @@ impl Row<'_> {
 
     /// A float (`nan`, `inf`, `-inf` are accepted here; callers decide what they mean).
     pub fn float(&self, column: usize) -> Result<f64> {
-        self.text(column)
-            .parse::<f64>()
+        let text = self.text(column);
+        if let Some(v) = plain_decimal(text.as_bytes()) {
+            return Ok(v);
+        }
+        text.parse::<f64>()
             .map_err(|_| self.error(column, "not a number"))
     }
 
@@ -210,5 +213,121 @@ impl Row<'_> {
         self.text(column)
             .parse::<usize>()
             .map_err(|_| self.error(column, "not a non-negative integer"))
+    }
+}
+
+/// Powers of ten exactly representable as `f64`.
+const POW10: [f64; 23] = [
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
+    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+];
+
+/// The value of a plain decimal (`[+-]digits[.digits]`, no exponent) whose
+/// digits form an integer `m ≤ 2⁵³` with at most 22 after the point, else
+/// `None`. Then `m` and `10^k` are exact and one IEEE division rounds
+/// correctly (Clinger's fast path), so the result is the one `str::parse`
+/// gives, bit for bit, at a fraction of its cost: the step-score table
+/// holds 300,000 such numbers. Anything else goes to `str::parse`.
+fn plain_decimal(text: &[u8]) -> Option<f64> {
+    let (negative, digits) = match text.first() {
+        Some(b'-') => (true, &text[1..]),
+        Some(b'+') => (false, &text[1..]),
+        _ => (false, text),
+    };
+    let (mut m, mut count, mut after_point, mut point) = (0u64, 0usize, 0usize, false);
+    for &c in digits {
+        match c {
+            b'0'..=b'9' => {
+                if count == 19 {
+                    return None;
+                }
+                m = m * 10 + u64::from(c - b'0');
+                count += 1;
+                after_point += usize::from(point);
+            }
+            b'.' if !point => point = true,
+            _ => return None,
+        }
+    }
+    if count == 0 || m > 1 << 53 || after_point >= POW10.len() {
+        return None;
+    }
+    let v = m as f64 / POW10[after_point];
+    Some(if negative { -v } else { v })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The fast path agrees with `str::parse` bit for bit wherever it answers,
+    /// and declines what it cannot do exactly.
+    #[test]
+    fn plain_decimals_parse_exactly_as_std() {
+        let fixed = [
+            "0",
+            "-0",
+            "+0",
+            "0.0",
+            "-0.0",
+            "5.",
+            ".5",
+            "-.5",
+            "0.000000",
+            "0.16864",
+            "1.000000",
+            "123456.789",
+            "9007199254740992",
+            "0.1",
+            "0.2",
+            "0.3",
+            "2.675",
+            "1e5",
+            "inf",
+            "nan",
+            ".",
+            "-",
+            "",
+            "1.2.3",
+            "12a",
+            "9007199254740993",
+            "0.00000000000000000000001",
+            "12345678901234567890",
+            "1234567890123456789",
+        ];
+        for t in fixed {
+            check(t);
+        }
+        for t in ["0.16864", "-0.5", "280", "0.000000"] {
+            assert!(
+                plain_decimal(t.as_bytes()).is_some(),
+                "{t:?} takes the fast path"
+            );
+        }
+        // Random decimals of up to 19 digits with the point anywhere.
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        for _ in 0..200_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let digits = 1 + (x % 19) as usize;
+            let mut t: String = (0..digits)
+                .map(|k| char::from(b'0' + ((x >> (k * 3 % 61)) % 10) as u8))
+                .collect();
+            let point = (x >> 40) as usize % (digits + 1);
+            t.insert(point, '.');
+            if x & (1 << 63) != 0 {
+                t.insert(0, '-');
+            }
+            check(&t);
+        }
+    }
+
+    fn check(t: &str) {
+        match (plain_decimal(t.as_bytes()), t.parse::<f64>()) {
+            (Some(fast), Ok(std)) => assert_eq!(fast.to_bits(), std.to_bits(), "{t:?}"),
+            (Some(fast), Err(_)) => panic!("{t:?}: fast path gave {fast}, std rejects it"),
+            (None, _) => {}
+        }
     }
 }

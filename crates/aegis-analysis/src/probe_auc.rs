@@ -309,30 +309,33 @@ fn cluster_ci(
     let mut sorted: Vec<(f64, usize)> = scores.iter().copied().zip(0..).collect();
     sorted.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
     let order: Vec<usize> = sorted.iter().map(|&(_, i)| i).collect();
-    let mut pairs = vec![0.0f64; t * t]; // M[t][u], row = positive's task
-    let mut neg_below = vec![0.0f64; t];
-    let mut neg_here = vec![0.0f64; t];
-    let (mut pos_count, mut neg_count) = (vec![0.0f64; t], vec![0.0f64; t]);
+    // Counts are kept as integers, pairs doubled (a tie counts 1 of 2):
+    // integer sums are exact and short-latency, and the final division gives
+    // the same bits as the half-integer floating-point sums would.
+    let mut pairs2 = vec![0u64; t * t]; // 2·M[t][u], row = positive's task
+    let mut neg_below = vec![0u64; t];
+    let mut neg_here = vec![0u64; t];
+    let (mut pos_count, mut neg_count) = (vec![0u64; t], vec![0u64; t]);
     let mut start = 0;
     while start < order.len() {
         let mut end = start + 1;
         while end < order.len() && scores[order[end]] == scores[order[start]] {
             end += 1;
         }
-        neg_here.fill(0.0);
+        neg_here.fill(0);
         for &i in &order[start..end] {
             if !labels[i] {
-                neg_here[tasks[i]] += 1.0;
-                neg_count[tasks[i]] += 1.0;
+                neg_here[tasks[i]] += 1;
+                neg_count[tasks[i]] += 1;
             }
         }
         for &i in &order[start..end] {
             if labels[i] {
-                let row = &mut pairs[tasks[i] * t..(tasks[i] + 1) * t];
+                let row = &mut pairs2[tasks[i] * t..(tasks[i] + 1) * t];
                 for u in 0..t {
-                    row[u] += neg_below[u] + 0.5 * neg_here[u];
+                    row[u] += 2 * neg_below[u] + neg_here[u];
                 }
-                pos_count[tasks[i]] += 1.0;
+                pos_count[tasks[i]] += 1;
             }
         }
         for u in 0..t {
@@ -341,33 +344,32 @@ fn cluster_ci(
         start = end;
     }
     let mut s = stream(cfg.seed, purpose);
-    let mut weight = vec![0.0f64; t];
+    let mut weight = vec![0u64; t];
     let mut drawn: Vec<usize> = Vec::with_capacity(t);
     let mut values = Vec::with_capacity(cfg.cluster_boot);
     let mut skipped = 0;
     for _ in 0..cfg.cluster_boot {
-        weight.fill(0.0);
+        weight.fill(0);
         for _ in 0..present.len() {
-            weight[present[s.next_below_u32(present.len() as u32) as usize]] += 1.0;
+            weight[present[s.next_below_u32(present.len() as u32) as usize]] += 1;
         }
-        let positives: f64 = (0..t).map(|k| weight[k] * pos_count[k]).sum();
-        let negatives: f64 = (0..t).map(|k| weight[k] * neg_count[k]).sum();
-        if positives == 0.0 || negatives == 0.0 {
+        let positives: u64 = (0..t).map(|k| weight[k] * pos_count[k]).sum();
+        let negatives: u64 = (0..t).map(|k| weight[k] * neg_count[k]).sum();
+        if positives == 0 || negatives == 0 {
             skipped += 1;
             continue;
         }
         // Only drawn tasks contribute: the pairs of their rows and columns.
-        // Weights are whole and pair counts half-integers, so every partial
-        // sum is a multiple of ½ far below 2⁵³: skipping the zero terms gives
-        // the full sum bit for bit.
         drawn.clear();
-        drawn.extend((0..t).filter(|&k| weight[k] != 0.0));
-        let mut u_stat = 0.0;
+        drawn.extend((0..t).filter(|&k| weight[k] != 0));
+        let mut u2: u64 = 0;
         for &a in &drawn {
-            let row = &pairs[a * t..(a + 1) * t];
-            let inner: f64 = drawn.iter().map(|&b| weight[b] * row[b]).sum();
-            u_stat += weight[a] * inner;
+            let row = &pairs2[a * t..(a + 1) * t];
+            let inner: u64 = drawn.iter().map(|&b| weight[b] * row[b]).sum();
+            u2 += weight[a] * inner;
         }
+        let u_stat = u2 as f64 * 0.5;
+        let (positives, negatives) = (positives as f64, negatives as f64);
         values.push(u_stat / (positives * negatives));
     }
     if values.is_empty() {
