@@ -184,31 +184,46 @@ impl Default for AurocConfig {
 pub const READ_FRACTIONS: [f64; 10] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0];
 const EDGE: f64 = 1e-9;
 
+/// The episodes of one signal, their steps stored back to back: episode `e`
+/// owns `steps[start..start + len]` and `prefix[start + e..start + e + len + 1]`.
+struct Episodes {
+    list: Vec<Episode>,
+    /// (fraction, score), sorted by fraction within each episode.
+    steps: Vec<(f64, f64)>,
+    /// Per episode: `0` then the running sums of its scores in step order.
+    prefix: Vec<f64>,
+    /// Distinct tasks.
+    n_tasks: usize,
+}
+
 struct Episode {
     task: usize,
     label: bool,
-    /// (fraction, score) sorted by fraction.
-    steps: Vec<(f64, f64)>,
-    /// `prefix[k]` = sum of the first `k` scores, in step order.
-    prefix: Vec<f64>,
+    start: usize,
+    len: usize,
 }
 
-impl Episode {
-    /// Mean score over steps with fraction ≤ `f`.
-    fn read(&self, f: f64) -> Option<f64> {
-        let k = self.steps.partition_point(|(x, _)| *x <= f + EDGE);
-        (k > 0).then(|| self.prefix[k] / k as f64)
+impl Episodes {
+    /// Mean score of episode `i` over its steps with fraction ≤ `f`.
+    fn read(&self, i: usize, f: f64) -> Option<f64> {
+        let e = &self.list[i];
+        let steps = &self.steps[e.start..e.start + e.len];
+        let k = steps.partition_point(|(x, _)| *x <= f + EDGE);
+        (k > 0).then(|| self.prefix[e.start + i + k] / k as f64)
     }
 }
 
 /// The episodes of one signal's rows (row indices into `t`), in order of
-/// first appearance, and the number of tasks.
-fn episodes_of(t: &ScoreTable, rows: &[u32]) -> Result<(Vec<Episode>, usize)> {
+/// first appearance. Two passes: the first finds each row's episode and
+/// counts, the second places the steps, so every episode's steps are one
+/// run of a single array instead of a vector grown row by row.
+fn episodes_of(t: &ScoreTable, rows: &[u32]) -> Result<Episodes> {
     let mut tasks: HashMap<u32, usize> = HashMap::new();
     // Episodes in order of first appearance; the index maps a key to its slot.
     let mut index: HashMap<(u32, u32), usize> = HashMap::new();
-    let mut episodes: Vec<Episode> = Vec::new();
+    let mut list: Vec<Episode> = Vec::new();
     let mut first_line: Vec<u64> = Vec::new();
+    let mut slots: Vec<u32> = Vec::with_capacity(rows.len());
     let mut last: Option<((u32, u32), usize)> = None;
     for &r in rows {
         let r = r as usize;
@@ -220,20 +235,20 @@ fn episodes_of(t: &ScoreTable, rows: &[u32]) -> Result<(Vec<Episode>, usize)> {
                 let n_tasks = tasks.len();
                 let task = *tasks.entry(key.0).or_insert(n_tasks);
                 let slot = *index.entry(key).or_insert_with(|| {
-                    episodes.push(Episode {
+                    list.push(Episode {
                         task,
                         label: t.label[r],
-                        steps: Vec::new(),
-                        prefix: Vec::new(),
+                        start: 0,
+                        len: 0,
                     });
                     first_line.push(t.line[r]);
-                    episodes.len() - 1
+                    list.len() - 1
                 });
                 last = Some((key, slot));
                 slot
             }
         };
-        let e = &mut episodes[slot];
+        let e = &mut list[slot];
         if e.label != t.label[r] {
             return Err(AnalysisError::InvalidInput {
                 statistic: "step-score table",
@@ -248,30 +263,52 @@ fn episodes_of(t: &ScoreTable, rows: &[u32]) -> Result<(Vec<Episode>, usize)> {
                 ),
             });
         }
-        e.steps.push((t.fraction[r], t.score[r]));
+        e.len += 1;
+        slots.push(slot as u32);
     }
-    for e in &mut episodes {
+    let mut start = 0;
+    for e in &mut list {
+        e.start = start;
+        start += e.len;
+    }
+    let mut fill: Vec<usize> = list.iter().map(|e| e.start).collect();
+    let mut steps = vec![(0.0, 0.0); rows.len()];
+    for (&r, &slot) in rows.iter().zip(&slots) {
+        let at = &mut fill[slot as usize];
+        steps[*at] = (t.fraction[r as usize], t.score[r as usize]);
+        *at += 1;
+    }
+    let mut prefix = Vec::with_capacity(rows.len() + list.len());
+    for e in &list {
+        let run = &mut steps[e.start..e.start + e.len];
         // Rows usually come in step order: skip the sort then.
-        if !e.steps.is_sorted_by(|a, b| a.0.total_cmp(&b.0).is_le()) {
-            e.steps.sort_by(|a, b| a.0.total_cmp(&b.0));
+        if !run.is_sorted_by(|a, b| a.0.total_cmp(&b.0).is_le()) {
+            run.sort_by(|a, b| a.0.total_cmp(&b.0));
         }
         let mut total = 0.0;
-        e.prefix.reserve(e.steps.len() + 1);
-        e.prefix.push(0.0);
-        for (_, s) in &e.steps {
+        prefix.push(0.0);
+        for (_, s) in run.iter() {
             total += s;
-            e.prefix.push(total);
+            prefix.push(total);
         }
     }
-    Ok((episodes, tasks.len()))
+    Ok(Episodes {
+        list,
+        steps,
+        prefix,
+        n_tasks: tasks.len(),
+    })
 }
 
-fn read_all(episodes: &[Episode], f: f64) -> (Vec<bool>, Vec<f64>, Vec<usize>) {
-    let mut labels = Vec::new();
-    let mut scores = Vec::new();
-    let mut tasks = Vec::new();
-    for e in episodes {
-        if let Some(s) = e.read(f) {
+fn read_all(episodes: &Episodes, f: f64) -> (Vec<bool>, Vec<f64>, Vec<usize>) {
+    let n = episodes.list.len();
+    let (mut labels, mut scores, mut tasks) = (
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+    );
+    for (i, e) in episodes.list.iter().enumerate() {
+        if let Some(s) = episodes.read(i, f) {
             labels.push(e.label);
             scores.push(s);
             tasks.push(e.task);
@@ -296,86 +333,128 @@ fn cluster_ci(
     cfg: &AurocConfig,
     purpose: &str,
 ) -> (Option<[f64; 2]>, usize) {
-    let mut present: Vec<usize> = tasks.to_vec();
-    present.sort_unstable();
-    present.dedup();
-    // Resampling one task can only return the estimate itself: no interval.
-    if present.len() < 2 {
-        return (None, 0);
-    }
-    let t = n_tasks;
-    // Within a run of tied scores the order is moot: every sum below is of
-    // whole and half counts, exact in any order.
-    let mut sorted: Vec<(f64, usize)> = scores.iter().copied().zip(0..).collect();
-    sorted.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
-    let order: Vec<usize> = sorted.iter().map(|&(_, i)| i).collect();
-    // Counts are kept as integers, pairs doubled (a tie counts 1 of 2):
-    // integer sums are exact and short-latency, and the final division gives
-    // the same bits as the half-integer floating-point sums would.
-    let mut pairs2 = vec![0u64; t * t]; // 2·M[t][u], row = positive's task
-    let mut neg_below = vec![0u64; t];
-    let mut neg_here = vec![0u64; t];
-    let (mut pos_count, mut neg_count) = (vec![0u64; t], vec![0u64; t]);
-    let mut start = 0;
-    while start < order.len() {
-        let mut end = start + 1;
-        while end < order.len() && scores[order[end]] == scores[order[start]] {
-            end += 1;
-        }
-        neg_here.fill(0);
-        for &i in &order[start..end] {
-            if !labels[i] {
-                neg_here[tasks[i]] += 1;
-                neg_count[tasks[i]] += 1;
+    TaskPairs::new(labels, scores, tasks, n_tasks).bootstrap(cfg, purpose)
+}
+
+/// The Mann–Whitney counts of one reading split by (positive's task,
+/// negative's task), from one sorted pass.
+struct TaskPairs {
+    /// Distinct tasks present, sorted.
+    present: Vec<usize>,
+    t: usize,
+    /// `2·M[t][u]`, row = positive's task: integers (a tie counts 1 of 2),
+    /// so sums are exact and the final division gives the same bits as the
+    /// half-integer floating-point sums would.
+    pairs2: Vec<u64>,
+    pos_count: Vec<u64>,
+    neg_count: Vec<u64>,
+}
+
+impl TaskPairs {
+    fn new(labels: &[bool], scores: &[f64], tasks: &[usize], n_tasks: usize) -> TaskPairs {
+        let mut present: Vec<usize> = tasks.to_vec();
+        present.sort_unstable();
+        present.dedup();
+        let t = n_tasks;
+        // Within a run of tied scores the order is moot: every sum below is
+        // of whole and half counts, exact in any order.
+        let mut sorted: Vec<(f64, usize)> = scores.iter().copied().zip(0..).collect();
+        sorted.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        let mut pairs2 = vec![0u64; t * t];
+        let mut neg_below = vec![0u64; t];
+        let mut neg_here = vec![0u64; t];
+        let (mut pos_count, mut neg_count) = (vec![0u64; t], vec![0u64; t]);
+        let mut start = 0;
+        while start < sorted.len() {
+            let mut end = start + 1;
+            while end < sorted.len() && sorted[end].0 == sorted[start].0 {
+                end += 1;
             }
-        }
-        for &i in &order[start..end] {
-            if labels[i] {
-                let row = &mut pairs2[tasks[i] * t..(tasks[i] + 1) * t];
-                for u in 0..t {
-                    row[u] += 2 * neg_below[u] + neg_here[u];
+            neg_here.fill(0);
+            for &(_, i) in &sorted[start..end] {
+                if !labels[i] {
+                    neg_here[tasks[i]] += 1;
+                    neg_count[tasks[i]] += 1;
                 }
-                pos_count[tasks[i]] += 1;
             }
+            for &(_, i) in &sorted[start..end] {
+                if labels[i] {
+                    let row = &mut pairs2[tasks[i] * t..(tasks[i] + 1) * t];
+                    for u in 0..t {
+                        row[u] += 2 * neg_below[u] + neg_here[u];
+                    }
+                    pos_count[tasks[i]] += 1;
+                }
+            }
+            for u in 0..t {
+                neg_below[u] += neg_here[u];
+            }
+            start = end;
         }
-        for u in 0..t {
-            neg_below[u] += neg_here[u];
+        TaskPairs {
+            present,
+            t,
+            pairs2,
+            pos_count,
+            neg_count,
         }
-        start = end;
     }
-    let mut s = stream(cfg.seed, purpose);
-    let mut weight = vec![0u64; t];
-    let mut drawn: Vec<usize> = Vec::with_capacity(t);
-    let mut values = Vec::with_capacity(cfg.cluster_boot);
-    let mut skipped = 0;
-    for _ in 0..cfg.cluster_boot {
-        weight.fill(0);
-        for _ in 0..present.len() {
-            weight[present[s.next_below_u32(present.len() as u32) as usize]] += 1;
-        }
-        let positives: u64 = (0..t).map(|k| weight[k] * pos_count[k]).sum();
-        let negatives: u64 = (0..t).map(|k| weight[k] * neg_count[k]).sum();
+
+    /// The reading's AUROC (ties ½), `None` with one class only. The counts
+    /// are exact, so this is the midrank AUROC of [`auroc`] bit for bit.
+    fn auroc(&self) -> Option<f64> {
+        let positives: u64 = self.pos_count.iter().sum();
+        let negatives: u64 = self.neg_count.iter().sum();
         if positives == 0 || negatives == 0 {
-            skipped += 1;
-            continue;
+            return None;
         }
-        // Only drawn tasks contribute: the pairs of their rows and columns.
-        drawn.clear();
-        drawn.extend((0..t).filter(|&k| weight[k] != 0));
-        let mut u2: u64 = 0;
-        for &a in &drawn {
-            let row = &pairs2[a * t..(a + 1) * t];
-            let inner: u64 = drawn.iter().map(|&b| weight[b] * row[b]).sum();
-            u2 += weight[a] * inner;
+        let u2: u64 = self.pairs2.iter().sum();
+        Some(u2 as f64 * 0.5 / (positives as f64 * negatives as f64))
+    }
+
+    /// Percentile CI over task resamples, and how many resamples had one
+    /// class only.
+    fn bootstrap(&self, cfg: &AurocConfig, purpose: &str) -> (Option<[f64; 2]>, usize) {
+        let (present, t) = (&self.present, self.t);
+        let (pairs2, pos_count, neg_count) = (&self.pairs2, &self.pos_count, &self.neg_count);
+        // Resampling one task can only return the estimate itself: no interval.
+        if present.len() < 2 {
+            return (None, 0);
         }
-        let u_stat = u2 as f64 * 0.5;
-        let (positives, negatives) = (positives as f64, negatives as f64);
-        values.push(u_stat / (positives * negatives));
+        let mut s = stream(cfg.seed, purpose);
+        let mut weight = vec![0u64; t];
+        let mut drawn: Vec<usize> = Vec::with_capacity(t);
+        let mut values = Vec::with_capacity(cfg.cluster_boot);
+        let mut skipped = 0;
+        for _ in 0..cfg.cluster_boot {
+            weight.fill(0);
+            for _ in 0..present.len() {
+                weight[present[s.next_below_u32(present.len() as u32) as usize]] += 1;
+            }
+            let positives: u64 = (0..t).map(|k| weight[k] * pos_count[k]).sum();
+            let negatives: u64 = (0..t).map(|k| weight[k] * neg_count[k]).sum();
+            if positives == 0 || negatives == 0 {
+                skipped += 1;
+                continue;
+            }
+            // Only drawn tasks contribute: the pairs of their rows and columns.
+            drawn.clear();
+            drawn.extend((0..t).filter(|&k| weight[k] != 0));
+            let mut u2: u64 = 0;
+            for &a in &drawn {
+                let row = &pairs2[a * t..(a + 1) * t];
+                let inner: u64 = drawn.iter().map(|&b| weight[b] * row[b]).sum();
+                u2 += weight[a] * inner;
+            }
+            let u_stat = u2 as f64 * 0.5;
+            let (positives, negatives) = (positives as f64, negatives as f64);
+            values.push(u_stat / (positives * negatives));
+        }
+        if values.is_empty() {
+            return (None, skipped);
+        }
+        (Some(percentile_interval(&mut values)), skipped)
     }
-    if values.is_empty() {
-        return (None, skipped);
-    }
-    (Some(percentile_interval(&mut values)), skipped)
 }
 
 /// The empirical ROC curve `[fpr, tpr]`, one point per distinct threshold,
@@ -406,7 +485,8 @@ fn pair(i: Option<[f64; 2]>) -> Value {
 }
 
 fn signal_summary(t: &ScoreTable, rows: &[u32], cfg: &AurocConfig, signal: &str) -> Result<Value> {
-    let (episodes, n_tasks) = episodes_of(t, rows)?;
+    let episodes = episodes_of(t, rows)?;
+    let n_tasks = episodes.n_tasks;
     let (labels, scores, tasks) = read_all(&episodes, cfg.early_window);
     let early = match delong(&labels, &scores) {
         Ok(d) => {
@@ -443,9 +523,16 @@ fn signal_summary(t: &ScoreTable, rows: &[u32], cfg: &AurocConfig, signal: &str)
         .iter()
         .map(|&f| {
             let (labels, scores, tasks) = read_all(&episodes, f);
-            match auroc(&labels, &scores) {
+            // One sorted pass gives the AUROC and the bootstrap's counts;
+            // `auroc` runs only to explain a reading that has none.
+            let pairs = TaskPairs::new(&labels, &scores, &tasks, n_tasks);
+            let value = match pairs.auroc().filter(|_| scores.iter().all(|x| x.is_finite())) {
+                Some(a) => Ok(a),
+                None => auroc(&labels, &scores),
+            };
+            match value {
                 Ok(a) => {
-                    let (ci, _) = cluster_ci(&labels, &scores, &tasks, n_tasks, cfg, &format!("auroc/{signal}/{f}"));
+                    let (ci, _) = pairs.bootstrap(cfg, &format!("auroc/{signal}/{f}"));
                     json!({"fraction": f, "auroc": a, "cluster_ci": pair(ci), "n_episodes": labels.len()})
                 }
                 Err(e) => json!({"fraction": f, "auroc": Value::Null, "cluster_ci": Value::Null, "why": e.to_string()}),
@@ -529,6 +616,29 @@ pub fn auroc_summary(scores: &ScoreTable, cfg: &AurocConfig) -> Result<(Value, V
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The task-pair counts give the midrank AUROC bit for bit, ties included.
+    #[test]
+    fn task_pair_auroc_is_the_midrank_auroc() {
+        let mut s = stream(11, "pairs");
+        for n in [2usize, 5, 40, 700] {
+            let labels: Vec<bool> = (0..n)
+                .map(|i| i % 3 == 0 || s.next_below_u32(4) == 0)
+                .collect();
+            // Coarse scores: many ties.
+            let scores: Vec<f64> = (0..n).map(|_| s.next_below_u32(9) as f64 / 8.0).collect();
+            let tasks: Vec<usize> = (0..n).map(|_| s.next_below_u32(6) as usize).collect();
+            let from_pairs = TaskPairs::new(&labels, &scores, &tasks, 6).auroc();
+            match auroc(&labels, &scores) {
+                Ok(want) => assert_eq!(
+                    from_pairs.map(f64::to_bits),
+                    Some(want.to_bits()),
+                    "n = {n}"
+                ),
+                Err(_) => assert_eq!(from_pairs, None, "n = {n}"),
+            }
+        }
+    }
 
     /// The one-pass weighted AUROC equals the sorted Mann–Whitney AUROC of the
     /// explicitly duplicated resample.
