@@ -1059,24 +1059,22 @@ fn render(plot: &impl Plot, dir: &Path, rgb: &mut Vec<u8>) -> Result<Figure> {
     })
 }
 
-/// The figure as PNG. A chart is mostly flat colour: zlib's fastest level
-/// (the stream writer's `Fast`) after the `Sub` filter encodes the nine
-/// figures about twice as fast as the default level and to a third of the size
-/// of plotters' own PNG output.
+/// The figure as PNG: the `Paeth` filter, then the png crate's `Fast`
+/// compression (fdeflate, made for filtered image rows). Measured on the
+/// paper-size report's nine figures: 5.3 ms and 392 KB in all, against
+/// 13.1 ms and 365 KB for zlib's fastest level after `Sub`, and about 1 MB
+/// for plotters' own PNG writer.
 fn encode_png(rgb: &[u8]) -> std::result::Result<Vec<u8>, png::EncodingError> {
-    use std::io::Write;
     let mut out = Vec::new();
     {
         let mut encoder = png::Encoder::new(&mut out, SIZE.0, SIZE.1);
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);
         encoder.set_compression(png::Compression::Fast);
-        encoder.set_filter(png::FilterType::Sub);
+        encoder.set_filter(png::FilterType::Paeth);
         encoder.set_adaptive_filter(png::AdaptiveFilterType::NonAdaptive);
         let mut writer = encoder.write_header()?;
-        let mut stream = writer.stream_writer()?;
-        stream.write_all(rgb)?;
-        stream.finish()?;
+        writer.write_image_data(rgb)?;
         writer.finish()?;
     }
     Ok(out)
