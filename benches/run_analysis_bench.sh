@@ -19,43 +19,54 @@ data=target/bench-analysis
 cargo build --release --quiet
 cargo run --release --quiet --example make_analyze_example -- --seeds 70 --score-seeds 280 --draws 2 --out "$data"
 
-pin=""
-command -v taskset >/dev/null && pin="taskset -c 0"
+# Interleaved rounds, so that both implementations see the same machine: on a
+# shared host the speed of one core drifts by a third over minutes. Each round
+# runs the reference (two in-process runs after its imports; the second, warm,
+# one counts), then
+# `aegis analyze` three times pinned to the same core and three times on all
+# cores. Every aegis run writes into a fresh output directory after `sync`, so
+# that no run pays for the previous one's disk writeback; one untimed run first
+# warms the page cache. Medians over all rounds.
+rounds=${ROUNDS:-5}
+core=${CORE:-$(( $(nproc) - 1 ))}
+"$venv/bin/python" - "$data" "$venv/bin/python" "$rounds" "$core" <<'PY'
+import json, os, shutil, statistics, subprocess, sys, time
+data, python, rounds, core = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
+pin = ["taskset", "-c", core] if shutil.which("taskset") else []
+aegis = ["target/release/aegis", "analyze", "--cells", f"{data}/cells.csv",
+         "--scores", f"{data}/scores.csv", "--out", f"{data}/out"]
 
-runs=7
-# Median wall time of `aegis analyze` over $runs runs, with an optional CPU pin.
-# Each run writes into a fresh output directory, and `sync` before each run
-# flushes what the previous one wrote, so that no run pays for another's
-# disk writeback. One untimed run first warms the page cache for the binary.
-time_rust() {
-  local times=()
-  $1 target/release/aegis analyze --cells "$data/cells.csv" --scores "$data/scores.csv" --out "$data/out" 2>/dev/null
-  for _ in $(seq $runs); do
-    rm -rf "$data/out"
-    sync
-    local start end
-    start=$(date +%s.%N)
-    $1 target/release/aegis analyze --cells "$data/cells.csv" --scores "$data/scores.csv" --out "$data/out" 2>/dev/null
-    end=$(date +%s.%N)
-    times+=("$(echo "$end - $start" | bc -l)")
-  done
-  echo "  $( [ -n "$1" ] && echo pinned || echo 'all cores'): $(printf '%s ' "${times[@]}")" >&2
-  printf '%s\n' "${times[@]}" | sort -g | sed -n "$(( (runs + 1) / 2 ))p"
-}
-sync
-rust_one=$(time_rust "$pin")
-rust_all=$(time_rust "")
+def rust(prefix):
+    shutil.rmtree(f"{data}/out", ignore_errors=True)
+    os.sync()
+    t = time.perf_counter()
+    subprocess.run(prefix + aegis, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t
 
-$pin "$venv/bin/python" benches/analysis_reference.py --cells "$data/cells.csv" --scores "$data/scores.csv" --repeat 5 > "$data/reference.json"
-"$venv/bin/python" - "$rust_one" "$rust_all" "$data/reference.json" <<'PY'
-import json, os, sys
-one, every = float(sys.argv[1]), float(sys.argv[2])
-ref = json.load(open(sys.argv[3]))
-py = ref["seconds_total"]
-print(f"numpy {ref.get('numpy')}, scipy {ref.get('scipy')}, statsmodels {ref.get('statsmodels')}; {os.cpu_count()} cores")
+rust(pin)
+refs, one, every = [], [], []
+for _ in range(rounds):
+    out = subprocess.run(pin + [python, "benches/analysis_reference.py", "--cells", f"{data}/cells.csv",
+                                "--scores", f"{data}/scores.csv", "--repeat", "2"],
+                         check=True, capture_output=True, text=True).stdout
+    # The second of the reference's two in-process runs: warm, as aegis is.
+    r = json.loads(out)
+    r["seconds_total"] = r["seconds_total_runs"][-1]
+    refs.append(r)
+    one += [rust(pin) for _ in range(3)]
+    every += [rust([]) for _ in range(3)]
+py = statistics.median(r["seconds_total"] for r in refs)
+o, e = statistics.median(one), statistics.median(every)
+ref = refs[0]
+print(f"numpy {ref.get('numpy')}, scipy {ref.get('scipy')}, statsmodels {ref.get('statsmodels')}; "
+      f"{os.cpu_count()} cores; pinned runs on core {core}; {rounds} rounds")
 print(f"{'implementation':<52} {'median s':>9} {'ref/this':>9}")
 print(f"{'numpy/scipy/statsmodels, one core (after imports)':<52} {py:>9.3f} {1.0:>9.2f}")
-print(f"{'aegis analyze, pinned to one core (whole process)':<52} {one:>9.3f} {py / one:>9.2f}")
-print(f"{'aegis analyze, all cores (whole process)':<52} {every:>9.3f} {py / every:>9.2f}")
-print("reference parts:", ", ".join(f"{k} {v:.3f}" for k, v in ref["seconds_by_part"].items()))
+print(f"{'aegis analyze, pinned to one core (whole process)':<52} {o:>9.3f} {py / o:>9.2f}")
+print(f"{'aegis analyze, all cores (whole process)':<52} {e:>9.3f} {py / e:>9.2f}")
+print("reference runs:", " ".join(f"{r['seconds_total']:.3f}" for r in refs))
+print("pinned runs:   ", " ".join(f"{x:.3f}" for x in one))
+print("all-core runs: ", " ".join(f"{x:.3f}" for x in every))
+parts = {k: statistics.median(r["seconds_by_part"][k] for r in refs) for k in refs[0]["seconds_by_part"]}
+print("reference parts:", ", ".join(f"{k} {v:.3f}" for k, v in parts.items()))
 PY
