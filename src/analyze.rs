@@ -84,22 +84,18 @@ fn read_cells(path: &Path, headline_alpha: f64) -> Result<(Vec<Cell>, Vec<Cell>)
     // A row takes at least ~20 bytes: reserve rather than grow.
     let guess = std::fs::metadata(path).map_or(0, |m| m.len() as usize / 40);
     let (mut cells, mut sweep) = (Vec::with_capacity(guess), Vec::new());
-    CsvTable::stream(
-        path,
-        |t| columns(t),
-        |c, row| {
-            let cell = cell_of(c, &row)?;
-            if cell
-                .alpha
-                .is_none_or(|a| (a - headline_alpha).abs() < 1e-12)
-            {
-                cells.push(cell);
-            } else {
-                sweep.push(cell);
-            }
-            Ok(())
-        },
-    )?;
+    CsvTable::stream(path, columns, |c, row| {
+        let cell = cell_of(c, &row)?;
+        if cell
+            .alpha
+            .is_none_or(|a| (a - headline_alpha).abs() < 1e-12)
+        {
+            cells.push(cell);
+        } else {
+            sweep.push(cell);
+        }
+        Ok(())
+    })?;
     if cells.is_empty() && sweep.is_empty() {
         bail!("{}: the cell table has no rows", path.display());
     }

@@ -355,7 +355,7 @@ fn one_class_only_is_reported_not_fatal_and_labels_must_agree() {
     assert!(auroc["early_window"]["delong_ci"].is_null());
     assert_eq!(auroc["early_window"]["n_failed"], 5);
     assert_eq!(k1["triggered"], Value::Null);
-    let bad = vec![step("a", 1, true, 0.1, 0.5), step("a", 1, false, 0.2, 0.5)];
+    let bad = [step("a", 1, true, 0.1, 0.5), step("a", 1, false, 0.2, 0.5)];
     let err = auroc_summary(&bad.iter().collect(), &AurocConfig::default())
         .unwrap_err()
         .to_string();
