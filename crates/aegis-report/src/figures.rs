@@ -770,7 +770,7 @@ impl Plot for Robustness<'_> {
                     font: 18,
                     margin: 10,
                     x_label: 40,
-                    y_label: 45,
+                    y_label: 55,
                 },
                 lo.min(0.0)..hi.max(0.0) + 1e-9,
                 0.0..top,
@@ -781,6 +781,9 @@ impl Plot for Robustness<'_> {
                 .x_desc("RTR gap")
                 .y_desc("redraws")
                 .x_labels(4)
+                // Counts: whole numbers, which also keeps the labels clear of
+                // the axis title.
+                .y_label_formatter(&|y: &f64| format!("{y:.0}"))
                 .label_style(("sans-serif", 12))
                 .draw()
                 .map_err(e)?;
