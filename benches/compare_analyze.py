@@ -3,10 +3,10 @@
 
 Runs each binary in turn, alternating, so that all of them see the same
 machine, and prints the minimum, lower quartile and median wall time of the
-whole process. Use it to judge a change: keep a copy of the binary before it,
-build, then
+whole process. Use it to judge a change: keep a copy of the binary before it
+(say `cp target/release/aegis aegis-before`), build, then
 
-    benches/compare_analyze.py /tmp/aegis-before target/release/aegis
+    benches/compare_analyze.py ./aegis-before target/release/aegis
 
 The input is the one benches/run_analysis_bench.sh generates
 (target/bench-analysis). Every run is pinned to one core (--core, default the

@@ -22,9 +22,8 @@ cargo run --release --quiet --example make_analyze_example -- --seeds 70 --score
 # Interleaved rounds, so that both implementations see the same machine: on a
 # shared host the speed of one core drifts by a third over minutes. Each round
 # runs the reference (two in-process runs after its imports; the second, warm,
-# one counts), then
-# `aegis analyze` three times pinned to the same core and three times on all
-# cores. Every aegis run writes into a fresh output directory after `sync`, so
+# one counts), then `aegis analyze` three times pinned to the same core and
+# three times on all cores. Every aegis run writes into a fresh output directory after `sync`, so
 # that no run pays for the previous one's disk writeback; one untimed run first
 # warms the page cache. Medians over all rounds.
 rounds=${ROUNDS:-5}

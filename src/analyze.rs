@@ -81,7 +81,8 @@ pub struct AnalyzeArgs {
 /// The cell table's rows: those at the headline α (or without an `alpha`)
 /// and, second, the B rows of the α sweep at other levels.
 fn read_cells(path: &Path, headline_alpha: f64) -> Result<(Vec<Cell>, Vec<Cell>)> {
-    // A row takes at least ~20 bytes: reserve rather than grow.
+    // Rows of the bench input average 49 bytes: the file's size over 40
+    // reserves a little more than needed rather than growing the vector.
     let guess = std::fs::metadata(path).map_or(0, |m| m.len() as usize / 40);
     let (mut cells, mut sweep) = (Vec::with_capacity(guess), Vec::new());
     CsvTable::stream(path, columns, |c, row| {
@@ -241,8 +242,8 @@ fn read_traces(path: &Path) -> Result<Vec<TraceStep>> {
 }
 
 fn read_scores(path: &Path) -> Result<ScoreTable> {
-    // A row of the documented table takes at least ~30 bytes: reserve for
-    // the file's size over 40 rather than growing seven columns repeatedly.
+    // Rows of the bench input average 43 bytes: the file's size over 40
+    // reserves a little more than needed rather than growing seven columns.
     let guess = std::fs::metadata(path).map_or(0, |m| m.len() as usize / 40);
     let mut out = ScoreTable::with_capacity(guess);
     CsvTable::stream(

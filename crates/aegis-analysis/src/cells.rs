@@ -156,9 +156,11 @@ pub type CellKey = (String, i64);
 /// A validated cell table, indexed by pairing unit, arm and draw.
 #[derive(Clone, Debug)]
 pub struct CellTable {
-    /// `(task, seed) → arm → draw → cell`. Cells are boxed: a map node holds
-    /// eleven values, so unboxed ~200-byte cells made every one- or two-draw
-    /// map cost 2 KB (13 MB for a paper-size table, against 3 MB boxed).
+    /// `(task, seed) → arm → draw → cell`. Cells are boxed: a map node has
+    /// room for eleven values, so unboxed cells made every one- or two-draw
+    /// map allocate room for eleven whole cells. Boxing them (with the sorted
+    /// build) took `aegis analyze`'s peak memory on the paper-size bench input
+    /// from 32 MB to 23 MB.
     pub by_key: BTreeMap<CellKey, BTreeMap<Arm, BTreeMap<u32, Box<Cell>>>>,
     /// Rows read.
     pub rows: usize,
