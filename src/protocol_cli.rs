@@ -68,7 +68,23 @@ pub enum PreregCommand {
     /// bootstrap size, floors, kill criteria, strata rule, seeds, and the
     /// hashes of the probe, thresholds and strata) and record its SHA-256 in
     /// main/plan.sha256. `aegis main` and `aegis analyze --plan` re-check it.
-    Freeze(RunArgs),
+    /// A new plan is recorded in the seed ledger (grid.seed_ledger; default
+    /// aegis-seed-ledger.jsonl beside the run directory) and refused if
+    /// another plan already froze overlapping main seeds on the same world
+    /// and policies, unless --accept-seed-reuse.
+    Freeze(FreezeArgs),
+}
+
+/// Freezing the plan: the run, and whether a seed reuse is accepted.
+#[derive(clap::Args, Debug, Clone)]
+pub struct FreezeArgs {
+    #[command(flatten)]
+    run: RunArgs,
+    /// Freeze although another plan in the seed ledger already used some of
+    /// these main seeds on the same world and policies; WHY is frozen into
+    /// the plan as a deviation and shown in the report.
+    #[arg(long = "accept-seed-reuse", value_name = "WHY")]
+    accept_seed_reuse: Option<String>,
 }
 
 /// Combine shard directories into one run.
@@ -267,11 +283,12 @@ fn print_calibration(report: &Value, run: &RunDir) {
 /// `aegis prereg freeze`.
 pub fn prereg(command: PreregCommand) -> Result<()> {
     let PreregCommand::Freeze(args) = command;
-    let run = open(&args)?;
-    let hash = protocol::prereg_freeze(&run)?;
+    let run = open(&args.run)?;
+    let hash = protocol::prereg_freeze(&run, args.accept_seed_reuse.as_deref())?;
     eprintln!(
-        "prereg: frozen {} (SHA-256 {hash})",
-        run.root.join(protocol::PREREG_FILE).display()
+        "prereg: frozen {} (SHA-256 {hash}); main seeds recorded in {}",
+        run.root.join(protocol::PREREG_FILE).display(),
+        run.ledger_path().display()
     );
     Ok(())
 }
@@ -372,16 +389,32 @@ fn print_summary(run: &RunDir, rows: &[CellRow], report: &Path) -> Result<()> {
 }
 
 /// `aegis run`: every phase in order, then the analysis and report.
-pub fn run_all(args: RunArgs) -> Result<()> {
+pub fn run_all(args: FreezeArgs) -> Result<()> {
+    let FreezeArgs {
+        run: args,
+        accept_seed_reuse,
+    } = args;
     if args.shard.is_some() {
         bail!("aegis run does every phase of the whole grid; to shard, run the phases one by one (see deploy/)");
     }
     let run = open(&args)?;
     let report = run.root.join("report");
-    run_protocol(&run, &options(&args)?, args.quiet, &report)
+    run_protocol(
+        &run,
+        &options(&args)?,
+        args.quiet,
+        &report,
+        accept_seed_reuse.as_deref(),
+    )
 }
 
-fn run_protocol(run: &RunDir, opts: &RunOptions, quiet: bool, report: &Path) -> Result<()> {
+fn run_protocol(
+    run: &RunDir,
+    opts: &RunOptions,
+    quiet: bool,
+    report: &Path,
+    accept_seed_reuse: Option<&str>,
+) -> Result<()> {
     let bars = Bars::new(quiet);
     let started = Instant::now();
     protocol::pilot(run, opts, &bars)?;
@@ -394,7 +427,7 @@ fn run_protocol(run: &RunDir, opts: &RunOptions, quiet: bool, report: &Path) -> 
     if !quiet {
         print_calibration(&cal, run);
     }
-    protocol::prereg_freeze(run)?;
+    protocol::prereg_freeze(run, accept_seed_reuse)?;
     let out = protocol::main_phase(run, Stage::Both, opts, &bars)?;
     if !out.complete {
         bail!("the main factorial did not complete");
@@ -434,5 +467,5 @@ pub fn demo(args: DemoArgs) -> Result<()> {
     if let Some(t) = args.threads {
         opts.threads = t.max(1);
     }
-    run_protocol(&run, &opts, args.quiet, &args.out.join("report"))
+    run_protocol(&run, &opts, args.quiet, &args.out.join("report"), None)
 }

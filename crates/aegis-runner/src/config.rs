@@ -51,6 +51,10 @@ pub struct GridConfig {
     pub pilot_seed_start: u64,
     /// First seed of the probe collection.
     pub collect_seed_start: u64,
+    /// The seed ledger (SPEC §5.1): a JSON Lines file every frozen plan's main
+    /// seeds are recorded in. Empty means `aegis-seed-ledger.jsonl` beside the
+    /// run directory (in its parent), so runs that share a parent share a ledger.
+    pub seed_ledger: String,
 }
 
 impl Default for GridConfig {
@@ -60,9 +64,10 @@ impl Default for GridConfig {
             seeds: 70,
             n_pilot: 5,
             n_collect: 60,
-            main_seed_start: 0,
+            main_seed_start: 300_000,
             pilot_seed_start: 100_000,
             collect_seed_start: 200_000,
+            seed_ledger: String::new(),
         }
     }
 }
@@ -273,6 +278,9 @@ pub struct AnalysisSettings {
     pub floor_episodes: usize,
     /// The shift of the power note.
     pub power_effect: f64,
+    /// Budget parity: an arm's strong steps over B's on the A-failing pool
+    /// must lie in `[lo, hi]`, or its contrast is labelled "not budget-matched".
+    pub parity_tolerance: [f64; 2],
 }
 
 impl Default for AnalysisSettings {
@@ -290,6 +298,7 @@ impl Default for AnalysisSettings {
             floor_a_fail: a.floor_a_fail,
             floor_episodes: a.floor_episodes,
             power_effect: a.power_effect,
+            parity_tolerance: [0.95, 1.05],
         }
     }
 }
@@ -429,6 +438,13 @@ impl RunConfig {
                     ));
                 }
             }
+        }
+        let [lo, hi] = self.analysis.parity_tolerance;
+        if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= 1.0 && hi >= 1.0) {
+            return Err(bad(
+                "analysis.parity_tolerance",
+                format!("is [{lo}, {hi}]; it must be [lo, hi] with 0 < lo <= 1 <= hi"),
+            ));
         }
         let gs = &self.gate;
         if !(gs.alpha > 0.0 && gs.alpha < 1.0) {
@@ -587,12 +603,18 @@ impl RunConfig {
         }
     }
 
-    /// `n_min` as used: the configured value or `⌈1/α⌉·2`.
+    /// `n_min` as used at the headline α: the configured value or `⌈1/α⌉·2`.
     pub fn n_min(&self) -> usize {
+        self.n_min_for(self.gate.alpha)
+    }
+
+    /// `n_min` for the tables at `alpha` (the headline or a swept level): the
+    /// configured value when one is set, else that level's own `⌈1/α⌉·2`.
+    pub fn n_min_for(&self, alpha: f64) -> usize {
         if self.gate.n_min > 0 {
             self.gate.n_min
         } else {
-            aegis_gate::conformal::default_n_min(self.gate.alpha)
+            aegis_gate::conformal::default_n_min(alpha)
         }
     }
 }
@@ -649,7 +671,7 @@ mod tests {
             e.contains("grid.main_seed_start") && e.contains("training seeds"),
             "{e}"
         );
-        let e = RunConfig::parse("[grid]\npilot_seed_start = 10\n", "c.toml")
+        let e = RunConfig::parse("[grid]\npilot_seed_start = 300010\n", "c.toml")
             .unwrap_err()
             .to_string();
         assert!(e.contains("overlap") && e.contains("disjoint"), "{e}");
@@ -665,5 +687,12 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("grid.tasks") && e.contains("12"), "{e}");
+        let e = RunConfig::parse("[analysis]\nparity_tolerance = [1.1, 1.2]\n", "g.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("analysis.parity_tolerance") && e.contains("1.1"),
+            "{e}"
+        );
     }
 }

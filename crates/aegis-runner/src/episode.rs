@@ -17,7 +17,7 @@ use aegis_policy::{Chunk, Policy, Tap};
 use aegis_streams::{Stream, StreamKey};
 use aegis_world::{Environment, Tabletop};
 
-use crate::arms::{ArmKind, BCell, BReduction};
+use crate::arms::{ArmKind, BCell, BReduction, CSchedule, SegmentEnd, Timeline};
 use crate::config::CostSettings;
 use crate::error::{Result, RunnerError};
 use crate::log::EpisodeLog;
@@ -37,8 +37,8 @@ pub struct Actors {
 pub enum Control<'a> {
     /// Nothing beyond the arm's own rule.
     None,
-    /// C: `(start chunk, hold chunks)` per escalation.
-    Schedule(Vec<(usize, usize)>),
+    /// C: its schedule on the cell.
+    Schedule(CSchedule),
     /// D: B's pooled rate and segments; the cell's B bucket.
     Random {
         /// The reduction over B.
@@ -334,9 +334,21 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
         return run_helm(env, actors, job, rec, shape, &weak_pass, obs, cap, r_max);
     }
 
+    let line = Timeline::new(horizon, h, gate.t_min(), cfg.hold);
+    // Strong steps the arm's plan asks for (nominal, H per chunk) and how many
+    // of them fall past T; D's holds until the episode's end add what they ran.
+    let (mut planned, mut planned_past) = (0usize, 0usize);
     if let Control::Schedule(s) = &job.control {
-        rec.log.planned_fires = s.len();
+        rec.log.planned_fires = s.holds.len();
+        rec.log.schedule_tries = s.tries;
+        rec.log.schedule_fallback = s.fallback;
+        for &(start, hold) in &s.holds {
+            planned += hold * h;
+            planned_past += line.hold_steps(start, hold).1;
+        }
     }
+    // D: strong steps when its current hold-until-the-end began.
+    let mut until_end_from: Option<usize> = None;
     let mut episode = gate.episode();
     let mut mode = Mode::Weak;
     let mut seg_start = 0usize;
@@ -398,9 +410,10 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
                 }
                 if mode == Mode::Weak && !returned {
                     let fire_now = match &job.control {
-                        Control::Schedule(s) => {
-                            s.get(next_scheduled).is_some_and(|(start, _)| *start == c)
-                        }
+                        Control::Schedule(s) => s
+                            .holds
+                            .get(next_scheduled)
+                            .is_some_and(|(start, _)| *start == c),
                         Control::Random { reduction, .. } => {
                             eligible && arm_stream.next_open01() < reduction.rate
                         }
@@ -413,9 +426,19 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
                     };
                     if fire_now {
                         hold_left = match &job.control {
-                            Control::Schedule(s) => s[next_scheduled].1,
+                            Control::Schedule(s) => s.holds[next_scheduled].1,
                             Control::Random { reduction, cell } => {
-                                reduction.draw_segment(cell.bucket, &mut arm_stream)
+                                let seg = reduction.draw_segment(cell.bucket, &mut arm_stream);
+                                if seg.end.cut_short() {
+                                    // B's segment was cut by its episode's end:
+                                    // hold until this episode ends.
+                                    until_end_from = Some(rec.log.strong_steps);
+                                    usize::MAX
+                                } else {
+                                    planned += seg.chunks * h;
+                                    planned_past += line.hold_steps(c, seg.chunks).1;
+                                    seg.chunks
+                                }
                             }
                             _ => unreachable!("checked above"),
                         };
@@ -433,6 +456,7 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
         if returned {
             rec.log.return_steps.push(t as i32);
             rec.log.segment_chunks.push((c - seg_start) as i32);
+            rec.log.segment_ends.push(SegmentEnd::Returned.code());
         }
         if fired {
             rec.log.fires += 1;
@@ -477,8 +501,25 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
         }
         c += 1;
     }
+    // How the episode ended, for a segment it cut short and for unspent budget.
+    let ending = if rec.log.success {
+        SegmentEnd::Success
+    } else if rec.log.steps >= horizon {
+        SegmentEnd::Horizon
+    } else {
+        SegmentEnd::Failure
+    };
     if mode == Mode::Strong && !rec.log.halted && job.arm != ArmKind::AlwaysStrong {
         rec.log.segment_chunks.push((c - seg_start) as i32);
+        rec.log.segment_ends.push(ending.code());
+    }
+    if let Some(from) = until_end_from {
+        planned += rec.log.strong_steps - from;
+    }
+    if matches!(job.arm, ArmKind::C | ArmKind::D) {
+        account_unspent(&mut rec.log, planned, planned_past, ending)?;
+    } else {
+        rec.log.planned_strong_steps = rec.log.strong_steps;
     }
     if rec.log.halted {
         rec.log.success = false;
@@ -490,6 +531,37 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
         + strong_cost * rec.log.strong_chunks as f64;
     rec.log.check().map_err(RunnerError::Order)?;
     Ok(rec.log)
+}
+
+/// Splits a control arm's unspent budget (planned strong steps it did not run)
+/// by cause: steps past `T`, then the rest by how the episode ended.
+fn account_unspent(
+    log: &mut EpisodeLog,
+    planned: usize,
+    past: usize,
+    ending: SegmentEnd,
+) -> Result<()> {
+    let unspent = planned
+        .checked_sub(log.strong_steps + past)
+        .ok_or_else(|| {
+            RunnerError::Order(format!(
+            "arm {} on {} seed {} ran {} strong steps, more than the {} its plan holds within T",
+            log.arm,
+            log.task,
+            log.seed,
+            log.strong_steps,
+            planned.saturating_sub(past)
+        ))
+        })?;
+    log.planned_strong_steps = planned;
+    log.unspent_horizon = past;
+    match ending {
+        SegmentEnd::Success => log.unspent_success = unspent,
+        SegmentEnd::Failure => log.unspent_failure = unspent,
+        // An episode that ran to T ran every planned step within T.
+        SegmentEnd::Horizon | SegmentEnd::Returned => log.unspent_horizon += unspent,
+    }
+    Ok(())
 }
 
 /// HELM-style: the same gate's fire rule (guard, cap, upper threshold), but a

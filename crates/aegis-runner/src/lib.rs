@@ -11,6 +11,7 @@ pub mod arms;
 pub mod config;
 pub mod episode;
 mod error;
+pub mod ledger;
 pub mod log;
 pub mod parquet;
 pub mod probe_train;

@@ -55,8 +55,22 @@ pub struct EpisodeLog {
     pub weak_chunks: usize,
     /// Compute units spent.
     pub compute: f64,
-    /// C: escalations its schedule planned (B's fire count, less any that fell past the last boundary).
+    /// C: escalations its schedule planned (exactly B's fire count on the cell).
     pub planned_fires: usize,
+    /// C: whole schedules drawn before one fitted (0 when there was nothing to plan).
+    pub schedule_tries: usize,
+    /// C: whether no draw fitted and the deterministic fallback placed the schedule.
+    pub schedule_fallback: bool,
+    /// Strong steps the arm's plan asked for: C's schedule and D's drawn holds
+    /// (H steps per chunk; a hold until the episode's end counts what it ran);
+    /// the realised strong steps for every other arm.
+    pub planned_strong_steps: usize,
+    /// Planned strong steps not run because the episode succeeded first.
+    pub unspent_success: usize,
+    /// Planned strong steps not run because a terminal failure ended the episode first.
+    pub unspent_failure: usize,
+    /// Planned strong steps past `T`.
+    pub unspent_horizon: usize,
     /// Boundaries where the gate could have fired (weak, `t ≥ t_min`, below `K_max`).
     pub eligible_boundaries: usize,
     /// HELM: its extra compute over weak-only, and the cap it ran under.
@@ -73,6 +87,9 @@ pub struct EpisodeLog {
     pub return_steps: Vec<i32>,
     /// Strong chunks of each escalation (to the return or the episode's end).
     pub segment_chunks: Vec<i32>,
+    /// How each escalation ended ([`crate::arms::SegmentEnd::code`]: 0 returned,
+    /// 1 cut by success, 2 cut by T, 3 cut by a terminal failure).
+    pub segment_ends: Vec<i32>,
     /// Steps whose score was non-finite.
     pub fault_steps: Vec<i32>,
     /// Boundary steps where the weak policy ran on the executed path.
@@ -180,6 +197,15 @@ impl EpisodeLog {
             scalar_i(self.eligible_boundaries as i64)?,
         )?;
         put("planned_fires", scalar_i(self.planned_fires as i64)?)?;
+        put("schedule_tries", scalar_i(self.schedule_tries as i64)?)?;
+        put("schedule_fallback", npy(&[self.schedule_fallback], &[])?)?;
+        put(
+            "planned_strong_steps",
+            scalar_i(self.planned_strong_steps as i64)?,
+        )?;
+        put("unspent_success", scalar_i(self.unspent_success as i64)?)?;
+        put("unspent_failure", scalar_i(self.unspent_failure as i64)?)?;
+        put("unspent_horizon", scalar_i(self.unspent_horizon as i64)?)?;
         put("compute", npy(&[self.compute], &[])?)?;
         put("extra_compute", npy(&[self.extra_compute], &[])?)?;
         put("compute_cap", npy(&[self.compute_cap], &[])?)?;
@@ -196,6 +222,7 @@ impl EpisodeLog {
             ("handoff_steps", &self.handoff_steps),
             ("return_steps", &self.return_steps),
             ("segment_chunks", &self.segment_chunks),
+            ("segment_ends", &self.segment_ends),
             ("fault_steps", &self.fault_steps),
             ("boundary_steps", &self.boundary_steps),
         ] {
@@ -321,6 +348,12 @@ impl EpisodeLog {
             weak_chunks: cnt!("weak_chunks"),
             eligible_boundaries: cnt!("eligible_boundaries"),
             planned_fires: cnt!("planned_fires"),
+            schedule_tries: cnt!("schedule_tries"),
+            schedule_fallback: bool_1!("schedule_fallback"),
+            planned_strong_steps: cnt!("planned_strong_steps"),
+            unspent_success: cnt!("unspent_success"),
+            unspent_failure: cnt!("unspent_failure"),
+            unspent_horizon: cnt!("unspent_horizon"),
             compute: f64_1!("compute"),
             extra_compute: f64_1!("extra_compute"),
             compute_cap: f64_1!("compute_cap"),
@@ -329,6 +362,7 @@ impl EpisodeLog {
             handoff_steps: vec_of!("handoff_steps", i32),
             return_steps: vec_of!("return_steps", i32),
             segment_chunks: vec_of!("segment_chunks", i32),
+            segment_ends: vec_of!("segment_ends", i32),
             fault_steps: vec_of!("fault_steps", i32),
             boundary_steps: vec_of!("boundary_steps", i32),
             probe: vec_of!("probe", f32),
@@ -393,6 +427,30 @@ impl EpisodeLog {
                 self.fires
             ));
         }
+        if self.segment_ends.len() != self.segment_chunks.len() {
+            return Err(format!(
+                "array `segment_ends` has {} entries; segment_chunks has {}",
+                self.segment_ends.len(),
+                self.segment_chunks.len()
+            ));
+        }
+        if let Some(code) = self
+            .segment_ends
+            .iter()
+            .find(|c| crate::arms::SegmentEnd::from_code(**c).is_none())
+        {
+            return Err(format!(
+                "array `segment_ends` holds {code}, not a segment end (0..=3)"
+            ));
+        }
+        let accounted =
+            self.strong_steps + self.unspent_success + self.unspent_failure + self.unspent_horizon;
+        if self.planned_strong_steps != accounted {
+            return Err(format!(
+                "planned_strong_steps is {}; strong_steps + unspent by cause is {accounted}",
+                self.planned_strong_steps
+            ));
+        }
         if self.phase.is_empty() || self.task.is_empty() || self.arm.is_empty() {
             return Err("phase, task or arm is empty".into());
         }
@@ -441,6 +499,12 @@ mod tests {
             compute: 5.49,
             eligible_boundaries: 1,
             planned_fires: 0,
+            schedule_tries: 0,
+            schedule_fallback: false,
+            planned_strong_steps: 10,
+            unspent_success: 0,
+            unspent_failure: 0,
+            unspent_horizon: 0,
             extra_compute: 0.0,
             compute_cap: 0.0,
             signal_trace: (0..25).map(|i| i as f32 * 0.01).collect(),
@@ -448,6 +512,7 @@ mod tests {
             handoff_steps: vec![10],
             return_steps: vec![20],
             segment_chunks: vec![1],
+            segment_ends: vec![0],
             fault_steps: vec![],
             boundary_steps: vec![0, 10, 20],
             probe: vec![0.1, 0.9, 0.2],

@@ -28,10 +28,14 @@ const SCHEMA: &str = "message cells {
   REQUIRED DOUBLE compute;
   OPTIONAL DOUBLE alpha;
   REQUIRED BYTE_ARRAY failure_mode (UTF8);
+  REQUIRED INT64 planned_strong_steps;
+  REQUIRED INT64 unspent_success;
+  REQUIRED INT64 unspent_failure;
+  REQUIRED INT64 unspent_horizon;
 }";
 
 /// The column names, in order.
-pub const COLUMNS: [&str; 14] = [
+pub const COLUMNS: [&str; 18] = [
     "task",
     "seed",
     "arm",
@@ -46,6 +50,10 @@ pub const COLUMNS: [&str; 14] = [
     "compute",
     "alpha",
     "failure_mode",
+    "planned_strong_steps",
+    "unspent_success",
+    "unspent_failure",
+    "unspent_horizon",
 ];
 
 /// One row of the cell table: what the tables keep of an episode.
@@ -83,6 +91,14 @@ pub struct CellRow {
     pub extra_compute: f64,
     /// HELM's cap.
     pub compute_cap: f64,
+    /// Strong steps the arm's plan asked for (C, D; the realised ones elsewhere).
+    pub planned_strong_steps: usize,
+    /// Planned strong steps not run: the episode succeeded first.
+    pub unspent_success: usize,
+    /// Planned strong steps not run: a terminal failure ended the episode first.
+    pub unspent_failure: usize,
+    /// Planned strong steps past `T`.
+    pub unspent_horizon: usize,
 }
 
 impl CellRow {
@@ -105,13 +121,17 @@ impl CellRow {
             failure_mode: l.failure_mode.clone(),
             extra_compute: l.extra_compute,
             compute_cap: l.compute_cap,
+            planned_strong_steps: l.planned_strong_steps,
+            unspent_success: l.unspent_success,
+            unspent_failure: l.unspent_failure,
+            unspent_horizon: l.unspent_horizon,
         }
     }
 
     /// The `cells.csv` line, in [`COLUMNS`] order.
     pub fn csv(&self) -> String {
         format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             self.task,
             self.seed,
             self.arm,
@@ -125,7 +145,11 @@ impl CellRow {
             self.stratum,
             self.compute,
             self.alpha.map_or(String::new(), |a| format!("{a}")),
-            self.failure_mode
+            self.failure_mode,
+            self.planned_strong_steps,
+            self.unspent_success,
+            self.unspent_failure,
+            self.unspent_horizon
         )
     }
 }
@@ -146,7 +170,7 @@ pub fn encode_cells(logs: &[CellRow]) -> parquet::errors::Result<Vec<u8>> {
     let mut buf = Vec::new();
     let mut writer = SerializedFileWriter::new(&mut buf, schema, props)?;
     let mut group = writer.next_row_group()?;
-    let ints: [&dyn Fn(&CellRow) -> i64; 8] = [
+    let ints: [&dyn Fn(&CellRow) -> i64; 12] = [
         &|l| l.seed as i64,
         &|l| l.draw as i64,
         &|l| l.success as i64,
@@ -155,6 +179,10 @@ pub fn encode_cells(logs: &[CellRow]) -> parquet::errors::Result<Vec<u8>> {
         &|l| l.strong_steps as i64,
         &|l| l.fires as i64,
         &|l| l.halted as i64,
+        &|l| l.planned_strong_steps as i64,
+        &|l| l.unspent_success as i64,
+        &|l| l.unspent_failure as i64,
+        &|l| l.unspent_horizon as i64,
     ];
     let mut column = 0usize;
     while let Some(mut col) = group.next_column()? {
@@ -212,6 +240,10 @@ fn column_int(c: usize) -> usize {
         "strong_steps" => 5,
         "fires" => 6,
         "halted" => 7,
+        "planned_strong_steps" => 8,
+        "unspent_success" => 9,
+        "unspent_failure" => 10,
+        "unspent_horizon" => 11,
         other => unreachable!("{other} is not an integer column"),
     }
 }

@@ -491,12 +491,20 @@ fn run_owed(
                         let control = match (o.arm, plan.reduction, b_cell) {
                             (ArmKind::C, Some(r), Some(cell)) => {
                                 let mut s = arm_stream(&spec.name, o.seed, "C", opts.draw);
-                                Control::Schedule(r.c_schedule(
-                                    cell,
+                                let line = crate::arms::Timeline::new(
                                     spec.horizon,
                                     run.config.gate.chunk,
-                                    &mut s,
-                                ))
+                                    gate.t_min(),
+                                    run.config.gate.hold,
+                                );
+                                Control::Schedule(r.c_schedule(cell, &line, &mut s).map_err(
+                                    |e| {
+                                        RunnerError::Order(format!(
+                                            "arm C on {} seed {}: {e}",
+                                            spec.name, o.seed
+                                        ))
+                                    },
+                                )?)
                             }
                             (ArmKind::D, Some(r), Some(cell)) => {
                                 Control::Random { reduction: r, cell }
@@ -1002,7 +1010,7 @@ pub fn calibrate(run: &RunDir) -> Result<Value> {
             alpha,
             bins: run.config.gate.bins,
             q_low: run.config.gate.q_low,
-            n_min: Some(run.config.n_min()),
+            n_min: Some(run.config.n_min_for(alpha)),
         })?
         .calibrate(&cal_scores)?;
         let mut v = cal.to_json();
@@ -1056,15 +1064,17 @@ fn prereg_text(run: &RunDir) -> Result<String> {
     s.push_str("[estimand]\n");
     s.push_str("rtr = \"Pr[X succeeds | A fails on that (task, seed)], on the A-failing pool\"\n");
     s.push_str("primary = [\"B>A (exact one-sided sign test)\", \"B>C (exact one-sided McNemar)\", \"B>D (exact one-sided McNemar)\"]\n");
-    s.push_str("secondary = [\"B vs helm\", \"B vs second_strong\"]\n");
+    s.push_str("secondary = [\"B vs helm\", \"B vs second_strong\", \"net benefit: B-recovered against B-disrupted cells over all cells (exact one-sided McNemar)\"]\n");
     s.push_str("won = \"Holm-adjusted p < fwer and the paired-bootstrap 95% CI of the RTR difference excludes 0\"\n");
-    s.push_str("kill = [\"K1: early-window AUROC CI includes 0.5\", \"K2: the gain survives neither stratification nor C nor D\", \"K3: B's duty cycle > 50%\"]\n");
+    s.push_str("kill = [\"K1: the early-window AUROC's DeLong CI does not lie wholly above 0.5\", \"K2: the gain survives neither stratification (B>C and B>D within strata meeting the floor) nor C nor D\", \"K3: B's duty cycle > 50%\"]\n");
+    s.push_str("budget = \"an arm's strong steps over B's on the A-failing pool outside parity_tolerance labels its contrast not budget-matched\"\n");
     s.push_str("strata = \"terciles of weak-only pilot success per task (pilot/strata.json)\"\n\n");
     s.push_str("[analysis]\n");
     s.push_str(&format!(
-        "boot = {}\nseed = {}\nfwer = {:?}\nfdr = {:?}\nfloor_discordant = {}\nfloor_a_fail = {}\nfloor_episodes = {}\nredraws = {}\npower_effect = {:?}\ncluster_boot = {}\nearly_window = {:?}\nalpha = {:?}\ncost_weak = {:?}\ncost_probe = {:?}\ncost_strong = {:?}\n\n",
+        "boot = {}\nseed = {}\nfwer = {:?}\nfdr = {:?}\nfloor_discordant = {}\nfloor_a_fail = {}\nfloor_episodes = {}\nredraws = {}\npower_effect = {:?}\ncluster_boot = {}\nearly_window = {:?}\nalpha = {:?}\ncost_weak = {:?}\ncost_probe = {:?}\ncost_strong = {:?}\nparity_tolerance = [{:?}, {:?}]\n\n",
         a.boot, a.seed, a.fwer, a.fdr, a.floor_discordant, a.floor_a_fail, a.floor_episodes, a.redraws,
-        a.power_effect, a.cluster_boot, c.probe.early_window, c.gate.alpha, c.costs.weak, c.costs.probe, c.costs.strong
+        a.power_effect, a.cluster_boot, c.probe.early_window, c.gate.alpha, c.costs.weak, c.costs.probe, c.costs.strong,
+        a.parity_tolerance[0], a.parity_tolerance[1]
     ));
     s.push_str("[runner]\n");
     s.push_str(&format!("config_sha256 = {:?}\n", c.hash()));
@@ -1085,33 +1095,142 @@ fn prereg_text(run: &RunDir) -> Result<String> {
     Ok(s)
 }
 
+/// Where the frozen plan's accepted deviations begin; `check_prereg` compares
+/// the text before it with the plan the run's inputs give.
+const DEVIATIONS_MARKER: &str = "\n# Deviations accepted when this plan was frozen (SPEC §5.1).\n";
+
+/// The world backend, for the seed ledger.
+const WORLD: &str = "embedded";
+
+impl RunDir {
+    /// The seed ledger's file: `grid.seed_ledger`, or `aegis-seed-ledger.jsonl`
+    /// in the run directory's parent.
+    pub fn ledger_path(&self) -> PathBuf {
+        if self.config.grid.seed_ledger.is_empty() {
+            let parent = self
+                .root
+                .parent()
+                .filter(|p| !p.as_os_str().is_empty())
+                .unwrap_or(Path::new("."));
+            parent.join(LEDGER_FILE)
+        } else {
+            PathBuf::from(&self.config.grid.seed_ledger)
+        }
+    }
+}
+
+/// The default seed ledger's file name.
+pub const LEDGER_FILE: &str = "aegis-seed-ledger.jsonl";
+
+fn toml_string(s: &str) -> String {
+    toml::Value::String(s.to_string()).to_string()
+}
+
 /// Phase 5: freezes the pre-registration (`prereg.toml`) and records its
 /// hash in `main/plan.sha256`. Re-freezing the same plan is a no-op; a plan
 /// that would differ from the frozen one is refused.
-pub fn prereg_freeze(run: &RunDir) -> Result<String> {
-    let text = prereg_text(run)?;
+///
+/// A new plan is checked against the seed ledger ([`RunDir::ledger_path`]):
+/// if another plan froze overlapping main cells on the same world and
+/// policies, the freeze is refused unless `accept_seed_reuse` gives a reason,
+/// which is frozen into the plan as a `[[deviations]]` entry. Every new plan
+/// is appended to the ledger.
+pub fn prereg_freeze(run: &RunDir, accept_seed_reuse: Option<&str>) -> Result<String> {
+    let base = prereg_text(run)?;
+    let base_hash = hex(&Sha256::digest(base.as_bytes()));
     let path = run.root.join(PREREG_FILE);
-    let hash = hex(&Sha256::digest(text.as_bytes()));
     let record = run.phase_dir("main").join("plan.sha256");
-    if path.is_file() {
+    let c = &run.config;
+    let policies: BTreeMap<String, String> = run
+        .policy_hashes()?
+        .as_object()
+        .expect("an object")
+        .iter()
+        .map(|(role, v)| {
+            (
+                role.clone(),
+                v["weights_sha256"].as_str().unwrap_or_default().to_string(),
+            )
+        })
+        .collect();
+    let mut entry = crate::ledger::LedgerEntry {
+        plan_sha256: String::new(),
+        plan_base_sha256: base_hash.clone(),
+        run: run.root.display().to_string(),
+        world: WORLD.into(),
+        policies,
+        tasks: c.tasks(),
+        main_seeds: [
+            c.grid.main_seed_start,
+            c.grid.main_seed_start + c.grid.seeds,
+        ],
+        accepted_reuse: None,
+        frozen_at: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs()),
+    };
+    let mut ledger = crate::ledger::Ledger::open(&run.ledger_path())?;
+    let text = if path.is_file() {
         let old = std::fs::read_to_string(&path).map_err(|e| RunnerError::io(&path, e))?;
-        if old != text {
+        if frozen_base(&old) != base {
             return Err(RunnerError::Mismatch(format!(
                 "{}: a different plan is already frozen (its inputs or settings changed since); \
                  the main factorial must run under the plan frozen before it",
                 path.display()
             )));
         }
+        old
     } else {
+        let conflicts = ledger.conflicts(&entry);
+        let mut text = base.clone();
+        if !conflicts.is_empty() {
+            let what = crate::ledger::describe(&conflicts);
+            let Some(why) = accept_seed_reuse else {
+                return Err(RunnerError::Mismatch(format!(
+                    "{}: this plan's main seeds {}..{} were already used on the same world and policies: {what}. \
+                     A confirmatory run needs fresh seeds (grid.main_seed_start); pass --accept-seed-reuse WHY \
+                     to freeze anyway and record the reuse as a deviation",
+                    ledger.path().display(),
+                    entry.main_seeds[0],
+                    entry.main_seeds[1]
+                )));
+            };
+            text.push_str(DEVIATIONS_MARKER);
+            text.push_str(&format!(
+                "[[deviations]]\nwhat = {}\nwhy = {}\neffect = {}\n",
+                toml_string(&format!(
+                    "main seeds {}..{} reuse cells earlier plans froze on the same world and policies: {what}",
+                    entry.main_seeds[0], entry.main_seeds[1]
+                )),
+                toml_string(why),
+                toml_string("the confirmatory result is not on fresh seeds; the earlier runs saw these cells"),
+            ));
+            entry.accepted_reuse = Some(why.to_string());
+        }
         write_text(&path, &text)?;
+        text
+    };
+    let hash = hex(&Sha256::digest(text.as_bytes()));
+    if !ledger.has_plan(&hash) {
+        entry.plan_sha256 = hash.clone();
+        ledger.append(entry)?;
     }
     write_text(&record, &format!("{hash}\n"))?;
     // The run record names the frozen plan too.
     let run_json = run.root.join("run.json");
     let mut v = read_json(&run_json)?;
     v["plan_sha256"] = json!(hash);
+    v["seed_ledger"] = json!(run.ledger_path().display().to_string());
     write_json(&run_json, &v)?;
     Ok(hash)
+}
+
+/// A frozen plan's text without its accepted deviations.
+fn frozen_base(text: &str) -> &str {
+    match text.find(DEVIATIONS_MARKER) {
+        Some(i) => &text[..i],
+        None => text,
+    }
 }
 
 /// Checks that the frozen plan is intact; returns its hash.
@@ -1134,7 +1253,8 @@ pub fn check_prereg(run: &RunDir) -> Result<String> {
             record.display()
         )));
     }
-    if prereg_text(run)? != std::fs::read_to_string(&path).map_err(|e| RunnerError::io(&path, e))? {
+    let text = std::fs::read_to_string(&path).map_err(|e| RunnerError::io(&path, e))?;
+    if prereg_text(run)? != frozen_base(&text) {
         return Err(RunnerError::Mismatch(format!(
             "{}: the probe, thresholds, strata or configuration changed after the plan was frozen",
             path.display()
@@ -1269,10 +1389,10 @@ pub fn main_phase(
         let dir = run.episodes_dir("main");
         let mut reduction = BReduction::empty(c.arms.length_buckets);
         for o in &b_owed {
-            reduction.add(
-                &EpisodeLog::read(&owed_path(&dir, &suite, o, opts.draw))?,
-                c.costs.strong,
-            );
+            let path = owed_path(&dir, &suite, o, opts.draw);
+            reduction
+                .add(&EpisodeLog::read(&path)?, c.costs.strong)
+                .map_err(|e| RunnerError::corrupt(&path, e))?;
         }
         reduction.finish();
         write_json(
@@ -1482,6 +1602,7 @@ pub fn summary_of(config: &RunConfig, rows: &[crate::parquet::CellRow]) -> Value
         let recovered = pool.iter().filter(|l| l.success).count();
         let steps: usize = of.iter().map(|l| l.steps).sum();
         let strong: usize = of.iter().map(|l| l.strong_steps).sum();
+        let strong_a_fail: usize = pool.iter().map(|l| l.strong_steps).sum();
         let mut entry = json!({
             "n": n,
             "success": success,
@@ -1492,6 +1613,13 @@ pub fn summary_of(config: &RunConfig, rows: &[crate::parquet::CellRow]) -> Value
             "duty_cycle": if steps > 0 { strong as f64 / steps as f64 } else { 0.0 },
             "fires": of.iter().map(|l| l.fires).sum::<usize>(),
             "strong_steps": strong,
+            "strong_steps_a_fail": strong_a_fail,
+            "planned_strong_steps": of.iter().map(|l| l.planned_strong_steps).sum::<usize>(),
+            "unspent": {
+                "success": of.iter().map(|l| l.unspent_success).sum::<usize>(),
+                "failure": of.iter().map(|l| l.unspent_failure).sum::<usize>(),
+                "horizon": of.iter().map(|l| l.unspent_horizon).sum::<usize>(),
+            },
             "compute": of.iter().map(|l| l.compute).sum::<f64>(),
         });
         if *arm == ArmKind::Helm {
@@ -1507,19 +1635,23 @@ pub fn summary_of(config: &RunConfig, rows: &[crate::parquet::CellRow]) -> Value
         }
         arms.insert(arm.as_str().into(), entry);
     }
-    // C's and D's realised strong-step budget against B's, over the grid.
-    let b_strong = arms
-        .get("B")
-        .and_then(|b| b["strong_steps"].as_u64())
-        .unwrap_or(0);
-    for name in ["C", "D"] {
+    // C's and D's realised strong-step budget against B's, over the grid and
+    // on the A-failing pool (the analysis computes the same on matched cells).
+    let b_of = |key: &str| arms.get("B").and_then(|b| b[key].as_u64()).unwrap_or(0);
+    let (b_all, b_pool) = (b_of("strong_steps"), b_of("strong_steps_a_fail"));
+    let ratio = |own: u64, b: u64| {
+        if b > 0 {
+            json!(own as f64 / b as f64)
+        } else {
+            Value::Null
+        }
+    };
+    for name in ["C", "D", "second_strong"] {
         if let Some(e) = arms.get_mut(name) {
             let own = e["strong_steps"].as_u64().unwrap_or(0);
-            e["strong_steps_vs_b"] = if b_strong > 0 {
-                json!(own as f64 / b_strong as f64)
-            } else {
-                Value::Null
-            };
+            let own_pool = e["strong_steps_a_fail"].as_u64().unwrap_or(0);
+            e["strong_steps_vs_b"] = ratio(own, b_all);
+            e["strong_steps_vs_b_a_fail"] = ratio(own_pool, b_pool);
         }
     }
     json!({"arms": arms, "a_fail": a_fail.len()})

@@ -68,7 +68,7 @@ fn fixture() -> &'static Fixture {
         protocol::collect(&run, &o, &Silent).unwrap();
         protocol::probe_train(&run, &Silent).unwrap();
         protocol::calibrate(&run).unwrap();
-        protocol::prereg_freeze(&run).unwrap();
+        protocol::prereg_freeze(&run, None).unwrap();
         let full = dir.path().join("full");
         copy_dir(&frozen, &full);
         let run = RunDir::open(&full, None).unwrap();
@@ -152,14 +152,44 @@ fn a_and_b_are_bit_identical_up_to_bs_first_fire() {
 }
 
 #[test]
-fn c_fires_as_often_as_b_on_each_cell_at_b_like_times() {
+fn c_plans_bs_fires_and_strong_chunks_on_each_cell_at_b_like_times() {
     let logs = logs(&fixture().full);
+    let cfg = config();
+    let h = cfg.gate.chunk;
     let mut b_fracs = Vec::new();
     let mut c_fracs = Vec::new();
     for c in arm(&logs, "C") {
         let b = get(&logs, c, "B");
-        assert_eq!(c.planned_fires, b.fires, "{} seed {}", c.task, c.seed);
-        assert!(c.fires <= c.planned_fires);
+        let what = format!("{} seed {}", c.task, c.seed);
+        // The plan: exactly B's fires and B's strong chunks, all within T.
+        assert_eq!(c.planned_fires, b.fires, "{what}");
+        assert_eq!(c.planned_strong_steps, b.strong_chunks * h, "{what}");
+        assert!(c.fires <= c.planned_fires, "{what}");
+        assert!(!c.schedule_fallback, "{what}");
+        assert_eq!(c.schedule_tries > 0, b.fires > 0, "{what}");
+        // What it did not spend is accounted for by how its episode ended.
+        assert_eq!(
+            c.strong_steps + c.unspent_success + c.unspent_failure + c.unspent_horizon,
+            c.planned_strong_steps,
+            "{what}"
+        );
+        if c.success {
+            assert_eq!(c.unspent_failure, 0, "{what}");
+        } else {
+            assert_eq!(c.unspent_success, 0, "{what}");
+        }
+        if c.steps == c.horizon && !c.success {
+            assert_eq!(c.strong_steps, c.planned_strong_steps, "{what}");
+        }
+        // Starts at or after t_min, holds apart by at least one weak chunk.
+        let t_min = ((cfg.gate.t_min_fraction * c.horizon as f64).ceil() as usize).max(2);
+        for (k, t) in c.handoff_steps.iter().enumerate() {
+            assert!(*t as usize >= t_min, "{what}: fire at {t} < t_min {t_min}");
+            if let Some(next) = c.handoff_steps.get(k + 1) {
+                let back = c.return_steps[k];
+                assert!(back > *t && *next > back, "{what}: {c:?}");
+            }
+        }
         b_fracs.extend(b.handoff_steps.iter().map(|t| *t as f64 / b.horizon as f64));
         c_fracs.extend(c.handoff_steps.iter().map(|t| *t as f64 / c.horizon as f64));
         assert_eq!(
@@ -173,41 +203,58 @@ fn c_fires_as_often_as_b_on_each_cell_at_b_like_times() {
     assert!(p > 0.01, "C's fire times differ from B's: KS p = {p}");
 }
 
-/// C's sampler on a larger synthetic grid: 4,000 cells with one fire each
-/// draw their fire fraction from B's pool in their bucket.
+/// C's sampler on a larger grid: every one of B's cells drawn 100 times
+/// with B's own fires and strong chunks there. Each plan has exactly the
+/// cell's fires and strong chunks, fits [t_min, T] without overlap or the
+/// fallback, and its start times within each bucket pass a two-sample test
+/// against B's fire times there. (The arms unit tests cover multi-fire cells
+/// on a synthetic pool, and the fallback.)
 #[test]
-fn c_fire_fractions_follow_bs_bucket_cdf_on_a_larger_grid() {
+fn c_schedules_on_bs_cells_keep_bs_budget_and_bucket_fire_law() {
     let run = RunDir::open(&fixture().full, None).unwrap();
+    let cfg = config();
     let b: Vec<EpisodeLog> = protocol::main_logs(&run)
         .unwrap()
         .into_iter()
         .filter(|l| l.arm == "B" && !l.sweep)
         .collect();
-    let r = BReduction::from_logs(&b, 4, 4.14);
-    let (bucket, pool) = r
-        .fire_fractions
-        .iter()
-        .enumerate()
-        .max_by_key(|(_, p)| p.len())
-        .unwrap();
-    assert!(pool.len() >= 3);
-    let cell = aegis_runner::arms::BCell {
-        fires: 1,
-        bucket,
-        extra_compute: 0.0,
-    };
-    let drawn: Vec<f64> = (0..4000u64)
-        .map(|i| {
-            let mut s = aegis_streams::StreamKey::new("c-test").with_u64(i).stream();
-            let sched = r.c_schedule(&cell, 280, 10, &mut s);
-            sched[0].0 as f64 * 10.0 / 280.0
-        })
-        .collect();
-    // The drawn fractions take exactly the pool's values, at the pool's frequencies.
-    let p = ks_p(pool, &drawn);
-    assert!(p > 0.01, "KS p = {p}");
-    for f in &drawn {
-        assert!(pool.iter().any(|x| (x - f).abs() < 1e-9));
+    let r = BReduction::from_logs(&b, 4, 4.14).unwrap();
+    let t_min = ((cfg.gate.t_min_fraction * 280.0).ceil() as usize).max(2);
+    let line = aegis_runner::arms::Timeline::new(280, 10, t_min, cfg.gate.hold);
+    let mut starts: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
+    let mut checked = 0;
+    for (key, cell) in r.cells.iter().filter(|(_, c)| c.fires > 0) {
+        for i in 0..100u64 {
+            let mut s = aegis_streams::StreamKey::new("c-test")
+                .with_str(key)
+                .with_u64(i)
+                .stream();
+            let c = r.c_schedule(cell, &line, &mut s).unwrap();
+            assert_eq!(c.holds.len(), cell.fires, "{key}: {c:?}");
+            assert_eq!(c.strong_chunks(), cell.strong_chunks, "{key}: {c:?}");
+            assert!(c.fits(&line) && !c.fallback, "{key}: {c:?}");
+            let floor = cfg.gate.hold.min(cell.strong_chunks / cell.fires);
+            assert!(c.holds.iter().all(|(_, h)| *h >= floor), "{key}: {c:?}");
+            starts
+                .entry(cell.bucket)
+                .or_default()
+                .extend(c.holds.iter().map(|(s, _)| *s as f64 * 10.0 / 280.0));
+            checked += 1;
+        }
+    }
+    assert!(checked >= 500, "only {checked} schedules drawn");
+    for (bucket, drawn) in &starts {
+        let pool = &r.fire_fractions[*bucket];
+        for f in drawn {
+            assert!(
+                pool.iter().any(|x| (x - f).abs() < 1e-9),
+                "{f} not in {pool:?}"
+            );
+        }
+        if pool.len() >= 5 {
+            let p = ks_p(pool, drawn);
+            assert!(p > 0.01, "bucket {bucket}: KS p = {p}");
+        }
     }
 }
 
@@ -250,6 +297,101 @@ fn d_fires_at_bs_pooled_rate_per_eligible_boundary() {
         "D fired {df} of {de} eligible boundaries; B's rate {p:.3} predicts {:.1} (z = {z:.2})",
         de as f64 * p
     );
+}
+
+#[test]
+fn d_accounts_for_every_planned_strong_step() {
+    let logs = logs(&fixture().full);
+    for d in arm(&logs, "D") {
+        assert_eq!(
+            d.strong_steps + d.unspent_success + d.unspent_failure + d.unspent_horizon,
+            d.planned_strong_steps,
+            "{} {}",
+            d.task,
+            d.seed
+        );
+        assert_eq!(d.segment_ends.len(), d.segment_chunks.len());
+    }
+    // B's segments carry how they ended too; only its last one may be cut short.
+    let mut b_cut_short = 0;
+    for b in arm(&logs, "B") {
+        assert_eq!(b.segment_ends.len(), b.segment_chunks.len());
+        let n = b.segment_ends.len();
+        assert!(b
+            .segment_ends
+            .iter()
+            .take(n.saturating_sub(1))
+            .all(|e| *e == 0));
+        assert_eq!(b.planned_strong_steps, b.strong_steps);
+        if let Some(last) = b.segment_ends.last().filter(|e| **e != 0) {
+            b_cut_short += 1;
+            let ended = if b.success {
+                1
+            } else if b.steps == b.horizon {
+                2
+            } else {
+                3
+            };
+            assert_eq!(*last, ended, "{} {}", b.task, b.seed);
+        }
+    }
+    assert!(
+        b_cut_short > 0,
+        "no B segment was cut short by its episode's end; D's joint draw is untested"
+    );
+}
+
+#[test]
+fn the_seed_ledger_refuses_a_different_plan_on_used_seeds_unless_accepted() {
+    let f = fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    // The fixture's plan, recorded in this parent's ledger.
+    let first = tmp.path().join("first");
+    copy_dir(&f.frozen, &first);
+    let run = RunDir::open(&first, None).unwrap();
+    let hash = protocol::prereg_freeze(&run, None).unwrap();
+    let ledger = tmp.path().join(protocol::LEDGER_FILE);
+    let text = std::fs::read_to_string(&ledger).unwrap();
+    assert_eq!(text.lines().count(), 1);
+    assert!(text.contains(&hash));
+    // Freezing it again records nothing new.
+    protocol::prereg_freeze(&run, None).unwrap();
+    assert_eq!(std::fs::read_to_string(&ledger).unwrap(), text);
+    // Another plan (another bootstrap size) on the same seeds, world and policies.
+    let second = tmp.path().join("second");
+    copy_dir(&f.frozen, &second);
+    std::fs::remove_file(second.join("prereg.toml")).unwrap();
+    std::fs::remove_file(second.join("main/plan.sha256")).unwrap();
+    let cfg = second.join("aegis.toml");
+    let c = std::fs::read_to_string(&cfg).unwrap();
+    assert!(c.contains("boot = 200"));
+    std::fs::write(&cfg, c.replace("boot = 200", "boot = 201")).unwrap();
+    let run2 = RunDir::open(&second, None).unwrap();
+    let e = protocol::prereg_freeze(&run2, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("--accept-seed-reuse") && e.contains(&hash[..12]),
+        "{e}"
+    );
+    assert!(!second.join("prereg.toml").exists());
+    let why = "re-analysis \"with\" a larger bootstrap";
+    let hash2 = protocol::prereg_freeze(&run2, Some(why)).unwrap();
+    let plan = std::fs::read_to_string(second.join("prereg.toml")).unwrap();
+    let parsed: toml::Value = toml::from_str(&plan).unwrap();
+    let dev = &parsed["deviations"][0];
+    assert_eq!(dev["why"].as_str(), Some(why));
+    assert!(dev["what"].as_str().unwrap().contains(&hash[..12]));
+    // The frozen plan with its deviation passes the main phase's check.
+    assert_eq!(protocol::check_prereg(&run2).unwrap(), hash2);
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&ledger)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2);
+    assert_eq!(lines[1]["accepted_reuse"].as_str(), Some(why));
+    assert_eq!(lines[1]["plan_sha256"].as_str(), Some(hash2.as_str()));
 }
 
 #[test]

@@ -1,0 +1,213 @@
+//! The seed ledger (SPEC §5.1): every frozen plan's main seeds, with the
+//! world and the policies' weight hashes they ran on.
+//!
+//! A confirmatory result is only confirmatory on seeds no earlier plan saw.
+//! `aegis prereg freeze` appends one line per new plan to the ledger (JSON
+//! Lines) and refuses a plan whose main cells overlap cells that a different
+//! plan already froze on the same world and policies, unless the reuse is
+//! accepted with a reason; the reason is then frozen into the plan as a
+//! deviation, so the analysis and the report carry it.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, RunnerError};
+
+/// One frozen plan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LedgerEntry {
+    /// SHA-256 of the frozen `prereg.toml`.
+    pub plan_sha256: String,
+    /// SHA-256 of the plan without its accepted deviations: the plan's
+    /// identity (the same settings, probe and thresholds freeze to the same one).
+    pub plan_base_sha256: String,
+    /// The run directory, as the freezing command named it.
+    pub run: String,
+    /// The world backend.
+    pub world: String,
+    /// Weight hashes by role (`weak`, `strong`, `second_strong`).
+    pub policies: BTreeMap<String, String>,
+    /// Task indices of the main grid.
+    pub tasks: Vec<usize>,
+    /// Main seeds, `[start, end)`.
+    pub main_seeds: [u64; 2],
+    /// The reason a seed reuse was accepted, if one was.
+    #[serde(default)]
+    pub accepted_reuse: Option<String>,
+    /// Seconds since the Unix epoch when the plan was frozen.
+    pub frozen_at: u64,
+}
+
+impl LedgerEntry {
+    /// Whether the two plans ran on the same world and policies.
+    pub fn same_setting(&self, other: &LedgerEntry) -> bool {
+        self.world == other.world && self.policies == other.policies
+    }
+
+    /// The main cells `(task, seed)` the two plans share: the tasks in both
+    /// and the overlap of the seed ranges (empty when they share none).
+    pub fn overlap(&self, other: &LedgerEntry) -> Option<(Vec<usize>, [u64; 2])> {
+        let tasks: Vec<usize> = self
+            .tasks
+            .iter()
+            .copied()
+            .filter(|t| other.tasks.contains(t))
+            .collect();
+        let lo = self.main_seeds[0].max(other.main_seeds[0]);
+        let hi = self.main_seeds[1].min(other.main_seeds[1]);
+        (!tasks.is_empty() && lo < hi).then_some((tasks, [lo, hi]))
+    }
+}
+
+/// The ledger file.
+#[derive(Clone, Debug)]
+pub struct Ledger {
+    path: PathBuf,
+    entries: Vec<LedgerEntry>,
+}
+
+impl Ledger {
+    /// Reads the ledger at `path` (absent: empty). A line that is not an
+    /// entry is an error naming the file and the line.
+    pub fn open(path: &Path) -> Result<Ledger> {
+        let mut entries = Vec::new();
+        if path.is_file() {
+            let text = std::fs::read_to_string(path).map_err(|e| RunnerError::io(path, e))?;
+            for (i, line) in text.lines().enumerate() {
+                if line.trim().is_empty() {
+                    continue;
+                }
+                let entry: LedgerEntry = serde_json::from_str(line).map_err(|e| {
+                    RunnerError::corrupt(
+                        path,
+                        format!("line {}: not a seed-ledger entry: {e}", i + 1),
+                    )
+                })?;
+                entries.push(entry);
+            }
+        }
+        Ok(Ledger {
+            path: path.to_path_buf(),
+            entries,
+        })
+    }
+
+    /// The ledger's file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Every entry, oldest first.
+    pub fn entries(&self) -> &[LedgerEntry] {
+        &self.entries
+    }
+
+    /// Whether a plan with this hash is already recorded.
+    pub fn has_plan(&self, plan_sha256: &str) -> bool {
+        self.entries.iter().any(|e| e.plan_sha256 == plan_sha256)
+    }
+
+    /// Entries of other plans on the same world and policies whose main
+    /// cells overlap `new`'s, with the shared cells.
+    pub fn conflicts<'a>(
+        &'a self,
+        new: &LedgerEntry,
+    ) -> Vec<(&'a LedgerEntry, Vec<usize>, [u64; 2])> {
+        self.entries
+            .iter()
+            .filter(|e| e.plan_base_sha256 != new.plan_base_sha256 && e.same_setting(new))
+            .filter_map(|e| e.overlap(new).map(|(t, s)| (e, t, s)))
+            .collect()
+    }
+
+    /// Appends an entry as one line (and syncs it to disk).
+    pub fn append(&mut self, entry: LedgerEntry) -> Result<()> {
+        if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| RunnerError::io(dir, e))?;
+        }
+        let line = serde_json::to_string(&entry).expect("an entry serialises") + "\n";
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.path)
+            .map_err(|e| RunnerError::io(&self.path, e))?;
+        f.write_all(line.as_bytes())
+            .and_then(|_| f.sync_all())
+            .map_err(|e| RunnerError::io(&self.path, e))?;
+        self.entries.push(entry);
+        Ok(())
+    }
+}
+
+/// Describes conflicts for an error message or a deviation.
+pub fn describe(conflicts: &[(&LedgerEntry, Vec<usize>, [u64; 2])]) -> String {
+    conflicts
+        .iter()
+        .map(|(e, tasks, [lo, hi])| {
+            format!(
+                "plan {} (run {}) froze seeds {lo}..{hi} on tasks {tasks:?}",
+                &e.plan_sha256[..12.min(e.plan_sha256.len())],
+                e.run
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn entry(base: &str, seeds: [u64; 2], tasks: Vec<usize>) -> LedgerEntry {
+        LedgerEntry {
+            plan_sha256: format!("{base}-full"),
+            plan_base_sha256: base.into(),
+            run: "r".into(),
+            world: "embedded".into(),
+            policies: [("weak".to_string(), "w1".to_string())].into(),
+            tasks,
+            main_seeds: seeds,
+            accepted_reuse: None,
+            frozen_at: 0,
+        }
+    }
+
+    #[test]
+    fn overlapping_cells_of_another_plan_on_the_same_setting_conflict() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ledger.jsonl");
+        let mut l = Ledger::open(&path).unwrap();
+        l.append(entry("p1", [0, 70], vec![0, 1, 2])).unwrap();
+        let l = Ledger::open(&path).unwrap();
+        assert_eq!(l.entries().len(), 1);
+        // The same plan again: no conflict.
+        assert!(l.conflicts(&entry("p1", [0, 70], vec![0])).is_empty());
+        // Another plan, overlapping seeds and a shared task.
+        let c = l.conflicts(&entry("p2", [60, 130], vec![2, 3]));
+        assert_eq!(c.len(), 1);
+        assert_eq!((c[0].1.clone(), c[0].2), (vec![2], [60, 70]));
+        assert!(describe(&c).contains("seeds 60..70"));
+        // Disjoint seeds, disjoint tasks, another world or other weights: none.
+        assert!(l.conflicts(&entry("p2", [70, 140], vec![0])).is_empty());
+        assert!(l.conflicts(&entry("p2", [0, 70], vec![5])).is_empty());
+        let mut other = entry("p2", [0, 70], vec![0]);
+        other.world = "libero".into();
+        assert!(l.conflicts(&other).is_empty());
+        other.world = "embedded".into();
+        other.policies.insert("weak".into(), "w2".into());
+        assert!(l.conflicts(&other).is_empty());
+    }
+
+    #[test]
+    fn a_corrupt_ledger_line_is_an_error_naming_the_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ledger.jsonl");
+        let good = serde_json::to_string(&entry("p1", [0, 1], vec![0])).unwrap();
+        std::fs::write(&path, format!("{good}\n{{\"plan\n")).unwrap();
+        let e = Ledger::open(&path).unwrap_err().to_string();
+        assert!(e.contains("line 2") && e.contains("ledger.jsonl"), "{e}");
+    }
+}
