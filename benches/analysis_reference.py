@@ -30,14 +30,21 @@ The analysis (timed part in brackets):
                  difference per contrast: `--boot` resamples of the pool's
                  cells, rng.integers(0, n, size=(chunk, n)) + fancy indexing
                  in chunks, 2.5/97.5% np.quantile (linear).
-  [secondary]    B vs helm, B vs second_strong: same test and bootstrap,
-                 Benjamini-Hochberg.
+  [secondary]    B vs helm, B vs second_strong: same test and bootstrap;
+                 the net benefit (over all cells where A and B ran, B-recovered
+                 against B-disrupted cells, exact one-sided sign test and
+                 mid-P); Benjamini-Hochberg over the three.
+  [budget]       per arm: strong steps of the first draw summed over the
+                 cells where the arm and B ran, on the A-failing pool and on
+                 all cells, and their ratio to B's.
   [strata]       terciles of A's per-task success (descending, ties by task
                  name; round(n_tasks/3) easy and hard); in each stratum's pool
                  the three primary contrasts with p, mid-P and their own
                  `--boot` bootstrap (9 bootstraps).
-  [robustness]   `--redraws` times: one draw per (task, seed, arm) picked
-                 uniformly; A's pool rebuilt from the picked A draws; RTR gaps
+  [robustness]   `--redraws` times: one draw index per (task, seed) picked
+                 uniformly and shared by the arms A, B, C, D of the cell where
+                 their draw sets are equal (per arm otherwise); A's pool
+                 rebuilt from the picked A draws; RTR gaps
                  (b_wins - other_wins) / n_pairs of B>A, B>C, B>D; median,
                  2.5/97.5% quantiles, min, share > 0. Vectorised over redraws.
   [auroc_early]  per signal: episode score = mean of its step scores with
@@ -419,10 +426,33 @@ def analyse(args, cluster_ci):
 
     # ---- secondary family
     secondary = [contrast(c, pool, x, args.boot, rng) for x in SECONDARY]
-    p_bh = multipletests([x["p"] for x in secondary], method="fdr_bh")[1]
+    b = arms["B"]
+    both = a_present & c["present_any"][b]
+    recovered_all = int(np.count_nonzero(both & ~a_succ & c["succ0"][b]))
+    disrupted_all = int(np.count_nonzero(both & a_succ & ~c["succ0"][b]))
+    nb_p, nb_mid = sign_test(recovered_all, disrupted_all)
+    net_benefit = {"recovered": recovered_all, "disrupted": disrupted_all, "p": nb_p, "mid_p": nb_mid}
+    p_bh = multipletests([x["p"] for x in secondary] + [nb_p], method="fdr_bh")[1]
     for x, pb in zip(secondary, p_bh):
         x["p_bh"] = float(pb)
+    net_benefit["p_bh"] = float(p_bh[-1])
     timer.lap("secondary")
+
+    # ---- budget parity: strong steps beside B's
+    budget = {}
+    for name in names:
+        if name == "B":
+            continue
+        j = arms[name]
+        with_b = c["present_any"][j] & c["present_any"][b]
+        out_arm = {}
+        for key, cells_in in (("a_fail", with_b & pool), ("all", with_b)):
+            x_strong = int(c["strong0"][j][cells_in].sum())
+            b_strong = int(c["strong0"][b][cells_in].sum())
+            out_arm[key] = {"strong_steps": x_strong, "b_strong_steps": b_strong,
+                            "ratio": x_strong / b_strong if b_strong else None}
+        budget[name] = out_arm
+    timer.lap("budget")
 
     # ---- strata: terciles of A's per-task success
     n_tasks = c["task_names"].size
@@ -452,13 +482,23 @@ def analyse(args, cluster_ci):
     packed = np.take_along_axis(succ_all, np.argsort(~present, axis=2, kind="stable"), axis=2)
     n_arms, n_cells, _ = succ_all.shape
     need = [arms["B"]] + [arms[x] for x in PRIMARY]
+    # Cells whose arms A, B, C, D (those that ran there) carry the same draw
+    # indices share one drawn index (the CRN pairing); others pick per arm.
+    robust = [arms[x] for x in ("A", "B", "C", "D") if x in arms]
+    pres_r = present[robust]
+    has = pres_r.any(axis=2)
+    union = (pres_r & has[:, :, None]).any(axis=0)
+    aligned = np.all(~has[:, :, None] | (pres_r == union[None]), axis=(0, 2))
+    n_union = union.sum(axis=1)
     gaps = {x: [] for x in PRIMARY}
     chunk = max(1, CHUNK_ELEMS // (n_arms * n_cells))
     arm_ax = np.arange(n_arms)[:, None]
     cell_ax = np.arange(n_cells)[None, :]
     for start in range(0, args.redraws, chunk):
         r = min(args.redraws, start + chunk) - start
-        picks = rng.integers(0, np.maximum(n_draws, 1), size=(r, n_arms, n_cells))
+        own = rng.integers(0, np.maximum(n_draws, 1), size=(r, n_arms, n_cells))
+        shared = rng.integers(0, np.maximum(n_union, 1), size=(r, 1, n_cells))
+        picks = np.where(aligned[None, None, :], shared, own)
         picked = packed[arm_ax, cell_ax, picks]  # (r, arms, cells), -1 where absent
         rpool = picked[:, a] == 0
         sb = picked[:, need[0]]
@@ -513,6 +553,8 @@ def analyse(args, cluster_ci):
         "arms": arms_out,
         "primary": primary,
         "secondary": secondary,
+        "net_benefit": net_benefit,
+        "budget": budget,
         "strata": strata,
         "robustness": robustness,
         "auroc_early": early,
@@ -557,6 +599,8 @@ def main():
         "n_a_fail": results["n_a_fail"],
         "primary": [slim(x) for x in results["primary"]],
         "secondary": [slim(x) for x in results["secondary"]],
+        "net_benefit": results["net_benefit"],
+        "budget": results["budget"],
         "robustness": results["robustness"],
         "auroc_early": results["auroc_early"],
         "numpy": np.__version__,

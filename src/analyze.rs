@@ -20,8 +20,12 @@ use crate::output::write_json;
 /// CELLS is the cell table of SPEC §10.1: required columns `task`, `seed`,
 /// `arm` (A, B, C, D, always_strong, helm, safe, second_strong), `success`
 /// (0/1); optional `draw`, `steps`, `horizon`, `strong_steps`, `fires`,
-/// `halted`, `stratum` (easy/medium/hard), `host`, `compute`, and `alpha`
-/// (B rows at another calibration level feed only the α sweep). SCORES is the
+/// `halted`, `stratum` (easy/medium/hard), `host`, `compute`, `alpha`
+/// (B rows at another calibration level feed only the α sweep), and the
+/// budget columns `planned_strong_steps`, `unspent_success`,
+/// `unspent_failure`, `unspent_horizon` (strong steps of the arm's plan, and
+/// those not run because the episode ended by success, by a terminal failure,
+/// or was cut by T; empty = unknown). SCORES is the
 /// step-score table of §10.2 (`task,episode,label,fraction,score[,signal]`)
 /// for the probe precondition (early-window AUROC, K1).
 #[derive(clap::Args, Debug)]
@@ -73,9 +77,27 @@ pub struct AnalyzeArgs {
     /// Compute units per step of the strong policy (C_s).
     #[arg(long = "cost-strong", default_value_t = 4.14)]
     cost_strong: f64,
+    /// Budget-parity tolerance LO,HI: a contrast of B against X is
+    /// budget-matched when X's strong steps over B's on the A-failing pool
+    /// lie in [LO, HI] (0 < LO <= 1 <= HI). A plan's `[analysis]
+    /// parity_tolerance = [LO, HI]` overrides it.
+    #[arg(long = "parity-tolerance", value_name = "LO,HI", default_value = "0.95,1.05", value_parser = parse_tolerance)]
+    parity_tolerance: (f64, f64),
     /// Output directory (created if needed).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
+}
+
+/// `LO,HI` as two numbers (their range is checked with the other settings).
+fn parse_tolerance(text: &str) -> std::result::Result<(f64, f64), String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    match parts[..] {
+        [lo, hi] => match (lo.parse::<f64>(), hi.parse::<f64>()) {
+            (Ok(lo), Ok(hi)) => Ok((lo, hi)),
+            _ => Err(format!("{text:?}: LO and HI must be numbers")),
+        },
+        _ => Err(format!("{text:?}: expected two numbers LO,HI")),
+    }
 }
 
 /// The cell table's rows: those at the headline α (or without an `alpha`)
@@ -119,6 +141,10 @@ struct CellColumns {
     host: Option<usize>,
     compute: Option<usize>,
     alpha: Option<usize>,
+    planned: Option<usize>,
+    unspent_success: Option<usize>,
+    unspent_failure: Option<usize>,
+    unspent_horizon: Option<usize>,
 }
 
 fn columns(t: &CsvTable) -> Result<CellColumns> {
@@ -137,6 +163,10 @@ fn columns(t: &CsvTable) -> Result<CellColumns> {
         host: t.optional("host"),
         compute: t.optional("compute"),
         alpha: t.optional("alpha"),
+        planned: t.optional("planned_strong_steps"),
+        unspent_success: t.optional("unspent_success"),
+        unspent_failure: t.optional("unspent_failure"),
+        unspent_horizon: t.optional("unspent_horizon"),
     })
 }
 
@@ -191,6 +221,10 @@ fn cell_of(c: &CellColumns, row: &Row<'_>) -> Result<Cell> {
         horizon: count(c.horizon)?,
         strong_steps: count(c.strong)?,
         fires: count(c.fires)?,
+        planned_strong_steps: count(c.planned)?,
+        unspent_success: count(c.unspent_success)?,
+        unspent_failure: count(c.unspent_failure)?,
+        unspent_horizon: count(c.unspent_horizon)?,
         halted: match c.halted {
             Some(col) if !row.text(col).is_empty() => row.flag(col)?,
             _ => false,
@@ -209,6 +243,22 @@ fn cell_of(c: &CellColumns, row: &Row<'_>) -> Result<Cell> {
             return Err(row.error(
                 c.strong.expect("strong_steps column"),
                 &format!("exceeds steps = {s}"),
+            ));
+        }
+    }
+    // Unspent steps are planned steps that did not run.
+    if let (Some(planned), Some(su), Some(fa), Some(ho)) = (
+        cell.planned_strong_steps,
+        cell.unspent_success,
+        cell.unspent_failure,
+        cell.unspent_horizon,
+    ) {
+        if su + fa + ho > planned {
+            return Err(row.error(
+                c.planned.expect("planned_strong_steps column"),
+                &format!(
+                    "fewer planned strong steps than unspent ones ({su} + {fa} + {ho} by success, failure, horizon)"
+                ),
             ));
         }
     }
@@ -285,12 +335,24 @@ fn read_scores(path: &Path) -> Result<ScoreTable> {
     Ok(out)
 }
 
-/// The `[analysis]` table of a pre-registration plan; other tables are the
-/// runner's and are ignored here.
+/// The `[analysis]` table of a pre-registration plan and its recorded
+/// `[[deviations]]`; other tables are the runner's and are ignored here.
 #[derive(serde::Deserialize, Default)]
 struct Plan {
     #[serde(default)]
     analysis: PlanAnalysis,
+    /// Deviations recorded when the plan was frozen (e.g. an accepted reuse
+    /// of main seeds); each joins the summary's deviations.
+    #[serde(default)]
+    deviations: Vec<PlanDeviation>,
+}
+
+/// One `[[deviations]]` table of the plan: what, why, effect.
+#[derive(serde::Deserialize)]
+struct PlanDeviation {
+    what: String,
+    why: String,
+    effect: String,
 }
 
 #[derive(serde::Deserialize, Default)]
@@ -311,6 +373,7 @@ struct PlanAnalysis {
     cost_weak: Option<f64>,
     cost_probe: Option<f64>,
     cost_strong: Option<f64>,
+    parity_tolerance: Option<Vec<f64>>,
 }
 
 /// Checks the plan's hash against the recorded one; returns the plan, its
@@ -340,6 +403,14 @@ fn check_plan(args: &AnalyzeArgs) -> Result<(Plan, Value, Option<Value>)> {
             e.to_string().replace('\n', " ").trim()
         )
     })?;
+    if let Some(t) = &plan.analysis.parity_tolerance {
+        if t.len() != 2 {
+            bail!(
+                "{}: [analysis] parity_tolerance = {t:?}: expected two numbers [lo, hi]",
+                path.display()
+            );
+        }
+    }
     let recorded_file = args.cells.with_file_name("plan.sha256");
     let recorded = match &args.plan_sha256 {
         Some(h) => Some((h.trim().to_lowercase(), "--plan-sha256".to_string())),
@@ -411,7 +482,16 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
             p.cost_probe.unwrap_or(args.cost_probe),
             p.cost_strong.unwrap_or(args.cost_strong),
         ),
+        parity_tolerance: p
+            .parity_tolerance
+            .as_ref()
+            .map_or(args.parity_tolerance, |t| (t[0], t[1])),
     };
+    // Settings errors name where the settings came from.
+    config.validate().map_err(|e| match &args.plan {
+        Some(plan) => anyhow::anyhow!("{} (or the command line): {e}", plan.display()),
+        None => anyhow::anyhow!("aegis analyze: {e}"),
+    })?;
     let auroc_config = AurocConfig {
         cluster_boot: p.cluster_boot.unwrap_or(args.cluster_boot),
         seed: config.seed,
@@ -465,8 +545,7 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
         }
         None => {
             summary["auroc"] = Value::Null;
-            summary["kill"]["K1"] =
-                serde_json::json!({"triggered": null, "why": "no --scores table given"});
+            summary["kill"]["K1"] = serde_json::json!({"triggered": null, "verdict": "not evaluated", "why": "no --scores table given"});
         }
     }
     summary["alpha_sweep"] = if sweep.is_empty() {
@@ -482,11 +561,19 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
         None => Value::Null,
     };
     summary["plan"] = plan_record;
+    let deviations = summary["deviations"]
+        .as_array_mut()
+        .expect("deviations is a list");
+    for d in &plan.deviations {
+        deviations.push(serde_json::json!({
+            "what": d.what,
+            "why": d.why,
+            "effect": d.effect,
+            "source": "plan",
+        }));
+    }
     if let Some(d) = plan_deviation {
-        summary["deviations"]
-            .as_array_mut()
-            .expect("deviations is a list")
-            .push(d);
+        deviations.push(d);
     }
     summary["inputs"] = serde_json::json!({
         "cells": args.cells.display().to_string(),
@@ -518,8 +605,9 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
 fn print_headline(s: &Value) {
     eprintln!("{} cells, {} A-failing", s["n_cells"], s["n_a_fail"]);
     for c in s["primary"].as_array().into_iter().flatten() {
+        let budget = &c["budget"];
         eprintln!(
-            "  {:<4} {:<8} wins {}:{}  p = {:.3e}  Holm p = {:.3e}  diff = {}  won = {}",
+            "  {:<4} {:<8} wins {}:{}  p = {:.3e}  Holm p = {:.3e}  diff = {}  won = {}{}",
             c["name"].as_str().unwrap_or("?"),
             c["test"].as_str().unwrap_or("?"),
             c["b_wins"],
@@ -529,8 +617,29 @@ fn print_headline(s: &Value) {
             c["diff"]
                 .as_f64()
                 .map_or("undefined".into(), |d| format!("{d:+.3}")),
-            c["won"]
+            c["won"],
+            match (budget["matched"].as_bool(), budget["note"].as_str()) {
+                (Some(false), Some(note)) => format!("  (not budget-matched: {note})"),
+                (Some(false), None) => format!(
+                    "  NOT BUDGET-MATCHED (strong-step ratio {} on the A-failing pool)",
+                    budget["ratio_a_fail"]
+                        .as_f64()
+                        .map_or("undefined".into(), |r| format!("{r:.3}"))
+                ),
+                _ => String::new(),
+            }
         );
+        if c["name"] == "B>A" && s["net_benefit"]["tested"] == true {
+            let n = &s["net_benefit"];
+            eprintln!(
+                "       net benefit over all cells: recovered {} : disrupted {}  p = {:.3e}  BH p = {:.3e}  won = {}",
+                n["recovered"],
+                n["disrupted"],
+                n["p"].as_f64().unwrap_or(f64::NAN),
+                n["p_bh"].as_f64().unwrap_or(f64::NAN),
+                n["won"]
+            );
+        }
     }
     for (k, v) in s["kill"].as_object().into_iter().flatten() {
         eprintln!(

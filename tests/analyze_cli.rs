@@ -51,6 +51,8 @@ fn analyze_writes_the_documented_summary_and_tables() {
         "auroc",
         "kill",
         "robustness",
+        "budget",
+        "net_benefit",
     ] {
         assert!(s.get(key).is_some(), "summary.json lacks {key}");
     }
@@ -103,6 +105,49 @@ fn analyze_writes_the_documented_summary_and_tables() {
     for c in s["secondary"].as_array().unwrap() {
         assert!(c.get("p_bh").is_some());
     }
+    // Every contrast carries its budget parity; the example's C and D replay
+    // B's strong steps exactly, so they are matched and A (weak-only) is not.
+    for c in s["primary"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .chain(s["secondary"].as_array().unwrap())
+    {
+        let b = &c["budget"];
+        for key in ["ratio_a_fail", "ratio_all", "tolerance", "matched"] {
+            assert!(b.get(key).is_some(), "{}: budget lacks {key}", c["name"]);
+        }
+        assert_eq!(b["tolerance"], serde_json::json!([0.95, 1.05]));
+    }
+    assert_eq!(s["primary"][0]["budget"]["matched"], false);
+    assert_eq!(s["primary"][1]["budget"]["ratio_a_fail"], 1.0);
+    assert_eq!(s["primary"][1]["budget"]["matched"], true);
+    for arm in [
+        "A",
+        "C",
+        "D",
+        "always_strong",
+        "helm",
+        "safe",
+        "second_strong",
+    ] {
+        let a = &s["budget"]["arms"][arm];
+        for key in ["a_fail", "all", "ratio_a_fail", "ratio_all", "matched"] {
+            assert!(a.get(key).is_some(), "budget.arms.{arm} lacks {key}");
+        }
+        // The example's cell table has no unspent columns: unknown, not zero.
+        assert_eq!(a["all"]["unspent"]["success"], Value::Null, "{arm}");
+    }
+    let net = &s["net_benefit"];
+    for key in ["recovered", "disrupted", "p", "mid_p", "p_bh", "won"] {
+        assert!(net.get(key).is_some(), "net_benefit lacks {key}");
+    }
+    assert_eq!(
+        net["recovered"], s["arms"]["B"]["recovered"],
+        "every A-failure B recovers is a recovered cell"
+    );
+    assert_eq!(net["disrupted"], s["arms"]["B"]["disrupted"]);
+    assert_eq!(s["robustness"]["unaligned_cells"], 0);
     for st in ["easy", "medium", "hard"] {
         for key in ["n_a_fail", "primary", "floor_met"] {
             assert!(
@@ -140,7 +185,14 @@ fn analyze_writes_the_documented_summary_and_tables() {
     for k in ["K1", "K2", "K3"] {
         assert!(s["kill"][k].get("triggered").is_some() && s["kill"][k].get("why").is_some());
     }
-    for t in ["confirm-rtr", "harm", "strata", "kill", "deviations"] {
+    for t in [
+        "confirm-rtr",
+        "harm",
+        "budget",
+        "strata",
+        "kill",
+        "deviations",
+    ] {
         for ext in ["csv", "md", "tex"] {
             assert!(out.join(format!("{t}.{ext}")).exists(), "{t}.{ext} missing");
         }
@@ -219,6 +271,22 @@ fn analyze_rejects_malformed_cell_tables_naming_file_line_and_value() {
             "sweepc.csv",
             "task,seed,arm,success,alpha\nt,0,A,0,\nt,0,C,1,0.05\n",
             &["sweepc.csv", "line 3", "only arm B"],
+        ),
+        (
+            "planned.csv",
+            "task,seed,arm,success,planned_strong_steps\nt,0,A,0,\nt,0,C,1,-3\n",
+            &["planned.csv", "line 3", "\"planned_strong_steps\"", "\"-3\"", "non-negative integer"],
+        ),
+        (
+            "unspent.csv",
+            "task,seed,arm,success,unspent_horizon\nt,0,A,0,\nt,0,C,1,x\n",
+            &["unspent.csv", "line 3", "\"unspent_horizon\"", "\"x\""],
+        ),
+        (
+            "overspent.csv",
+            "task,seed,arm,success,planned_strong_steps,unspent_success,unspent_failure,unspent_horizon\n\
+             t,0,A,0,,,,\nt,0,C,1,10,4,0,7\n",
+            &["overspent.csv", "line 3", "\"10\"", "fewer planned strong steps than unspent"],
         ),
     ];
     for (name, text, needles) in cases {
@@ -325,4 +393,194 @@ fn the_plan_hash_is_checked_and_a_change_is_refused_or_recorded() {
         &run(&["--plan-sha256", "00"]),
         &["prereg.toml", "bootstrap"],
     );
+}
+
+/// A cell table with the runner's budget columns: C plans B's 40 strong steps
+/// per cell and runs 36 (4 unspent: by success where C succeeded, cut by T
+/// where it failed); D runs all 40.
+fn budget_cells() -> String {
+    let mut t = String::from(
+        "task,seed,arm,success,steps,strong_steps,planned_strong_steps,unspent_success,unspent_failure,unspent_horizon\n",
+    );
+    for seed in 0..30 {
+        let a_fails = seed < 20;
+        let (b, c) = (seed % 3 != 0, seed % 2 == 0);
+        t.push_str(&format!(
+            "t{},{seed},A,{},200,0,,,,\n",
+            seed % 3,
+            !a_fails as u8
+        ));
+        t.push_str(&format!("t{},{seed},B,{},200,40,,,,\n", seed % 3, b as u8));
+        t.push_str(&format!(
+            "t{},{seed},C,{},200,36,40,{},0,{}\n",
+            seed % 3,
+            c as u8,
+            if c { 4 } else { 0 },
+            if c { 0 } else { 4 }
+        ));
+        t.push_str(&format!(
+            "t{},{seed},D,{},200,40,40,0,0,0\n",
+            seed % 3,
+            c as u8
+        ));
+    }
+    t
+}
+
+#[test]
+fn budget_parity_is_measured_shown_and_its_tolerance_set() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("cells.csv"), budget_cells()).unwrap();
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "analyze",
+            "--cells",
+            "cells.csv",
+            "--boot",
+            "50",
+            "--out",
+            "o",
+        ];
+        args.extend_from_slice(extra);
+        aegis(&args, d)
+    };
+    let summary = || -> Value {
+        serde_json::from_slice(&std::fs::read(d.join("o/summary.json")).unwrap()).unwrap()
+    };
+    let r = run(&[]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let s = summary();
+    let c = &s["budget"]["arms"]["C"];
+    assert_eq!(c["a_fail"]["strong_steps"], 20 * 36);
+    assert_eq!(c["a_fail"]["b_strong_steps"], 20 * 40);
+    assert_eq!(c["all"]["planned_strong_steps"], 30 * 40);
+    // C succeeds on the 15 even seeds (10 of them A-failing).
+    assert_eq!(c["all"]["unspent"]["success"], 15 * 4);
+    assert_eq!(c["a_fail"]["unspent"]["success"], 10 * 4);
+    assert_eq!(c["all"]["unspent"]["horizon"], 15 * 4);
+    assert_eq!(c["all"]["unspent"]["failure"], 0);
+    assert_eq!(s["primary"][1]["name"], "B>C");
+    assert_eq!(s["primary"][1]["budget"]["matched"], false);
+    assert_eq!(s["primary"][2]["budget"]["matched"], true);
+    // The labels reach the tables and the headline.
+    let read = |name: &str| std::fs::read_to_string(d.join("o").join(name)).unwrap();
+    let confirm = read("confirm-rtr.md");
+    assert!(
+        confirm.contains("not budget-matched (ratio 0.900)"),
+        "{confirm}"
+    );
+    assert!(
+        confirm.contains("not budget-matched (weak-only floor)"),
+        "{confirm}"
+    );
+    assert!(confirm.contains("matched (ratio 1.000)"), "{confirm}");
+    assert!(confirm.contains("net benefit B vs A"), "{confirm}");
+    let budget = read("budget.csv");
+    assert!(
+        budget
+            .lines()
+            .any(|l| l
+                .starts_with("C,20,720,800,0.900,30,1080,1200,0.900,800 / 1200,40 / 60,0 / 0,")),
+        "{budget}"
+    );
+    assert!(read("budget.tex").contains("\\toprule"));
+    let report = read("report.md");
+    assert!(
+        report.contains("B>C: ")
+            && report.contains("Not budget-matched: the other arm's strong steps are 0.900 of B's"),
+        "{report}"
+    );
+    assert!(
+        report.contains("Net benefit of B over A on all 30 cells"),
+        "{report}"
+    );
+
+    // A wider tolerance from the command line matches C.
+    assert!(run(&["--parity-tolerance", "0.85,1.1"]).status.success());
+    let s = summary();
+    assert_eq!(s["primary"][1]["budget"]["matched"], true);
+    assert_eq!(
+        s["settings"]["parity_tolerance"],
+        serde_json::json!([0.85, 1.1])
+    );
+    let bad = run(&["--parity-tolerance", "0.9"]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("expected two numbers LO,HI"));
+    assert_one_line_error(
+        &run(&["--parity-tolerance", "1.02,1.05"]),
+        &["parity tolerance [1.02, 1.05]", "0 < lo <= 1 <= hi"],
+    );
+}
+
+#[test]
+fn the_plan_sets_the_parity_tolerance_and_its_deviations_reach_the_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("cells.csv"), budget_cells()).unwrap();
+    let plan = "[analysis]\nboot = 50\nparity_tolerance = [0.85, 1.1]\n\n\
+                [[deviations]]\nwhat = \"main seeds 0-29 reused\"\nwhy = \"accepted: a smoke test\"\neffect = \"the confirmatory seeds are not fresh\"\n\n\
+                [[deviations]]\nwhat = \"second\"\nwhy = \"w\"\neffect = \"e\"\n";
+    std::fs::write(d.join("prereg.toml"), plan).unwrap();
+    let run = || {
+        aegis(
+            &[
+                "analyze",
+                "--cells",
+                "cells.csv",
+                "--plan",
+                "prereg.toml",
+                "--out",
+                "o",
+            ],
+            d,
+        )
+    };
+    let r = run();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let s: Value =
+        serde_json::from_slice(&std::fs::read(d.join("o/summary.json")).unwrap()).unwrap();
+    assert_eq!(
+        s["settings"]["parity_tolerance"],
+        serde_json::json!([0.85, 1.1])
+    );
+    assert_eq!(s["primary"][1]["budget"]["matched"], true);
+    let from_plan: Vec<&Value> = s["deviations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|x| x["source"] == "plan")
+        .collect();
+    assert_eq!(from_plan.len(), 2);
+    assert_eq!(from_plan[0]["what"], "main seeds 0-29 reused");
+    assert_eq!(from_plan[0]["why"], "accepted: a smoke test");
+    assert_eq!(
+        from_plan[0]["effect"],
+        "the confirmatory seeds are not fresh"
+    );
+    let table = std::fs::read_to_string(d.join("o/deviations.csv")).unwrap();
+    assert!(
+        table.contains(
+            "main seeds 0-29 reused,accepted: a smoke test,the confirmatory seeds are not fresh"
+        ),
+        "{table}"
+    );
+
+    for (text, needles) in [
+        (
+            "[analysis]\nparity_tolerance = [0.9]\n",
+            &["prereg.toml", "parity_tolerance = [0.9]", "two numbers"][..],
+        ),
+        (
+            "[analysis]\nparity_tolerance = [1.1, 1.2]\n",
+            &["prereg.toml", "[1.1, 1.2]", "0 < lo <= 1 <= hi"][..],
+        ),
+        (
+            "[[deviations]]\nwhat = \"w\"\nwhy = \"y\"\n",
+            &["prereg.toml", "effect"][..],
+        ),
+    ] {
+        std::fs::write(d.join("prereg.toml"), text).unwrap();
+        assert_one_line_error(&run(), needles);
+    }
 }

@@ -75,7 +75,22 @@ fn every_figure_is_embedded_as_png_and_svg() {
         );
         assert!(dir.path().join(format!("{name}.png")).exists());
     }
-    assert!(html.contains("<table id=\"confirm-rtr\">") && html.contains("<table id=\"harm\">"));
+    for table in [
+        "confirm-rtr",
+        "harm",
+        "budget",
+        "strata",
+        "kill",
+        "deviations",
+    ] {
+        assert!(
+            html.contains(&format!("<table id=\"{table}\">")),
+            "table {table} missing"
+        );
+    }
+    // B>A is labelled for what it is, and the net benefit stands beside it.
+    assert!(html.contains("not budget-matched (weak-only floor)"));
+    assert!(html.contains("Net benefit of B over A on all"));
 }
 
 fn chromium() -> Option<&'static str> {

@@ -1,14 +1,14 @@
 //! The pre-registered analysis of SPEC §6 over a cell table: RTR on the
 //! A-failing pool, the primary family under Holm, secondary contrasts under BH,
-//! strata with their floors, harm accounting, duty cycle, kill criteria K2–K3
-//! (K1 needs scores: see [`crate::probe_auc`]), replicate robustness and
-//! internal consistency checks.
+//! the net benefit, budget parity, strata with their floors, harm accounting,
+//! duty cycle, kill criteria K2–K3 (K1 needs scores: see
+//! [`crate::probe_auc`]), replicate robustness and internal consistency checks.
 
 use std::collections::BTreeMap;
 
 use serde_json::{json, Value};
 
-use crate::cells::{Arm, CellKey, CellTable, Stratum};
+use crate::cells::{Arm, Cell, CellKey, CellTable, Stratum};
 use crate::error::{AnalysisError, Result};
 use crate::resample::{percentile_interval, quantile_sorted, stream};
 use crate::stats::{
@@ -38,6 +38,10 @@ pub struct AnalysisConfig {
     pub power_effect: f64,
     /// `(C_w, C_probe, C_s)` compute units per step for the cost ratio.
     pub costs: (f64, f64, f64),
+    /// `(lo, hi)`: a contrast of B against X is budget-matched when X's strong
+    /// steps over B's on the A-failing pool lie in `[lo, hi]`. Default
+    /// (0.95, 1.05).
+    pub parity_tolerance: (f64, f64),
 }
 
 impl Default for AnalysisConfig {
@@ -53,12 +57,15 @@ impl Default for AnalysisConfig {
             redraws: 2_000,
             power_effect: 0.10,
             costs: (0.45, 0.0, 4.14),
+            parity_tolerance: (0.95, 1.05),
         }
     }
 }
 
 impl AnalysisConfig {
-    fn validate(&self) -> Result<()> {
+    /// Checks every setting; the error names the bad value. [`analyze`]
+    /// calls it first.
+    pub fn validate(&self) -> Result<()> {
         let bad = |what: &str| AnalysisError::InvalidInput {
             statistic: "analysis settings",
             reason: what.to_string(),
@@ -82,6 +89,12 @@ impl AnalysisConfig {
         }
         if !open_unit(self.power_effect) {
             return Err(bad("the power effect must lie in (0, 1)"));
+        }
+        let (lo, hi) = self.parity_tolerance;
+        if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= 1.0 && hi >= 1.0) {
+            return Err(bad(&format!(
+                "the parity tolerance [{lo}, {hi}] must be finite with 0 < lo <= 1 <= hi"
+            )));
         }
         Ok(())
     }
@@ -149,6 +162,43 @@ fn pairs(o: &Outcomes, pool: &[usize], b: Arm, other: Arm) -> (Pairs, Vec<(bool,
         }
     }
     (p, outcomes)
+}
+
+/// The net benefit of B over A on all cells where both ran.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct NetBenefit {
+    n: u64,
+    /// A failed and B succeeded.
+    recovered: u64,
+    /// A succeeded and B failed.
+    disrupted: u64,
+    p: f64,
+    mid_p: f64,
+}
+
+/// "B helps more cells than it harms": the exact one-sided McNemar test of
+/// B-recovered against B-disrupted cells over every cell where A and B ran
+/// (not only A's failing pool, on which B>A cannot fail). `None` without B.
+fn net_benefit(o: &Outcomes) -> Option<NetBenefit> {
+    if !o.success.contains_key(&Arm::B) {
+        return None;
+    }
+    let (mut n, mut recovered, mut disrupted) = (0u64, 0u64, 0u64);
+    for i in 0..o.keys.len() {
+        if let (Some(a), Some(b)) = (o.get(Arm::A, i), o.get(Arm::B, i)) {
+            n += 1;
+            recovered += (!a && b) as u64;
+            disrupted += (a && !b) as u64;
+        }
+    }
+    let tail = mcnemar_greater(recovered, disrupted);
+    Some(NetBenefit {
+        n,
+        recovered,
+        disrupted,
+        p: tail.p,
+        mid_p: tail.mid_p,
+    })
 }
 
 /// Percentile CI of the paired RTR difference, resampling whole cells.
@@ -373,6 +423,149 @@ fn contrast_json(c: &Contrast) -> Value {
     })
 }
 
+/// The first draw of `arm` on one pairing unit, as the headline analysis uses.
+fn first_draw(m: &BTreeMap<Arm, BTreeMap<u32, Box<Cell>>>, arm: Arm) -> Option<&Cell> {
+    m.get(&arm).and_then(|d| d.values().next()).map(|c| &**c)
+}
+
+/// Adds `v` to a sum that stays known only while every term is.
+fn add_known(sum: &mut Option<u64>, v: Option<u64>) {
+    *sum = sum.zip(v).map(|(a, b)| a + b);
+}
+
+/// An arm's strong steps beside B's over the cells where both ran (first draw
+/// of each), with its planned and unspent steps. A sum is `None` when any of
+/// its cells leaves the column empty.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct BudgetSums {
+    n: u64,
+    strong: Option<u64>,
+    b_strong: Option<u64>,
+    planned: Option<u64>,
+    /// Unspent by cause: ended by success, by a terminal failure, cut by T.
+    unspent: [Option<u64>; 3],
+}
+
+impl BudgetSums {
+    fn over(table: &CellTable, o: &Outcomes, arm: Arm, a_fail_only: bool) -> BudgetSums {
+        let mut acc = BudgetSums {
+            n: 0,
+            strong: Some(0),
+            b_strong: Some(0),
+            planned: Some(0),
+            unspent: [Some(0); 3],
+        };
+        for (i, m) in table.by_key.values().enumerate() {
+            if a_fail_only && o.get(Arm::A, i) != Some(false) {
+                continue;
+            }
+            let (Some(x), Some(b)) = (first_draw(m, arm), first_draw(m, Arm::B)) else {
+                continue;
+            };
+            acc.n += 1;
+            add_known(&mut acc.strong, x.strong_steps);
+            add_known(&mut acc.b_strong, b.strong_steps);
+            add_known(&mut acc.planned, x.planned_strong_steps);
+            for (sum, v) in acc.unspent.iter_mut().zip([
+                x.unspent_success,
+                x.unspent_failure,
+                x.unspent_horizon,
+            ]) {
+                add_known(sum, v);
+            }
+        }
+        if acc.n == 0 {
+            // Nothing to sum: no cell where both ran.
+            acc.planned = None;
+            acc.unspent = [None; 3];
+        }
+        acc
+    }
+
+    /// X's strong steps over B's; `None` when B spent nothing or a sum is unknown.
+    fn ratio(&self) -> Option<f64> {
+        match (self.strong, self.b_strong) {
+            (Some(x), Some(b)) if b > 0 => Some(x as f64 / b as f64),
+            _ => None,
+        }
+    }
+
+    fn json(&self) -> Value {
+        json!({
+            "n_cells": self.n,
+            "strong_steps": self.strong,
+            "b_strong_steps": self.b_strong,
+            "ratio": self.ratio(),
+            "planned_strong_steps": self.planned,
+            "unspent": {
+                "success": self.unspent[0],
+                "failure": self.unspent[1],
+                "horizon": self.unspent[2],
+            },
+        })
+    }
+}
+
+/// Budget parity of B against `other` (SPEC §4): the strong-step ratios on
+/// the A-failing pool and on all cells, the tolerance, and whether the
+/// A-failing ratio lies inside it.
+struct Budget {
+    a_fail: BudgetSums,
+    all: BudgetSums,
+    tolerance: (f64, f64),
+    other: Arm,
+}
+
+impl Budget {
+    fn new(table: &CellTable, o: &Outcomes, other: Arm, cfg: &AnalysisConfig) -> Budget {
+        Budget {
+            a_fail: BudgetSums::over(table, o, other, true),
+            all: BudgetSums::over(table, o, other, false),
+            tolerance: cfg.parity_tolerance,
+            other,
+        }
+    }
+
+    fn matched(&self) -> bool {
+        let (lo, hi) = self.tolerance;
+        self.a_fail.ratio().is_some_and(|r| lo <= r && r <= hi)
+    }
+
+    /// Why an arm cannot match B's strong steps, where that is by design.
+    fn note(&self) -> Value {
+        match self.other {
+            Arm::A => json!("weak-only floor"),
+            Arm::Helm => json!("no strong steps: HELM replans with the weak policy"),
+            Arm::Safe => json!("no strong steps: SAFE halts on a fire"),
+            Arm::AlwaysStrong => json!("strong throughout: the ceiling"),
+            _ => Value::Null,
+        }
+    }
+
+    /// The `budget` entry of a contrast.
+    fn contrast_json(&self) -> Value {
+        json!({
+            "ratio_a_fail": self.a_fail.ratio(),
+            "ratio_all": self.all.ratio(),
+            "tolerance": [self.tolerance.0, self.tolerance.1],
+            "matched": self.matched(),
+            "note": self.note(),
+        })
+    }
+
+    /// The arm's entry of the top-level `budget` block.
+    fn arm_json(&self) -> Value {
+        json!({
+            "a_fail": self.a_fail.json(),
+            "all": self.all.json(),
+            "ratio_a_fail": self.a_fail.ratio(),
+            "ratio_all": self.all.ratio(),
+            "matched": self.matched(),
+            "note": self.note(),
+        })
+    }
+}
+
 /// Assigns each pairing unit a stratum: from the table's `stratum` column, or
 /// (recorded as a deviation) from terciles of A's per-task success.
 fn strata(table: &CellTable, deviations: &mut Vec<Value>) -> Result<Vec<Option<Stratum>>> {
@@ -592,6 +785,7 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
             let mut v = contrast_json(c);
             v["p_holm"] = json!(ph);
             v["won"] = json!(w);
+            v["budget"] = Budget::new(table, &o, c.other, cfg).contrast_json();
             v["power"] = json!(mcnemar_power(
                 c.pairs.n,
                 if c.pairs.n == 0 {
@@ -613,17 +807,50 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
             "why": format!("arm {other} (or B) is absent from the cell table"),
             "b_wins": Value::Null, "other_wins": Value::Null, "n_pairs": 0,
             "p": 1.0, "mid_p": 1.0, "p_holm": 1.0, "diff": Value::Null, "ci": Value::Null, "won": false,
+            "budget": Budget::new(table, &o, *other, cfg).contrast_json(),
         }));
     }
     // Report order: B>A, B>C, B>D.
     primary_json.sort_by_key(|c| ["B>A", "B>C", "B>D"].iter().position(|n| c["name"] == *n));
 
-    // Secondary family: B vs helm, B vs second_strong under BH.
+    // Secondary family under BH: B vs helm, B vs second_strong (where those
+    // arms ran) and the net benefit of B over A on all cells (where B ran).
     let secondary: Vec<Contrast> = [Arm::Helm, Arm::SecondStrong]
         .into_iter()
         .filter_map(|other| contrast(&o, &pool, other, cfg, "pooled"))
         .collect();
-    let p_bh = benjamini_hochberg(&secondary.iter().map(|c| c.p).collect::<Vec<_>>());
+    let net = net_benefit(&o);
+    let mut family_bh: Vec<f64> = secondary.iter().map(|c| c.p).collect();
+    family_bh.extend(net.map(|n| n.p));
+    let p_bh = benjamini_hochberg(&family_bh);
+    let net_benefit_json = match net {
+        Some(n) => {
+            let pb = p_bh[secondary.len()];
+            json!({
+                "tested": true,
+                "test": "mcnemar",
+                "n_cells": n.n,
+                "recovered": n.recovered,
+                "disrupted": n.disrupted,
+                "p": n.p,
+                "mid_p": n.mid_p,
+                "p_bh": pb,
+                "won": pb < cfg.fdr,
+            })
+        }
+        None => json!({
+            "tested": false,
+            "why": "arm B is absent from the cell table",
+            "test": "mcnemar",
+            "n_cells": 0,
+            "recovered": Value::Null,
+            "disrupted": Value::Null,
+            "p": Value::Null,
+            "mid_p": Value::Null,
+            "p_bh": Value::Null,
+            "won": false,
+        }),
+    };
     let secondary_json: Vec<Value> = secondary
         .iter()
         .zip(&p_bh)
@@ -636,14 +863,31 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
             v["p_other_greater"] = json!(reverse);
             v["p_two_sided"] = json!((2.0 * c.p.min(reverse)).min(1.0));
             v["won"] = json!(*pb < cfg.fdr && c.ci.is_some_and(|[lo, _]| lo > 0.0));
+            v["budget"] = Budget::new(table, &o, c.other, cfg).contrast_json();
             v
         })
         .collect();
+    let budget_json = {
+        let mut per_arm = serde_json::Map::new();
+        if arms.contains(&Arm::B) {
+            for &arm in arms.iter().filter(|a| **a != Arm::B) {
+                per_arm.insert(
+                    arm.as_str().into(),
+                    Budget::new(table, &o, arm, cfg).arm_json(),
+                );
+            }
+        }
+        json!({
+            "tolerance": [cfg.parity_tolerance.0, cfg.parity_tolerance.1],
+            "basis": "strong steps of each arm over B's, summed over the cells where both ran (first draw of each), on the A-failing pool and on all cells",
+            "arms": per_arm,
+        })
+    };
 
     // Strata.
     let stratum_of = strata(table, &mut deviations)?;
     let mut strata_json = serde_json::Map::new();
-    let mut survives: Vec<bool> = Vec::new();
+    let mut survives: Vec<(Stratum, Arm, bool)> = Vec::new();
     let mut any_stratum_met = false;
     for s in Stratum::ALL {
         let spool: Vec<usize> = pool
@@ -662,11 +906,12 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
                 let discordant = c.pairs.b_wins + c.pairs.other_wins;
                 let met = discordant >= cfg.floor_discordant;
                 floor_met_all &= met;
-                // K2's stratification rule: every contrast that meets the floor
-                // in a stratum (B>A included) must show a gain there.
-                if met {
+                // K2's stratification rule, on B>C and B>D only (B>A gains
+                // on A's failing pool by construction): every one of them
+                // that meets the floor in a stratum must show a gain there.
+                if met && matches!(c.other, Arm::C | Arm::D) {
                     any_stratum_met = true;
-                    survives.push(c.diff > 0.0);
+                    survives.push((s, c.other, c.diff > 0.0));
                 }
                 let mut v = contrast_json(c);
                 v["floor_met"] = json!(met);
@@ -741,27 +986,55 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
     // Kill criteria K2, K3 (K1 needs scores).
     let beats_c = won.get(&Arm::C).copied().unwrap_or(false);
     let beats_d = won.get(&Arm::D).copied().unwrap_or(false);
-    let stratified = any_stratum_met && survives.iter().all(|x| *x);
+    // Survival is shown only when some B>C or B>D stratum meets the floor.
+    let stratified = any_stratum_met && survives.iter().all(|(_, _, gain)| *gain);
     let k2 = !stratified && !beats_c && !beats_d;
     let b_duty = duty.get(&Arm::B).copied().flatten();
+    let stratification = if !any_stratum_met {
+        format!(
+            "not shown, UNDERPOWERED: no stratum meets the {}-discordant-pair floor for B>C or B>D",
+            cfg.floor_discordant
+        )
+    } else {
+        let listed: Vec<String> = survives
+            .iter()
+            .map(|(st, arm, gain)| {
+                format!(
+                    "B>{arm} {}: {}",
+                    st.as_str(),
+                    if *gain { "gain" } else { "no gain" }
+                )
+            })
+            .collect();
+        format!(
+            "{} (B>C and B>D where they meet the floor: {})",
+            if stratified {
+                "survives"
+            } else {
+                "does not survive"
+            },
+            listed.join(", ")
+        )
+    };
     let kill = json!({
         "K2": if arms.contains(&Arm::B) && arms.contains(&Arm::C) && arms.contains(&Arm::D) {
             json!({
                 "triggered": k2,
+                "verdict": verdict(Some(k2)),
+                "stratification": if !any_stratum_met { "not shown" } else if stratified { "survives" } else { "does not survive" },
                 "why": format!(
-                    "gain survives stratification: {stratified} (every contrast meeting the floor in a stratum shows a gain there: {}), \
-                     B>C won: {beats_c}, B>D won: {beats_d}",
-                    if any_stratum_met { "checked" } else { "no stratum meets the floor" }
+                    "gain across strata: {stratification}; B>C won: {beats_c}, B>D won: {beats_d} \
+                     (kill when the gain survives none of the three)"
                 ),
             })
         } else {
-            json!({"triggered": Value::Null, "why": "needs arms B, C and D in the cell table"})
+            json!({"triggered": Value::Null, "verdict": verdict(None), "why": "needs arms B, C and D in the cell table"})
         },
         "K3": match b_duty {
-            Some(r) => json!({"triggered": r > 0.5, "why": format!("B's duty cycle is {r:.4} (kill above 0.5)")}),
-            None => json!({"triggered": Value::Null, "why": "the cell table has no steps/strong_steps for arm B"}),
+            Some(r) => json!({"triggered": r > 0.5, "verdict": verdict(Some(r > 0.5)), "why": format!("B's duty cycle is {r:.4} (kill above 0.5)")}),
+            None => json!({"triggered": Value::Null, "verdict": verdict(None), "why": "the cell table has no steps/strong_steps for arm B"}),
         },
-        "K4": {"triggered": Value::Null, "why": "manual entry: a prior-art check, not computable from logs"},
+        "K4": {"triggered": Value::Null, "verdict": "manual entry", "why": "manual entry: a prior-art check, not computable from logs"},
     });
 
     // Per task: B's recovered-task rate on that task's A-failing cells (forest plot).
@@ -794,7 +1067,11 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
     let robustness = if table.has_replicates() {
         robustness(table, cfg)?
     } else {
-        json!({"redraws": 0, "why": "no cell carries more than one draw"})
+        json!({
+            "redraws": 0,
+            "unaligned_cells": aligned_cells(table).iter().filter(|a| !**a).count(),
+            "why": "no cell carries more than one draw",
+        })
     };
 
     // Consistency across the tables.
@@ -809,6 +1086,8 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
         "secondary": secondary_json,
         "strata": strata_json,
         "kill": kill,
+        "budget": budget_json,
+        "net_benefit": net_benefit_json,
         "cost_relative_to_always_strong": cost,
         "power_note": power_note,
         "per_task": per_task_json,
@@ -823,8 +1102,19 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
             "floor_episodes": cfg.floor_episodes, "redraws": cfg.redraws,
             "power_effect": cfg.power_effect,
             "costs": {"weak": cw, "probe": cp, "strong": cs},
+            "parity_tolerance": [cfg.parity_tolerance.0, cfg.parity_tolerance.1],
         },
     }))
+}
+
+/// A kill criterion's verdict in words: `TRIGGERED`, `not triggered`, or
+/// `not evaluated` when the input cannot decide it.
+pub fn verdict(triggered: Option<bool>) -> &'static str {
+    match triggered {
+        Some(true) => "TRIGGERED",
+        Some(false) => "not triggered",
+        None => "not evaluated",
+    }
 }
 
 fn arms_n(table: &CellTable, arm: Arm) -> u64 {
@@ -844,10 +1134,66 @@ fn arms_success(table: &CellTable, arm: Arm) -> u64 {
         .count() as u64
 }
 
+/// The arms a robustness redraw picks draws of.
+const ROBUST_ARMS: [Arm; 4] = [Arm::A, Arm::B, Arm::C, Arm::D];
+
+/// Per pairing unit: whether the arms of [`ROBUST_ARMS`] that ran on it carry
+/// the same set of draw indices ("line up"), so that one draw index picked for
+/// the cell names a CRN-paired episode of every arm.
+fn aligned_cells(table: &CellTable) -> Vec<bool> {
+    table
+        .by_key
+        .values()
+        .map(|m| {
+            let mut sets = ROBUST_ARMS
+                .iter()
+                .filter_map(|a| m.get(a))
+                .filter(|d| !d.is_empty());
+            match sets.next() {
+                None => true,
+                Some(first) => sets.all(|d| d.keys().eq(first.keys())),
+            }
+        })
+        .collect()
+}
+
+/// The draw choices of one redraw that every arm of a cell shares.
+struct SharedPicks {
+    /// One bit per cell: set picks the second of two draws (aligned cells only
+    /// read it; one-draw cells ignore it).
+    word: Vec<u64>,
+    /// Aligned cells with more than two draws: the number of draws.
+    many: Vec<u32>,
+    /// This redraw's position among the draws of each cell of `many`.
+    pick: Vec<u32>,
+}
+
+impl SharedPicks {
+    fn new(words: usize, many: Vec<u32>) -> SharedPicks {
+        let pick = vec![0; many.len()];
+        SharedPicks {
+            word: vec![0; words],
+            many,
+            pick,
+        }
+    }
+
+    fn redraw(&mut self, s: &mut aegis_streams::Stream) {
+        for w in &mut self.word {
+            *w = rand_core::RngCore::next_u64(s);
+        }
+        for (p, &m) in self.pick.iter_mut().zip(&self.many) {
+            *p = s.next_below_u32(m);
+        }
+    }
+}
+
 /// One arm's draws over the pairing units, as bit planes of 64 cells a word:
 /// a redraw picks every two-draw cell's draw with one random bit, so a redraw
 /// of 700 cells costs eleven random words and a few word operations instead of
-/// a branch per cell.
+/// a branch per cell. The bit comes from the word shared by every arm of the
+/// cell ([`SharedPicks`]) where the cell's draws line up, and from a word of
+/// this arm's own where they do not.
 struct DrawPlanes {
     /// Bit set where the arm ran on the cell.
     present: Vec<u64>,
@@ -855,18 +1201,31 @@ struct DrawPlanes {
     first: Vec<u64>,
     /// Success of draw 1 (equal to `first` for one-draw cells).
     second: Vec<u64>,
-    /// Cells with more than two draws: (cell, the draws' successes).
-    many: Vec<(usize, Vec<bool>)>,
+    /// Two-draw cells whose draws do not line up: picked independently.
+    own: Vec<u64>,
+    /// Aligned cells with more than two draws: (cell, index into the shared
+    /// picks, the draws' successes).
+    many_shared: Vec<(usize, usize, Vec<bool>)>,
+    /// Unaligned cells with more than two draws: (cell, the draws' successes).
+    many_own: Vec<(usize, Vec<bool>)>,
 }
 
 impl DrawPlanes {
-    fn new(table: &CellTable, arm: Arm) -> DrawPlanes {
+    /// `shared_index[i]` is cell `i`'s position in the shared many-draw picks.
+    fn new(
+        table: &CellTable,
+        arm: Arm,
+        aligned: &[bool],
+        shared_index: &[Option<usize>],
+    ) -> DrawPlanes {
         let words = table.by_key.len().div_ceil(64);
         let mut planes = DrawPlanes {
             present: vec![0; words],
             first: vec![0; words],
             second: vec![0; words],
-            many: Vec::new(),
+            own: vec![0; words],
+            many_shared: Vec::new(),
+            many_own: Vec::new(),
         };
         for (i, m) in table.by_key.values().enumerate() {
             let Some(draws) = m.get(&arm).filter(|d| !d.is_empty()) else {
@@ -875,50 +1234,92 @@ impl DrawPlanes {
             let (w, bit) = (i / 64, 1u64 << (i % 64));
             planes.present[w] |= bit;
             let s: Vec<bool> = draws.values().map(|c| c.success).collect();
-            match s.len() {
-                1 | 2 => {
+            match (s.len(), aligned[i]) {
+                (1 | 2, _) => {
                     if s[0] {
                         planes.first[w] |= bit;
                     }
                     if s[s.len() - 1] {
                         planes.second[w] |= bit;
                     }
+                    if s.len() == 2 && !aligned[i] {
+                        planes.own[w] |= bit;
+                    }
                 }
-                _ => planes.many.push((i, s)),
+                (_, true) => planes.many_shared.push((
+                    i,
+                    shared_index[i].expect("an aligned many-draw cell has a shared pick"),
+                    s,
+                )),
+                (_, false) => planes.many_own.push((i, s)),
             }
         }
         planes
     }
 
     /// Successes of one redraw (bits outside `present` are 0).
-    fn redraw(&self, s: &mut aegis_streams::Stream, out: &mut [u64]) {
+    fn redraw(&self, s: &mut aegis_streams::Stream, shared: &SharedPicks, out: &mut [u64]) {
         for (w, o) in out.iter_mut().enumerate() {
-            let r = rand_core::RngCore::next_u64(s);
+            let mut r = shared.word[w];
+            if self.own[w] != 0 {
+                r = (r & !self.own[w]) | (rand_core::RngCore::next_u64(s) & self.own[w]);
+            }
             *o = (r & self.second[w]) | (!r & self.first[w]);
         }
-        for (i, d) in &self.many {
+        let mut set = |i: usize, ok: bool| {
             let (w, bit) = (i / 64, 1u64 << (i % 64));
-            if d[s.next_below_u32(d.len() as u32) as usize] {
+            if ok {
                 out[w] |= bit;
             } else {
                 out[w] &= !bit;
             }
+        };
+        for (i, k, d) in &self.many_shared {
+            set(*i, d[shared.pick[*k] as usize]);
+        }
+        for (i, d) in &self.many_own {
+            set(*i, d[s.next_below_u32(d.len() as u32) as usize]);
         }
     }
 }
 
-/// Redraws one available draw per (cell, arm) and rebuilds the primary gaps:
-/// A's draw fixes the A-failing pool, then B's and the other arm's draws on it.
+/// Redraws one available draw index per cell, shared by every arm of the cell
+/// where their draws line up (so the CRN pairing holds), independently per arm
+/// where they do not, and rebuilds the primary gaps: A's draw fixes the
+/// A-failing pool, then B's and the other arm's draws on it.
 fn robustness(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
     let arms = table.arms();
-    let a = DrawPlanes::new(table, Arm::A);
-    let b = DrawPlanes::new(table, Arm::B);
+    let aligned = aligned_cells(table);
+    let unaligned = aligned.iter().filter(|a| !**a).count();
+    // Aligned cells with more than two draws share one drawn position.
+    let mut many = Vec::new();
+    let shared_index: Vec<Option<usize>> = table
+        .by_key
+        .values()
+        .zip(&aligned)
+        .map(|(m, &al)| {
+            let n = ROBUST_ARMS
+                .iter()
+                .filter_map(|a| m.get(a))
+                .map(|d| d.len())
+                .max()
+                .unwrap_or(0);
+            (al && n > 2).then(|| {
+                many.push(n as u32);
+                many.len() - 1
+            })
+        })
+        .collect();
+    let planes = |arm| DrawPlanes::new(table, arm, &aligned, &shared_index);
+    let a = planes(Arm::A);
+    let b = planes(Arm::B);
     let others: Vec<(Arm, DrawPlanes)> = [Arm::A, Arm::C, Arm::D]
         .into_iter()
         .filter(|arm| arms.contains(arm) && arms.contains(&Arm::B))
-        .map(|arm| (arm, DrawPlanes::new(table, arm)))
+        .map(|arm| (arm, planes(arm)))
         .collect();
     let words = a.present.len();
+    let mut shared = SharedPicks::new(words, many);
     let mut s = stream(cfg.seed, "robustness");
     let mut gaps: BTreeMap<Arm, Vec<f64>> = BTreeMap::new();
     let (mut a_won, mut pool, mut b_won, mut o_won) = (
@@ -928,13 +1329,14 @@ fn robustness(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
         vec![0u64; words],
     );
     for _ in 0..cfg.redraws {
-        a.redraw(&mut s, &mut a_won);
+        shared.redraw(&mut s);
+        a.redraw(&mut s, &shared, &mut a_won);
         for w in 0..words {
             // The A-failing pool, restricted to cells where B ran.
             pool[w] = a.present[w] & !a_won[w] & b.present[w];
         }
         // One draw of B per cell per redraw, shared by every contrast.
-        b.redraw(&mut s, &mut b_won);
+        b.redraw(&mut s, &shared, &mut b_won);
         for (other, planes) in &others {
             let (mut n, mut net) = (0i64, 0i64);
             if *other == Arm::A {
@@ -944,7 +1346,7 @@ fn robustness(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
                     net += (pool[w] & b_won[w]).count_ones() as i64;
                 }
             } else {
-                planes.redraw(&mut s, &mut o_won);
+                planes.redraw(&mut s, &shared, &mut o_won);
                 for w in 0..words {
                     let both = pool[w] & planes.present[w];
                     n += both.count_ones() as i64;
@@ -980,7 +1382,25 @@ fn robustness(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
             }),
         );
     }
-    Ok(json!({"redraws": cfg.redraws, "contrasts": out}))
+    Ok(json!({
+        "redraws": cfg.redraws,
+        "pairing": "one draw index per cell, shared by the arms A, B, C and D of the cell (CRN pairing kept)",
+        "unaligned_cells": unaligned,
+        "note": pairing_note(unaligned),
+        "contrasts": out,
+    }))
+}
+
+/// What the robustness block says about cells whose draws do not line up.
+fn pairing_note(unaligned: usize) -> Value {
+    if unaligned == 0 {
+        Value::Null
+    } else {
+        json!(format!(
+            "{unaligned} cell(s) whose arms carry different draw indices (e.g. a merge re-roll of one arm) \
+             were redrawn independently per arm: their CRN pairing is not kept"
+        ))
+    }
 }
 
 /// Cross-table identities; a failure is a bug in this analysis, so it errors.

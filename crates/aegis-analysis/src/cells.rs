@@ -131,6 +131,16 @@ pub struct Cell {
     pub strong_steps: Option<u64>,
     /// Weak → strong switches.
     pub fires: Option<u64>,
+    /// Strong steps the arm's plan scheduled (C's and D's schedules drawn
+    /// from B; B's own gate for B), when the table records it.
+    pub planned_strong_steps: Option<u64>,
+    /// Planned strong steps not run because the episode ended in success first.
+    pub unspent_success: Option<u64>,
+    /// Planned strong steps not run because the episode ended in a terminal
+    /// failure first.
+    pub unspent_failure: Option<u64>,
+    /// Planned strong steps not run because the horizon `T` cut them.
+    pub unspent_horizon: Option<u64>,
     /// Halted (SAFE-style or a fault).
     pub halted: bool,
     /// Difficulty stratum, if the table records it.

@@ -592,17 +592,28 @@ pub fn auroc_summary(scores: &ScoreTable, cfg: &AurocConfig) -> Result<(Value, V
         Some(e) if e["delong_ci"].is_array() => {
             let lo = e["delong_ci"][0].as_f64().unwrap_or(f64::NAN);
             let hi = e["delong_ci"][1].as_f64().unwrap_or(f64::NAN);
+            // The probe must be shown better than chance: a CI that includes
+            // 0.5 or lies below it (an inverted probe) both kill.
+            let triggered = lo.is_nan() || lo <= 0.5;
+            let position = if lo > 0.5 {
+                "wholly above 0.5"
+            } else if hi < 0.5 {
+                "wholly below 0.5: the probe ranks successes as riskier than failures"
+            } else {
+                "includes 0.5"
+            };
             json!({
-                "triggered": lo <= 0.5 && 0.5 <= hi,
-                "why": format!("early-window AUROC {:.4}, DeLong 95% CI [{lo:.4}, {hi:.4}] (kill if it includes 0.5)",
+                "triggered": triggered,
+                "verdict": crate::analysis::verdict(Some(triggered)),
+                "why": format!("early-window AUROC {:.4}, DeLong 95% CI [{lo:.4}, {hi:.4}], {position} (kill unless the CI lies wholly above 0.5)",
                                e["auroc"].as_f64().unwrap_or(f64::NAN)),
             })
         }
         Some(e) => {
-            json!({"triggered": Value::Null, "why": format!("early-window AUROC undefined: {}", e["why"].as_str().unwrap_or("?"))})
+            json!({"triggered": Value::Null, "verdict": crate::analysis::verdict(None), "why": format!("early-window AUROC undefined: {}", e["why"].as_str().unwrap_or("?"))})
         }
         None => {
-            json!({"triggered": Value::Null, "why": format!("no rows of signal {:?} in the step-score table", cfg.primary_signal)})
+            json!({"triggered": Value::Null, "verdict": crate::analysis::verdict(None), "why": format!("no rows of signal {:?} in the step-score table", cfg.primary_signal)})
         }
     };
     let mut out =

@@ -1,7 +1,7 @@
 //! The analysis on hand-built cell tables whose every count is known.
 
 use aegis_analysis::probe_auc::{auroc_summary, AurocConfig, ScoreTable, StepScore};
-use aegis_analysis::stats::{holm, mcnemar_greater};
+use aegis_analysis::stats::{benjamini_hochberg, holm, mcnemar_greater};
 use aegis_analysis::{analyze, AnalysisConfig, Arm, Cell, CellTable, Stratum};
 use serde_json::Value;
 
@@ -20,6 +20,10 @@ fn cell(task: &str, seed: i64, arm: Arm, success: bool) -> Cell {
             0
         }),
         fires: Some(1),
+        planned_strong_steps: None,
+        unspent_success: None,
+        unspent_failure: None,
+        unspent_horizon: None,
         halted: false,
         stratum: None,
         host: None,
@@ -491,10 +495,15 @@ fn k2_fires_when_the_gain_is_a_difficulty_thermometer() {
     assert!(helm["p"].as_f64().unwrap() > 0.5 && helm["p_other_greater"].as_f64().unwrap() < 0.5);
     let two = helm["p_two_sided"].as_f64().unwrap();
     assert!((two - 2.0 * helm["p_other_greater"].as_f64().unwrap()).abs() < 1e-12);
+    // BH runs over helm and the net benefit (B recovers 25 cells, disrupts none).
+    let net = &s["net_benefit"];
     assert_eq!(
-        helm["p_bh"], helm["p"],
-        "one secondary contrast: BH leaves p alone"
+        (net["recovered"].as_u64(), net["disrupted"].as_u64()),
+        (Some(25), Some(0))
     );
+    let adjusted = benjamini_hochberg(&[helm["p"].as_f64().unwrap(), net["p"].as_f64().unwrap()]);
+    assert_eq!(helm["p_bh"], adjusted[0]);
+    assert_eq!(net["p_bh"], adjusted[1]);
 }
 
 #[test]
@@ -505,4 +514,307 @@ fn small_cells_quote_clopper_pearson() {
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
     assert_eq!(s["arms"]["A"]["marginal_interval"], "clopper_pearson");
     assert_eq!(s["arms"]["B"]["marginal_interval"], "wilson");
+}
+
+/// A grid of three strata with 60 A-failing cells each, where B recovers 30
+/// per stratum (B>A meets the floor in every stratum and holds overall), while
+/// C and D recover the same cells as B except that B alone wins `w` cells and
+/// C (or D) alone wins `w` others: no gain over C or D anywhere.
+fn k2_grid(w: i64) -> Vec<Cell> {
+    let mut cells = Vec::new();
+    for (k, st) in Stratum::ALL.into_iter().enumerate() {
+        for i in 0..60i64 {
+            let seed = k as i64 * 100 + i;
+            let b = i < 30;
+            let control = (b && i >= w) || (30..30 + w).contains(&i);
+            for (arm, ok) in [
+                (Arm::A, false),
+                (Arm::B, b),
+                (Arm::C, control),
+                (Arm::D, control),
+            ] {
+                let mut c = cell(st.as_str(), seed, arm, ok);
+                c.stratum = Some(st);
+                cells.push(c);
+            }
+        }
+    }
+    cells
+}
+
+/// K2 is judged on B>C and B>D only. Below the floor in every stratum (5 + 5
+/// discordant pairs) survival is not shown, so K2 triggers and says
+/// UNDERPOWERED; counting B>A, as the stratified check once did, would have
+/// called the gain "survived" and left K2 untriggered.
+#[test]
+fn k2_ignores_b_over_a_and_calls_an_unmet_floor_underpowered() {
+    let s = analyze(&CellTable::new(k2_grid(5)).unwrap(), &small_boot()).unwrap();
+    assert_eq!(contrast(&s, "B>A")["won"], true);
+    assert_eq!(contrast(&s, "B>C")["won"], false);
+    assert_eq!(contrast(&s, "B>D")["won"], false);
+    for st in ["easy", "medium", "hard"] {
+        let list = s["strata"][st]["primary"].as_array().unwrap();
+        let by = |n: &str| list.iter().find(|c| c["name"] == n).unwrap();
+        assert_eq!(by("B>A")["floor_met"], true, "{st}");
+        assert!(by("B>A")["diff"].as_f64().unwrap() > 0.0, "{st}");
+        for n in ["B>C", "B>D"] {
+            assert_eq!(by(n)["floor_met"], false, "{st} {n}");
+            assert_eq!(by(n)["diff"], 0.0, "{st} {n}");
+        }
+    }
+    let k2 = &s["kill"]["K2"];
+    assert_eq!(k2["triggered"], true, "{}", k2["why"]);
+    assert_eq!(k2["verdict"], "TRIGGERED");
+    assert_eq!(k2["stratification"], "not shown");
+    let why = k2["why"].as_str().unwrap();
+    assert!(
+        why.contains("UNDERPOWERED") && why.contains("no stratum meets"),
+        "{why}"
+    );
+}
+
+/// At the floor (10 + 10 discordant pairs per stratum) with no gain, the gain
+/// does not survive stratification and K2 triggers.
+#[test]
+fn k2_triggers_at_the_floor_with_no_gain_over_c_and_d() {
+    let s = analyze(&CellTable::new(k2_grid(10)).unwrap(), &small_boot()).unwrap();
+    assert_eq!(contrast(&s, "B>A")["won"], true);
+    for st in ["easy", "medium", "hard"] {
+        for c in s["strata"][st]["primary"].as_array().unwrap() {
+            assert_eq!(c["floor_met"], true, "{st} {}", c["name"]);
+        }
+    }
+    let k2 = &s["kill"]["K2"];
+    assert_eq!(k2["triggered"], true, "{}", k2["why"]);
+    assert_eq!(k2["stratification"], "does not survive");
+    assert!(k2["why"].as_str().unwrap().contains("B>C hard: no gain"));
+}
+
+/// An inverted probe (failures score low) has an early-window DeLong CI wholly
+/// below 0.5: K1 triggers, as it does when the CI includes 0.5.
+#[test]
+fn k1_triggers_on_an_inverted_probe() {
+    let rows: Vec<StepScore> = (0..40)
+        .flat_map(|ep| {
+            let failed = ep % 2 == 0;
+            let score = if failed { 0.2 } else { 0.8 } + ep as f64 * 1e-3;
+            (0..3).map(move |k| step(["a", "b"][ep % 2], ep, failed, k as f64 / 10.0, score))
+        })
+        .collect();
+    let cfg = AurocConfig {
+        cluster_boot: 50,
+        ..AurocConfig::default()
+    };
+    let (auroc, k1) = auroc_summary(&rows.iter().collect::<ScoreTable>(), &cfg).unwrap();
+    let hi = auroc["early_window"]["delong_ci"][1].as_f64().unwrap();
+    assert!(hi < 0.5, "CI upper end {hi}");
+    assert_eq!(k1["triggered"], true, "{}", k1["why"]);
+    assert_eq!(k1["verdict"], "TRIGGERED");
+    assert!(k1["why"].as_str().unwrap().contains("wholly below 0.5"));
+    // A probe no better than chance also triggers.
+    let flat: Vec<StepScore> = (0..40)
+        .map(|ep| step(["a", "b"][ep % 2], ep, ep % 2 == 0, 0.1, 0.5))
+        .collect();
+    let (_, k1) = auroc_summary(&flat.iter().collect::<ScoreTable>(), &cfg).unwrap();
+    assert_eq!(k1["triggered"], true, "{}", k1["why"]);
+}
+
+/// Cells 0..30 carry two draws, cells 30..40 three. Within each draw index A,
+/// B, C and D succeed or fail together, and the outcome differs between draws.
+fn crn_grid() -> Vec<Cell> {
+    let mut cells = Vec::new();
+    for i in 0..40i64 {
+        let draws = if i < 30 { 2 } else { 3 };
+        for d in 0..draws {
+            let ok = match d {
+                0 => i % 2 == 0,
+                1 => i % 3 != 0,
+                _ => i % 5 == 1,
+            };
+            for arm in [Arm::A, Arm::B, Arm::C, Arm::D] {
+                let mut c = cell(["t0", "t1"][(i % 2) as usize], i, arm, ok);
+                c.draw = d;
+                c.origin = format!("{}#{d}", c.origin);
+                cells.push(c);
+            }
+        }
+    }
+    cells
+}
+
+/// Each redraw picks one draw index per cell for every arm of it, so B is
+/// paired with A's own draw: the B−A gap is exactly 0 on every redraw (as are
+/// B−C and B−D). Independent picks per arm would pair A's failing draw with
+/// B's succeeding one and give positive gaps.
+#[test]
+fn replicate_robustness_keeps_the_crn_pairing() {
+    let s = analyze(&CellTable::new(crn_grid()).unwrap(), &small_boot()).unwrap();
+    let r = &s["robustness"];
+    assert_eq!(r["unaligned_cells"], 0);
+    assert_eq!(r["note"], Value::Null);
+    for name in ["B>A", "B>C", "B>D"] {
+        let c = &r["contrasts"][name];
+        assert_eq!(c["redraws"], 200, "{name}");
+        assert_eq!(c["median"], 0.0, "{name}");
+        assert_eq!(c["min"], 0.0, "{name}");
+        assert_eq!(c["interval"], serde_json::json!([0.0, 0.0]), "{name}");
+        assert_eq!(c["share_positive"], 0.0, "{name}");
+    }
+}
+
+/// A cell whose arms carry different draw indices (B re-rolled as draw 2 by a
+/// merge) falls back to independent picks, and is counted and labelled.
+#[test]
+fn unaligned_cells_are_counted_and_labelled() {
+    let mut cells = crn_grid();
+    for c in cells.iter_mut() {
+        if c.arm == Arm::B && c.seed < 3 && c.draw == 1 {
+            c.draw = 2;
+        }
+    }
+    let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
+    let r = &s["robustness"];
+    assert_eq!(r["unaligned_cells"], 3);
+    assert!(r["note"].as_str().unwrap().starts_with("3 cell(s)"));
+    // The 37 aligned cells still pair, so B>A's gap moves only through the
+    // three: at most 3 B-wins over a pool that always holds the 7 cells failing
+    // in every draw (i = 3, 9, 15, 21, 27, 33, 39).
+    let c = &r["contrasts"]["B>A"];
+    assert!(c["min"].as_f64().unwrap() >= 0.0);
+    assert!(c["interval"][1].as_f64().unwrap() <= 3.0 / 7.0, "{c}");
+    // Independent picks there pair A's failing draw 0 of cell 1 with B's
+    // succeeding re-roll in about a quarter of the redraws.
+    assert!(c["share_positive"].as_f64().unwrap() > 0.0, "{c}");
+}
+
+#[test]
+fn net_benefit_is_untested_without_b() {
+    let cells: Vec<Cell> = (0..6)
+        .flat_map(|i| [cell("t", i, Arm::A, i < 2), cell("t", i, Arm::C, true)])
+        .collect();
+    let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
+    assert_eq!(s["net_benefit"]["tested"], false);
+    assert_eq!(s["net_benefit"]["won"], false);
+    assert_eq!(s["net_benefit"]["p"], Value::Null);
+}
+
+/// C spends 27 strong steps where B spends 30 (ratio 0.9), D spends B's 30.
+/// With the default tolerance [0.95, 1.05] B>D is budget-matched and B>C is
+/// not; widening the tolerance to [0.85, 1.05] matches both.
+#[test]
+fn budget_parity_ratios_and_the_tolerance() {
+    let mut cells = table();
+    for c in cells.iter_mut().filter(|c| c.arm == Arm::C) {
+        c.strong_steps = Some(27);
+        c.planned_strong_steps = Some(30);
+        c.unspent_success = Some(if c.success { 2 } else { 0 });
+        c.unspent_failure = Some(1);
+        c.unspent_horizon = Some(0);
+    }
+    let s = analyze(&CellTable::new(cells.clone()).unwrap(), &small_boot()).unwrap();
+    let bc = &contrast(&s, "B>C")["budget"];
+    assert!(
+        (bc["ratio_a_fail"].as_f64().unwrap() - 0.9).abs() < 1e-12,
+        "{bc}"
+    );
+    assert!(
+        (bc["ratio_all"].as_f64().unwrap() - 0.9).abs() < 1e-12,
+        "{bc}"
+    );
+    assert_eq!(bc["tolerance"], serde_json::json!([0.95, 1.05]));
+    assert_eq!(bc["matched"], false);
+    let bd = &contrast(&s, "B>D")["budget"];
+    assert_eq!(
+        (bd["ratio_a_fail"].as_f64(), bd["matched"].as_bool()),
+        (Some(1.0), Some(true))
+    );
+    // A is weak-only: ratio 0, not matched, and said to be so by design.
+    let ba = &contrast(&s, "B>A")["budget"];
+    assert_eq!(
+        (ba["ratio_a_fail"].as_f64(), ba["matched"].as_bool()),
+        (Some(0.0), Some(false))
+    );
+    assert!(ba["note"].as_str().unwrap().contains("weak-only"));
+    // The top-level block: sums beside B's, and the unspent steps by cause.
+    let c = &s["budget"]["arms"]["C"];
+    assert_eq!(
+        (
+            c["a_fail"]["n_cells"].as_u64(),
+            c["a_fail"]["strong_steps"].as_u64(),
+            c["a_fail"]["b_strong_steps"].as_u64()
+        ),
+        (Some(40), Some(40 * 27), Some(40 * 30))
+    );
+    assert_eq!(c["all"]["strong_steps"], 60 * 27);
+    assert_eq!(c["all"]["planned_strong_steps"], 60 * 30);
+    // C succeeds on 11 A-failing cells and on all 20 A-successes.
+    assert_eq!(c["a_fail"]["unspent"]["success"], 2 * 11);
+    assert_eq!(c["all"]["unspent"]["success"], 2 * 31);
+    assert_eq!(c["all"]["unspent"]["failure"], 60);
+    assert_eq!(c["all"]["unspent"]["horizon"], 0);
+    // D's table leaves the columns empty: unknown, not zero.
+    let d = &s["budget"]["arms"]["D"];
+    assert_eq!(d["all"]["unspent"]["success"], Value::Null);
+    assert_eq!(d["all"]["planned_strong_steps"], Value::Null);
+    assert!(s["budget"]["arms"].get("B").is_none());
+    assert_eq!(
+        s["settings"]["parity_tolerance"],
+        serde_json::json!([0.95, 1.05])
+    );
+
+    let wide = AnalysisConfig {
+        parity_tolerance: (0.85, 1.05),
+        ..small_boot()
+    };
+    let s = analyze(&CellTable::new(cells).unwrap(), &wide).unwrap();
+    assert_eq!(contrast(&s, "B>C")["budget"]["matched"], true);
+    assert_eq!(s["budget"]["tolerance"], serde_json::json!([0.85, 1.05]));
+}
+
+/// An unknown strong-step count or a B that spent nothing leaves the ratio
+/// undefined, and an undefined ratio is not budget-matched.
+#[test]
+fn an_undefined_ratio_is_not_budget_matched() {
+    let mut cells = table();
+    cells
+        .iter_mut()
+        .filter(|c| c.arm == Arm::C && c.seed == 4)
+        .for_each(|c| c.strong_steps = None);
+    cells
+        .iter_mut()
+        .filter(|c| c.arm == Arm::B)
+        .for_each(|c| c.strong_steps = Some(0));
+    let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
+    for name in ["B>C", "B>D"] {
+        let b = &contrast(&s, name)["budget"];
+        assert_eq!(
+            (b["ratio_a_fail"].clone(), b["matched"].as_bool()),
+            (Value::Null, Some(false)),
+            "{name}"
+        );
+    }
+    assert_eq!(s["budget"]["arms"]["C"]["all"]["strong_steps"], Value::Null);
+}
+
+#[test]
+fn the_parity_tolerance_is_validated_naming_the_value() {
+    for tol in [
+        (1.02, 1.05),
+        (0.95, 0.99),
+        (0.0, 1.05),
+        (f64::NAN, 1.05),
+        (0.95, f64::INFINITY),
+    ] {
+        let cfg = AnalysisConfig {
+            parity_tolerance: tol,
+            ..small_boot()
+        };
+        let err = analyze(&CellTable::new(table()).unwrap(), &cfg)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("parity tolerance") && err.contains(&format!("[{}, {}]", tol.0, tol.1)),
+            "{err}"
+        );
+    }
 }

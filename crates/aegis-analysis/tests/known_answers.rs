@@ -11,8 +11,11 @@
 //! - Newcombe: `confint_proportions_2indep(k1, n1, k2, n2, method="newcomb", compare="diff")`.
 //! - AUROC: `sklearn.metrics.roc_auc_score`; DeLong variance: `confidenceinterval.roc_auc_score(…,
 //!   method="delong")` (float32 inside, so compared at 1e-9); DeLong CI: MLstatkit's (float64, clipped).
+//! - The net benefit of `analyze` on a known table: `binomtest` as above, with
+//!   the generating snippet and the values inline beside the test.
 
 use aegis_analysis::stats::*;
+use aegis_analysis::{analyze, AnalysisConfig, Arm, Cell, CellTable};
 use serde_json::Value;
 
 /// Relative-or-absolute tolerance for float64 reference values.
@@ -181,4 +184,76 @@ fn auroc_with_ties_and_delong() {
                 && close(d.ci.hi, f(&c, "delong_hi"), TOLERANCE)
         );
     }
+}
+
+/// One row of a cell table with only the required columns.
+fn table_cell(seed: i64, arm: Arm, success: bool) -> Cell {
+    Cell {
+        task: "t".into(),
+        seed,
+        arm,
+        draw: 0,
+        success,
+        steps: None,
+        horizon: None,
+        strong_steps: None,
+        fires: None,
+        planned_strong_steps: None,
+        unspent_success: None,
+        unspent_failure: None,
+        unspent_horizon: None,
+        halted: false,
+        stratum: None,
+        host: None,
+        compute: None,
+        alpha: None,
+        origin: format!("test:{seed}/{arm}"),
+    }
+}
+
+/// The net benefit against scipy 1.17.1 (`pip install scipy`):
+///
+/// ```python
+/// from scipy.stats import binomtest, binom
+/// binomtest(37, 58, 0.5, alternative="greater").pvalue  # 0.023970162035833492
+/// binom.sf(37, 58, 0.5) + 0.5 * binom.pmf(37, 58, 0.5)  # 0.01817158997852695
+/// ```
+///
+/// on 120 cells: A fails on 60, of which B recovers 37; A succeeds on 60, of
+/// which B disrupts 21.
+#[test]
+fn net_benefit_is_the_exact_mcnemar_of_recovered_against_disrupted() {
+    let cells: Vec<Cell> = (0..120i64)
+        .flat_map(|i| {
+            let a = i >= 60;
+            let b = if a { i >= 81 } else { i < 37 };
+            [table_cell(i, Arm::A, a), table_cell(i, Arm::B, b)]
+        })
+        .collect();
+    let cfg = AnalysisConfig {
+        boot: 200,
+        ..AnalysisConfig::default()
+    };
+    let s = analyze(&CellTable::new(cells).unwrap(), &cfg).unwrap();
+    let n = &s["net_benefit"];
+    assert_eq!(
+        (
+            n["recovered"].as_u64(),
+            n["disrupted"].as_u64(),
+            n["n_cells"].as_u64()
+        ),
+        (Some(37), Some(21), Some(120))
+    );
+    let (p, mid_p) = (0.023970162035833492, 0.01817158997852695);
+    assert!((n["p"].as_f64().unwrap() - p).abs() < 1e-12 * p, "{n}");
+    assert!(
+        (n["mid_p"].as_f64().unwrap() - mid_p).abs() < 1e-12 * mid_p,
+        "{n}"
+    );
+    // Alone in the secondary family (no helm, no second_strong): BH leaves p.
+    assert_eq!(n["p_bh"], n["p"]);
+    assert_eq!(n["won"], true);
+    // B>A on A's failing pool is the sign test on the 37 recoveries.
+    assert_eq!(s["primary"][0]["name"], "B>A");
+    assert_eq!(s["primary"][0]["b_wins"], 37);
 }

@@ -737,9 +737,18 @@ impl Plot for Robustness<'_> {
         "robustness"
     }
     fn caption(&self) -> String {
+        let r = &self.0["robustness"];
+        let pairing = match r["unaligned_cells"].as_u64() {
+            Some(0) => " The draw index is shared by every arm of a cell, so the CRN pairing holds.".to_string(),
+            Some(n) => format!(
+                " The draw index is shared by every arm of a cell, except on {n} cell(s) whose arms carry different draw indices: \
+                 those are picked independently per arm, without the CRN pairing."
+            ),
+            None => String::new(),
+        };
         format!(
-            "Replicate robustness: the distribution of each primary RTR gap over {} redraws of one available draw per cell.",
-            self.0["robustness"]["redraws"]
+            "Replicate robustness: the distribution of each primary RTR gap over {} redraws of one available draw per cell.{pairing}",
+            r["redraws"]
         )
     }
     fn draw<DB: DrawingBackend>(

@@ -101,30 +101,66 @@ pub fn write_report(s: &Value, dir: &Path) -> Result<()> {
     std::fs::write(&path, md).map_err(|source| ReportError::Io { path, source })
 }
 
+/// What the headline says of a contrast's budget parity: nothing when it is
+/// matched (or the summary predates the check).
+fn budget_sentence(b: &Value) -> String {
+    let tolerance = match (b["tolerance"][0].as_f64(), b["tolerance"][1].as_f64()) {
+        (Some(lo), Some(hi)) => format!("[{lo}, {hi}]"),
+        _ => "?".into(),
+    };
+    match b["matched"].as_bool() {
+        Some(false) if b["note"].is_string() => format!(
+            " Not budget-matched ({}, by design).",
+            b["note"].as_str().unwrap_or_default()
+        ),
+        Some(false) => format!(
+            " Not budget-matched: the other arm's strong steps are {} of B's on the A-failing pool (tolerance {tolerance}).",
+            b["ratio_a_fail"]
+                .as_f64()
+                .map_or("an undefined fraction".into(), |r| format!("{r:.3}"))
+        ),
+        _ => String::new(),
+    }
+}
+
 /// The verdict lines at the top of the report.
 fn headline(s: &Value) -> Vec<String> {
     let mut lines = vec![format!(
         "{} cells, {} where weak-only A failed.",
         s["n_cells"], s["n_a_fail"]
     )];
+    let sci = |v: &Value| v.as_f64().map_or("—".into(), |p| format!("{p:.3e}"));
     for c in s["primary"].as_array().into_iter().flatten() {
         lines.push(format!(
-            "{}: {} — {} wins vs {}, Holm-adjusted p = {}, RTR difference {} (95% CI {}).",
+            "{}: {} — {} wins vs {}, Holm-adjusted p = {}, RTR difference {} (95% CI {}).{}",
             c["name"].as_str().unwrap_or("?"),
             if c["won"] == true { "won" } else { "not won" },
             c["b_wins"],
             c["other_wins"],
-            c["p_holm"]
-                .as_f64()
-                .map_or("—".into(), |p| format!("{p:.3e}")),
+            sci(&c["p_holm"]),
             c["diff"]
                 .as_f64()
                 .map_or("—".into(), |d| format!("{d:+.3}")),
             match (c["ci"][0].as_f64(), c["ci"][1].as_f64()) {
                 (Some(lo), Some(hi)) => format!("[{lo:+.3}, {hi:+.3}]"),
                 _ => "—".into(),
-            }
+            },
+            budget_sentence(&c["budget"])
         ));
+        let n = &s["net_benefit"];
+        if c["name"] == "B>A" && n["tested"] == true {
+            lines.push(format!(
+                "Net benefit of B over A on all {} cells (beside B>A, which cannot fail on A's failing pool): {} — \
+                 B recovered {} cells A failed and disrupted {} cells A solved, one-sided exact McNemar p = {} (mid-P {}), BH-adjusted p = {}.",
+                n["n_cells"],
+                if n["won"] == true { "won" } else { "not won" },
+                n["recovered"],
+                n["disrupted"],
+                sci(&n["p"]),
+                sci(&n["mid_p"]),
+                sci(&n["p_bh"]),
+            ));
+        }
     }
     for (k, v) in s["kill"].as_object().into_iter().flatten() {
         let t = match v["triggered"].as_bool() {

@@ -298,7 +298,7 @@ impl Default for AnalysisSettings {
             floor_a_fail: a.floor_a_fail,
             floor_episodes: a.floor_episodes,
             power_effect: a.power_effect,
-            parity_tolerance: [0.95, 1.05],
+            parity_tolerance: [a.parity_tolerance.0, a.parity_tolerance.1],
         }
     }
 }
