@@ -5,6 +5,7 @@
 # bootstrap resamples per contrast and stratum, 2,000 robustness redraws, and
 # DeLong + a 2,000-resample task-cluster bootstrap over 2,800 episodes for two
 # signals at 11 read windows. Usage: benches/run_analysis_bench.sh
+# (AEGIS=path/to/aegis times another build against the same reference.)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -28,11 +29,12 @@ cargo run --release --quiet --example make_analyze_example -- --seeds 70 --score
 # warms the page cache. Medians over all rounds.
 rounds=${ROUNDS:-5}
 core=${CORE:-$(( $(nproc) - 1 ))}
-"$venv/bin/python" - "$data" "$venv/bin/python" "$rounds" "$core" <<'PY'
+binary=${AEGIS:-target/release/aegis}
+"$venv/bin/python" - "$data" "$venv/bin/python" "$rounds" "$core" "$binary" <<'PY'
 import json, os, shutil, statistics, subprocess, sys, time
-data, python, rounds, core = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
+data, python, rounds, core, binary = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5]
 pin = ["taskset", "-c", core] if shutil.which("taskset") else []
-aegis = ["target/release/aegis", "analyze", "--cells", f"{data}/cells.csv",
+aegis = [binary, "analyze", "--cells", f"{data}/cells.csv",
          "--scores", f"{data}/scores.csv", "--out", f"{data}/out"]
 
 def rust(prefix):

@@ -653,6 +653,25 @@ fn one_and_two_threads_write_identical_logs() {
     assert!(files(&d.join("main/episodes")) == files(&f.full.join("main/episodes")));
 }
 
+/// Each α's tables use that α's own `n_min = ⌈1/α⌉·2`, not the headline's.
+#[test]
+fn every_alpha_of_the_sweep_calibrates_with_its_own_n_min() {
+    let f = fixture();
+    let cal = f.full.join("calibrate");
+    let read = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(cal.join(name)).unwrap()).unwrap()
+    };
+    // The fixture's headline α is 0.3 (n_min 8) and its sweep holds 0.4 (n_min 6).
+    let headline = read("thresholds.json");
+    assert_eq!(headline["alpha"].as_f64(), Some(0.3));
+    assert_eq!(headline["n_min"].as_u64(), Some(8));
+    let swept = read("thresholds_alpha0.4.json");
+    assert_eq!(swept["alpha"].as_f64(), Some(0.4));
+    assert_eq!(swept["n_min"].as_u64(), Some(6));
+    let c = RunConfig::default();
+    assert_eq!((c.n_min_for(0.01), c.n_min_for(0.2)), (200, 10));
+}
+
 #[test]
 fn the_probe_build_reports_its_test_auroc_and_the_tables_have_the_documented_columns() {
     let f = fixture();
