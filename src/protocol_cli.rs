@@ -376,7 +376,11 @@ fn print_summary(run: &RunDir, rows: &[CellRow], report: &Path) -> Result<()> {
             v["fires"]
         );
         if let Some(r) = v.get("strong_steps_vs_b").and_then(Value::as_f64) {
-            eprintln!("{:<14} strong steps {r:.3} of B's", "");
+            let pool = v
+                .get("strong_steps_vs_b_a_fail")
+                .and_then(Value::as_f64)
+                .map_or(String::new(), |p| format!(", {p:.3} on the A-failing pool"));
+            eprintln!("{:<14} strong steps {r:.3} of B's{pool}", "");
         }
         if let Some(r) = v.get("extra_compute_ratio").and_then(Value::as_f64) {
             eprintln!("{:<14} extra compute {r:.3} of B's on the same cells", "");
