@@ -665,6 +665,12 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
         });
     }
     let o = primary_outcomes(table);
+    // Each arm's budget against B, computed once for the contrasts and the budget block.
+    let budgets: BTreeMap<Arm, Budget> = Arm::ALL
+        .into_iter()
+        .filter(|a| *a != Arm::B)
+        .map(|a| (a, Budget::new(table, &o, a, cfg)))
+        .collect();
     let pool = o.a_fail_pool();
     let mut warnings: Vec<String> = Vec::new();
     let mut deviations: Vec<Value> = Vec::new();
@@ -785,7 +791,7 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
             let mut v = contrast_json(c);
             v["p_holm"] = json!(ph);
             v["won"] = json!(w);
-            v["budget"] = Budget::new(table, &o, c.other, cfg).contrast_json();
+            v["budget"] = budgets[&c.other].contrast_json();
             v["power"] = json!(mcnemar_power(
                 c.pairs.n,
                 if c.pairs.n == 0 {
@@ -807,7 +813,7 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
             "why": format!("arm {other} (or B) is absent from the cell table"),
             "b_wins": Value::Null, "other_wins": Value::Null, "n_pairs": 0,
             "p": 1.0, "mid_p": 1.0, "p_holm": 1.0, "diff": Value::Null, "ci": Value::Null, "won": false,
-            "budget": Budget::new(table, &o, *other, cfg).contrast_json(),
+            "budget": budgets[other].contrast_json(),
         }));
     }
     // Report order: B>A, B>C, B>D.
@@ -863,7 +869,7 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
             v["p_other_greater"] = json!(reverse);
             v["p_two_sided"] = json!((2.0 * c.p.min(reverse)).min(1.0));
             v["won"] = json!(*pb < cfg.fdr && c.ci.is_some_and(|[lo, _]| lo > 0.0));
-            v["budget"] = Budget::new(table, &o, c.other, cfg).contrast_json();
+            v["budget"] = budgets[&c.other].contrast_json();
             v
         })
         .collect();
@@ -871,10 +877,7 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
         let mut per_arm = serde_json::Map::new();
         if arms.contains(&Arm::B) {
             for &arm in arms.iter().filter(|a| **a != Arm::B) {
-                per_arm.insert(
-                    arm.as_str().into(),
-                    Budget::new(table, &o, arm, cfg).arm_json(),
-                );
+                per_arm.insert(arm.as_str().into(), budgets[&arm].arm_json());
             }
         }
         json!({
