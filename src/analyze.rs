@@ -15,9 +15,9 @@ use crate::output::write_json;
 /// Analyse a rollout set: RTR on the A-failing pool, the primary family
 /// (B>A exact sign test, B>C and B>D exact McNemar, Holm), secondary contrasts
 /// (BH), strata with their floors, harm accounting, duty cycle, kill criteria,
-/// replicate robustness and consistency checks (SPEC §6).
+/// replicate robustness and consistency checks (design §6).
 ///
-/// CELLS is the cell table of SPEC §10.1: required columns `task`, `seed`,
+/// CELLS is the cell table of design §10.1: required columns `task`, `seed`,
 /// `arm` (A, B, C, D, always_strong, helm, safe, second_strong), `success`
 /// (0/1); optional `draw`, `steps`, `horizon`, `strong_steps`, `fires`,
 /// `halted`, `stratum` (easy/medium/hard), `host`, `compute`, `alpha`

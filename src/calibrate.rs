@@ -9,7 +9,7 @@ use serde_json::json;
 use crate::csv_table::CsvTable;
 use crate::output::{fmt_threshold, write_json};
 
-/// Fit split-conformal, time-varying thresholds (SPEC §3.2) from the scores of
+/// Fit split-conformal, time-varying thresholds (design §3.2) from the scores of
 /// successful calibration trajectories.
 ///
 /// SCORES is a CSV with columns `episode,fraction,score` and optionally
@@ -132,7 +132,7 @@ fn load(path: &std::path::Path, signal: &str) -> Result<Loaded> {
             ));
         }
         out.scores.push(CalibrationScore {
-            // Episode ids repeat across tasks in SPEC §10.2 tables.
+            // Episode ids repeat across tasks in design §10.2 tables.
             episode: match task {
                 Some(c) => format!("{}/{ep}", row.text(c)),
                 None => ep.to_string(),
@@ -200,24 +200,24 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     }
     eprintln!(
         "calibrated on {} scores from {} episodes (α = {}, B = {}, q_low = {}, n_min = {})",
-        calibration.n_scores,
-        calibration.n_episodes,
-        calibration.alpha,
+        calibration.n_scores(),
+        calibration.n_episodes(),
+        calibration.alpha(),
         calibration.bins(),
-        calibration.q_low,
-        calibration.n_min
+        calibration.q_low(),
+        calibration.n_min()
     );
     eprintln!("{:>4} {:>10} {:>10} {:>6}", "bin", "upper", "lower", "n");
-    let t = &calibration.shared;
+    let t = calibration.shared();
     for b in 0..t.bins() {
         eprintln!(
             "{b:>4} {:>10} {:>10} {:>6}",
-            fmt_threshold(t.upper[b]),
-            fmt_threshold(t.lower[b]),
-            t.n[b]
+            fmt_threshold(t.upper()[b]),
+            fmt_threshold(t.lower()[b]),
+            t.n()[b]
         );
     }
-    for (name, s) in &calibration.strata {
+    for (name, s) in calibration.strata() {
         eprintln!("stratum {name}: {}", s.reason);
     }
     write_json(&args.out, &json)

@@ -13,7 +13,7 @@ pub fn write_json(path: &Path, value: &Value) -> Result<()> {
         print!("{text}");
         return Ok(());
     }
-    aegis_gate::fsutil::write_atomic(path, text.as_bytes())?;
+    aegis_fs::write_atomic(path, text.as_bytes())?;
     eprintln!("wrote {}", path.display());
     Ok(())
 }

@@ -18,7 +18,7 @@ pub enum FaultArg {
     Halt,
 }
 
-/// Replay the gate of SPEC §3.5 on a logged trace of weak-policy scores.
+/// Replay the gate of design §3.5 on a logged trace of weak-policy scores.
 ///
 /// TRACE is a CSV with columns `step,score`, one row per chunk boundary in
 /// order: steps 0, H, 2H, … below the horizon. A `nan`, `inf` or `-inf` score
@@ -81,7 +81,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         .clone();
     let table_source = match args.stratum.as_deref() {
         None | Some("shared") => "shared",
-        Some(name) => calibration.strata[name].source.as_str(),
+        Some(name) => calibration.strata()[name].source.as_str(),
     };
     let config = GateConfig {
         horizon: args.horizon,

@@ -184,7 +184,7 @@ pub fn run(command: WorldCommand) -> Result<()> {
             };
             if let Some(path) = &render {
                 let bytes = render::gif(&frames, 5)?;
-                aegis_gate::fsutil::write_atomic(path, &bytes)
+                aegis_fs::write_atomic(path, &bytes)
                     .with_context(|| format!("writing {}", path.display()))?;
                 eprintln!("wrote {} ({} frames)", path.display(), frames.len());
             }
@@ -327,8 +327,8 @@ fn train(
     };
     bar.finish_and_clear();
     std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
-    aegis_gate::fsutil::write_atomic(&out.join(saved::WEIGHTS), &weights)?;
-    aegis_gate::fsutil::write_atomic(
+    aegis_fs::write_atomic(&out.join(saved::WEIGHTS), &weights)?;
+    aegis_fs::write_atomic(
         &out.join(saved::CONFIG),
         saved::config_json(&network).as_bytes(),
     )?;

@@ -8,11 +8,9 @@
 //! - **the signal**: a logistic probe on the pooled features of the early
 //!   window (`t ≤ 0.3 T`) predicts eventual failure; it is fitted on 70% of
 //!   the episodes and its AUROC (DeLong 95% CI) is measured on the other 30%.
-//!   The live-feature guard (SPEC §2) checks that the feature varies over steps.
+//!   The live-feature guard (design §2) checks that the feature varies over steps.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 use aegis_analysis::stats::{delong, wilson};
 use aegis_policy::episode::{run_episode, Actors, EpisodeOutcome, MeanTap};
@@ -63,6 +61,7 @@ pub(crate) fn parallel<T: Send, W>(
     f: &(dyn Fn(&mut Tabletop, &mut W, usize, u64) -> Result<T> + Sync),
     make: &(dyn Fn() -> Result<W> + Sync),
 ) -> Result<Vec<T>> {
+    let make = || Ok((Tabletop::new(), make()?));
     let bar = indicatif::ProgressBar::new(jobs.len() as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template(&format!(
@@ -70,49 +69,18 @@ pub(crate) fn parallel<T: Send, W>(
         ))
         .expect("a valid template"),
     );
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<T>>> = Mutex::new((0..jobs.len()).map(|_| None).collect());
-    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
-    std::thread::scope(|scope| {
-        for _ in 0..threads.clamp(1, jobs.len().max(1)) {
-            scope.spawn(|| {
-                let mut env = Tabletop::new();
-                let mut worker = match make() {
-                    Ok(w) => w,
-                    Err(e) => {
-                        *failure.lock().expect("no worker panics") = Some(e);
-                        return;
-                    }
-                };
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&(task, seed)) = jobs.get(i) else {
-                        break;
-                    };
-                    match f(&mut env, &mut worker, task, seed) {
-                        Ok(r) => results.lock().expect("no worker panics")[i] = Some(r),
-                        Err(e) => {
-                            *failure.lock().expect("no worker panics") =
-                                Some(e.context(format!("task {task}, seed {seed}")));
-                            next.store(jobs.len(), Ordering::Relaxed);
-                            break;
-                        }
-                    }
-                    bar.inc(1);
-                }
-            });
-        }
-    });
+    let results = aegis_jobs::run(
+        jobs,
+        threads,
+        make,
+        |worker: &mut (Tabletop, W), _, &(task, seed)| {
+            f(&mut worker.0, &mut worker.1, task, seed)
+                .with_context(|| format!("task {task}, seed {seed}"))
+        },
+        || bar.inc(1),
+    );
     bar.finish_and_clear();
-    if let Some(e) = failure.into_inner().expect("no worker panics") {
-        return Err(e);
-    }
-    Ok(results
-        .into_inner()
-        .expect("no worker panics")
-        .into_iter()
-        .map(|r| r.expect("every job ran"))
-        .collect())
+    results
 }
 
 struct Worker {

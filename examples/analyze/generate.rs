@@ -1,5 +1,5 @@
 //! Generates `examples/analyze/{cells,scores,traces}.csv`: a synthetic rollout
-//! set in the documented tables (SPEC §10.1, §10.2, per-step traces), shaped like the paper's factorial
+//! set in the documented tables (design §10.1, §10.2, per-step traces), shaped like the paper's factorial
 //! but drawn from keyed streams — it exercises the analysis, it is not a result.
 //!
 //! Each (task, seed) has a latent difficulty; A fails more on hard cells; B
@@ -100,9 +100,9 @@ fn rollout(task_difficulty: f64, s: &mut Stream) -> Rollout {
 
 /// The generated tables.
 pub struct Tables {
-    /// SPEC §10.1 cell table, with B rows at other α for the sweep.
+    /// design §10.1 cell table, with B rows at other α for the sweep.
     pub cells: String,
-    /// SPEC §10.2 step-score table (weak-only episodes).
+    /// design §10.2 step-score table (weak-only episodes).
     pub scores: String,
     /// Per-step traces of A and B on the three hardest tasks. first four seeds.
     pub traces: String,

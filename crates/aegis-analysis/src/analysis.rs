@@ -1,4 +1,4 @@
-//! The pre-registered analysis of SPEC §6 over a cell table: RTR on the
+//! The pre-registered analysis of design §6 over a cell table: RTR on the
 //! A-failing pool, the primary family under Holm, secondary contrasts under BH,
 //! the net benefit, budget parity, strata with their floors, harm accounting,
 //! duty cycle, kill criteria K2–K3 (K1 needs scores: see
@@ -506,7 +506,7 @@ impl BudgetSums {
     }
 }
 
-/// Budget parity of B against `other` (SPEC §4): the strong-step ratios on
+/// Budget parity of B against `other` (design §4): the strong-step ratios on
 /// the A-failing pool and on all cells, the tolerance, and whether the
 /// A-failing ratio lies inside it.
 struct Budget {
@@ -919,7 +919,7 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<Value> {
                 let mut v = contrast_json(c);
                 v["floor_met"] = json!(met);
                 if !met {
-                    // Below the floor only exact / mid-P are reported (SPEC §5.2).
+                    // Below the floor only exact / mid-P are reported (design §5.2).
                     v["ci"] = Value::Null;
                 }
                 v["verdict"] = json!(if !met {

@@ -1,11 +1,11 @@
-//! The cell table of SPEC §10.1: one row per episode, validated.
+//! The cell table of design §10.1: one row per episode, validated.
 
 use std::collections::BTreeMap;
 use std::fmt;
 
 use crate::error::{AnalysisError, Result};
 
-/// The arms of the factorial (SPEC §4).
+/// The arms of the factorial (design §4).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Arm {
     /// Weak-only (floor).

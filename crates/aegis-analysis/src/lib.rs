@@ -1,6 +1,6 @@
 //! # aegis-analysis: the statistics of the AEGIS protocol
 //!
-//! Reads nothing but numbers: the pre-registered tests (SPEC §6) work on
+//! Reads nothing but numbers: the pre-registered tests (design §6) work on
 //! counts and scores, so they apply to any rollout set with the documented
 //! columns — ours or a published one.
 //!

@@ -1,4 +1,4 @@
-//! The probe precondition (SPEC §6): early-window AUROC over episodes with a
+//! The probe precondition (design §6): early-window AUROC over episodes with a
 //! DeLong interval and a task-cluster bootstrap, and AUROC as a function of
 //! the read fraction — for every signal in the step-score table.
 
@@ -11,7 +11,7 @@ use crate::error::{AnalysisError, Result};
 use crate::resample::{percentile_interval, stream};
 use crate::stats::{auroc, delong};
 
-/// One row of the step-score table (SPEC §10.2), owned. Tables are held
+/// One row of the step-score table (design §10.2), owned. Tables are held
 /// by column in a [`ScoreTable`]; this is the row type for building one.
 #[derive(Clone, Debug, PartialEq)]
 pub struct StepScore {

@@ -1,4 +1,4 @@
-//! The α sweep (SPEC §3.2): B's recovery and overhead at each calibration
+//! The α sweep (design §3.2): B's recovery and overhead at each calibration
 //! level, for the overhead/recovery curve. Descriptive, never a contrast.
 
 use std::collections::BTreeMap;

@@ -1,4 +1,4 @@
-//! Per-step traces (SPEC §8's `signal_trace`, `source_is_strong` and
+//! Per-step traces (design §8's `signal_trace`, `source_is_strong` and
 //! `handoff_steps`, one row per step) and the episodes the report's
 //! trajectory strip shows.
 

@@ -1,4 +1,4 @@
-//! Split-conformal, time-varying thresholds (SPEC §3.2).
+//! Split-conformal, time-varying thresholds (design §3.2).
 //!
 //! Calibration scores are the steps of successful weak-only trajectories,
 //! binned by trajectory fraction `f = t/T` into `B` bins. In a bin with `n`
@@ -13,6 +13,7 @@
 //! table, with the reason recorded, and their coverage is marginal only.
 
 use std::collections::{BTreeMap, BTreeSet};
+use std::num::NonZeroUsize;
 
 use serde_json::{json, Map, Value};
 
@@ -53,14 +54,21 @@ pub const MAX_BINS: usize = 10_000;
 /// The stratum name reserved for the table fitted on every score.
 pub const SHARED: &str = "shared";
 
-/// The bin of a trajectory fraction: `min(⌊f·B⌋, B−1)`.
-pub fn bin_of_fraction(fraction: f64, bins: usize) -> usize {
+/// The bin of a trajectory fraction: `min(⌊f·B⌋, B−1)`. `B` is non-zero by type,
+/// so there is always a bin.
+pub fn bin_of_fraction(fraction: f64, bins: NonZeroUsize) -> usize {
+    let bins = bins.get();
     (((fraction * bins as f64) + EDGE_TOLERANCE).floor().max(0.0) as usize).min(bins - 1)
 }
 
-/// The bin of step `t` of an episode with horizon `T`, in exact integer arithmetic.
-pub fn bin_of_step(step: usize, horizon: usize, bins: usize) -> usize {
-    ((step as u128 * bins as u128 / horizon as u128) as usize).min(bins - 1)
+/// The bin of step `t` of an episode with horizon `T`, in exact integer
+/// arithmetic. A step at or past `T` (or any step when `T = 0`) is in the last bin.
+pub fn bin_of_step(step: usize, horizon: usize, bins: NonZeroUsize) -> usize {
+    let last = bins.get() - 1;
+    if step >= horizon {
+        return last;
+    }
+    ((step as u128 * bins.get() as u128 / horizon as u128) as usize).min(last)
 }
 
 /// Calibration settings; [`Calibrator::new`] checks them.
@@ -100,21 +108,48 @@ pub struct CalibrationScore {
     pub stratum: Option<String>,
 }
 
-/// Per-bin thresholds.
+/// Per-bin thresholds. Built only by [`ThresholdTable::new`] or a calibration,
+/// so every table has at least one bin, three vectors of one length, no NaN
+/// and `lower ≤ upper`.
+///
+/// ```compile_fail
+/// // A table cannot be built field by field (a short `lower` would panic in the gate).
+/// let t = aegis_gate::ThresholdTable { upper: vec![0.5, 0.6], lower: vec![0.1], n: vec![1, 1] };
+/// ```
 #[derive(Clone, Debug, PartialEq)]
 pub struct ThresholdTable {
     /// Fire when `s ≥ upper[b]`.
-    pub upper: Vec<f32>,
+    upper: Vec<f32>,
     /// De-escalation counts chunks with `s < lower[b]`; `lower[b] ≤ upper[b]`.
-    pub lower: Vec<f32>,
+    lower: Vec<f32>,
     /// Calibration scores per bin.
-    pub n: Vec<usize>,
+    n: Vec<usize>,
 }
 
 impl ThresholdTable {
-    /// Number of bins.
+    /// Number of bins (at least one).
     pub fn bins(&self) -> usize {
         self.upper.len()
+    }
+
+    /// Number of bins, as the type the binning functions take.
+    pub fn bins_nonzero(&self) -> NonZeroUsize {
+        NonZeroUsize::new(self.upper.len()).expect("a table has at least one bin by construction")
+    }
+
+    /// Fire when `s ≥ upper[b]`; `+∞` where a bin cannot fire.
+    pub fn upper(&self) -> &[f32] {
+        &self.upper
+    }
+
+    /// De-escalation counts chunks with `s < lower[b]`.
+    pub fn lower(&self) -> &[f32] {
+        &self.lower
+    }
+
+    /// Calibration scores per bin.
+    pub fn n(&self) -> &[usize] {
+        &self.n
     }
 
     /// A table from explicit thresholds (e.g. read from a file); checks lengths,
@@ -325,10 +360,11 @@ impl Calibrator {
             }
         }
         let c = &self.config;
+        let bins = NonZeroUsize::new(c.bins).expect("Calibrator::new checks bins >= 1");
         let bins_of = |subset: &mut dyn Iterator<Item = &CalibrationScore>| {
             let mut by_bin = vec![Vec::new(); c.bins];
             for s in subset {
-                by_bin[bin_of_fraction(s.fraction, c.bins)].push(s.score);
+                by_bin[bin_of_fraction(s.fraction, bins)].push(s.score);
             }
             by_bin
         };
@@ -411,28 +447,58 @@ pub struct FalseTriggerRate {
 }
 
 /// Fitted thresholds: the shared table and one entry per stratum.
+/// Built only by [`Calibrator::calibrate`] or [`Calibration::from_json`], so
+/// every stratum's table has the shared table's number of bins.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Calibration {
-    /// α used.
-    pub alpha: f64,
-    /// q_low used.
-    pub q_low: f64,
-    /// The per-bin minimum for a stratum's own table.
-    pub n_min: usize,
-    /// The table fitted on every score.
-    pub shared: ThresholdTable,
-    /// Per-stratum tables, by name.
-    pub strata: BTreeMap<String, StratumCalibration>,
-    /// Scores used.
-    pub n_scores: usize,
-    /// Distinct episodes among them.
-    pub n_episodes: usize,
+    alpha: f64,
+    q_low: f64,
+    n_min: usize,
+    shared: ThresholdTable,
+    strata: BTreeMap<String, StratumCalibration>,
+    n_scores: usize,
+    n_episodes: usize,
 }
 
 impl Calibration {
     /// Number of bins.
     pub fn bins(&self) -> usize {
         self.shared.bins()
+    }
+
+    /// α used.
+    pub fn alpha(&self) -> f64 {
+        self.alpha
+    }
+
+    /// q_low used.
+    pub fn q_low(&self) -> f64 {
+        self.q_low
+    }
+
+    /// The per-bin minimum for a stratum's own table.
+    pub fn n_min(&self) -> usize {
+        self.n_min
+    }
+
+    /// The table fitted on every score.
+    pub fn shared(&self) -> &ThresholdTable {
+        &self.shared
+    }
+
+    /// Per-stratum tables, by name.
+    pub fn strata(&self) -> &BTreeMap<String, StratumCalibration> {
+        &self.strata
+    }
+
+    /// Scores used.
+    pub fn n_scores(&self) -> usize {
+        self.n_scores
+    }
+
+    /// Distinct episodes among them.
+    pub fn n_episodes(&self) -> usize {
+        self.n_episodes
     }
 
     /// The table for a stratum (its own or the shared one), or the shared table
@@ -454,9 +520,9 @@ impl Calibration {
     /// Raw trigger rate of each held-out successful step against its stratum's
     /// table (the shared one when it has none). Never the nominal α.
     pub fn false_trigger_rate(&self, heldout: &[CalibrationScore]) -> Result<FalseTriggerRate> {
-        let bins = self.bins();
-        let mut steps_by_bin = vec![0; bins];
-        let mut triggers_by_bin = vec![0; bins];
+        let bins = self.shared.bins_nonzero();
+        let mut steps_by_bin = vec![0; bins.get()];
+        let mut triggers_by_bin = vec![0; bins.get()];
         for (i, s) in heldout.iter().enumerate() {
             check_score(i, s)?;
             let table = match s.stratum.as_deref() {
@@ -484,7 +550,7 @@ impl Calibration {
         })
     }
 
-    /// The JSON form of SPEC §10.3 (`alpha`, `bins`, `q_low`, `tables`,
+    /// The JSON form of design §10.3 (`alpha`, `bins`, `q_low`, `tables`,
     /// `stratum_source`), plus `n_min`, `stratum_reason`, `n_scores`, `n_episodes`.
     pub fn to_json(&self) -> Value {
         let mut tables = Map::new();

@@ -1,4 +1,4 @@
-//! The gate controller: SPEC §3.5, exactly.
+//! The gate controller: design §3.5, exactly.
 //!
 //! ```text
 //! mode = weak; fires = 0; since = none; below = 0
@@ -185,9 +185,6 @@ impl Gate {
                 return Err(invalid(field, v, "compute units are finite and >= 0"));
             }
         }
-        if table.bins() == 0 {
-            return Err(invalid("bins", 0, "the threshold table has no bins"));
-        }
         let t_min = ceil_robust(config.t_min_fraction * config.horizon as f64).max(2);
         let k_max = ceil_robust(config.k_max_fraction * config.horizon as f64);
         Ok(Gate {
@@ -354,8 +351,8 @@ impl EpisodeGate<'_> {
                 halted: self.halted,
             });
         }
-        let b = bin_of_step(t, horizon, g.table.bins());
-        let (upper, lower) = (g.table.upper[b], g.table.lower[b]);
+        let b = bin_of_step(t, horizon, g.table.bins_nonzero());
+        let (upper, lower) = (g.table.upper()[b], g.table.lower()[b]);
         let fault = !score.is_finite();
         let s = if fault { f32::INFINITY } else { score };
         self.next_chunk += 1;

@@ -107,6 +107,15 @@ pub enum GateError {
     },
 }
 
+impl From<aegis_fs::WriteError> for GateError {
+    fn from(e: aegis_fs::WriteError) -> GateError {
+        GateError::Io {
+            path: e.path,
+            source: e.io,
+        }
+    }
+}
+
 /// Shorthand for results in this crate.
 pub type Result<T, E = GateError> = std::result::Result<T, E>;
 

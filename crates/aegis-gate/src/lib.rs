@@ -26,7 +26,7 @@
 //! let calibration = Calibrator::new(CalibrationConfig::default())?.calibrate(&scores)?;
 //!
 //! // Gate one 280-step episode (LIBERO-Spatial's horizon) with H = 10.
-//! let gate = Gate::new(GateConfig::for_horizon(280), calibration.shared.clone())?;
+//! let gate = Gate::new(GateConfig::for_horizon(280), calibration.shared().clone())?;
 //! let mut episode = gate.episode();
 //! let mut fired_at = None;
 //! while !episode.is_over() {
@@ -44,7 +44,6 @@
 pub mod conformal;
 pub mod controller;
 mod error;
-pub mod fsutil;
 pub mod live;
 pub mod pooling;
 pub mod probe;

@@ -1,4 +1,4 @@
-//! The live-feature guard (SPEC §2): refuse a probe build whose tapped feature
+//! The live-feature guard (design §2): refuse a probe build whose tapped feature
 //! does not vary over steps.
 //!
 //! The paper's first implementation hooked a cached tensor that never changed

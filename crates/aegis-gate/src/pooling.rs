@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{invalid, GateError, Result};
-use crate::probe::Isa;
+use crate::probe::kernel::Supported;
 
 /// Which captures of a chunk are pooled.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -60,7 +60,7 @@ pub struct ChunkPooler {
     rows: usize,
     captures: usize,
     pooled: Vec<f32>,
-    isa: Isa,
+    isa: Supported,
 }
 
 impl ChunkPooler {
@@ -84,7 +84,7 @@ impl ChunkPooler {
             rows: 0,
             captures: 0,
             pooled: vec![0.0; d],
-            isa: Isa::detect(),
+            isa: Supported::detect(),
         })
     }
 

@@ -1,4 +1,4 @@
-//! The complementary signals of SPEC §2, as pure functions over action chunks.
+//! The complementary signals of design §2, as pure functions over action chunks.
 //!
 //! A chunk is row-major `[P × A]`: `P` predicted steps of an `A`-dimensional
 //! action, of which the first `H` are executed. The chunk predicted at boundary

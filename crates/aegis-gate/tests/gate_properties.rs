@@ -1,6 +1,6 @@
 //! Shared property checks on the gate (STYLE §7): on random score traces —
 //! finite, NaN and ±∞ alike — every transition is legal, and the controller
-//! agrees step for step with a literal transcription of SPEC §3.5.
+//! agrees step for step with a literal transcription of design §3.5.
 
 use aegis_gate::{Decision, Event, FaultPolicy, Gate, GateConfig, Mode, ThresholdTable};
 use proptest::prelude::*;
@@ -103,7 +103,7 @@ fn replay(g: &Gate, scores: &[f32]) -> (Vec<Decision>, usize) {
     (d, e.summary().strong_steps)
 }
 
-/// SPEC §3.5 written out line by line, independently of the controller.
+/// design §3.5 written out line by line, independently of the controller.
 fn reference(c: &Case) -> (Vec<(Mode, Option<Event>)>, usize, usize) {
     let (t_total, h, k, bins) = (c.horizon, c.chunk, c.hold, c.upper.len());
     // The rules in exact rational arithmetic where the fractions are the
@@ -171,7 +171,7 @@ proptest! {
         let g = gate(&c);
         let (decisions, _) = replay(&g, &c.scores);
         let fires: Vec<_> = decisions.iter().filter(|d| d.event == Some(Event::Fire)).collect();
-        // The bounds from the SPEC's formulas directly, not from the gate.
+        // The bounds from the design document's formulas directly, not from the gate.
         let t_min = ((c.t_min_fraction * c.horizon as f64) - 1e-9).ceil().max(2.0) as usize;
         let k_max = ((c.k_max_fraction * c.horizon as f64) - 1e-9).ceil().max(0.0) as usize;
         prop_assert!(fires.len() <= k_max);

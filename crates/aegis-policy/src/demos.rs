@@ -8,8 +8,6 @@
 //! of the episode is padded with "hold still, keep the grip".
 
 use std::ops::Range;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 use aegis_world::{Environment, Expert, ExpertConfig, Tabletop};
 
@@ -172,28 +170,16 @@ pub fn generate(
                 .flat_map(move |&t| spec.seeds.clone().map(move |s| (t, s, n)))
         })
         .collect();
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<Dataset, PolicyError>>>> =
-        Mutex::new((0..jobs.len()).map(|_| None).collect());
-    std::thread::scope(|scope| {
-        for _ in 0..threads.clamp(1, jobs.len().max(1)) {
-            scope.spawn(|| {
-                let mut env = Tabletop::new();
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&(task, seed, noise)) = jobs.get(i) else {
-                        break;
-                    };
-                    let r = episode(&mut env, task, seed, noise, spec).map(|(d, _)| d);
-                    results.lock().expect("no worker panics")[i] = Some(r);
-                    progress();
-                }
-            });
-        }
-    });
+    let sets = aegis_jobs::run(
+        &jobs,
+        threads,
+        || Ok(Tabletop::new()),
+        |env, _, &(task, seed, noise)| episode(env, task, seed, noise, spec).map(|(d, _)| d),
+        progress,
+    )?;
     let mut all = Dataset::default();
-    for r in results.into_inner().expect("no worker panics") {
-        all.extend(r.expect("every job ran")?)?;
+    for set in sets {
+        all.extend(set)?;
     }
     Ok(all)
 }

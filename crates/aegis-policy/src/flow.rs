@@ -321,11 +321,6 @@ impl Policy for FlowPolicy {
         self.model.config.chunk
     }
 
-    fn cost_units(&self) -> f64 {
-        let c = &self.model.config;
-        (c.integration_steps * c.macs_per_forward()) as f64 / 1e6
-    }
-
     fn layers(&self) -> Vec<String> {
         self.model.layer_names()
     }

@@ -83,8 +83,6 @@ pub trait Policy {
     fn id(&self) -> &str;
     /// Actions per predicted chunk (`P`).
     fn chunk_len(&self) -> usize;
-    /// Compute units of one chunk inference (millions of multiply-adds).
-    fn cost_units(&self) -> f64;
     /// The names of the layers a [`Tap`] may ask for.
     fn layers(&self) -> Vec<String>;
     /// Forgets per-episode state.

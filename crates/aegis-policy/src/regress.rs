@@ -160,17 +160,6 @@ impl Policy for RegressPolicy {
         self.model.config.chunk
     }
 
-    fn cost_units(&self) -> f64 {
-        let c = &self.model.config;
-        let mut macs = 0;
-        let mut width = c.input_dim;
-        for &h in &c.hidden {
-            macs += width * h;
-            width = h;
-        }
-        (macs + width * c.chunk * c.action_dim) as f64 / 1e6
-    }
-
     fn layers(&self) -> Vec<String> {
         self.model.layers.iter().map(|(n, _)| n.clone()).collect()
     }

@@ -106,7 +106,6 @@ fn chunks_depend_only_on_observation_and_noise_key_and_taps_see_every_step() {
         assert!(v.iter().all(|x| x.is_finite()));
     }
     assert_ne!(tap.captures[0].2, tap.captures[9].2, "captures vary over τ");
-    assert!(a.cost_units() > 0.0);
 }
 
 #[test]

@@ -1,4 +1,4 @@
-//! The figures of SPEC §7, drawn with plotters from `summary.json`, each as
+//! The figures of design §7, drawn with plotters from `summary.json`, each as
 //! PNG and SVG. Text uses DejaVu Sans, embedded (no system fonts needed).
 
 use std::path::Path;

@@ -1,4 +1,4 @@
-//! The tables of SPEC §7, built from `summary.json`.
+//! The tables of design §7, built from `summary.json`.
 
 use std::path::Path;
 

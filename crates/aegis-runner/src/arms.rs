@@ -1,4 +1,4 @@
-//! The arms of the factorial (SPEC §4) and the reduction over B that the
+//! The arms of the factorial (design §4) and the reduction over B that the
 //! control arms C and D are drawn from.
 
 use std::collections::BTreeMap;
@@ -82,7 +82,7 @@ impl ArmKind {
     }
 }
 
-/// How one escalation segment ended (SPEC §4, arm D).
+/// How one escalation segment ended (design §4, arm D).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SegmentEnd {
@@ -428,7 +428,7 @@ impl BReduction {
         }
     }
 
-    /// C's schedule on a cell (SPEC §4): exactly B's fire count, and exactly
+    /// C's schedule on a cell (design §4): exactly B's fire count, and exactly
     /// B's strong chunks on the cell split over those holds.
     ///
     /// One draw of the whole schedule: each escalation takes a start from B's

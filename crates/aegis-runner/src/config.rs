@@ -16,17 +16,17 @@ use crate::error::{Result, RunnerError};
 pub struct RunConfig {
     /// Tasks, seeds and draws of each phase.
     pub grid: GridConfig,
-    /// The gate (SPEC §3).
+    /// The gate (design §3).
     pub gate: GateSettings,
-    /// The probe build (SPEC §1, §5 step 2).
+    /// The probe build (design §1, §5 step 2).
     pub probe: ProbeSettings,
-    /// The arms of the factorial (SPEC §4).
+    /// The arms of the factorial (design §4).
     pub arms: ArmSettings,
-    /// The complementary signals (SPEC §2).
+    /// The complementary signals (design §2).
     pub signals: SignalSettings,
     /// Compute units per chunk.
     pub costs: CostSettings,
-    /// The pre-registered analysis (SPEC §5.1, §6).
+    /// The pre-registered analysis (design §5.1, §6).
     pub analysis: AnalysisSettings,
     /// Which policies run.
     pub policies: PolicySettings,
@@ -51,7 +51,7 @@ pub struct GridConfig {
     pub pilot_seed_start: u64,
     /// First seed of the probe collection.
     pub collect_seed_start: u64,
-    /// The seed ledger (SPEC §5.1): a JSON Lines file every frozen plan's main
+    /// The seed ledger (design §5.1): a JSON Lines file every frozen plan's main
     /// seeds are recorded in. Empty means `aegis-seed-ledger.jsonl` beside the
     /// run directory (in its parent), so runs that share a parent share a ledger.
     pub seed_ledger: String,
@@ -72,7 +72,7 @@ impl Default for GridConfig {
     }
 }
 
-/// What a non-finite score does (SPEC §3.4).
+/// What a non-finite score does (design §3.4).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FaultSetting {
@@ -108,7 +108,7 @@ pub struct GateSettings {
 }
 
 impl Default for GateSettings {
-    /// The gate's and the calibrator's defaults (SPEC §3).
+    /// The gate's and the calibrator's defaults (design §3).
     fn default() -> Self {
         let g = aegis_gate::GateConfig::for_horizon(1);
         let c = aegis_gate::CalibrationConfig::default();
@@ -159,7 +159,7 @@ pub struct ProbeSettings {
     pub learning_rate: f64,
     /// AdamW weight decay.
     pub weight_decay: f64,
-    /// Live-feature guard: the relative floor of SPEC §2.
+    /// Live-feature guard: the relative floor of design §2.
     pub live_floor: f64,
     /// The pre-registered precondition band for the test-split AUROC (K1 otherwise).
     pub auroc_band: f64,

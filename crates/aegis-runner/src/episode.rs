@@ -614,12 +614,12 @@ fn run_helm(
         if !pass.score.is_finite() {
             rec.log.fault_steps.push(t as i32);
         }
-        let b = aegis_gate::conformal::bin_of_step(t, horizon, table.bins());
+        let b = aegis_gate::conformal::bin_of_step(t, horizon, table.bins_nonzero());
         let eligible = t >= gate.t_min() && rec.log.fires < r_max.min(gate.k_max());
         if eligible {
             rec.log.eligible_boundaries += 1;
         }
-        if eligible && s >= table.upper[b] {
+        if eligible && s >= table.upper()[b] {
             let target = c.saturating_sub(k);
             let cost = (c - target + 1) as f64 * unit;
             if extra + cost <= cap + 1e-9 {

@@ -37,6 +37,9 @@ pub enum RunnerError {
     /// The run directory holds a different configuration or plan.
     #[error("{0}")]
     Mismatch(String),
+    /// A file could not be written atomically.
+    #[error(transparent)]
+    Write(#[from] aegis_fs::WriteError),
     /// The gate refused a value.
     #[error(transparent)]
     Gate(#[from] aegis_gate::GateError),

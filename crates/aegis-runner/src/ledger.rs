@@ -1,4 +1,4 @@
-//! The seed ledger (SPEC §5.1): every frozen plan's main seeds, with the
+//! The seed ledger (design §5.1): every frozen plan's main seeds, with the
 //! world and the policies' weight hashes they ran on.
 //!
 //! A confirmatory result is only confirmatory on seeds no earlier plan saw.

@@ -1,9 +1,9 @@
 //! # aegis-runner: the AEGIS protocol, end to end
 //!
-//! The phases of SPEC §5 on a run directory — pilot, probe collection, probe
-//! build, calibration, pre-registration, and the factorial of SPEC §4 (A, B,
+//! The phases of design §5 on a run directory — pilot, probe collection, probe
+//! build, calibration, pre-registration, and the factorial of design §4 (A, B,
 //! C, D, always_strong, HELM, SAFE, second_strong) — each resumable and
-//! sharded, every episode logged as an NPZ (SPEC §8) and every table written
+//! sharded, every episode logged as an NPZ (design §8) and every table written
 //! atomically. The embedded world and its learned policies are the default
 //! backend; the runtime gate comes from `aegis-gate` unchanged.
 

@@ -1,4 +1,4 @@
-//! The per-episode log (SPEC §8), stored as an NPZ that `numpy.load` opens:
+//! The per-episode log (design §8), stored as an NPZ that `numpy.load` opens:
 //! a stored zip of `.npy` arrays under the paper's key names
 //! (`signal_trace`, `source_is_strong`, `handoff_steps`, …).
 //!
@@ -252,7 +252,7 @@ impl EpisodeLog {
     /// Writes the NPZ atomically.
     pub fn write(&self, path: &Path) -> Result<()> {
         let bytes = self.to_npz().map_err(|e| RunnerError::io(path, e))?;
-        Ok(aegis_gate::fsutil::write_atomic(path, &bytes)?)
+        Ok(aegis_fs::write_atomic(path, &bytes)?)
     }
 
     /// Reads and checks an NPZ written by [`Self::write`].

@@ -1,4 +1,4 @@
-//! The cell table as Parquet (SPEC §10.1), the same columns as `cells.csv`,
+//! The cell table as Parquet (design §10.1), the same columns as `cells.csv`,
 //! through the parquet crate's column writer with Snappy compression.
 
 use std::path::Path;
@@ -251,5 +251,5 @@ fn column_int(c: usize) -> usize {
 /// Writes `cells.parquet` atomically.
 pub fn write_cells(path: &Path, logs: &[CellRow]) -> Result<()> {
     let bytes = encode_cells(logs).map_err(|e| RunnerError::io(path, std::io::Error::other(e)))?;
-    Ok(aegis_gate::fsutil::write_atomic(path, &bytes)?)
+    Ok(aegis_fs::write_atomic(path, &bytes)?)
 }

@@ -1,11 +1,11 @@
-//! The probe build (SPEC §1, §5 step 2): an MLP `[d → hidden → 1]` (or a
+//! The probe build (design §1, §5 step 2): an MLP `[d → hidden → 1]` (or a
 //! logistic-regression probe) on standardised early-window features, trained
 //! with class-weighted binary cross-entropy in candle (full batch, AdamW),
 //! early-stopped on the validation split's early-window AUROC.
 //!
 //! Initial weights come from the keyed stream `probe-init(seed)`, so a build
 //! is deterministic. The episode score is the mean of the episode's
-//! early-window step scores (SPEC §6).
+//! early-window step scores (design §6).
 
 use aegis_analysis::stats::auroc;
 use aegis_gate::{Normaliser, ProbeParams};

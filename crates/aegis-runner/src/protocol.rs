@@ -1,4 +1,4 @@
-//! The phases of SPEC §5 on a run directory: pilot → collect → probe train
+//! The phases of design §5 on a run directory: pilot → collect → probe train
 //! → calibrate → prereg freeze → main (stage 1: A, B, always_strong, safe,
 //! second_strong and the α sweep; the reduction over B; stage 2: C, D, HELM).
 //!
@@ -13,8 +13,6 @@
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 use aegis_gate::{
     Calibration, CalibrationConfig, CalibrationScore, Calibrator, FaultPolicy, Gate, GateConfig,
@@ -176,7 +174,7 @@ fn write_text(path: &Path, text: &str) -> Result<()> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| RunnerError::io(dir, e))?;
     }
-    Ok(aegis_gate::fsutil::write_atomic(path, text.as_bytes())?)
+    Ok(aegis_fs::write_atomic(path, text.as_bytes())?)
 }
 
 fn write_json(path: &Path, v: &Value) -> Result<()> {
@@ -207,8 +205,13 @@ pub fn host_name() -> String {
 impl RunDir {
     /// Opens (or creates) a run directory. A directory that already holds a
     /// configuration refuses a different one; `config` `None` reuses it.
+    /// A given configuration is checked first (its fields are public, so it may
+    /// have been built in code rather than loaded).
     pub fn open(root: &Path, config: Option<RunConfig>) -> Result<RunDir> {
         let file = root.join(CONFIG_FILE);
+        if let Some(config) = &config {
+            config.validate(&format!("the configuration given for {}", root.display()))?;
+        }
         let existing = if file.is_file() {
             Some(RunConfig::load(&file)?)
         } else {
@@ -448,136 +451,110 @@ fn run_owed(
         plan.owed.len() - todo.len(),
         per_cell(&plan.owed),
     );
-    let next = AtomicUsize::new(0);
-    let failure: Mutex<Option<RunnerError>> = Mutex::new(None);
-    // Seconds per arm on a worker thread; kept out of the logs, which stay bit-identical.
-    let timing: Mutex<BTreeMap<String, (u64, f64)>> = Mutex::new(BTreeMap::new());
     let threads = opts.threads.clamp(1, todo.len().max(1));
-    std::thread::scope(|scope| {
-        for _ in 0..threads {
-            scope.spawn(|| {
-                let work = || -> Result<()> {
-                    let mut env = Tabletop::new();
-                    let mut actors = run.actors()?;
-                    let mut gates: BTreeMap<(u64, String, usize), Gate> = BTreeMap::new();
-                    loop {
-                        if failure.lock().expect("lock").is_some() {
-                            return Ok(());
-                        }
-                        let i = next.fetch_add(1, Ordering::SeqCst);
-                        let Some(o) = todo.get(i) else { return Ok(()) };
-                        let spec = suite.tasks()[o.task].clone();
-                        let stratum = plan.strata.get(&spec.name).cloned().unwrap_or_default();
-                        let key = (o.alpha.to_bits(), stratum.clone(), spec.horizon);
-                        if !gates.contains_key(&key) {
-                            let table = match plan.calibrations.get(&o.alpha.to_bits()) {
-                                // A stratum with no calibration scores at all uses the shared table.
-                                Some(c) => c
-                                    .strata
-                                    .get(&stratum)
-                                    .map_or(&c.shared, |s| &s.table)
-                                    .clone(),
-                                None => never_fire(run.config.gate.bins)?,
-                            };
-                            gates.insert(
-                                key.clone(),
-                                Gate::new(run.gate_config(spec.horizon), table)?,
-                            );
-                        }
-                        let gate = &gates[&key];
-                        let b_cell = plan
-                            .reduction
-                            .and_then(|r| r.cells.get(&crate::arms::cell_key(&spec.name, o.seed)));
-                        let control = match (o.arm, plan.reduction, b_cell) {
-                            (ArmKind::C, Some(r), Some(cell)) => {
-                                let mut s = arm_stream(&spec.name, o.seed, "C", opts.draw);
-                                let line = crate::arms::Timeline::new(
-                                    spec.horizon,
-                                    run.config.gate.chunk,
-                                    gate.t_min(),
-                                    run.config.gate.hold,
-                                );
-                                Control::Schedule(r.c_schedule(cell, &line, &mut s).map_err(
-                                    |e| {
-                                        RunnerError::Order(format!(
-                                            "arm C on {} seed {}: {e}",
-                                            spec.name, o.seed
-                                        ))
-                                    },
-                                )?)
-                            }
-                            (ArmKind::D, Some(r), Some(cell)) => {
-                                Control::Random { reduction: r, cell }
-                            }
-                            (ArmKind::Helm, Some(_), Some(cell)) => Control::Helm {
-                                cap: cell.extra_compute,
-                                r_max: run.config.arms.r_max,
-                            },
-                            (ArmKind::C | ArmKind::D | ArmKind::Helm, _, _) => {
-                                return Err(RunnerError::Order(format!(
-                                    "arm {} on {} seed {} needs B's episode on that cell",
-                                    o.arm.as_str(),
-                                    spec.name,
-                                    o.seed
-                                )))
-                            }
-                            _ => Control::None,
-                        };
-                        let job = Job {
-                            phase: plan.phase,
-                            task: o.task,
-                            seed: o.seed,
-                            draw: opts.draw,
-                            arm: o.arm,
-                            alpha: o.alpha,
-                            sweep: o.sweep,
-                            stratum: &stratum,
-                            gate,
-                            probe: plan.probe,
-                            layer: &run.config.probe.layer,
-                            pooling: plan.pooling,
-                            record_features: plan.record_features,
-                            mad_samples: if plan.phase == "main" {
-                                run.config.signals.mad_samples
-                            } else {
-                                0
-                            },
-                            stac_m: run.config.signals.stac_m,
-                            costs: &run.config.costs,
-                            control,
-                        };
-                        let t0 = std::time::Instant::now();
-                        let log = episode::run(&mut env, &mut actors, &job)?;
-                        let took = t0.elapsed().as_secs_f64();
-                        log.write(&owed_path(&dir, &suite, o, opts.draw))?;
-                        let arm_key = if o.sweep {
-                            "B (alpha sweep)".to_string()
-                        } else {
-                            o.arm.as_str().to_string()
-                        };
-                        let mut tm = timing.lock().expect("lock");
-                        let e = tm.entry(arm_key).or_insert((0, 0.0));
-                        e.0 += 1;
-                        e.1 += took;
-                        progress.episode();
-                    }
-                };
-                if let Err(e) = work() {
-                    failure.lock().expect("lock").get_or_insert(e);
-                }
-            });
-        }
-    });
-    progress.finish(plan.phase);
-    if let Some(e) = failure.into_inner().expect("lock") {
-        return Err(e);
-    }
-    record_timing(
-        run,
-        plan.phase,
-        &timing.into_inner().expect("lock"),
+    type Worker = (Tabletop, Actors, BTreeMap<(u64, String, usize), Gate>);
+    let init = || -> Result<Worker> { Ok((Tabletop::new(), run.actors()?, BTreeMap::new())) };
+    // Seconds per arm on a worker thread; kept out of the logs, which stay bit-identical.
+    let timed = aegis_jobs::run(
+        &todo,
         threads,
-    )?;
+        init,
+        |(env, actors, gates): &mut Worker, _, o: &&Owed| -> Result<(String, f64)> {
+            let o: &Owed = o;
+            let spec = suite.tasks()[o.task].clone();
+            let stratum = plan.strata.get(&spec.name).cloned().unwrap_or_default();
+            let key = (o.alpha.to_bits(), stratum.clone(), spec.horizon);
+            if !gates.contains_key(&key) {
+                let table = match plan.calibrations.get(&o.alpha.to_bits()) {
+                    // A stratum with no calibration scores at all uses the shared table.
+                    Some(c) => c
+                        .strata()
+                        .get(&stratum)
+                        .map_or(c.shared(), |s| &s.table)
+                        .clone(),
+                    None => never_fire(run.config.gate.bins)?,
+                };
+                gates.insert(
+                    key.clone(),
+                    Gate::new(run.gate_config(spec.horizon), table)?,
+                );
+            }
+            let gate = &gates[&key];
+            let b_cell = plan
+                .reduction
+                .and_then(|r| r.cells.get(&crate::arms::cell_key(&spec.name, o.seed)));
+            let control = match (o.arm, plan.reduction, b_cell) {
+                (ArmKind::C, Some(r), Some(cell)) => {
+                    let mut s = arm_stream(&spec.name, o.seed, "C", opts.draw);
+                    let line = crate::arms::Timeline::new(
+                        spec.horizon,
+                        run.config.gate.chunk,
+                        gate.t_min(),
+                        run.config.gate.hold,
+                    );
+                    Control::Schedule(r.c_schedule(cell, &line, &mut s).map_err(|e| {
+                        RunnerError::Order(format!("arm C on {} seed {}: {e}", spec.name, o.seed))
+                    })?)
+                }
+                (ArmKind::D, Some(r), Some(cell)) => Control::Random { reduction: r, cell },
+                (ArmKind::Helm, Some(_), Some(cell)) => Control::Helm {
+                    cap: cell.extra_compute,
+                    r_max: run.config.arms.r_max,
+                },
+                (ArmKind::C | ArmKind::D | ArmKind::Helm, _, _) => {
+                    return Err(RunnerError::Order(format!(
+                        "arm {} on {} seed {} needs B's episode on that cell",
+                        o.arm.as_str(),
+                        spec.name,
+                        o.seed
+                    )))
+                }
+                _ => Control::None,
+            };
+            let job = Job {
+                phase: plan.phase,
+                task: o.task,
+                seed: o.seed,
+                draw: opts.draw,
+                arm: o.arm,
+                alpha: o.alpha,
+                sweep: o.sweep,
+                stratum: &stratum,
+                gate,
+                probe: plan.probe,
+                layer: &run.config.probe.layer,
+                pooling: plan.pooling,
+                record_features: plan.record_features,
+                mad_samples: if plan.phase == "main" {
+                    run.config.signals.mad_samples
+                } else {
+                    0
+                },
+                stac_m: run.config.signals.stac_m,
+                costs: &run.config.costs,
+                control,
+            };
+            let t0 = std::time::Instant::now();
+            let log = episode::run(env, actors, &job)?;
+            let took = t0.elapsed().as_secs_f64();
+            log.write(&owed_path(&dir, &suite, o, opts.draw))?;
+            let arm_key = if o.sweep {
+                "B (alpha sweep)".to_string()
+            } else {
+                o.arm.as_str().to_string()
+            };
+            Ok((arm_key, took))
+        },
+        || progress.episode(),
+    );
+    progress.finish(plan.phase);
+    let mut timing: BTreeMap<String, (u64, f64)> = BTreeMap::new();
+    for (arm, took) in timed? {
+        let e = timing.entry(arm).or_insert((0, 0.0));
+        e.0 += 1;
+        e.1 += took;
+    }
+    record_timing(run, plan.phase, &timing, threads)?;
     Ok(todo.len())
 }
 
@@ -871,7 +848,7 @@ pub fn probe_train(run: &RunDir, progress: &dyn Progress) -> Result<Value> {
             bad.task, bad.seed, bad.feature_dim
         )));
     }
-    // The live-feature guard (SPEC §2), on every boundary of every episode.
+    // The live-feature guard (design §2), on every boundary of every episode.
     let per_episode: Vec<&[f32]> = logs.iter().map(|l| l.features.as_slice()).collect();
     let live = aegis_gate::check_live_feature(&p.layer, d, &per_episode, p.live_floor)?;
     let [train_i, val_i, test_i] = split(&logs, p.split);
@@ -1015,7 +992,7 @@ pub fn calibrate(run: &RunDir) -> Result<Value> {
         .calibrate(&cal_scores)?;
         let mut v = cal.to_json();
         for name in strata.values() {
-            if !cal.strata.contains_key(name) {
+            if !cal.strata().contains_key(name) {
                 v["stratum_source"][name] = json!("shared (no calibration scores in this stratum)");
             }
         }
@@ -1503,7 +1480,7 @@ pub fn write_tables(run: &RunDir) -> Result<Option<Vec<crate::parquet::CellRow>>
     }
     let dir = run.phase_dir("main");
     let mut cells = AtomicText::create(dir.join("cells.csv"), &crate::parquet::COLUMNS.join(","))?;
-    // The step-score table (SPEC §10.2): arm A's boundaries, every signal.
+    // The step-score table (design §10.2): arm A's boundaries, every signal.
     let mut scores = AtomicText::create(
         dir.join("scores.csv"),
         "task,episode,label,fraction,score,signal",
@@ -1735,7 +1712,7 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
             if let Some(d) = dest.parent() {
                 std::fs::create_dir_all(d).map_err(|e| RunnerError::io(d, e))?;
             }
-            aegis_gate::fsutil::write_atomic(&dest, &bytes)?;
+            aegis_fs::write_atomic(&dest, &bytes)?;
         }
     }
     let plan_record = out.join("main/plan.sha256");
@@ -1771,7 +1748,7 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
                             } else {
                                 l.to_npz().map_err(|e| RunnerError::io(&dest, e))?
                             };
-                            aegis_gate::fsutil::write_atomic(&dest, &out_bytes)?;
+                            aegis_fs::write_atomic(&dest, &out_bytes)?;
                             if draw != log.draw {
                                 rerolls
                                     .push(json!({"from": f.display().to_string(), "draw": draw}));

@@ -1,5 +1,5 @@
 //! The protocol on a small grid of the embedded world: the arms' defining
-//! properties (SPEC §4), resuming, and sharding.
+//! properties (design §4), resuming, and sharding.
 //!
 //! One fixture runs pilot → collect → probe → calibrate → prereg once (at
 //! α = 0.3, so that the small calibration split yields finite thresholds and
@@ -730,4 +730,18 @@ fn the_probe_build_reports_its_test_auroc_and_the_tables_have_the_documented_col
     use parquet::file::reader::{FileReader, SerializedFileReader};
     let reader = SerializedFileReader::new(bytes).unwrap();
     assert_eq!(reader.metadata().file_metadata().num_rows(), 180);
+}
+
+#[test]
+fn a_configuration_built_in_code_is_checked_when_the_run_directory_opens() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = config();
+    c.grid.seeds = 0;
+    let Err(err) = RunDir::open(dir.path(), Some(c)) else {
+        panic!("a configuration with no seeds was accepted");
+    };
+    let err = err.to_string();
+    assert!(err.contains("grid.seeds"), "{err}");
+    // Nothing was written for the refused configuration.
+    assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
 }

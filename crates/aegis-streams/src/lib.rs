@@ -1,4 +1,4 @@
-//! Keyed, counter-based random streams (SPEC §4.1).
+//! Keyed, counter-based random streams (design §4.1).
 //!
 //! Every random draw in AEGIS comes from a [`Stream`]: Philox 4x32-10 (Salmon et
 //! al., SC'11) over a 64-bit key and a 128-bit counter. A stream is named by the

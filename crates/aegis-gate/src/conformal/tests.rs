@@ -96,13 +96,25 @@ fn binning_of_fractions_agrees_with_the_integer_step_rule() {
         for bins in [1usize, 3, 10, 13] {
             for t in 0..horizon {
                 assert_eq!(
-                    bin_of_fraction(t as f64 / horizon as f64, bins),
-                    bin_of_step(t, horizon, bins),
+                    bin_of_fraction(t as f64 / horizon as f64, NonZeroUsize::new(bins).unwrap()),
+                    bin_of_step(t, horizon, NonZeroUsize::new(bins).unwrap()),
                     "t={t} T={horizon} B={bins}"
                 );
             }
         }
     }
+}
+
+#[test]
+fn binning_is_total_at_and_past_the_horizon() {
+    let ten = NonZeroUsize::new(10).unwrap();
+    assert_eq!(bin_of_step(280, 280, ten), 9);
+    assert_eq!(bin_of_step(1_000, 280, ten), 9);
+    assert_eq!(bin_of_step(0, 0, ten), 9);
+    assert_eq!(bin_of_step(27, 280, ten), 0);
+    assert_eq!(bin_of_step(28, 280, ten), 1);
+    assert_eq!(bin_of_fraction(1.5, ten), 9);
+    assert_eq!(bin_of_fraction(-0.5, ten), 0);
 }
 
 #[test]

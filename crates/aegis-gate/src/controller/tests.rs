@@ -25,7 +25,7 @@ fn guard_and_cap_follow_the_horizon() {
     assert_eq!((g.t_min(), g.k_max()), (20, 5)); // 0.2·100 and 0.05·100 are exact
 }
 
-/// A trace followed by hand through SPEC §3.5 with T = 100, H = 10, k = 3:
+/// A trace followed by hand through design §3.5 with T = 100, H = 10, k = 3:
 /// t_min = 20, K_max = 5, bins: steps 0–49 → bin 0, 50–99 → bin 1.
 #[test]
 fn hand_traced_episode() {

@@ -16,8 +16,8 @@ use serde::{Deserialize, Serialize};
 
 use super::{Normaliser, Probe, ProbeMeta, ProbeParams};
 use crate::error::{GateError, Result};
-use crate::fsutil::write_atomic;
 use crate::pooling::PoolingMode;
+use aegis_fs::write_atomic;
 
 /// The sidecar's `format` value.
 pub const PROBE_FORMAT: &str = "aegis-probe";
@@ -127,7 +127,7 @@ impl Probe {
         };
         let json = serde_json::to_vec_pretty(&sidecar).expect("sidecar serialises");
         write_atomic(path, &bytes)?;
-        write_atomic(&sidecar_path(path), &json)
+        Ok(write_atomic(&sidecar_path(path), &json)?)
     }
 
     /// Reads a probe from its safetensors file or its JSON sidecar (either path).

@@ -28,6 +28,15 @@ const BLOCK_NARROW: usize = 64;
 const ALIGN_BYTES: usize = 64;
 
 /// The instruction set the kernel runs on, chosen once at construction.
+///
+/// A name only: nothing public runs code for it, so safe code cannot execute
+/// AVX-512 on a CPU that lacks it. [`Probe::with_isa`](crate::Probe::with_isa)
+/// refuses an unsupported one.
+///
+/// ```compile_fail
+/// // There is no way to run a closure for an unchecked instruction set.
+/// aegis_gate::Isa::Avx512.run(|| ());
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Isa {
     /// x86-64 with AVX-512F and FMA.
@@ -66,30 +75,52 @@ impl Isa {
         Isa::Portable
     }
 
-    /// Runs `f` compiled for this instruction set: the closure is inlined into a
-    /// function with the matching `target_feature`s, so its loops vectorise with
-    /// the wider registers. Element-wise code gives the same bits on every path.
-    #[inline(always)]
-    pub fn run<R>(self, f: impl FnOnce() -> R) -> R {
-        match self {
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: an `Isa` other than `Portable` is only constructed by
-            // `detect`, or checked with `is_supported` before use, so the CPU
-            // has these features.
-            Isa::Avx512 => unsafe { run_avx512(f) },
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: as above.
-            Isa::Avx2Fma => unsafe { run_avx2(f) },
-            _ => f(),
-        }
-    }
-
     /// Whether this CPU can run `self` (so tests can force each path).
     pub fn is_supported(self) -> bool {
         match self {
             Isa::Portable => true,
             Isa::Avx2Fma => matches!(Isa::detect(), Isa::Avx2Fma | Isa::Avx512),
             Isa::Avx512 => Isa::detect() == Isa::Avx512,
+        }
+    }
+}
+
+/// An instruction set checked against this CPU: the only way into the
+/// `target_feature` code. It has no public constructor, so safe code cannot run
+/// AVX-512 on a CPU without it (`Isa` itself is only a name).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Supported(Isa);
+
+impl Supported {
+    /// The best instruction set of this CPU.
+    pub(crate) fn detect() -> Supported {
+        Supported(Isa::detect())
+    }
+
+    /// `isa` if this CPU can run it.
+    pub(crate) fn check(isa: Isa) -> Option<Supported> {
+        isa.is_supported().then_some(Supported(isa))
+    }
+
+    /// The instruction set's name.
+    pub(crate) fn isa(self) -> Isa {
+        self.0
+    }
+
+    /// Runs `f` compiled for this instruction set: the closure is inlined into a
+    /// function with the matching `target_feature`s, so its loops vectorise with
+    /// the wider registers. Element-wise code gives the same bits on every path.
+    #[inline(always)]
+    pub(crate) fn run<R>(self, f: impl FnOnce() -> R) -> R {
+        match self.0 {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: a `Supported` is only built by `detect` or by `check`
+            // after `is_supported`, so the CPU has these features.
+            Isa::Avx512 => unsafe { run_avx512(f) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            Isa::Avx2Fma => unsafe { run_avx2(f) },
+            _ => f(),
         }
     }
 }
@@ -234,11 +265,11 @@ impl Packed {
     /// The logit for one feature vector of the right length; NaN when any
     /// input is non-finite.
     #[inline]
-    pub(crate) fn logit(&self, isa: Isa, x: &[f32]) -> f32 {
-        match isa {
+    pub(crate) fn logit(&self, isa: Supported, x: &[f32]) -> f32 {
+        match isa.isa() {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: `isa` comes from `Isa::detect` (or a checked `is_supported`),
-            // so the CPU has the features the called function is compiled for.
+            // SAFETY: a `Supported` has been checked against this CPU, so it
+            // has the features the called function is compiled for.
             Isa::Avx512 => unsafe { logit_avx512(self, x) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above.

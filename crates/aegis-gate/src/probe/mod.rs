@@ -7,11 +7,11 @@
 //! `&self`, so one probe can be shared by every episode thread.
 
 mod io;
-mod kernel;
+pub(crate) mod kernel;
 
 pub use kernel::Isa;
 
-use kernel::{Fold, Packed};
+use kernel::{Fold, Packed, Supported};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{GateError, Result};
@@ -100,7 +100,7 @@ pub struct Probe {
     normaliser: Option<Normaliser>,
     meta: ProbeMeta,
     packed: Packed,
-    isa: Isa,
+    isa: Supported,
 }
 
 impl Probe {
@@ -130,13 +130,13 @@ impl Probe {
                 "the feature dimension must be at least 1",
             ));
         }
-        if !isa.is_supported() {
+        let Some(isa) = Supported::check(isa) else {
             return Err(crate::error::invalid(
                 "isa",
                 format!("{isa:?}"),
                 "not supported by this CPU",
             ));
-        }
+        };
         match &params {
             ProbeParams::Mlp {
                 fc1_weight,
@@ -189,7 +189,15 @@ impl Probe {
                 fc1_bias,
                 fc2_weight,
                 fc2_bias,
-            } => Packed::mlp(isa, d, fc1_weight, fc1_bias, fc2_weight, *fc2_bias, &fold),
+            } => Packed::mlp(
+                isa.isa(),
+                d,
+                fc1_weight,
+                fc1_bias,
+                fc2_weight,
+                *fc2_bias,
+                &fold,
+            ),
             ProbeParams::Linear { weight, bias } => Packed::linear(weight, *bias, &fold),
         };
         if !packed.is_finite() {
@@ -233,7 +241,7 @@ impl Probe {
 
     /// The instruction set the forward pass runs on.
     pub fn isa(&self) -> Isa {
-        self.isa
+        self.isa.isa()
     }
 
     /// The pre-sigmoid logit for one pooled feature. A non-finite input gives

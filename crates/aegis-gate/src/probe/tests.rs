@@ -119,6 +119,14 @@ fn isa_identity(d: usize, hidden: usize) {
         .into_iter()
         .filter(|i| i.is_supported())
         .collect();
+    // On x86-64 at least the portable path and AVX2 are compared; a machine
+    // without AVX2+FMA cannot show the claim, so the test says so rather than
+    // passing on one path.
+    #[cfg(target_arch = "x86_64")]
+    assert!(
+        isas.len() >= 2,
+        "only {isas:?} runs here: bit identity across instruction sets is not shown"
+    );
     let probes: Vec<Probe> = isas
         .iter()
         .map(|isa| Probe::with_isa(d, params.clone(), Some(norm.clone()), meta(), *isa).unwrap())
