@@ -5,17 +5,20 @@
 //! - **recoverability**: for each weak-only failure, the strong policy takes
 //!   over at the first chunk boundary at or after `--takeover × T` (same cell,
 //!   same noise streams), and the share it then solves is reported;
-//! - **the signal**: a logistic probe on the pooled features of the early
-//!   window (`t ≤ 0.3 T`) predicts eventual failure; it is fitted on 70% of
-//!   the episodes and its AUROC (DeLong 95% CI) is measured on the other 30%.
+//! - **the signal**: the runner's linear probe on the gate's pooled features of
+//!   the early window (`t ≤ 0.3 T`) predicts eventual failure; it is fitted on
+//!   60% of the episodes (early-stopped on 10%) and its per-chunk AUROC
+//!   (DeLong 95% CI) is measured on the other 30%.
 //!   The live-feature guard (design §2) checks that the feature varies over steps.
 
 use std::path::PathBuf;
 
 use aegis_analysis::stats::{delong, wilson};
-use aegis_policy::episode::{run_episode, Actors, EpisodeOutcome, MeanTap};
+use aegis_gate::PoolingMode;
+use aegis_policy::episode::{run_episode, Actors, EpisodeOutcome, PoolingTap};
 use aegis_policy::recipes::{Recipe, EXECUTE};
-use aegis_streams::StreamKey;
+use aegis_runner::config::{ProbeKind, ProbeSettings};
+use aegis_runner::probe_train::ProbeEpisode;
 use aegis_world::Tabletop;
 use anyhow::{bail, Context, Result};
 
@@ -88,73 +91,6 @@ struct Worker {
     strong: Box<dyn aegis_policy::Policy + Send>,
 }
 
-/// L2-regularised logistic regression by Newton's method on standardised
-/// features. Written here because it is thirty lines and no maintained
-/// crate offers it without a heavy linear-algebra stack. Indexed loops read
-/// as the matrix algebra they are.
-#[allow(clippy::needless_range_loop)]
-fn logistic_fit(x: &[Vec<f64>], y: &[bool], ridge: f64) -> Vec<f64> {
-    let d = x[0].len() + 1;
-    let mut w = vec![0.0; d];
-    for _ in 0..25 {
-        let mut grad = vec![0.0; d];
-        let mut hess = vec![vec![0.0; d]; d];
-        for (row, &label) in x.iter().zip(y) {
-            let z = w[0] + row.iter().zip(&w[1..]).map(|(a, b)| a * b).sum::<f64>();
-            let p = 1.0 / (1.0 + (-z).exp());
-            let r = p - f64::from(u8::from(label));
-            let s = p * (1.0 - p);
-            let feat = |j: usize| if j == 0 { 1.0 } else { row[j - 1] };
-            for i in 0..d {
-                grad[i] += r * feat(i);
-                for j in 0..=i {
-                    hess[i][j] += s * feat(i) * feat(j);
-                }
-            }
-        }
-        for i in 1..d {
-            grad[i] += ridge * w[i];
-            hess[i][i] += ridge;
-        }
-        hess[0][0] += 1e-9;
-        for i in 0..d {
-            for j in 0..i {
-                hess[j][i] = hess[i][j];
-            }
-        }
-        // Solve hess · step = grad by Gaussian elimination with partial pivoting.
-        let mut a = hess;
-        let mut b = grad;
-        for c in 0..d {
-            let p = (c..d)
-                .max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))
-                .expect("non-empty");
-            a.swap(c, p);
-            b.swap(c, p);
-            for r in c + 1..d {
-                let f = a[r][c] / a[c][c];
-                for k in c..d {
-                    a[r][k] -= f * a[c][k];
-                }
-                b[r] -= f * b[c];
-            }
-        }
-        let mut step = vec![0.0; d];
-        for c in (0..d).rev() {
-            let s: f64 = (c + 1..d).map(|k| a[c][k] * step[k]).sum();
-            step[c] = (b[c] - s) / a[c][c];
-        }
-        let size: f64 = step.iter().map(|s| s.abs()).sum();
-        for i in 0..d {
-            w[i] -= step[i];
-        }
-        if size < 1e-8 {
-            break;
-        }
-    }
-    w
-}
-
 pub fn run(args: StudyArgs) -> Result<()> {
     let seeds = crate::world::parse_seeds(&args.seeds)?;
     if !(0.0..1.0).contains(&args.takeover) || !(0.0..=1.0).contains(&args.early) {
@@ -202,7 +138,8 @@ pub fn run(args: StudyArgs) -> Result<()> {
         "weak only",
         &|env, w: &mut Worker, task, seed| {
             let name = env.suite().task(task)?.name.clone();
-            let mut tap = MeanTap::new(layer.clone());
+            // The gate's pooling (design §3.2), as the runner and a deployed gate read it.
+            let mut tap = PoolingTap::new(layer.clone(), EXECUTE, PoolingMode::default());
             Ok(run_episode(
                 env,
                 task,
@@ -254,48 +191,61 @@ pub fn run(args: StudyArgs) -> Result<()> {
 
     // The probe: early-window chunks, trajectory-level split.
     let early = (args.early * horizon as f64).floor() as usize;
-    let mut order: Vec<usize> = (0..weak_only.len()).collect();
-    let mut s = StreamKey::new("world-study-split").stream();
-    for i in (1..order.len()).rev() {
-        order.swap(i, s.next_below(i as u64 + 1) as usize);
-    }
-    let n_train = order.len() * 7 / 10;
-    let rows_of = |ids: &[usize]| -> (Vec<Vec<f64>>, Vec<bool>) {
-        let mut x = Vec::new();
-        let mut y = Vec::new();
-        for &i in ids {
-            for (step, f) in &weak_only[i].features {
-                if *step <= early {
-                    x.push(f.iter().map(|v| *v as f64).collect());
-                    y.push(!weak_only[i].success);
-                }
-            }
-        }
-        (x, y)
+    // 60% train, 10% validation (the build's early stop), 30% test, by
+    // trajectory and stratified by outcome, as the probe build splits.
+    let success: Vec<bool> = weak_only.iter().map(|o| o.success).collect();
+    let [fit_i, val_i, test_i] =
+        aegis_runner::probe_train::split_by_outcome(&success, [0.6, 0.1, 0.3]);
+    let episodes_of = |ids: &[usize]| -> Vec<ProbeEpisode> {
+        ids.iter()
+            .map(|&i| ProbeEpisode {
+                features: weak_only[i]
+                    .features
+                    .iter()
+                    .filter(|(step, _)| *step <= early)
+                    .flat_map(|(_, f)| f.iter().copied())
+                    .collect(),
+                failed: !weak_only[i].success,
+            })
+            .collect()
     };
-    let (mut xtr, ytr) = rows_of(&order[..n_train]);
-    let (mut xte, yte) = rows_of(&order[n_train..]);
-    if xtr.is_empty() || xte.is_empty() {
+    let (fit, val, test) = (
+        episodes_of(&fit_i),
+        episodes_of(&val_i),
+        episodes_of(&test_i),
+    );
+    let d = weak_only
+        .iter()
+        .find_map(|o| o.features.first().map(|(_, f)| f.len()))
+        .context("the tap captured no features")?;
+    if fit.iter().chain(&test).all(|e| e.features.is_empty()) {
         bail!("no early-window chunks to fit a probe on");
     }
-    let d = xtr[0].len();
-    let mean: Vec<f64> = (0..d)
-        .map(|j| xtr.iter().map(|r| r[j]).sum::<f64>() / xtr.len() as f64)
-        .collect();
-    let sd: Vec<f64> = (0..d)
-        .map(|j| {
-            let v = xtr.iter().map(|r| (r[j] - mean[j]).powi(2)).sum::<f64>() / xtr.len() as f64;
-            v.sqrt().max(1e-9)
-        })
-        .collect();
-    for r in xtr.iter_mut().chain(xte.iter_mut()) {
-        for j in 0..d {
-            r[j] = (r[j] - mean[j]) / sd[j];
+    // The runner's own linear probe build (design §3.1), not a second fit.
+    let settings = ProbeSettings {
+        kind: ProbeKind::Linear,
+        layer: layer.clone(),
+        ..ProbeSettings::default()
+    };
+    let (params, norm, _) = aegis_runner::probe_train::train(&settings, d, &fit, &val, 0)?;
+    let probe = aegis_gate::Probe::new(
+        d,
+        params,
+        Some(norm),
+        aegis_gate::ProbeMeta {
+            tap: layer.clone(),
+            pooling: PoolingMode::default(),
+            extra: Default::default(),
+        },
+    )?;
+    let mut yte = Vec::new();
+    let mut test_scores = Vec::new();
+    for e in &test {
+        for s in probe.score_batch(&e.features)? {
+            yte.push(e.failed);
+            test_scores.push(s as f64);
         }
     }
-    let w = logistic_fit(&xtr, &ytr, 1.0);
-    let score = |r: &Vec<f64>| w[0] + r.iter().zip(&w[1..]).map(|(a, b)| a * b).sum::<f64>();
-    let test_scores: Vec<f64> = xte.iter().map(score).collect();
     let auc = delong(&yte, &test_scores).map_err(|e| anyhow::anyhow!("probe AUROC: {e}"))?;
     let per_episode: Vec<Vec<f32>> = weak_only
         .iter()
@@ -336,8 +286,9 @@ pub fn run(args: StudyArgs) -> Result<()> {
         "signal": {
             "layer": layer,
             "early_window_steps": early,
-            "train_episodes": n_train,
-            "test_episodes": order.len() - n_train,
+            "train_episodes": fit_i.len(),
+            "validation_episodes": val_i.len(),
+            "test_episodes": test_i.len(),
             "test_chunks": yte.len(),
             "test_failure_chunks": yte.iter().filter(|y| **y).count(),
             "auroc": auc.auroc,
@@ -370,7 +321,7 @@ pub fn run(args: StudyArgs) -> Result<()> {
             auc.ci.lo,
             auc.ci.hi,
             yte.len(),
-            order.len() - n_train
+            test_i.len()
         );
         println!(
             "live feature: mean std over steps {:.4} against a floor of {:.6}",

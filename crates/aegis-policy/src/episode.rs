@@ -7,6 +7,7 @@
 //! measurement of the embedded world), and a tapped layer's captures can be
 //! mean-pooled per chunk (the features the AEGIS probe reads).
 
+use aegis_gate::{ChunkPooler, GateError, PoolingMode};
 use aegis_streams::StreamKey;
 use aegis_world::Environment;
 use serde::Serialize;
@@ -33,53 +34,69 @@ pub struct EpisodeOutcome {
     pub features: Vec<(usize, Vec<f32>)>,
 }
 
-/// Mean-pools every capture of one layer during a chunk into one vector.
-#[derive(Clone, Debug)]
-pub struct MeanTap {
+/// Pools one layer's captures during a chunk with the gate's own
+/// [`ChunkPooler`], so that a study, the runner and a deployed gate all read
+/// the same feature (the first `H` executed positions of every capture, in f32;
+/// design §3.2).
+#[derive(Debug)]
+pub struct PoolingTap {
     layer: String,
-    sum: Vec<f64>,
-    rows: usize,
+    executed: usize,
+    mode: PoolingMode,
+    pooler: Option<ChunkPooler>,
+    error: Option<GateError>,
 }
 
-impl MeanTap {
-    /// A pooling tap on `layer`.
-    pub fn new(layer: impl Into<String>) -> MeanTap {
-        MeanTap {
+impl PoolingTap {
+    /// A tap on `layer` for chunks that execute `executed` (`H`) steps.
+    pub fn new(layer: impl Into<String>, executed: usize, mode: PoolingMode) -> PoolingTap {
+        PoolingTap {
             layer: layer.into(),
-            sum: Vec::new(),
-            rows: 0,
+            executed,
+            mode,
+            pooler: None,
+            error: None,
         }
     }
 
-    /// The mean of the rows captured since the last call, and a fresh start.
-    pub fn take(&mut self) -> Option<Vec<f32>> {
-        if self.rows == 0 {
-            return None;
+    /// The pooled feature of the captures since the last call (`None` when the
+    /// layer was not captured), and a fresh start. A capture the pooler refused
+    /// (a wrong width, too few positions) is the error.
+    pub fn take(&mut self) -> Result<Option<Vec<f32>>, GateError> {
+        if let Some(e) = self.error.take() {
+            return Err(e);
         }
-        let n = self.rows as f64;
-        let v = self.sum.iter().map(|s| (s / n) as f32).collect();
-        self.sum.clear();
-        self.rows = 0;
-        Some(v)
+        match self.pooler.as_mut() {
+            Some(p) if p.captures() > 0 => Ok(Some(p.finish()?.to_vec())),
+            _ => Ok(None),
+        }
     }
 }
 
-impl Tap for MeanTap {
+impl Tap for PoolingTap {
     fn layer(&self) -> &str {
         &self.layer
     }
 
     fn capture(&mut self, rows: usize, cols: usize, values: &[f32]) {
-        if self.sum.len() != cols {
-            self.sum = vec![0.0; cols];
-            self.rows = 0;
+        if self.error.is_some() {
+            return;
         }
-        for row in values.chunks_exact(cols).take(rows) {
-            for (s, v) in self.sum.iter_mut().zip(row) {
-                *s += *v as f64;
+        // The width is learnt from the first capture; a later capture of another
+        // width is the pooler's dimension error.
+        if self.pooler.is_none() {
+            match ChunkPooler::new(cols, self.executed, self.mode) {
+                Ok(p) => self.pooler = Some(p),
+                Err(e) => {
+                    self.error = Some(e);
+                    return;
+                }
             }
         }
-        self.rows += rows;
+        let pooler = self.pooler.as_mut().expect("created above");
+        if let Err(e) = pooler.push_capture(values, rows) {
+            self.error = Some(e);
+        }
     }
 }
 
@@ -92,7 +109,7 @@ pub struct Actors<'a> {
     /// Actions executed per chunk, `H`.
     pub execute: usize,
     /// A pooling tap on the primary policy.
-    pub tap: Option<&'a mut MeanTap>,
+    pub tap: Option<&'a mut PoolingTap>,
 }
 
 /// Runs one episode of `task` (named `task_name` in stream keys) and `seed`.
@@ -144,7 +161,10 @@ pub fn run_episode<E: Environment>(
         let chunk = match (switched, tap.as_deref_mut()) {
             (false, Some(t)) => {
                 let c = policy.infer(&obs, &mut noise, Some(t as &mut dyn Tap))?;
-                if let Some(f) = t.take() {
+                if let Some(f) = t
+                    .take()
+                    .map_err(|e| PolicyError::Config(format!("pooling the tapped layer: {e}")))?
+                {
                     out.features.push((step0, f));
                 }
                 c

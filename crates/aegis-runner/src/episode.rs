@@ -12,7 +12,8 @@
 use std::collections::VecDeque;
 
 use aegis_gate::signals::{chunk_delta, mad_k, stac_var, ChunkShape};
-use aegis_gate::{ChunkPooler, Event, Gate, Mode, PoolingMode, Probe};
+use aegis_gate::{Event, Gate, Mode, PoolingMode, Probe};
+use aegis_policy::episode::PoolingTap;
 use aegis_policy::{Chunk, Policy, Tap};
 use aegis_streams::{Stream, StreamKey};
 use aegis_world::{Environment, Tabletop};
@@ -91,40 +92,6 @@ pub struct Job<'a> {
     pub costs: &'a CostSettings,
     /// The control arm's draws.
     pub control: Control<'a>,
-}
-
-/// Pools a tap's captures into the chunk feature.
-struct PoolTap<'a> {
-    layer: &'a str,
-    chunk: usize,
-    mode: PoolingMode,
-    pooler: Option<ChunkPooler>,
-    error: Option<aegis_gate::GateError>,
-}
-
-impl Tap for PoolTap<'_> {
-    fn layer(&self) -> &str {
-        self.layer
-    }
-
-    fn capture(&mut self, rows: usize, cols: usize, values: &[f32]) {
-        if self.error.is_some() {
-            return;
-        }
-        if self.pooler.is_none() {
-            match ChunkPooler::new(cols, self.chunk, self.mode) {
-                Ok(p) => self.pooler = Some(p),
-                Err(e) => {
-                    self.error = Some(e);
-                    return;
-                }
-            }
-        }
-        let pooler = self.pooler.as_mut().expect("created above");
-        if let Err(e) = pooler.push_capture(values, rows) {
-            self.error = Some(e);
-        }
-    }
 }
 
 fn keyed(key: StreamKey, draw: u64) -> Stream {
@@ -276,27 +243,17 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
             key = key.with_str("replan").with_u64(generation);
         }
         let mut noise = keyed(key, job.draw);
-        let mut tap = PoolTap {
-            layer: job.layer,
-            chunk: h,
-            mode: job.pooling,
-            pooler: None,
-            error: None,
-        };
+        let mut tap = PoolingTap::new(job.layer, h, job.pooling);
         let chunk = actors
             .weak
             .infer(obs, &mut noise, Some(&mut tap as &mut dyn Tap))?;
-        if let Some(e) = tap.error {
-            return Err(e.into());
-        }
-        let Some(mut pooler) = tap.pooler else {
+        let Some(feature) = tap.take()? else {
             return Err(RunnerError::Order(format!(
                 "the tap on `{}` captured nothing; the weak policy's layers are {:?}",
                 job.layer,
                 actors.weak.layers()
             )));
         };
-        let feature = pooler.finish()?.to_vec();
         let score = match job.probe {
             Some(p) => p.score(&feature)?,
             None => f32::NAN,

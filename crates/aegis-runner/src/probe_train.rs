@@ -154,6 +154,43 @@ fn episode_scores(
     Ok(out)
 }
 
+/// A trajectory-level train/validation/test split by `shares`, stratified by
+/// outcome so that each part holds both: within successes and within failures
+/// separately, the episodes are shuffled by the keyed stream `probe-split` and
+/// cut by share. Indices come back sorted.
+pub fn split_by_outcome(success: &[bool], shares: [f64; 3]) -> [Vec<usize>; 3] {
+    let mut out: [Vec<usize>; 3] = Default::default();
+    for outcome in [false, true] {
+        let mut idx: Vec<usize> = (0..success.len())
+            .filter(|i| success[*i] == outcome)
+            .collect();
+        let mut s = StreamKey::new("probe-split")
+            .with_u64(outcome as u64)
+            .stream();
+        for i in (1..idx.len()).rev() {
+            let j = s.next_below(i as u64 + 1) as usize;
+            idx.swap(i, j);
+        }
+        let n = idx.len();
+        let n_train = (shares[0] * n as f64).round() as usize;
+        let n_val = ((shares[1] * n as f64).round() as usize).min(n - n_train.min(n));
+        for (k, i) in idx.into_iter().enumerate() {
+            let part = if k < n_train {
+                0
+            } else if k < n_train + n_val {
+                1
+            } else {
+                2
+            };
+            out[part].push(i);
+        }
+    }
+    for part in out.iter_mut() {
+        part.sort_unstable();
+    }
+    out
+}
+
 /// AUROC of episode scores, or an error naming the split when one class is missing.
 pub fn split_auroc(split: &str, labels: &[bool], scores: &[f64]) -> Result<f64> {
     auroc(labels, scores).map_err(|e| RunnerError::Order(format!("the {split} split: {e}")))

@@ -1,0 +1,79 @@
+//! The cost wedge: compute per step by source, per arm.
+
+use super::*;
+
+pub(super) struct CostWedge<'a>(pub(super) &'a Value);
+
+impl Plot for CostWedge<'_> {
+    fn name(&self) -> &'static str {
+        "cost-wedge"
+    }
+    fn caption(&self) -> String {
+        "Compute per step, in parameter-count units: always-strong pays C_s on every step; AEGIS pays C_w + C_probe on \
+         every step plus C_s on the strong fraction ρ (a schematic from parameter counts, not wall-clock)."
+            .into()
+    }
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        let costs = &self.0["settings"]["costs"];
+        let (cw, cp, cs) = (
+            f(&costs["weak"]).unwrap_or(0.45),
+            f(&costs["probe"]).unwrap_or(0.0),
+            f(&costs["strong"]).unwrap_or(4.14),
+        );
+        let rho = f(&self.0["arms"]["B"]["duty_cycle"]).ok_or("B's duty cycle is unknown")?;
+        let top = cs.max(cw + cp + rho * cs) * 1.15;
+        let mut chart = cartesian(
+            area,
+            format!("Cost per step (ρ = {rho:.3})"),
+            STANDARD,
+            -0.5..1.5,
+            0.0..top,
+        )?;
+        let names = ["always strong", "AEGIS (B)"];
+        chart
+            .configure_mesh()
+            .max_light_lines(0)
+            .disable_x_mesh()
+            .x_labels(2)
+            .x_label_formatter(&|x: &f64| {
+                names
+                    .get(x.round() as usize)
+                    .map(|s| s.to_string())
+                    .unwrap_or_default()
+            })
+            .y_desc("compute units per step")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(-0.3, 0.0), (0.3, cs)],
+                GREEN.filled(),
+            )))
+            .map_err(e)?;
+        let segments = [
+            (cw, BLUE, "weak C_w"),
+            (cp, ORANGE, "probe C_probe"),
+            (rho * cs, GREEN, "strong ρ·C_s"),
+        ];
+        let mut base = 0.0;
+        for (height, colour, label) in segments {
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(0.7, base), (1.3, base + height)],
+                    colour.filled(),
+                )))
+                .map_err(e)?
+                .label(label)
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 14, y + 5)], colour.filled())
+                });
+            base += height;
+        }
+        legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+        Ok(())
+    }
+}

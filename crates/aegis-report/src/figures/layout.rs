@@ -1,0 +1,119 @@
+//! What every figure shares: the embedded font, the page size and palette, the
+//! Cartesian frame with its margins, the legend and the error bar.
+
+use super::*;
+
+pub(super) const FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+pub(super) const SIZE: (u32, u32) = (900, 520);
+pub(super) const BLUE: RGBColor = RGBColor(49, 99, 166);
+pub(super) const GREEN: RGBColor = RGBColor(46, 139, 87);
+pub(super) const GREY: RGBColor = RGBColor(130, 130, 130);
+pub(super) const RED: RGBColor = RGBColor(190, 60, 50);
+pub(super) const ORANGE: RGBColor = RGBColor(220, 140, 40);
+
+pub(super) fn e<E: std::fmt::Display>(err: E) -> String {
+    err.to_string()
+}
+
+pub(super) fn f(v: &Value) -> Option<f64> {
+    v.as_f64()
+}
+
+pub(super) fn pair(v: &Value) -> Option<(f64, f64)> {
+    Some((v.get(0)?.as_f64()?, v.get(1)?.as_f64()?))
+}
+
+pub(super) fn arm_label(arm: &str) -> String {
+    match arm {
+        "A" => "A weak".into(),
+        "B" => "B targeted".into(),
+        "C" => "C blind".into(),
+        "D" => "D random".into(),
+        other => other.replace('_', " "),
+    }
+}
+
+/// Title size and label areas of one chart.
+pub(super) struct Layout {
+    pub(super) font: u32,
+    pub(super) margin: u32,
+    pub(super) x_label: u32,
+    pub(super) y_label: u32,
+}
+
+/// The standard chart frame.
+pub(super) const STANDARD: Layout = Layout {
+    font: 22,
+    margin: 14,
+    x_label: 50,
+    y_label: 60,
+};
+
+pub(super) type Cartesian =
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>;
+
+/// A titled chart over `x × y`.
+pub(super) fn cartesian<'a, DB: DrawingBackend, T: AsRef<str>>(
+    area: &'a DrawingArea<DB, Shift>,
+    title: T,
+    layout: Layout,
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+) -> std::result::Result<ChartContext<'a, DB, Cartesian>, String> {
+    ChartBuilder::on(area)
+        .caption(title.as_ref(), ("sans-serif", layout.font))
+        .margin(layout.margin)
+        .x_label_area_size(layout.x_label)
+        .y_label_area_size(layout.y_label)
+        .build_cartesian_2d(x, y)
+        .map_err(e)
+}
+
+/// The legend box every chart with labelled series uses.
+pub(super) fn legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<
+        'a,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    position: SeriesLabelPosition,
+) -> std::result::Result<(), String> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()
+        .map_err(e)
+}
+
+/// Draws a vertical error bar with caps.
+pub(super) fn error_bar<DB: DrawingBackend>(
+    chart: &mut ChartContext<
+        '_,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    x: f64,
+    lo: f64,
+    hi: f64,
+    cap: f64,
+) -> std::result::Result<(), String> {
+    let style = BLACK.stroke_width(2);
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            vec![(x, lo), (x, hi)],
+            style,
+        )))
+        .map_err(e)?;
+    for y in [lo, hi] {
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(x - cap, y), (x + cap, y)],
+                style,
+            )))
+            .map_err(e)?;
+    }
+    Ok(())
+}

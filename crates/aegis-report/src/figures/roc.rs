@@ -1,0 +1,62 @@
+//! ROC curves of the probe and the complementary signals.
+
+use super::*;
+
+pub(super) struct Roc<'a>(pub(super) &'a Value);
+
+impl Plot for Roc<'_> {
+    fn name(&self) -> &'static str {
+        "roc"
+    }
+    fn caption(&self) -> String {
+        let e = &self.0["auroc"]["early_window"];
+        format!(
+            "Early-window ROC of the {} signal (episode score = mean of its steps with t ≤ 0.3T), over {} episodes: \
+             AUROC {:.3}, DeLong 95% CI {}.",
+            self.0["auroc"]["signal"].as_str().unwrap_or("probe"),
+            e["n_episodes"],
+            e["auroc"].as_f64().unwrap_or(f64::NAN),
+            pair(&e["delong_ci"]).map_or("—".into(), |(l, h)| format!("[{l:.3}, {h:.3}]"))
+        )
+    }
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        let mut chart = cartesian(area, "Early-window ROC", STANDARD, 0.0..1.0, 0.0..1.0)?;
+        chart
+            .configure_mesh()
+            .max_light_lines(0)
+            .x_desc("false-positive rate")
+            .y_desc("true-positive rate (failures caught)")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(LineSeries::new(vec![(0.0, 0.0), (1.0, 1.0)], GREY))
+            .map_err(e)?;
+        for (name, sig) in self.0["auroc"]["signals"].as_object().into_iter().flatten() {
+            let points: Vec<(f64, f64)> = sig["early_window"]["roc"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(pair)
+                .collect();
+            let colour = if Some(name.as_str()) == self.0["auroc"]["signal"].as_str() {
+                BLUE
+            } else {
+                ORANGE
+            };
+            let auc = sig["early_window"]["auroc"].as_f64().unwrap_or(f64::NAN);
+            chart
+                .draw_series(LineSeries::new(points, colour.stroke_width(3)))
+                .map_err(e)?
+                .label(format!("{name} (AUROC {auc:.3})"))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
+                });
+        }
+        legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,191 @@
+//! The main factorial: stage 1 (A, B, always_strong, safe, second_strong, α sweep), the
+//! reduction over B, stage 2 (C, D, HELM) (design §5 step 5).
+
+use super::*;
+
+/// Which stages of the main factorial to run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// A, B, always_strong, safe, second_strong and the α sweep.
+    One,
+    /// C, D and HELM, from the reduction over B.
+    Two,
+    /// Both, in order (stage 2 only once every B episode is present).
+    Both,
+}
+
+pub(super) fn main_owed(run: &RunDir, stage: u8) -> Vec<Owed> {
+    let c = &run.config;
+    let mut owed = Vec::new();
+    for (task, seed) in run.cells(c.grid.main_seed_start, c.grid.seeds) {
+        for &arm in &c.arms.run {
+            if arm.stage() == stage {
+                owed.push(Owed {
+                    task,
+                    seed,
+                    arm,
+                    alpha: c.gate.alpha,
+                    sweep: false,
+                });
+            }
+        }
+        if stage == 1 {
+            for &alpha in &c.arms.alpha_sweep {
+                owed.push(Owed {
+                    task,
+                    seed,
+                    arm: ArmKind::B,
+                    alpha,
+                    sweep: true,
+                });
+            }
+        }
+    }
+    owed
+}
+
+pub(super) fn per_cell(owed: &[Owed]) -> usize {
+    let first = owed.first().map(|o| (o.task, o.seed));
+    owed.iter()
+        .take_while(|o| Some((o.task, o.seed)) == first)
+        .count()
+        .max(1)
+}
+
+/// What the main phase did.
+#[derive(Clone, Debug)]
+pub struct MainOutcome {
+    /// New episodes run.
+    pub ran: usize,
+    /// Whether every episode of the grid is present and the tables were written.
+    pub complete: bool,
+    /// The cell table's rows, when the tables were written.
+    pub rows: Vec<crate::parquet::CellRow>,
+}
+
+/// Phase 6: the factorial.
+pub fn main_phase(
+    run: &RunDir,
+    stage: Stage,
+    opts: &RunOptions,
+    progress: &dyn Progress,
+) -> Result<MainOutcome> {
+    check_prereg(run)?;
+    let probe = load_probe(run)?;
+    let strata = load_strata(run)?;
+    let c = &run.config;
+    let mut cals = Vec::new();
+    for (k, alpha) in alphas(c).into_iter().enumerate() {
+        cals.push((alpha, load_calibration(run, alpha, k == 0)?));
+    }
+    let calibrations: BTreeMap<u64, &Calibration> =
+        cals.iter().map(|(a, cal)| (a.to_bits(), cal)).collect();
+    let mut ran = 0;
+    let owed1 = main_owed(run, 1);
+    if stage != Stage::Two {
+        let plan = PhasePlan {
+            phase: "main",
+            owed: shard_filter(owed1.clone(), per_cell(&owed1), opts.shard),
+            probe: Some(&probe),
+            calibrations: calibrations.clone(),
+            strata: &strata,
+            reduction: None,
+            record_features: false,
+            pooling: probe.meta().pooling,
+        };
+        ran += run_owed(run, &plan, opts, progress)?;
+        if opts.stop_after.is_some_and(|n| ran >= n) {
+            return Ok(MainOutcome {
+                ran,
+                complete: false,
+                rows: Vec::new(),
+            });
+        }
+    }
+    if stage == Stage::One {
+        return Ok(MainOutcome {
+            ran,
+            complete: false,
+            rows: Vec::new(),
+        });
+    }
+    let owed2 = main_owed(run, 2);
+    if !owed2.is_empty() {
+        let b_owed: Vec<Owed> = owed1
+            .iter()
+            .filter(|o| o.arm == ArmKind::B && !o.sweep)
+            .cloned()
+            .collect();
+        if missing_owed(run, "main", &b_owed, opts.draw) > 0 {
+            progress.note("main: stage 2 (C, D, HELM) waits until every B episode is present; merge the shards and run `aegis main` again");
+            return Ok(MainOutcome {
+                ran,
+                complete: false,
+                rows: Vec::new(),
+            });
+        }
+        // One B log in memory at a time.
+        let suite = Suite::libero_spatial();
+        let dir = run.episodes_dir("main");
+        let mut reduction = BReduction::empty(c.arms.length_buckets);
+        for o in &b_owed {
+            let path = owed_path(&dir, &suite, o, opts.draw);
+            reduction
+                .add(&EpisodeLog::read(&path)?, c.costs.strong)
+                .map_err(|e| RunnerError::corrupt(&path, e))?;
+        }
+        reduction.finish();
+        write_json(
+            &run.phase_dir("main")
+                .join(format!("b_reduction_d{}.json", opts.draw)),
+            &serde_json::to_value(&reduction).expect("serialises"),
+        )?;
+        let plan = PhasePlan {
+            phase: "main",
+            owed: shard_filter(owed2.clone(), per_cell(&owed2), opts.shard),
+            probe: Some(&probe),
+            calibrations,
+            strata: &strata,
+            reduction: Some(&reduction),
+            record_features: false,
+            pooling: probe.meta().pooling,
+        };
+        let budget = RunOptions {
+            stop_after: opts.stop_after.map(|n| n.saturating_sub(ran)),
+            ..*opts
+        };
+        ran += run_owed(run, &plan, &budget, progress)?;
+    }
+    let rows = write_tables(run)?;
+    Ok(MainOutcome {
+        ran,
+        complete: rows.is_some(),
+        rows: rows.unwrap_or_default(),
+    })
+}
+
+/// The episode logs in `dir` (not temporaries), sorted by name; none if it does not exist.
+pub(super) fn npz_files(dir: &Path) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    let mut files: Vec<PathBuf> = entries
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.extension().is_some_and(|e| e == "npz")
+                && !p
+                    .file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+        })
+        .collect();
+    files.sort();
+    files
+}
+
+/// Every main-phase log present, sorted by file name (task, seed, arm, draw).
+pub fn main_logs(run: &RunDir) -> Result<Vec<EpisodeLog>> {
+    let dir = run.episodes_dir("main");
+    let names = npz_files(&dir);
+    names.iter().map(|p| EpisodeLog::read(p)).collect()
+}

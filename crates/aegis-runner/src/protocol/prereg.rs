@@ -1,0 +1,217 @@
+//! The pre-registration: the frozen plan, its check, the seed ledger and deviations (design §5.1).
+
+use super::*;
+
+/// The pre-registration text: the analysis plan (read by `aegis analyze`)
+/// and what the main factorial will run, with the hashes of its inputs.
+pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
+    let c = &run.config;
+    let a = &c.analysis;
+    let probe_hash = sha256_file(&run.phase_dir("probe").join("probe.safetensors"))?;
+    let thresholds_hash = sha256_file(&thresholds_file(run, c.gate.alpha, true))?;
+    let strata_hash = sha256_file(&run.phase_dir("pilot").join("strata.json"))?;
+    let mut s = String::new();
+    s.push_str("# AEGIS pre-registration, frozen before the main factorial (SPEC §5.1).\n");
+    s.push_str("# `aegis analyze --plan` re-checks its SHA-256 against main/plan.sha256.\n\n");
+    s.push_str("[estimand]\n");
+    s.push_str("rtr = \"Pr[X succeeds | A fails on that (task, seed)], on the A-failing pool\"\n");
+    s.push_str("primary = [\"B>A (exact one-sided sign test)\", \"B>C (exact one-sided McNemar)\", \"B>D (exact one-sided McNemar)\"]\n");
+    s.push_str("secondary = [\"B vs helm\", \"B vs second_strong\", \"net benefit: B-recovered against B-disrupted cells over all cells (exact one-sided McNemar)\"]\n");
+    s.push_str("won = \"Holm-adjusted p < fwer and the paired-bootstrap 95% CI of the RTR difference excludes 0\"\n");
+    s.push_str("kill = [\"K1: the early-window AUROC's DeLong CI does not lie wholly above 0.5\", \"K2: the gain survives neither stratification (B>C and B>D within strata meeting the floor) nor C nor D\", \"K3: B's duty cycle > 50%\"]\n");
+    s.push_str("budget = \"an arm's strong steps over B's on the A-failing pool outside parity_tolerance labels its contrast not budget-matched\"\n");
+    s.push_str("strata = \"terciles of weak-only pilot success per task (pilot/strata.json)\"\n\n");
+    s.push_str("[analysis]\n");
+    s.push_str(&format!(
+        "boot = {}\nseed = {}\nfwer = {:?}\nfdr = {:?}\nfloor_discordant = {}\nfloor_a_fail = {}\nfloor_episodes = {}\nredraws = {}\npower_effect = {:?}\ncluster_boot = {}\nearly_window = {:?}\nalpha = {:?}\ncost_weak = {:?}\ncost_probe = {:?}\ncost_strong = {:?}\nparity_tolerance = [{:?}, {:?}]\n\n",
+        a.boot, a.seed, a.fwer, a.fdr, a.floor_discordant, a.floor_a_fail, a.floor_episodes, a.redraws,
+        a.power_effect, a.cluster_boot, c.probe.early_window, c.gate.alpha, c.costs.weak, c.costs.probe, c.costs.strong,
+        a.parity_tolerance[0], a.parity_tolerance[1]
+    ));
+    s.push_str("[runner]\n");
+    s.push_str(&format!("config_sha256 = {:?}\n", c.hash()));
+    s.push_str(&format!("probe_sha256 = {probe_hash:?}\nthresholds_sha256 = {thresholds_hash:?}\nstrata_sha256 = {strata_hash:?}\n"));
+    s.push_str(&format!(
+        "tasks = {:?}\nmain_seeds = [{}, {}]\narms = [{}]\nalpha_sweep = {:?}\n",
+        c.tasks(),
+        c.grid.main_seed_start,
+        c.grid.main_seed_start + c.grid.seeds,
+        c.arms
+            .run
+            .iter()
+            .map(|a| format!("{:?}", a.as_str()))
+            .collect::<Vec<_>>()
+            .join(", "),
+        c.arms.alpha_sweep
+    ));
+    Ok(s)
+}
+
+/// Where the frozen plan's accepted deviations begin; `check_prereg` compares
+/// the text before it with the plan the run's inputs give.
+pub(super) const DEVIATIONS_MARKER: &str =
+    "\n# Deviations accepted when this plan was frozen (SPEC §5.1).\n";
+
+/// The world backend, for the seed ledger.
+pub(super) const WORLD: &str = "embedded";
+
+impl RunDir {
+    /// The seed ledger's file: `grid.seed_ledger`, or `aegis-seed-ledger.jsonl`
+    /// in the run directory's parent.
+    pub fn ledger_path(&self) -> PathBuf {
+        if self.config.grid.seed_ledger.is_empty() {
+            let parent = self
+                .root
+                .parent()
+                .filter(|p| !p.as_os_str().is_empty())
+                .unwrap_or(Path::new("."));
+            parent.join(LEDGER_FILE)
+        } else {
+            PathBuf::from(&self.config.grid.seed_ledger)
+        }
+    }
+}
+
+/// The default seed ledger's file name.
+pub const LEDGER_FILE: &str = "aegis-seed-ledger.jsonl";
+
+pub(super) fn toml_string(s: &str) -> String {
+    toml::Value::String(s.to_string()).to_string()
+}
+
+/// Phase 5: freezes the pre-registration (`prereg.toml`) and records its
+/// hash in `main/plan.sha256`. Re-freezing the same plan is a no-op; a plan
+/// that would differ from the frozen one is refused.
+///
+/// A new plan is checked against the seed ledger ([`RunDir::ledger_path`]):
+/// if another plan froze overlapping main cells on the same world and
+/// policies, the freeze is refused unless `accept_seed_reuse` gives a reason,
+/// which is frozen into the plan as a `[[deviations]]` entry. Every new plan
+/// is appended to the ledger.
+pub fn prereg_freeze(run: &RunDir, accept_seed_reuse: Option<&str>) -> Result<String> {
+    let base = prereg_text(run)?;
+    let base_hash = hex(&Sha256::digest(base.as_bytes()));
+    let path = run.root.join(PREREG_FILE);
+    let record = run.phase_dir("main").join("plan.sha256");
+    let c = &run.config;
+    let policies: BTreeMap<String, String> = run
+        .policy_hashes()?
+        .as_object()
+        .expect("an object")
+        .iter()
+        .map(|(role, v)| {
+            (
+                role.clone(),
+                v["weights_sha256"].as_str().unwrap_or_default().to_string(),
+            )
+        })
+        .collect();
+    let mut entry = crate::ledger::LedgerEntry {
+        plan_sha256: String::new(),
+        plan_base_sha256: base_hash.clone(),
+        run: run.root.display().to_string(),
+        world: WORLD.into(),
+        policies,
+        tasks: c.tasks(),
+        main_seeds: [
+            c.grid.main_seed_start,
+            c.grid.main_seed_start + c.grid.seeds,
+        ],
+        accepted_reuse: None,
+        frozen_at: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs()),
+    };
+    let mut ledger = crate::ledger::Ledger::open(&run.ledger_path())?;
+    let text = if path.is_file() {
+        let old = std::fs::read_to_string(&path).map_err(|e| RunnerError::io(&path, e))?;
+        if frozen_base(&old) != base {
+            return Err(RunnerError::Mismatch(format!(
+                "{}: a different plan is already frozen (its inputs or settings changed since); \
+                 the main factorial must run under the plan frozen before it",
+                path.display()
+            )));
+        }
+        old
+    } else {
+        let conflicts = ledger.conflicts(&entry);
+        let mut text = base.clone();
+        if !conflicts.is_empty() {
+            let what = crate::ledger::describe(&conflicts);
+            let Some(why) = accept_seed_reuse else {
+                return Err(RunnerError::Mismatch(format!(
+                    "{}: this plan's main seeds {}..{} were already used on the same world and policies: {what}. \
+                     A confirmatory run needs fresh seeds (grid.main_seed_start); pass --accept-seed-reuse WHY \
+                     to freeze anyway and record the reuse as a deviation",
+                    ledger.path().display(),
+                    entry.main_seeds[0],
+                    entry.main_seeds[1]
+                )));
+            };
+            text.push_str(DEVIATIONS_MARKER);
+            text.push_str(&format!(
+                "[[deviations]]\nwhat = {}\nwhy = {}\neffect = {}\n",
+                toml_string(&format!(
+                    "main seeds {}..{} reuse cells earlier plans froze on the same world and policies: {what}",
+                    entry.main_seeds[0], entry.main_seeds[1]
+                )),
+                toml_string(why),
+                toml_string("the confirmatory result is not on fresh seeds; the earlier runs saw these cells"),
+            ));
+            entry.accepted_reuse = Some(why.to_string());
+        }
+        write_text(&path, &text)?;
+        text
+    };
+    let hash = hex(&Sha256::digest(text.as_bytes()));
+    if !ledger.has_plan(&hash) {
+        entry.plan_sha256 = hash.clone();
+        ledger.append(entry)?;
+    }
+    write_text(&record, &format!("{hash}\n"))?;
+    // The run record names the frozen plan too.
+    let run_json = run.root.join("run.json");
+    let mut v = read_json(&run_json)?;
+    v["plan_sha256"] = json!(hash);
+    v["seed_ledger"] = json!(run.ledger_path().display().to_string());
+    write_json(&run_json, &v)?;
+    Ok(hash)
+}
+
+/// A frozen plan's text without its accepted deviations.
+pub(super) fn frozen_base(text: &str) -> &str {
+    match text.find(DEVIATIONS_MARKER) {
+        Some(i) => &text[..i],
+        None => text,
+    }
+}
+
+/// Checks that the frozen plan is intact; returns its hash.
+pub fn check_prereg(run: &RunDir) -> Result<String> {
+    let path = run.root.join(PREREG_FILE);
+    let record = run.phase_dir("main").join("plan.sha256");
+    if !path.is_file() || !record.is_file() {
+        return Err(RunnerError::Order(format!(
+            "{} is not frozen: run `aegis prereg freeze` before the main factorial",
+            path.display()
+        )));
+    }
+    let now = sha256_file(&path)?;
+    let recorded = std::fs::read_to_string(&record).map_err(|e| RunnerError::io(&record, e))?;
+    if now != recorded.trim() {
+        return Err(RunnerError::Mismatch(format!(
+            "{}: the pre-registration changed after it was frozen (SHA-256 {now}, recorded {} in {})",
+            path.display(),
+            recorded.trim(),
+            record.display()
+        )));
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| RunnerError::io(&path, e))?;
+    if prereg_text(run)? != frozen_base(&text) {
+        return Err(RunnerError::Mismatch(format!(
+            "{}: the probe, thresholds, strata or configuration changed after the plan was frozen",
+            path.display()
+        )));
+    }
+    Ok(now)
+}

@@ -1,0 +1,151 @@
+//! The run directory: its configuration, record, phase folders and actors.
+
+use super::*;
+
+/// A run directory and its configuration.
+pub struct RunDir {
+    /// The directory.
+    pub root: PathBuf,
+    /// Its configuration.
+    pub config: RunConfig,
+}
+
+pub(super) const CONFIG_FILE: &str = "aegis.toml";
+/// The pre-registration file.
+pub const PREREG_FILE: &str = "prereg.toml";
+
+impl RunDir {
+    /// Opens (or creates) a run directory. A directory that already holds a
+    /// configuration refuses a different one; `config` `None` reuses it.
+    /// A given configuration is checked first (its fields are public, so it may
+    /// have been built in code rather than loaded).
+    pub fn open(root: &Path, config: Option<RunConfig>) -> Result<RunDir> {
+        let file = root.join(CONFIG_FILE);
+        if let Some(config) = &config {
+            config.validate(&format!("the configuration given for {}", root.display()))?;
+        }
+        let existing = if file.is_file() {
+            Some(RunConfig::load(&file)?)
+        } else {
+            None
+        };
+        let config = match (existing, config) {
+            (Some(old), Some(new)) if old.hash() != new.hash() => {
+                return Err(RunnerError::Mismatch(format!(
+                    "{}: this run was started with another configuration (SHA-256 {} here, {} given); \
+                     use a new run directory, or drop --config to continue with the recorded one",
+                    file.display(),
+                    &old.hash()[..12],
+                    &new.hash()[..12]
+                )))
+            }
+            (Some(old), _) => old,
+            (None, Some(new)) => new,
+            (None, None) => RunConfig::default(),
+        };
+        std::fs::create_dir_all(root).map_err(|e| RunnerError::io(root, e))?;
+        if !file.is_file() {
+            write_text(
+                &file,
+                &format!(
+                    "# The configuration of this run, every field written out (see docs/protocol.md).\n{}",
+                    config.to_toml()
+                ),
+            )?;
+        }
+        let run = RunDir {
+            root: root.to_path_buf(),
+            config,
+        };
+        let record = root.join("run.json");
+        if !record.is_file() {
+            write_json(
+                &record,
+                &json!({
+                    "config_sha256": run.config.hash(),
+                    "aegis_version": env!("CARGO_PKG_VERSION"),
+                    "policies": run.policy_hashes()?,
+                    "host": host_name(),
+                    "os": std::env::consts::OS,
+                    "arch": std::env::consts::ARCH,
+                }),
+            )?;
+        }
+        Ok(run)
+    }
+
+    /// SHA-256 of each policy's weights, shipped or from a directory.
+    pub(super) fn policy_hashes(&self) -> Result<Value> {
+        let p = &self.config.policies;
+        let mut out = serde_json::Map::new();
+        for (name, spec, recipe) in [
+            ("weak", &p.weak, Recipe::Weak),
+            ("strong", &p.strong, Recipe::Strong),
+            ("second_strong", &p.second_strong, Recipe::SecondStrong),
+        ] {
+            let hash = if spec == "shipped" {
+                hex(&Sha256::digest(aegis_policy::shipped::files(recipe).0))
+            } else {
+                sha256_file(&Path::new(spec).join(aegis_policy::saved::WEIGHTS))?
+            };
+            out.insert(name.into(), json!({"source": spec, "weights_sha256": hash}));
+        }
+        Ok(Value::Object(out))
+    }
+
+    /// `<root>/<phase>`.
+    pub fn phase_dir(&self, phase: &str) -> PathBuf {
+        self.root.join(phase)
+    }
+
+    pub(super) fn episodes_dir(&self, phase: &str) -> PathBuf {
+        self.root.join(phase).join("episodes")
+    }
+
+    pub(super) fn gate_config(&self, horizon: usize) -> GateConfig {
+        let g = &self.config.gate;
+        GateConfig {
+            horizon,
+            chunk: g.chunk,
+            hold: g.hold,
+            t_min_fraction: g.t_min_fraction,
+            k_max_fraction: g.k_max_fraction,
+            fault_policy: match g.fault_policy {
+                FaultSetting::Infinite => FaultPolicy::TreatAsInfinite,
+                FaultSetting::Halt => FaultPolicy::Halt,
+            },
+            costs: aegis_gate::CostUnits {
+                weak: self.config.costs.weak,
+                probe: self.config.costs.probe,
+                strong: self.config.costs.strong,
+            },
+        }
+    }
+
+    pub(super) fn actors(&self) -> Result<Actors> {
+        let load = |spec: &str, recipe: Recipe| -> Result<Box<dyn Policy + Send>> {
+            Ok(if spec == "shipped" {
+                aegis_policy::shipped::load(recipe)?
+            } else {
+                aegis_policy::saved::load(Path::new(spec))?
+            })
+        };
+        let p = &self.config.policies;
+        Ok(Actors {
+            weak: load(&p.weak, Recipe::Weak)?,
+            strong: load(&p.strong, Recipe::Strong)?,
+            second: load(&p.second_strong, Recipe::SecondStrong)?,
+        })
+    }
+
+    /// The grid's cells in order: `(task index, seed)` for a phase's seeds.
+    pub(super) fn cells(&self, first_seed: u64, seeds: u64) -> Vec<(usize, u64)> {
+        let mut out = Vec::new();
+        for t in self.config.tasks() {
+            for s in first_seed..first_seed + seeds {
+                out.push((t, s));
+            }
+        }
+        out
+    }
+}

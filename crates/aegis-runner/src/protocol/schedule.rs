@@ -1,0 +1,342 @@
+//! The scheduler: the episodes a phase owes, resume (skip complete, re-run missing or corrupt),
+//! and the work pool that runs them.
+
+use super::*;
+
+/// One episode a phase owes.
+#[derive(Clone, Debug)]
+pub(super) struct Owed {
+    pub(super) task: usize,
+    pub(super) seed: u64,
+    pub(super) arm: ArmKind,
+    pub(super) alpha: f64,
+    pub(super) sweep: bool,
+}
+
+pub(super) fn owed_path(dir: &Path, suite: &Suite, o: &Owed, draw: u64) -> PathBuf {
+    let name = &suite.tasks()[o.task].name;
+    dir.join(episode_file_name(
+        name,
+        o.seed,
+        o.arm.as_str(),
+        o.sweep.then_some(o.alpha),
+        draw,
+    ))
+}
+
+/// Whether `path` holds a complete log of exactly this episode.
+pub(super) fn complete(
+    path: &Path,
+    phase: &str,
+    o: &Owed,
+    draw: u64,
+    progress: &dyn Progress,
+) -> bool {
+    if !path.is_file() {
+        return false;
+    }
+    match EpisodeLog::read(path) {
+        Ok(log)
+            if log.phase == phase
+                && log.task_index == o.task
+                && log.seed == o.seed
+                && log.arm == o.arm.as_str()
+                && log.draw == draw
+                && log.sweep == o.sweep
+                && (!o.sweep || log.alpha == o.alpha) =>
+        {
+            true
+        }
+        Ok(_) => {
+            progress.note(&format!(
+                "{}: holds another episode than its name says; re-running it",
+                path.display()
+            ));
+            false
+        }
+        Err(e) => {
+            progress.note(&format!("{e}; re-running it"));
+            false
+        }
+    }
+}
+
+/// Removes temporary files a killed writer left behind.
+pub(super) fn sweep_temporaries(dir: &Path) -> Result<()> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        if name.starts_with('.') && name.contains(".tmp-") {
+            std::fs::remove_file(e.path()).map_err(|err| RunnerError::io(e.path(), err))?;
+        }
+    }
+    Ok(())
+}
+
+/// What a phase needs besides the owed list: how to build each job.
+pub(super) struct PhasePlan<'a> {
+    pub(super) phase: &'a str,
+    pub(super) owed: Vec<Owed>,
+    pub(super) probe: Option<&'a Probe>,
+    /// Per α (bit pattern): the calibration.
+    pub(super) calibrations: BTreeMap<u64, &'a Calibration>,
+    pub(super) strata: &'a BTreeMap<String, String>,
+    pub(super) reduction: Option<&'a BReduction>,
+    pub(super) record_features: bool,
+    pub(super) pooling: PoolingMode,
+}
+
+/// Runs the owed episodes this shard does not yet have; returns how many ran.
+pub(super) fn run_owed(
+    run: &RunDir,
+    plan: &PhasePlan<'_>,
+    opts: &RunOptions,
+    progress: &dyn Progress,
+) -> Result<usize> {
+    let suite = Suite::libero_spatial();
+    let dir = run.episodes_dir(plan.phase);
+    std::fs::create_dir_all(&dir).map_err(|e| RunnerError::io(&dir, e))?;
+    sweep_temporaries(&dir)?;
+    let todo: Vec<&Owed> = plan
+        .owed
+        .iter()
+        .filter(|o| {
+            !complete(
+                &owed_path(&dir, &suite, o, opts.draw),
+                plan.phase,
+                o,
+                opts.draw,
+                progress,
+            )
+        })
+        .collect();
+    let todo: Vec<&Owed> = match opts.stop_after {
+        Some(n) => todo.into_iter().take(n).collect(),
+        None => todo,
+    };
+    progress.start(
+        plan.phase,
+        plan.owed.len(),
+        plan.owed.len() - todo.len(),
+        per_cell(&plan.owed),
+    );
+    let threads = opts.threads.clamp(1, todo.len().max(1));
+    type Worker = (Tabletop, Actors, BTreeMap<(u64, String, usize), Gate>);
+    let init = || -> Result<Worker> { Ok((Tabletop::new(), run.actors()?, BTreeMap::new())) };
+    // Seconds per arm on a worker thread; kept out of the logs, which stay bit-identical.
+    let timed = aegis_jobs::run(
+        &todo,
+        threads,
+        init,
+        |(env, actors, gates): &mut Worker, _, o: &&Owed| -> Result<(String, f64)> {
+            let o: &Owed = o;
+            let spec = suite.tasks()[o.task].clone();
+            let stratum = plan.strata.get(&spec.name).cloned().unwrap_or_default();
+            let key = (o.alpha.to_bits(), stratum.clone(), spec.horizon);
+            if !gates.contains_key(&key) {
+                let table = match plan.calibrations.get(&o.alpha.to_bits()) {
+                    // A stratum with no calibration scores at all uses the shared table.
+                    Some(c) => c
+                        .strata()
+                        .get(&stratum)
+                        .map_or(c.shared(), |s| &s.table)
+                        .clone(),
+                    None => never_fire(run.config.gate.bins)?,
+                };
+                gates.insert(
+                    key.clone(),
+                    Gate::new(run.gate_config(spec.horizon), table)?,
+                );
+            }
+            let gate = &gates[&key];
+            let b_cell = plan
+                .reduction
+                .and_then(|r| r.cells.get(&crate::arms::cell_key(&spec.name, o.seed)));
+            let control = match (o.arm, plan.reduction, b_cell) {
+                (ArmKind::C, Some(r), Some(cell)) => {
+                    let mut s = arm_stream(&spec.name, o.seed, "C", opts.draw);
+                    let line = crate::arms::Timeline::new(
+                        spec.horizon,
+                        run.config.gate.chunk,
+                        gate.t_min(),
+                        run.config.gate.hold,
+                    );
+                    Control::Schedule(r.c_schedule(cell, &line, &mut s).map_err(|e| {
+                        RunnerError::Order(format!("arm C on {} seed {}: {e}", spec.name, o.seed))
+                    })?)
+                }
+                (ArmKind::D, Some(r), Some(cell)) => Control::Random { reduction: r, cell },
+                (ArmKind::Helm, Some(_), Some(cell)) => Control::Helm {
+                    cap: cell.extra_compute,
+                    r_max: run.config.arms.r_max,
+                },
+                (ArmKind::C | ArmKind::D | ArmKind::Helm, _, _) => {
+                    return Err(RunnerError::Order(format!(
+                        "arm {} on {} seed {} needs B's episode on that cell",
+                        o.arm.as_str(),
+                        spec.name,
+                        o.seed
+                    )))
+                }
+                _ => Control::None,
+            };
+            let job = Job {
+                phase: plan.phase,
+                task: o.task,
+                seed: o.seed,
+                draw: opts.draw,
+                arm: o.arm,
+                alpha: o.alpha,
+                sweep: o.sweep,
+                stratum: &stratum,
+                gate,
+                probe: plan.probe,
+                layer: &run.config.probe.layer,
+                pooling: plan.pooling,
+                record_features: plan.record_features,
+                mad_samples: if plan.phase == "main" {
+                    run.config.signals.mad_samples
+                } else {
+                    0
+                },
+                stac_m: run.config.signals.stac_m,
+                costs: &run.config.costs,
+                control,
+            };
+            let t0 = std::time::Instant::now();
+            let log = episode::run(env, actors, &job)?;
+            let took = t0.elapsed().as_secs_f64();
+            log.write(&owed_path(&dir, &suite, o, opts.draw))?;
+            let arm_key = if o.sweep {
+                "B (alpha sweep)".to_string()
+            } else {
+                o.arm.as_str().to_string()
+            };
+            Ok((arm_key, took))
+        },
+        || progress.episode(),
+    );
+    progress.finish(plan.phase);
+    let mut timing: BTreeMap<String, (u64, f64)> = BTreeMap::new();
+    for (arm, took) in timed? {
+        let e = timing.entry(arm).or_insert((0, 0.0));
+        e.0 += 1;
+        e.1 += took;
+    }
+    record_timing(run, plan.phase, &timing, threads)?;
+    Ok(todo.len())
+}
+
+/// Adds this invocation's per-arm episode times to `<phase>/timing.json`.
+pub(super) fn record_timing(
+    run: &RunDir,
+    phase: &str,
+    timing: &BTreeMap<String, (u64, f64)>,
+    threads: usize,
+) -> Result<()> {
+    if timing.is_empty() {
+        return Ok(());
+    }
+    let path = run.phase_dir(phase).join("timing.json");
+    let mut v = if path.is_file() {
+        read_json(&path).unwrap_or(json!({}))
+    } else {
+        json!({})
+    };
+    if !v["arms"].is_object() {
+        v = json!({"arms": {}});
+    }
+    for (arm, (n, secs)) in timing {
+        let e = &mut v["arms"][arm];
+        let n_all = e["episodes"].as_u64().unwrap_or(0) + n;
+        let s_all = e["seconds"].as_f64().unwrap_or(0.0) + secs;
+        *e = json!({"episodes": n_all, "seconds": s_all, "episodes_per_second_per_worker": n_all as f64 / s_all});
+    }
+    v["note"] =
+        json!("wall seconds per episode on one worker thread, summed; not part of the logs");
+    v["threads"] = json!(threads);
+    v["host"] = json!(host_name());
+    write_json(&path, &v)
+}
+
+pub(super) fn arm_stream(task: &str, seed: u64, arm: &str, draw: u64) -> aegis_streams::Stream {
+    let key = StreamKey::arm(task, seed, arm).with_str("schedule");
+    if draw == 0 {
+        key.stream()
+    } else {
+        key.with_str("draw").with_u64(draw).stream()
+    }
+}
+
+/// A table that never fires (phases before calibration run weak-only).
+pub(super) fn never_fire(bins: usize) -> Result<ThresholdTable> {
+    Ok(ThresholdTable::new(
+        vec![f32::INFINITY; bins],
+        vec![f32::INFINITY; bins],
+        vec![0; bins],
+    )?)
+}
+
+/// Reads every log of a phase's owed list (all shards); `None` for a missing one.
+pub(super) fn read_owed(
+    run: &RunDir,
+    phase: &str,
+    owed: &[Owed],
+    draw: u64,
+) -> Result<Vec<Option<EpisodeLog>>> {
+    let suite = Suite::libero_spatial();
+    let dir = run.episodes_dir(phase);
+    owed.iter()
+        .map(|o| {
+            let p = owed_path(&dir, &suite, o, draw);
+            if p.is_file() {
+                EpisodeLog::read(&p).map(Some)
+            } else {
+                Ok(None)
+            }
+        })
+        .collect()
+}
+
+/// How many of the owed episodes have no file yet (nothing is read).
+pub(super) fn missing_owed(run: &RunDir, phase: &str, owed: &[Owed], draw: u64) -> usize {
+    let suite = Suite::libero_spatial();
+    let dir = run.episodes_dir(phase);
+    owed.iter()
+        .filter(|o| !owed_path(&dir, &suite, o, draw).is_file())
+        .count()
+}
+
+pub(super) fn all_present(logs: Vec<Option<EpisodeLog>>, what: &str) -> Result<Vec<EpisodeLog>> {
+    let missing = logs.iter().filter(|l| l.is_none()).count();
+    if missing > 0 {
+        return Err(RunnerError::Order(format!(
+            "{missing} of {} {what} episodes are missing (other shards still running? merge them first)",
+            logs.len()
+        )));
+    }
+    Ok(logs.into_iter().flatten().collect())
+}
+
+pub(super) fn weak_only_owed(run: &RunDir, first: u64, n: u64) -> Vec<Owed> {
+    run.cells(first, n)
+        .into_iter()
+        .map(|(task, seed)| Owed {
+            task,
+            seed,
+            arm: ArmKind::A,
+            alpha: run.config.gate.alpha,
+            sweep: false,
+        })
+        .collect()
+}
+
+pub(super) fn shard_filter(owed: Vec<Owed>, per_cell: usize, shard: Shard) -> Vec<Owed> {
+    owed.into_iter()
+        .enumerate()
+        .filter(|(i, _)| shard.owns(i / per_cell))
+        .map(|(_, o)| o)
+        .collect()
+}
