@@ -579,13 +579,20 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
         "cells": args.cells.display().to_string(),
         "scores": args.scores.as_ref().map(|p| p.display().to_string()),
     });
+    summary["schema_version"] = serde_json::json!(aegis_analysis::SCHEMA_VERSION);
+    // The typed boundary: what is written and rendered is a `Summary`, so a
+    // key the analysis renames or drops is an error here, not a silently
+    // missing figure.
+    let typed: aegis_analysis::Summary = serde_json::from_value(summary)
+        .context("the analysis produced a summary that does not match its schema (a bug)")?;
+    let summary = serde_json::to_value(&typed).expect("a Summary serialises");
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("{}: cannot create", args.out.display()))?;
     for warning in summary["warnings"].as_array().into_iter().flatten() {
         eprintln!("warning: {}", warning.as_str().unwrap_or_default());
     }
     print_headline(&summary);
-    aegis_report::write_report(&summary, &args.out)?;
+    aegis_report::write_report(&typed, &args.out)?;
     lap("report", &mut timings);
     if std::env::var_os("AEGIS_TIMINGS").is_some() {
         eprintln!(
@@ -598,7 +605,7 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
     // The process exits next: returning the cell table's and the summary's
     // many small allocations one by one took about 6 ms of a 110 ms run
     // (measured on the paper-size bench input), for memory the exit frees anyway.
-    std::mem::forget((table, sweep, summary));
+    std::mem::forget((table, sweep, summary, typed));
     Ok(())
 }
 

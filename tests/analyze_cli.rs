@@ -29,6 +29,30 @@ fn analyze_example(out: &Path, cwd: &Path) -> Output {
     aegis(&all, cwd)
 }
 
+/// Reads a summary.json the binary wrote: it must parse as the typed, versioned
+/// `Summary`. With `AEGIS_SUMMARY_DUMP=DIR` (set by .ci/run) a copy is kept in
+/// DIR, so that every summary the tests produce is also validated against
+/// docs/summary.schema.json by an independent JSON Schema validator.
+fn read_summary(path: &Path) -> Value {
+    let text = std::fs::read_to_string(path).unwrap();
+    if let Err(e) = aegis_analysis::Summary::from_json_str(&text) {
+        panic!("{}: not a valid Summary: {e}", path.display());
+    }
+    if let Some(dir) = std::env::var_os("AEGIS_SUMMARY_DUMP") {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        static N: AtomicUsize = AtomicUsize::new(0);
+        let dir = Path::new(&dir);
+        std::fs::create_dir_all(dir).unwrap();
+        let name = format!(
+            "analyze_cli-{}-{}.json",
+            std::process::id(),
+            N.fetch_add(1, Ordering::SeqCst)
+        );
+        std::fs::write(dir.join(name), &text).unwrap();
+    }
+    serde_json::from_str(&text).unwrap()
+}
+
 fn example(name: &str) -> String {
     format!("{}/examples/analyze/{name}", env!("CARGO_MANIFEST_DIR"))
 }
@@ -39,8 +63,7 @@ fn analyze_writes_the_documented_summary_and_tables() {
     let out = dir.path().join("analysis");
     let r = analyze_example(&out, dir.path());
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    let s: Value =
-        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    let s: Value = read_summary(&out.join("summary.json"));
     for key in [
         "n_cells",
         "n_a_fail",
@@ -341,9 +364,7 @@ fn the_plan_hash_is_checked_and_a_change_is_refused_or_recorded() {
         args.extend_from_slice(extra);
         aegis(&args, d)
     };
-    let summary = || -> Value {
-        serde_json::from_slice(&std::fs::read(d.join("o/summary.json")).unwrap()).unwrap()
-    };
+    let summary = || -> Value { read_summary(&d.join("o/summary.json")) };
 
     // Not recorded: analysed, with a deviation.
     assert!(run(&[]).status.success());
@@ -445,9 +466,7 @@ fn budget_parity_is_measured_shown_and_its_tolerance_set() {
         args.extend_from_slice(extra);
         aegis(&args, d)
     };
-    let summary = || -> Value {
-        serde_json::from_slice(&std::fs::read(d.join("o/summary.json")).unwrap()).unwrap()
-    };
+    let summary = || -> Value { read_summary(&d.join("o/summary.json")) };
     let r = run(&[]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let s = summary();
@@ -538,8 +557,7 @@ fn the_plan_sets_the_parity_tolerance_and_its_deviations_reach_the_summary() {
     };
     let r = run();
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    let s: Value =
-        serde_json::from_slice(&std::fs::read(d.join("o/summary.json")).unwrap()).unwrap();
+    let s: Value = read_summary(&d.join("o/summary.json"));
     assert_eq!(
         s["settings"]["parity_tolerance"],
         serde_json::json!([0.85, 1.1])

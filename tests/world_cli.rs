@@ -258,8 +258,13 @@ fn study_reports_recoverability_and_the_early_window_probe_on_the_shipped_polici
     assert_eq!(20 - v["weak"]["success"].as_u64().unwrap(), failures);
     assert!(v["recoverability"]["recovered"].as_u64().unwrap() <= failures);
     assert_eq!(v["recoverability"]["takeover_step"], 90);
+    // Pinned (measured with this command): 5 of 20 solved, 8 of 15 failures
+    // recovered, held-out AUROC 0.617 over the test chunks. The band allows for
+    // another CPU's rounding, not for a change of policy, pooling or probe.
+    assert_eq!(v["weak"]["success"], 5);
+    assert_eq!(v["recoverability"]["recovered"], 8);
     let auroc = v["signal"]["auroc"].as_f64().unwrap();
-    assert!((0.0..=1.0).contains(&auroc));
+    assert!((auroc - 0.617).abs() < 0.03, "AUROC {auroc}, pinned 0.617");
     assert_eq!(v["signal"]["layer"], "expert.layers.0.self_attn.o_proj");
     assert!(v["signal"]["live_feature"]["mean_std"].as_f64().unwrap() > 0.0);
 }

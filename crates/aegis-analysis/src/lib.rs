@@ -25,9 +25,11 @@ mod error;
 pub mod probe_auc;
 pub mod resample;
 pub mod stats;
+pub mod summary;
 pub mod sweep;
 pub mod traces;
 
 pub use analysis::{analyze, AnalysisConfig};
 pub use cells::{Arm, Cell, CellTable, Stratum};
 pub use error::{AnalysisError, Result};
+pub use summary::{Summary, SCHEMA_VERSION};

@@ -37,7 +37,7 @@ pub type Bounds = [f64; 2];
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Summary {
-    /// Version of this shape ([`SCHEMA_VERSION`]); a reader refuses any other.
+    /// Version of this shape (`SCHEMA_VERSION`, now 1); a reader refuses any other.
     pub schema_version: u32,
     /// B's recovery and duty cycle at each calibration level α, ascending in α; null when the cell table has no rows at another α.
     pub alpha_sweep: Option<Vec<SweepPoint>>,
@@ -117,6 +117,12 @@ impl Summary {
         }
         // Parsed again from the text so that errors carry a line and column.
         serde_json::from_str(text)
+    }
+
+    /// The JSON Schema (draft 2020-12) of `summary.json`, generated from these
+    /// types; `docs/summary.schema.json` is this value, pretty-printed.
+    pub fn json_schema() -> serde_json::Value {
+        serde_json::to_value(schemars::schema_for!(Summary)).expect("a schema serialises")
     }
 }
 

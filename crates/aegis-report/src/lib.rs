@@ -1,13 +1,18 @@
 //! # aegis-report: the paper's tables and figures from `summary.json` alone
 //!
 //! Everything here reads the analysis output (never logs, never a simulator),
-//! so a report can be rebuilt from a published `summary.json`. Each table is
+//! so a report can be rebuilt from a published `summary.json`. The summary is
+//! read only through its typed form, [`aegis_analysis::Summary`]: a key the
+//! analysis renames or drops is a compile or parse error, never a silently
+//! missing figure. Each table is
 //! written as CSV (for programs), Markdown (for people) and LaTeX booktabs
 //! (ready to `\input`); each figure as PNG and SVG; and `report.html` holds
 //! them all in one self-contained page.
 //!
 //! ```
-//! let summary = serde_json::json!({"primary": [], "secondary": [], "arms": {}, "strata": {}, "kill": {}});
+//! let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/demo-summary.json");
+//! let text = std::fs::read_to_string(path).unwrap();
+//! let summary = aegis_analysis::Summary::from_json_str(&text).unwrap();
 //! let dir = tempfile::tempdir().unwrap();
 //! aegis_report::write_tables(&summary, dir.path()).unwrap();
 //! assert!(dir.path().join("confirm-rtr.tex").exists());

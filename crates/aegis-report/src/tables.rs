@@ -1,41 +1,42 @@
-//! The tables of design §7, built from `summary.json`.
+//! The tables of design §7, built from the typed `summary.json`.
 
 use std::path::Path;
 
-use serde_json::Value;
+use aegis_analysis::summary::{
+    ArmBudget, Bounds, BudgetSums, ContrastBudget, ContrastTest, Kill, KillCriterion,
+    MarginalInterval, NetBenefit, PrimaryContrast, SecondaryContrast,
+};
+use aegis_analysis::Summary;
 
 use crate::{ReportError, Result, Table};
 
 /// A p-value for people: four decimals, or scientific below 0.001.
-fn p(v: &Value) -> String {
-    match v.as_f64() {
+fn p(v: impl Into<Option<f64>>) -> String {
+    match v.into() {
         Some(x) if x < 1e-3 => format!("{x:.2e}"),
         Some(x) => format!("{x:.4}"),
         None => "—".into(),
     }
 }
 
-fn num(v: &Value, digits: usize) -> String {
-    v.as_f64()
-        .map_or_else(|| "—".into(), |x| format!("{x:.digits$}"))
+fn num(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "—".into(), |x| format!("{x:.digits$}"))
 }
 
-fn int(v: &Value) -> String {
-    v.as_i64().map_or_else(|| "—".into(), |x| x.to_string())
+/// A count, or `—` when it is unknown (null in the summary).
+fn count(v: Option<u64>) -> String {
+    v.map_or_else(|| "—".into(), |x| x.to_string())
 }
 
-fn interval(v: &Value, digits: usize) -> String {
-    match (
-        v.get(0).and_then(Value::as_f64),
-        v.get(1).and_then(Value::as_f64),
-    ) {
-        (Some(lo), Some(hi)) => format!("[{lo:.digits$}, {hi:.digits$}]"),
-        _ => "—".into(),
+fn interval(v: Option<Bounds>, digits: usize) -> String {
+    match v {
+        Some([lo, hi]) => format!("[{lo:.digits$}, {hi:.digits$}]"),
+        None => "—".into(),
     }
 }
 
-fn yes_no(v: &Value) -> String {
-    match v.as_bool() {
+fn yes_no(v: impl Into<Option<bool>>) -> String {
+    match v.into() {
         Some(true) => "yes".into(),
         Some(false) => "no".into(),
         None => "—".into(),
@@ -43,98 +44,161 @@ fn yes_no(v: &Value) -> String {
 }
 
 /// A ratio of strong steps, or `undefined`.
-fn ratio(v: &Value) -> String {
-    v.as_f64()
-        .map_or_else(|| "undefined".into(), |x| format!("{x:.3}"))
+fn ratio(v: Option<f64>) -> String {
+    v.map_or_else(|| "undefined".into(), |x| format!("{x:.3}"))
 }
 
-/// Whether a contrast (or an arm against B) is budget-matched, in words: the
-/// `budget` entry of `summary.json` (`—` when the summary predates it).
-pub(crate) fn budget_label(b: &Value) -> String {
-    match b["matched"].as_bool() {
-        None => "—".into(),
-        Some(true) => format!("matched (ratio {})", ratio(&b["ratio_a_fail"])),
-        // An arm that cannot spend B's strong steps by design (A is the
-        // weak-only floor): not matched, and not a defect.
-        Some(false) if b["note"].is_string() => format!(
-            "not budget-matched ({})",
-            b["note"].as_str().unwrap_or_default()
-        ),
-        Some(false) => format!("not budget-matched (ratio {})", ratio(&b["ratio_a_fail"])),
+/// The test's name as `summary.json` writes it.
+fn test_name(t: ContrastTest) -> &'static str {
+    match t {
+        ContrastTest::Binomial => "binomial",
+        ContrastTest::Mcnemar => "mcnemar",
     }
 }
 
-fn contrast_row(c: &Value, adjusted_key: &str) -> Vec<String> {
-    vec![
-        c["name"].as_str().unwrap_or("?").to_string(),
-        c["test"].as_str().unwrap_or("?").to_string(),
-        int(&c["b_wins"]),
-        int(&c["other_wins"]),
-        p(&c["p"]),
-        p(&c["mid_p"]),
-        p(&c[adjusted_key]),
-        num(&c["diff"], 3),
-        interval(&c["ci"], 3),
-        yes_no(&c["won"]),
-        budget_label(&c["budget"]),
-    ]
+/// The kill criteria in the order `summary.json` lists them.
+pub(crate) fn kill_criteria(k: &Kill) -> [(&'static str, &KillCriterion); 4] {
+    [("K1", &k.k1), ("K2", &k.k2), ("K3", &k.k3), ("K4", &k.k4)]
+}
+
+/// Whether a contrast (or an arm against B) is budget-matched, in words,
+/// from the `matched`, `note` and `ratio_a_fail` of its `budget` entry.
+pub(crate) fn budget_label(matched: bool, note: Option<&str>, ratio_a_fail: Option<f64>) -> String {
+    match (matched, note) {
+        (true, _) => format!("matched (ratio {})", ratio(ratio_a_fail)),
+        // An arm that cannot spend B's strong steps by design (A is the
+        // weak-only floor): not matched, and not a defect.
+        (false, Some(note)) => format!("not budget-matched ({note})"),
+        (false, None) => format!("not budget-matched (ratio {})", ratio(ratio_a_fail)),
+    }
+}
+
+fn contrast_budget_label(b: &ContrastBudget) -> String {
+    budget_label(b.matched, b.note.as_deref(), b.ratio_a_fail)
+}
+
+fn arm_budget_label(b: &ArmBudget) -> String {
+    budget_label(b.matched, b.note.as_deref(), b.ratio_a_fail)
+}
+
+/// One row of the confirm-rtr table: a primary (Holm) or secondary (BH) contrast.
+struct ContrastRow<'a> {
+    name: &'a str,
+    test: ContrastTest,
+    b_wins: Option<u64>,
+    other_wins: Option<u64>,
+    p: f64,
+    mid_p: f64,
+    /// Holm-adjusted for the primary family, BH-adjusted for the secondary.
+    adjusted: f64,
+    diff: Option<f64>,
+    ci: Option<Bounds>,
+    won: bool,
+    budget: &'a ContrastBudget,
+}
+
+impl<'a> From<&'a PrimaryContrast> for ContrastRow<'a> {
+    fn from(c: &'a PrimaryContrast) -> Self {
+        ContrastRow {
+            name: &c.name,
+            test: c.test,
+            b_wins: c.b_wins,
+            other_wins: c.other_wins,
+            p: c.p,
+            mid_p: c.mid_p,
+            adjusted: c.p_holm,
+            diff: c.diff,
+            ci: c.ci,
+            won: c.won,
+            budget: &c.budget,
+        }
+    }
+}
+
+impl<'a> From<&'a SecondaryContrast> for ContrastRow<'a> {
+    fn from(c: &'a SecondaryContrast) -> Self {
+        ContrastRow {
+            name: &c.name,
+            test: c.test,
+            b_wins: Some(c.b_wins),
+            other_wins: Some(c.other_wins),
+            p: c.p,
+            mid_p: c.mid_p,
+            adjusted: c.p_bh,
+            diff: c.diff,
+            ci: c.ci,
+            won: c.won,
+            budget: &c.budget,
+        }
+    }
+}
+
+impl ContrastRow<'_> {
+    fn cells(&self) -> Vec<String> {
+        vec![
+            self.name.to_string(),
+            test_name(self.test).to_string(),
+            count(self.b_wins),
+            count(self.other_wins),
+            p(self.p),
+            p(self.mid_p),
+            p(self.adjusted),
+            num(self.diff, 3),
+            interval(self.ci, 3),
+            yes_no(self.won),
+            contrast_budget_label(self.budget),
+        ]
+    }
 }
 
 /// The net benefit's row of the confirm-rtr table: over all cells, B-recovered
 /// against B-disrupted cells (secondary family, BH).
-fn net_benefit_row(n: &Value) -> Vec<String> {
+fn net_benefit_row(n: &NetBenefit) -> Vec<String> {
     vec![
         format!(
             "net benefit B vs A (all {} cells, secondary, BH)",
-            int(&n["n_cells"])
+            n.n_cells
         ),
-        n["test"].as_str().unwrap_or("mcnemar").to_string(),
-        int(&n["recovered"]),
-        int(&n["disrupted"]),
-        p(&n["p"]),
-        p(&n["mid_p"]),
-        p(&n["p_bh"]),
+        test_name(n.test).to_string(),
+        count(n.recovered),
+        count(n.disrupted),
+        p(n.p),
+        p(n.mid_p),
+        p(n.p_bh),
         "—".into(),
         "—".into(),
-        yes_no(&n["won"]),
+        yes_no(n.won),
         "—".into(),
     ]
 }
 
-/// `a_fail / all` of one key of the two budget pools.
-fn pools(a: &Value, key: &[&str]) -> String {
-    let get = |pool: &str| {
-        key.iter()
-            .fold(&a[pool], |v, k| &v[*k])
-            .as_u64()
-            .map_or_else(|| "—".into(), |x| x.to_string())
-    };
-    format!("{} / {}", get("a_fail"), get("all"))
+/// `a_fail / all` of one sum of the two budget pools.
+fn pools(a: &ArmBudget, get: impl Fn(&BudgetSums) -> Option<u64>) -> String {
+    format!("{} / {}", count(get(&a.a_fail)), count(get(&a.all)))
 }
 
 /// The budget-parity table: strong steps per arm beside B's.
-fn budget_table(s: &Value) -> Table {
-    let b = &s["budget"];
-    let rows = b["arms"]
-        .as_object()
-        .into_iter()
-        .flatten()
+fn budget_table(s: &Summary) -> Table {
+    let b = &s.budget;
+    let rows = b
+        .arms
+        .iter()
         .map(|(arm, a)| {
             vec![
                 arm.clone(),
-                int(&a["a_fail"]["n_cells"]),
-                int(&a["a_fail"]["strong_steps"]),
-                int(&a["a_fail"]["b_strong_steps"]),
-                ratio(&a["ratio_a_fail"]),
-                int(&a["all"]["n_cells"]),
-                int(&a["all"]["strong_steps"]),
-                int(&a["all"]["b_strong_steps"]),
-                ratio(&a["ratio_all"]),
-                pools(a, &["planned_strong_steps"]),
-                pools(a, &["unspent", "success"]),
-                pools(a, &["unspent", "failure"]),
-                pools(a, &["unspent", "horizon"]),
-                budget_label(a),
+                a.a_fail.n_cells.to_string(),
+                count(a.a_fail.strong_steps),
+                count(a.a_fail.b_strong_steps),
+                ratio(a.ratio_a_fail),
+                a.all.n_cells.to_string(),
+                count(a.all.strong_steps),
+                count(a.all.b_strong_steps),
+                ratio(a.ratio_all),
+                pools(a, |p| p.planned_strong_steps),
+                pools(a, |p| p.unspent.success),
+                pools(a, |p| p.unspent.failure),
+                pools(a, |p| p.unspent.horizon),
+                arm_budget_label(a),
             ]
         })
         .collect();
@@ -145,7 +209,7 @@ fn budget_table(s: &Value) -> Table {
              on the A-failing pool and on all cells, and their ratio; planned and unspent strong steps (not run because the \
              episode ended by success, by a terminal failure, or was cut by T) as A-failing / all, — where the cell table \
              does not record them; budget-matched = the A-failing ratio lies in the pre-registered tolerance {}",
-            interval(&b["tolerance"], 2)
+            interval(Some(b.tolerance), 2)
         ),
         columns: [
             "arm",
@@ -171,18 +235,18 @@ fn budget_table(s: &Value) -> Table {
 }
 
 /// Every table the summary supports, in report order.
-pub fn build_tables(s: &Value) -> Vec<Table> {
+pub fn build_tables(s: &Summary) -> Vec<Table> {
     let columns = |names: &[&str]| names.iter().map(|n| n.to_string()).collect::<Vec<_>>();
     let mut rows: Vec<Vec<String>> = Vec::new();
-    for c in s["primary"].as_array().into_iter().flatten() {
-        rows.push(contrast_row(c, "p_holm"));
+    for c in &s.primary {
+        rows.push(ContrastRow::from(c).cells());
         // The net benefit beside B>A, which cannot fail on A's failing pool.
-        if c["name"] == "B>A" && s["net_benefit"]["tested"] == true {
-            rows.push(net_benefit_row(&s["net_benefit"]));
+        if c.name == "B>A" && s.net_benefit.tested {
+            rows.push(net_benefit_row(&s.net_benefit));
         }
     }
-    rows.extend(s["secondary"].as_array().into_iter().flatten().map(|c| {
-        let mut r = contrast_row(c, "p_bh");
+    rows.extend(s.secondary.iter().map(|c| {
+        let mut r = ContrastRow::from(c).cells();
         r[0] = format!("{} (secondary, BH)", r[0]);
         r
     }));
@@ -194,35 +258,35 @@ pub fn build_tables(s: &Value) -> Vec<Table> {
              The net benefit counts, over all cells, A-failures B recovered (B wins) against A-successes B disrupted (other wins); it is won on its BH p alone. \
              budget: whether the other arm's strong steps over B's on the A-failing pool lie in the pre-registered tolerance; \
              a contrast outside it is tested all the same but is not budget-matched",
-            int(&s["n_a_fail"])
+            s.n_a_fail
         ),
         columns: columns(&["contrast", "test", "B wins", "other wins", "p", "mid-P", "adjusted p", "RTR diff", "95% CI", "won", "budget"]),
         rows,
     };
 
-    let harm_rows: Vec<Vec<String>> = s["arms"]
-        .as_object()
-        .into_iter()
-        .flatten()
+    let harm_rows: Vec<Vec<String>> = s
+        .arms
+        .iter()
         .map(|(arm, a)| {
             vec![
                 arm.clone(),
-                int(&a["n"]),
-                num(&a["marginal"], 3),
+                a.n.to_string(),
+                num(a.marginal, 3),
                 // Clopper–Pearson for small cells, Wilson otherwise (the analysis names which).
-                if a["marginal_interval"] == "clopper_pearson" {
-                    format!("{} CP", interval(&a["clopper_pearson"], 3))
-                } else {
-                    interval(&a["wilson"], 3)
+                match a.marginal_interval {
+                    MarginalInterval::ClopperPearson => {
+                        format!("{} CP", interval(a.clopper_pearson, 3))
+                    }
+                    MarginalInterval::Wilson => interval(a.wilson, 3),
                 },
-                int(&a["recovered"]),
-                num(&a["rtr"], 3),
-                interval(&a["rtr_wilson"], 3),
-                int(&a["preserved"]),
-                int(&a["disrupted"]),
-                num(&a["recover_disrupt"], 2),
-                int(&a["net"]),
-                num(&a["duty_cycle"], 3),
+                a.recovered.to_string(),
+                num(a.rtr, 3),
+                interval(a.rtr_wilson, 3),
+                a.preserved.to_string(),
+                a.disrupted.to_string(),
+                num(a.recover_disrupt, 2),
+                a.net.to_string(),
+                num(a.duty_cycle, 3),
             ]
         })
         .collect();
@@ -239,19 +303,19 @@ pub fn build_tables(s: &Value) -> Vec<Table> {
     };
 
     let mut strata_rows = Vec::new();
-    for (name, st) in s["strata"].as_object().into_iter().flatten() {
-        for c in st["primary"].as_array().into_iter().flatten() {
+    for (name, st) in &s.strata {
+        for c in &st.primary {
             strata_rows.push(vec![
                 name.clone(),
-                c["name"].as_str().unwrap_or("?").to_string(),
-                int(&st["n_a_fail"]),
-                int(&c["b_wins"]),
-                int(&c["other_wins"]),
-                p(&c["p"]),
-                p(&c["mid_p"]),
-                num(&c["diff"], 3),
-                interval(&c["ci"], 3),
-                yes_no(&c["floor_met"]),
+                c.name.clone(),
+                st.n_a_fail.to_string(),
+                c.b_wins.to_string(),
+                c.other_wins.to_string(),
+                p(c.p),
+                p(c.mid_p),
+                num(c.diff, 3),
+                interval(c.ci, 3),
+                yes_no(c.floor_met),
             ]);
         }
     }
@@ -268,17 +332,9 @@ pub fn build_tables(s: &Value) -> Vec<Table> {
         name: "kill".into(),
         caption: "Kill criteria (pre-registered): triggered, and why".into(),
         columns: columns(&["criterion", "triggered", "why"]),
-        rows: s["kill"]
-            .as_object()
+        rows: kill_criteria(&s.kill)
             .into_iter()
-            .flatten()
-            .map(|(k, v)| {
-                vec![
-                    k.clone(),
-                    yes_no(&v["triggered"]),
-                    v["why"].as_str().unwrap_or("").to_string(),
-                ]
-            })
+            .map(|(k, v)| vec![k.to_string(), yes_no(v.triggered), v.why.clone()])
             .collect(),
     };
 
@@ -286,28 +342,17 @@ pub fn build_tables(s: &Value) -> Vec<Table> {
         name: "deviations".into(),
         caption: "Deviations from the pre-registration: what, why, effect".into(),
         columns: columns(&["what", "why", "effect"]),
-        rows: s["deviations"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .map(|d| {
-                ["what", "why", "effect"]
-                    .iter()
-                    .map(|k| d[*k].as_str().unwrap_or("").to_string())
-                    .collect()
-            })
+        rows: s
+            .deviations
+            .iter()
+            .map(|d| vec![d.what.clone(), d.why.clone(), d.effect.clone()])
             .collect(),
     };
-    let mut out = vec![confirm, harm];
-    if s["budget"]["arms"].is_object() {
-        out.push(budget_table(s));
-    }
-    out.extend([strata, kill, deviations]);
-    out
+    vec![confirm, harm, budget_table(s), strata, kill, deviations]
 }
 
 /// Writes every table as `NAME.csv`, `NAME.md` and `NAME.tex` into `dir`.
-pub fn write_tables(s: &Value, dir: &Path) -> Result<()> {
+pub fn write_tables(s: &Summary, dir: &Path) -> Result<()> {
     for t in build_tables(s) {
         for (ext, text) in [
             ("csv", t.to_csv()),
@@ -323,55 +368,114 @@ pub fn write_tables(s: &Value, dir: &Path) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
-    use serde_json::json;
+    use aegis_analysis::summary::Unspent;
 
-    fn names(s: &Value) -> Vec<String> {
+    use super::*;
+
+    fn demo() -> Summary {
+        Summary::from_json_str(include_str!("../tests/fixtures/demo-summary.json"))
+            .expect("the demo summary parses")
+    }
+
+    fn names(s: &Summary) -> Vec<String> {
         build_tables(s).into_iter().map(|t| t.name).collect()
     }
 
-    /// A summary written before budget parity existed still renders: no
-    /// budget table, and "—" in the confirm-rtr budget column.
+    /// An untested contrast (its arm absent) and an empty budget block still
+    /// render: "—" for the counts and the interval, and a budget table with no rows.
     #[test]
-    fn a_summary_without_budget_parity_still_renders() {
-        let s = json!({"primary": [{"name": "B>C", "won": true}], "arms": {}, "strata": {}, "kill": {}});
+    fn an_untested_contrast_and_an_empty_budget_still_render() {
+        let mut s = demo();
+        s.budget.arms.clear();
+        s.secondary.clear();
+        s.net_benefit.tested = false;
+        let d = &mut s.primary[2];
+        assert_eq!(d.name, "B>D");
+        (d.b_wins, d.other_wins, d.diff, d.ci) = (None, None, None, None);
+        (d.tested, d.won) = (false, false);
         assert_eq!(
             names(&s),
-            ["confirm-rtr", "harm", "strata", "kill", "deviations"]
+            [
+                "confirm-rtr",
+                "harm",
+                "budget",
+                "strata",
+                "kill",
+                "deviations"
+            ]
         );
-        let confirm = &build_tables(&s)[0];
+        let tables = build_tables(&s);
+        let confirm = &tables[0];
         assert_eq!(confirm.columns.last().unwrap(), "budget");
-        assert_eq!(confirm.rows[0].last().unwrap(), "—");
+        assert_eq!(confirm.rows.len(), 3);
+        assert_eq!(confirm.rows[2][..4], ["B>D", "mcnemar", "—", "—"]);
+        assert_eq!(confirm.rows[2][7..10], ["—", "—", "no"]);
+        assert!(tables[2].rows.is_empty());
     }
 
     #[test]
     fn budget_labels_name_the_reason() {
-        let matched = json!({"matched": true, "ratio_a_fail": 0.991});
-        assert_eq!(budget_label(&matched), "matched (ratio 0.991)");
-        let short = json!({"matched": false, "ratio_a_fail": 0.86});
-        assert_eq!(budget_label(&short), "not budget-matched (ratio 0.860)");
-        let undefined = json!({"matched": false, "ratio_a_fail": null});
         assert_eq!(
-            budget_label(&undefined),
+            budget_label(true, None, Some(0.991)),
+            "matched (ratio 0.991)"
+        );
+        assert_eq!(
+            budget_label(false, None, Some(0.86)),
+            "not budget-matched (ratio 0.860)"
+        );
+        assert_eq!(
+            budget_label(false, None, None),
             "not budget-matched (ratio undefined)"
         );
-        let floor = json!({"matched": false, "ratio_a_fail": 0.0, "note": "weak-only floor"});
-        assert_eq!(budget_label(&floor), "not budget-matched (weak-only floor)");
+        assert_eq!(
+            budget_label(false, Some("weak-only floor"), Some(0.0)),
+            "not budget-matched (weak-only floor)"
+        );
     }
 
     #[test]
     fn the_budget_table_and_the_net_benefit_row() {
-        let s = json!({
-            "primary": [{"name": "B>A", "won": true}, {"name": "B>C", "won": false}],
-            "net_benefit": {"tested": true, "test": "mcnemar", "n_cells": 120, "recovered": 37,
-                            "disrupted": 21, "p": 0.024, "mid_p": 0.018, "p_bh": 0.024, "won": true},
-            "budget": {"tolerance": [0.95, 1.05], "arms": {"C": {
-                "a_fail": {"n_cells": 40, "strong_steps": 1080, "b_strong_steps": 1200, "planned_strong_steps": 1200,
-                           "unspent": {"success": 22, "failure": null, "horizon": 0}},
-                "all": {"n_cells": 60, "strong_steps": 1620, "b_strong_steps": 1800, "planned_strong_steps": 1800,
-                        "unspent": {"success": 62, "failure": null, "horizon": 0}},
-                "ratio_a_fail": 0.9, "ratio_all": 0.9, "matched": false, "note": null}}},
-        });
+        let mut s = demo();
+        s.primary.truncate(2);
+        assert_eq!(s.primary[1].name, "B>C");
+        s.secondary.clear();
+        s.net_benefit = NetBenefit {
+            disrupted: Some(21),
+            mid_p: Some(0.018),
+            n_cells: 120,
+            p: Some(0.024),
+            p_bh: Some(0.024),
+            recovered: Some(37),
+            test: ContrastTest::Mcnemar,
+            tested: true,
+            why: None,
+            won: true,
+        };
+        let sums = |n_cells, strong_steps, b_strong_steps, success| BudgetSums {
+            b_strong_steps: Some(b_strong_steps),
+            n_cells,
+            planned_strong_steps: Some(b_strong_steps),
+            ratio: Some(0.9),
+            strong_steps: Some(strong_steps),
+            unspent: Unspent {
+                failure: None,
+                horizon: Some(0),
+                success: Some(success),
+            },
+        };
+        s.budget.tolerance = [0.95, 1.05];
+        s.budget.arms = [(
+            "C".to_string(),
+            ArmBudget {
+                a_fail: sums(40, 1080, 1200, 22),
+                all: sums(60, 1620, 1800, 62),
+                matched: false,
+                note: None,
+                ratio_a_fail: Some(0.9),
+                ratio_all: Some(0.9),
+            },
+        )]
+        .into();
         assert_eq!(
             names(&s),
             [

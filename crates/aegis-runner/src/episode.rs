@@ -12,7 +12,7 @@
 use std::collections::VecDeque;
 
 use aegis_gate::signals::{chunk_delta, mad_k, stac_var, ChunkShape};
-use aegis_gate::{Event, Gate, Mode, PoolingMode, Probe};
+use aegis_gate::{Gate, Mode, PoolingMode, Probe};
 use aegis_policy::episode::PoolingTap;
 use aegis_policy::{Chunk, Policy, Tap};
 use aegis_streams::{Stream, StreamKey};
@@ -20,6 +20,7 @@ use aegis_world::{Environment, Tabletop};
 
 use crate::arms::{ArmKind, BCell, BReduction, CSchedule, SegmentEnd, Timeline};
 use crate::config::CostSettings;
+use crate::controller::{AlwaysStrong, Boundary, Controller, Gated, Random, Scheduled, WeakOnly};
 use crate::error::{Result, RunnerError};
 use crate::log::EpisodeLog;
 
@@ -215,7 +216,7 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
         },
         recent: VecDeque::new(),
     };
-    let mut arm_stream = keyed(
+    let arm_stream = keyed(
         StreamKey::arm(&task_name, job.seed, job.arm.as_str()),
         job.draw,
     );
@@ -292,25 +293,26 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
     }
 
     let line = Timeline::new(horizon, h, gate.t_min(), cfg.hold);
-    // Strong steps the arm's plan asks for (nominal, H per chunk) and how many
-    // of them fall past T; D's holds until the episode's end add what they ran.
-    let (mut planned, mut planned_past) = (0usize, 0usize);
-    if let Control::Schedule(s) = &job.control {
-        rec.log.planned_fires = s.holds.len();
-        rec.log.schedule_tries = s.tries;
-        rec.log.schedule_fallback = s.fallback;
-        for &(start, hold) in &s.holds {
-            planned += hold * h;
-            planned_past += line.hold_steps(start, hold).1;
+    let mut control: Box<dyn Controller + '_> = match (job.arm, &job.control) {
+        (ArmKind::A, _) => Box::new(WeakOnly),
+        (ArmKind::AlwaysStrong, _) => Box::new(AlwaysStrong),
+        (ArmKind::B | ArmKind::Safe | ArmKind::SecondStrong, _) => Box::new(Gated {
+            episode: gate.episode(),
+            halts_on_fire: job.arm == ArmKind::Safe,
+        }),
+        (ArmKind::C, Control::Schedule(s)) => Box::new(Scheduled::new(s, &line, &mut rec.log)),
+        (ArmKind::D, Control::Random { reduction, cell }) => {
+            Box::new(Random::new(reduction, cell, arm_stream, line))
         }
-    }
-    // D: strong steps when its current hold-until-the-end began.
-    let mut until_end_from: Option<usize> = None;
-    let mut episode = gate.episode();
+        (ArmKind::C | ArmKind::D | ArmKind::Helm, _) => {
+            return Err(RunnerError::Order(format!(
+                "arm {} needs its draws from B",
+                job.arm.as_str()
+            )))
+        }
+    };
     let mut mode = Mode::Weak;
     let mut seg_start = 0usize;
-    let mut hold_left = 0usize;
-    let mut next_scheduled = 0usize;
     let mut c = 0usize;
     let mut done = false;
     while !done {
@@ -318,9 +320,7 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
         if t >= horizon {
             break;
         }
-        let pass = if job.arm == ArmKind::AlwaysStrong {
-            None
-        } else {
+        let pass = if control.reads_weak() {
             let pass = weak_pass(actors, &obs, c, 0, 0)?;
             let m = if job.arm == ArmKind::A {
                 mad(actors, &obs, c, &pass.chunk)?
@@ -329,87 +329,23 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
             };
             rec.boundary(t, &pass, shape, job, m)?;
             Some(pass)
+        } else {
+            None
         };
         let score = pass.as_ref().map_or(f32::NAN, |p| p.score);
-        let before = mode;
-        let eligible = before == Mode::Weak && t >= gate.t_min() && rec.log.fires < gate.k_max();
-        let mut fired = false;
-        let mut returned = false;
-        match job.arm {
-            ArmKind::A => {}
-            ArmKind::AlwaysStrong => mode = Mode::Strong,
-            ArmKind::B | ArmKind::Safe | ArmKind::SecondStrong => {
-                if eligible {
-                    rec.log.eligible_boundaries += 1;
-                }
-                let d = episode.decide(score)?;
-                if d.fault {
-                    rec.log.fault_steps.push(t as i32);
-                }
-                match d.event {
-                    Some(Event::Fire) => fired = true,
-                    Some(Event::Deescalate) => returned = true,
-                    Some(Event::Halt) => {
-                        rec.log.halted = true;
-                        break;
-                    }
-                    None => {}
-                }
-                mode = d.mode;
-            }
-            ArmKind::C | ArmKind::D => {
-                if eligible {
-                    rec.log.eligible_boundaries += 1;
-                }
-                if mode == Mode::Strong && hold_left == 0 {
-                    mode = Mode::Weak;
-                    returned = true;
-                }
-                if mode == Mode::Weak && !returned {
-                    let fire_now = match &job.control {
-                        Control::Schedule(s) => s
-                            .holds
-                            .get(next_scheduled)
-                            .is_some_and(|(start, _)| *start == c),
-                        Control::Random { reduction, .. } => {
-                            eligible && arm_stream.next_open01() < reduction.rate
-                        }
-                        _ => {
-                            return Err(RunnerError::Order(format!(
-                                "arm {} needs its draws from B",
-                                job.arm.as_str()
-                            )))
-                        }
-                    };
-                    if fire_now {
-                        hold_left = match &job.control {
-                            Control::Schedule(s) => s.holds[next_scheduled].1,
-                            Control::Random { reduction, cell } => {
-                                let seg = reduction.draw_segment(cell.bucket, &mut arm_stream);
-                                if seg.end.cut_short() {
-                                    // B's segment was cut by its episode's end:
-                                    // hold until this episode ends.
-                                    until_end_from = Some(rec.log.strong_steps);
-                                    usize::MAX
-                                } else {
-                                    planned += seg.chunks * h;
-                                    planned_past += line.hold_steps(c, seg.chunks).1;
-                                    seg.chunks
-                                }
-                            }
-                            _ => unreachable!("checked above"),
-                        };
-                        next_scheduled += 1;
-                        mode = Mode::Strong;
-                        fired = true;
-                    }
-                }
-                if mode == Mode::Strong {
-                    hold_left -= 1;
-                }
-            }
-            ArmKind::Helm => unreachable!("handled above"),
+        let at = Boundary {
+            c,
+            t,
+            score,
+            eligible: mode == Mode::Weak && t >= gate.t_min() && rec.log.fires < gate.k_max(),
+        };
+        let v = control.decide(&at, mode, &mut rec.log)?;
+        if v.halt_now {
+            rec.log.halted = true;
+            break;
         }
+        mode = v.mode;
+        let (fired, returned) = (v.fired, v.returned);
         if returned {
             rec.log.return_steps.push(t as i32);
             rec.log.segment_chunks.push((c - seg_start) as i32);
@@ -419,7 +355,7 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
             rec.log.fires += 1;
             rec.log.handoff_steps.push(t as i32);
             seg_start = c;
-            if job.arm == ArmKind::Safe {
+            if v.halt_after_fire {
                 rec.log.halted = true;
                 break;
             }
@@ -470,13 +406,11 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
         rec.log.segment_chunks.push((c - seg_start) as i32);
         rec.log.segment_ends.push(ending.code());
     }
-    if let Some(from) = until_end_from {
-        planned += rec.log.strong_steps - from;
-    }
-    if matches!(job.arm, ArmKind::C | ArmKind::D) {
-        account_unspent(&mut rec.log, planned, planned_past, ending)?;
-    } else {
-        rec.log.planned_strong_steps = rec.log.strong_steps;
+    match control.planned(&rec.log) {
+        Some((planned, planned_past)) => {
+            account_unspent(&mut rec.log, planned, planned_past, ending)?
+        }
+        None => rec.log.planned_strong_steps = rec.log.strong_steps,
     }
     if rec.log.halted {
         rec.log.success = false;

@@ -9,6 +9,7 @@
 
 pub mod arms;
 pub mod config;
+mod controller;
 pub mod episode;
 mod error;
 pub mod ledger;

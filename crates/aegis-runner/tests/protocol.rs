@@ -672,13 +672,20 @@ fn every_alpha_of_the_sweep_calibrates_with_its_own_n_min() {
     assert_eq!((c.n_min_for(0.01), c.n_min_for(0.2)), (200, 10));
 }
 
+/// The fixture's probe test-split AUROC (a small split: few distinct values), as
+/// measured by this test; the band allows another CPU's rounding only.
+const PINNED_TEST_AUROC: f64 = 0.85;
+
 #[test]
 fn the_probe_build_reports_its_test_auroc_and_the_tables_have_the_documented_columns() {
     let f = fixture();
     let run = RunDir::open(&f.full, None).unwrap();
     let r = protocol::probe_report(&run).unwrap();
     let auc = r["test"]["early_auroc"].as_f64().unwrap();
-    assert!((0.0..=1.0).contains(&auc));
+    assert!(
+        (auc - PINNED_TEST_AUROC).abs() < 0.03,
+        "AUROC {auc}, pinned {PINNED_TEST_AUROC}"
+    );
     assert!(r["test"]["delong_ci"][0].as_f64().unwrap() <= auc);
     assert!(
         r["live_feature"]["mean_std"].as_f64().unwrap()

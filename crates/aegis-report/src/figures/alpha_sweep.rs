@@ -2,7 +2,7 @@
 
 use super::*;
 
-pub(super) struct AlphaSweep<'a>(pub(super) &'a Value);
+pub(super) struct AlphaSweep<'a>(pub(super) &'a Summary);
 
 impl Plot for AlphaSweep<'_> {
     fn name(&self) -> &'static str {
@@ -19,17 +19,18 @@ impl Plot for AlphaSweep<'_> {
     ) -> std::result::Result<(), String> {
         // (α, duty cycle, RTR, Wilson interval, headline)
         type Point = (f64, f64, f64, Option<(f64, f64)>, bool);
-        let points: Vec<Point> = self.0["alpha_sweep"]
-            .as_array()
-            .into_iter()
+        let points: Vec<Point> = self
+            .0
+            .alpha_sweep
+            .iter()
             .flatten()
             .filter_map(|p| {
                 Some((
-                    f(&p["alpha"])?,
-                    f(&p["duty_cycle"])?,
-                    f(&p["rtr"])?,
-                    pair(&p["rtr_wilson"]),
-                    p["headline"] == true,
+                    p.alpha,
+                    p.duty_cycle?,
+                    p.rtr?,
+                    pair(p.rtr_wilson),
+                    p.headline,
                 ))
             })
             .collect();

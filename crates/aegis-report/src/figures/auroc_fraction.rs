@@ -2,7 +2,7 @@
 
 use super::*;
 
-pub(super) struct AurocByFraction<'a>(pub(super) &'a Value);
+pub(super) struct AurocByFraction<'a>(pub(super) &'a Summary);
 
 impl Plot for AurocByFraction<'_> {
     fn name(&self) -> &'static str {
@@ -43,27 +43,21 @@ impl Plot for AurocByFraction<'_> {
                 GREY.stroke_width(2),
             ))
             .map_err(e)?;
-        let primary = self.0["auroc"]["signal"].as_str();
+        let auroc = self.0.auroc.as_ref();
+        let primary = auroc.map(|a| a.signal.as_str());
         let mut others = [ORANGE, GREEN, RED].into_iter().cycle();
-        for (name, sig) in self.0["auroc"]["signals"].as_object().into_iter().flatten() {
+        for (name, sig) in auroc.into_iter().flat_map(|a| &a.signals) {
             let colour = if Some(name.as_str()) == primary {
                 BLUE
             } else {
                 others.next().expect("cycle")
             };
-            let rows: Vec<&Value> = sig["by_fraction"]
-                .as_array()
-                .into_iter()
-                .flatten()
-                .collect();
+            let rows = &sig.by_fraction;
             let band: Vec<(f64, f64, f64)> = rows
                 .iter()
                 .filter_map(|r| {
-                    Some((
-                        f(&r["fraction"])?,
-                        pair(&r["cluster_ci"])?.0,
-                        pair(&r["cluster_ci"])?.1,
-                    ))
+                    let (lo, hi) = pair(r.cluster_ci)?;
+                    Some((r.fraction, lo, hi))
                 })
                 .collect();
             if !band.is_empty() {
@@ -78,7 +72,7 @@ impl Plot for AurocByFraction<'_> {
             }
             let line: Vec<(f64, f64)> = rows
                 .iter()
-                .filter_map(|r| Some((f(&r["fraction"])?, f(&r["auroc"])?)))
+                .filter_map(|r| Some((r.fraction, r.auroc?)))
                 .collect();
             chart
                 .draw_series(LineSeries::new(line.clone(), colour.stroke_width(3)))

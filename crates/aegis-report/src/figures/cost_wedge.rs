@@ -2,7 +2,7 @@
 
 use super::*;
 
-pub(super) struct CostWedge<'a>(pub(super) &'a Value);
+pub(super) struct CostWedge<'a>(pub(super) &'a Summary);
 
 impl Plot for CostWedge<'_> {
     fn name(&self) -> &'static str {
@@ -17,13 +17,14 @@ impl Plot for CostWedge<'_> {
         &self,
         area: &DrawingArea<DB, Shift>,
     ) -> std::result::Result<(), String> {
-        let costs = &self.0["settings"]["costs"];
-        let (cw, cp, cs) = (
-            f(&costs["weak"]).unwrap_or(0.45),
-            f(&costs["probe"]).unwrap_or(0.0),
-            f(&costs["strong"]).unwrap_or(4.14),
-        );
-        let rho = f(&self.0["arms"]["B"]["duty_cycle"]).ok_or("B's duty cycle is unknown")?;
+        let costs = &self.0.settings.costs;
+        let (cw, cp, cs) = (costs.weak, costs.probe, costs.strong);
+        let rho = self
+            .0
+            .arms
+            .get("B")
+            .and_then(|b| b.duty_cycle)
+            .ok_or("B's duty cycle is unknown")?;
         let top = cs.max(cw + cp + rho * cs) * 1.15;
         let mut chart = cartesian(
             area,

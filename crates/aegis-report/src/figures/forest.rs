@@ -2,7 +2,7 @@
 
 use super::*;
 
-pub(super) struct Forest<'a>(pub(super) &'a Value);
+pub(super) struct Forest<'a>(pub(super) &'a Summary);
 
 impl Plot for Forest<'_> {
     fn name(&self) -> &'static str {
@@ -16,21 +16,11 @@ impl Plot for Forest<'_> {
         &self,
         area: &DrawingArea<DB, Shift>,
     ) -> std::result::Result<(), String> {
-        let tasks: Vec<&Value> = self.0["per_task"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .collect();
+        let tasks = &self.0.per_task;
         let rows = tasks.len() as f64 + 1.0;
         let names: Vec<String> = tasks
             .iter()
-            .map(|t| {
-                format!(
-                    "{} (n={})",
-                    t["task"].as_str().unwrap_or("?"),
-                    t["n_a_fail"]
-                )
-            })
+            .map(|t| format!("{} (n={})", t.task, t.n_a_fail))
             .collect();
         let names: Vec<String> = std::iter::once("pooled".to_string()).chain(names).collect();
         // Room for the longest task name (about 7 px per character at the tick font).
@@ -65,7 +55,8 @@ impl Plot for Forest<'_> {
             .map_err(e)?;
         for (k, t) in tasks.iter().enumerate() {
             let y = (k + 1) as f64;
-            if let (Some(rtr), Some((lo, hi))) = (f(&t["rtr"]), pair(&t["wilson"])) {
+            if let Some((lo, hi)) = pair(t.wilson) {
+                let rtr = t.rtr;
                 chart
                     .draw_series(std::iter::once(PathElement::new(
                         vec![(lo, y), (hi, y)],
@@ -80,8 +71,10 @@ impl Plot for Forest<'_> {
                     .map_err(e)?;
             }
         }
-        let b = &self.0["arms"]["B"];
-        if let (Some(rtr), Some((lo, hi))) = (f(&b["rtr"]), pair(&b["rtr_wilson"])) {
+        let b = self.0.arms.get("B");
+        if let (Some(rtr), Some((lo, hi))) =
+            (b.and_then(|b| b.rtr), pair(b.and_then(|b| b.rtr_wilson)))
+        {
             chart
                 .draw_series(std::iter::once(Polygon::new(
                     vec![(lo, 0.0), (rtr, 0.3), (hi, 0.0), (rtr, -0.3)],

@@ -1,6 +1,8 @@
 //! What every figure shares: the embedded font, the page size and palette, the
 //! Cartesian frame with its margins, the legend and the error bar.
 
+use aegis_analysis::summary::Bounds;
+
 use super::*;
 
 pub(super) const FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
@@ -15,12 +17,9 @@ pub(super) fn e<E: std::fmt::Display>(err: E) -> String {
     err.to_string()
 }
 
-pub(super) fn f(v: &Value) -> Option<f64> {
-    v.as_f64()
-}
-
-pub(super) fn pair(v: &Value) -> Option<(f64, f64)> {
-    Some((v.get(0)?.as_f64()?, v.get(1)?.as_f64()?))
+/// An interval of the summary as plotters' `(lo, hi)`.
+pub(super) fn pair(v: Option<Bounds>) -> Option<(f64, f64)> {
+    v.map(|[lo, hi]| (lo, hi))
 }
 
 pub(super) fn arm_label(arm: &str) -> String {

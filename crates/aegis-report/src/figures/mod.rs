@@ -1,14 +1,15 @@
-//! The figures of design §7, drawn with plotters from `summary.json`, each as
-//! PNG and SVG. Text uses DejaVu Sans, embedded (no system fonts needed).
+//! The figures of design §7, drawn with plotters from the typed `summary.json`
+//! ([`Summary`]), each as PNG and SVG. Text uses DejaVu Sans, embedded (no
+//! system fonts needed).
 //!
 //! `layout` holds what the figures share; each figure is one file.
 
 use std::path::Path;
 
+use aegis_analysis::Summary;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::{register_font, FontStyle};
-use serde_json::Value;
 
 use crate::{ReportError, Result};
 
@@ -140,7 +141,7 @@ fn encode_png(rgb: &[u8]) -> std::result::Result<Vec<u8>, png::EncodingError> {
 /// Draws every figure the summary supports into `dir` (PNG and SVG) and returns them.
 /// Figures whose data is absent (no scores, no replicate draws) are skipped and
 /// listed in the second return value with the reason.
-pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>)> {
+pub fn write_figures(s: &Summary, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>)> {
     // plotters keeps its fonts in a process-wide registry; registering the same
     // embedded bytes again is harmless.
     register_font("sans-serif", FontStyle::Normal, FONT).map_err(|_| ReportError::Figure {
@@ -155,7 +156,7 @@ pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>
         Box::new(|rgb| render(&StrataBars(s), dir, rgb)),
     ];
     let mut skipped = Vec::new();
-    if s["auroc"]["early_window"].is_object() {
+    if s.auroc.as_ref().is_some_and(|a| a.early_window.is_some()) {
         jobs.push(Box::new(|rgb| render(&Roc(s), dir, rgb)));
         jobs.push(Box::new(|rgb| render(&AurocByFraction(s), dir, rgb)));
     } else {
@@ -163,7 +164,7 @@ pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>
             skipped.push(Skipped::new(n, "no step-score table (--scores) was given"));
         }
     }
-    if s["arms"]["B"]["duty_cycle"].is_number() {
+    if s.arms.get("B").is_some_and(|b| b.duty_cycle.is_some()) {
         jobs.push(Box::new(|rgb| render(&CostWedge(s), dir, rgb)));
     } else {
         skipped.push(Skipped::new(
@@ -171,7 +172,10 @@ pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>
             "needs B's steps and strong_steps in the cell table",
         ));
     }
-    if s["robustness"]["contrasts"].is_object() {
+    if matches!(
+        s.robustness,
+        aegis_analysis::summary::Robustness::Redrawn(_)
+    ) {
         jobs.push(Box::new(|rgb| render(&Robustness(s), dir, rgb)));
     } else {
         skipped.push(Skipped::new(
@@ -179,9 +183,9 @@ pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>
             "no cell carries more than one draw",
         ));
     }
-    if s["trajectory_strip"]["episodes"]
-        .as_array()
-        .is_some_and(|e| !e.is_empty())
+    if s.trajectory_strip
+        .as_ref()
+        .is_some_and(|t| !t.episodes.is_empty())
     {
         jobs.push(Box::new(|rgb| render(&Strip(s), dir, rgb)));
     } else {
@@ -190,7 +194,7 @@ pub fn write_figures(s: &Value, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>
             "needs per-step traces (--traces), which a cell table does not carry",
         ));
     }
-    if s["alpha_sweep"].as_array().is_some_and(|p| p.len() >= 2) {
+    if s.alpha_sweep.as_ref().is_some_and(|p| p.len() >= 2) {
         jobs.push(Box::new(|rgb| render(&AlphaSweep(s), dir, rgb)));
     } else {
         skipped.push(Skipped::new(

@@ -2,7 +2,7 @@
 
 use super::*;
 
-pub(super) struct RecoveryCompute<'a>(pub(super) &'a Value);
+pub(super) struct RecoveryCompute<'a>(pub(super) &'a Summary);
 
 impl Plot for RecoveryCompute<'_> {
     fn name(&self) -> &'static str {
@@ -32,8 +32,8 @@ impl Plot for RecoveryCompute<'_> {
             .draw()
             .map_err(e)?;
         let mut placed: Vec<(f64, f64)> = Vec::new();
-        for (arm, a) in self.0["arms"].as_object().into_iter().flatten() {
-            let (Some(rho), Some(rtr)) = (f(&a["duty_cycle"]), f(&a["rtr"])) else {
+        for (arm, a) in &self.0.arms {
+            let (Some(rho), Some(rtr)) = (a.duty_cycle, a.rtr) else {
                 continue;
             };
             // Stack labels of points that sit on top of each other; keep the
@@ -45,7 +45,7 @@ impl Plot for RecoveryCompute<'_> {
             placed.push((rho, rtr));
             let label_x = if rho > 0.8 { rho - 0.16 } else { rho + 0.015 };
             let label_y = rtr + 0.03 + 0.045 * crowd as f64;
-            if let Some((lo, hi)) = pair(&a["rtr_wilson"]) {
+            if let Some((lo, hi)) = pair(a.rtr_wilson) {
                 error_bar(&mut chart, rho, lo, hi, 0.008)?;
             }
             let colour = if arm == "B" { BLUE } else { GREY };

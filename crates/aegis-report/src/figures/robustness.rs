@@ -1,47 +1,57 @@
 //! Replicate robustness: the contrasts over redraws.
 
+use aegis_analysis::summary::{RobustContrast, Robustness as Replicates};
+
 use super::*;
 
-pub(super) struct Robustness<'a>(pub(super) &'a Value);
+pub(super) struct Robustness<'a>(pub(super) &'a Summary);
+
+impl Robustness<'_> {
+    /// Redraws configured and cells whose arms carry different draw indices.
+    fn counts(&self) -> (u64, u64) {
+        match &self.0.robustness {
+            Replicates::Redrawn(r) => (r.redraws, r.unaligned_cells),
+            Replicates::NoReplicates(r) => (r.redraws, r.unaligned_cells),
+        }
+    }
+
+    /// Each primary gap's distribution, by contrast (none when nothing was redrawn).
+    fn contrasts(&self) -> Vec<(&String, &RobustContrast)> {
+        match &self.0.robustness {
+            Replicates::Redrawn(r) => r.contrasts.iter().collect(),
+            Replicates::NoReplicates(_) => Vec::new(),
+        }
+    }
+}
 
 impl Plot for Robustness<'_> {
     fn name(&self) -> &'static str {
         "robustness"
     }
     fn caption(&self) -> String {
-        let r = &self.0["robustness"];
-        let pairing = match r["unaligned_cells"].as_u64() {
-            Some(0) => " The draw index is shared by every arm of a cell, so the CRN pairing holds.".to_string(),
-            Some(n) => format!(
+        let (redraws, unaligned) = self.counts();
+        let pairing = match unaligned {
+            0 => " The draw index is shared by every arm of a cell, so the CRN pairing holds.".to_string(),
+            n => format!(
                 " The draw index is shared by every arm of a cell, except on {n} cell(s) whose arms carry different draw indices: \
                  those are picked independently per arm, without the CRN pairing."
             ),
-            None => String::new(),
         };
         format!(
             "Replicate robustness: the distribution of each primary RTR gap over {} redraws of one available draw per cell.{pairing}",
-            r["redraws"]
+            redraws
         )
     }
     fn draw<DB: DrawingBackend>(
         &self,
         area: &DrawingArea<DB, Shift>,
     ) -> std::result::Result<(), String> {
-        let contrasts: Vec<(&String, &Value)> = self.0["robustness"]["contrasts"]
-            .as_object()
-            .into_iter()
-            .flatten()
-            .collect();
+        let contrasts = self.contrasts();
         let panels = area.split_evenly((1, contrasts.len().max(1)));
         for ((name, c), panel) in contrasts.iter().zip(panels.iter()) {
-            let h = &c["histogram"];
-            let (lo, width) = (f(&h["lo"]).unwrap_or(0.0), f(&h["width"]).unwrap_or(1.0));
-            let counts: Vec<f64> = h["counts"]
-                .as_array()
-                .into_iter()
-                .flatten()
-                .filter_map(Value::as_f64)
-                .collect();
+            let h = &c.histogram;
+            let (lo, width) = (h.lo, h.width);
+            let counts: Vec<f64> = h.counts.iter().map(|&n| n as f64).collect();
             let top = counts.iter().cloned().fold(1.0, f64::max) * 1.1;
             let hi = lo + width * counts.len() as f64;
             let mut chart = cartesian(

@@ -2,21 +2,23 @@
 
 use super::*;
 
-pub(super) struct Roc<'a>(pub(super) &'a Value);
+pub(super) struct Roc<'a>(pub(super) &'a Summary);
 
 impl Plot for Roc<'_> {
     fn name(&self) -> &'static str {
         "roc"
     }
     fn caption(&self) -> String {
-        let e = &self.0["auroc"]["early_window"];
+        // Drawn only when the early window is defined (`write_figures`).
+        let auroc = self.0.auroc.as_ref();
+        let e = auroc.and_then(|a| a.early_window.as_ref());
         format!(
             "Early-window ROC of the {} signal (episode score = mean of its steps with t ≤ 0.3T), over {} episodes: \
              AUROC {:.3}, DeLong 95% CI {}.",
-            self.0["auroc"]["signal"].as_str().unwrap_or("probe"),
-            e["n_episodes"],
-            e["auroc"].as_f64().unwrap_or(f64::NAN),
-            pair(&e["delong_ci"]).map_or("—".into(), |(l, h)| format!("[{l:.3}, {h:.3}]"))
+            auroc.map_or("probe", |a| a.signal.as_str()),
+            e.map_or("no".into(), |e| e.n_episodes.to_string()),
+            e.and_then(|e| e.auroc).unwrap_or(f64::NAN),
+            pair(e.and_then(|e| e.delong_ci)).map_or("—".into(), |(l, h)| format!("[{l:.3}, {h:.3}]"))
         )
     }
     fn draw<DB: DrawingBackend>(
@@ -35,19 +37,21 @@ impl Plot for Roc<'_> {
         chart
             .draw_series(LineSeries::new(vec![(0.0, 0.0), (1.0, 1.0)], GREY))
             .map_err(e)?;
-        for (name, sig) in self.0["auroc"]["signals"].as_object().into_iter().flatten() {
-            let points: Vec<(f64, f64)> = sig["early_window"]["roc"]
-                .as_array()
-                .into_iter()
+        let auroc = self.0.auroc.as_ref();
+        for (name, sig) in auroc.into_iter().flat_map(|a| &a.signals) {
+            let points: Vec<(f64, f64)> = sig
+                .early_window
+                .roc
+                .iter()
                 .flatten()
-                .filter_map(pair)
+                .map(|&[fpr, tpr]| (fpr, tpr))
                 .collect();
-            let colour = if Some(name.as_str()) == self.0["auroc"]["signal"].as_str() {
+            let colour = if Some(name.as_str()) == auroc.map(|a| a.signal.as_str()) {
                 BLUE
             } else {
                 ORANGE
             };
-            let auc = sig["early_window"]["auroc"].as_f64().unwrap_or(f64::NAN);
+            let auc = sig.early_window.auroc.unwrap_or(f64::NAN);
             chart
                 .draw_series(LineSeries::new(points, colour.stroke_width(3)))
                 .map_err(e)?

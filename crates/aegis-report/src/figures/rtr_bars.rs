@@ -2,7 +2,7 @@
 
 use super::*;
 
-pub(super) struct RtrBars<'a>(pub(super) &'a Value);
+pub(super) struct RtrBars<'a>(pub(super) &'a Summary);
 
 impl Plot for RtrBars<'_> {
     fn name(&self) -> &'static str {
@@ -11,7 +11,7 @@ impl Plot for RtrBars<'_> {
     fn caption(&self) -> String {
         format!(
             "Recovered-task rate per arm on the {} cells where weak-only A failed (bars), with Wilson 95% intervals.",
-            self.0["n_a_fail"]
+            self.0.n_a_fail
         )
     }
     fn draw<DB: DrawingBackend>(
@@ -20,11 +20,11 @@ impl Plot for RtrBars<'_> {
     ) -> std::result::Result<(), String> {
         // (arm, RTR, Wilson interval)
         type Bar = (String, f64, Option<(f64, f64)>);
-        let arms: Vec<Bar> = self.0["arms"]
-            .as_object()
-            .into_iter()
-            .flatten()
-            .filter_map(|(k, a)| Some((k.clone(), f(&a["rtr"])?, pair(&a["rtr_wilson"]))))
+        let arms: Vec<Bar> = self
+            .0
+            .arms
+            .iter()
+            .filter_map(|(k, a)| Some((k.clone(), a.rtr?, pair(a.rtr_wilson))))
             .collect();
         let n = arms.len().max(1) as f64;
         let mut chart = cartesian(

@@ -2,7 +2,7 @@
 
 use super::*;
 
-pub(super) struct StrataBars<'a>(pub(super) &'a Value);
+pub(super) struct StrataBars<'a>(pub(super) &'a Summary);
 
 impl Plot for StrataBars<'_> {
     fn name(&self) -> &'static str {
@@ -18,21 +18,20 @@ impl Plot for StrataBars<'_> {
         area: &DrawingArea<DB, Shift>,
     ) -> std::result::Result<(), String> {
         let strata = ["easy", "medium", "hard"];
+        let contrasts = |st: &str| {
+            self.0
+                .strata
+                .get(st)
+                .into_iter()
+                .flat_map(|s| s.primary.iter())
+        };
         // The y range covers every drawn bar and interval, at least [−0.5, 1].
         let (mut y_lo, mut y_hi) = (-0.5f64, 1.0f64);
         for st in strata {
-            for c in self.0["strata"][st]["primary"]
-                .as_array()
-                .into_iter()
-                .flatten()
-            {
-                for v in [
-                    f(&c["diff"]),
-                    c["ci"].get(0).and_then(Value::as_f64),
-                    c["ci"].get(1).and_then(Value::as_f64),
-                ]
-                .into_iter()
-                .flatten()
+            for c in contrasts(st) {
+                for v in [c.diff, c.ci.map(|ci| ci[0]), c.ci.map(|ci| ci[1])]
+                    .into_iter()
+                    .flatten()
                 {
                     y_lo = y_lo.min(v - 0.05);
                     y_hi = y_hi.max(v + 0.05);
@@ -71,19 +70,13 @@ impl Plot for StrataBars<'_> {
         let colours = [BLUE, GREEN, ORANGE];
         let slot = |name: &str| ["B>A", "B>C", "B>D"].iter().position(|n| *n == name);
         for (si, st) in strata.iter().enumerate() {
-            for c in self.0["strata"][*st]["primary"]
-                .as_array()
-                .into_iter()
-                .flatten()
-            {
-                let (Some(diff), Some(ci)) =
-                    (f(&c["diff"]), slot(c["name"].as_str().unwrap_or("")))
-                else {
+            for c in contrasts(st) {
+                let (Some(diff), Some(ci)) = (c.diff, slot(&c.name)) else {
                     continue;
                 };
                 let x = si as f64 - 0.25 + 0.25 * ci as f64;
                 let colour = colours[ci];
-                let style = if c["floor_met"] == true {
+                let style = if c.floor_met {
                     colour.filled()
                 } else {
                     colour.stroke_width(2)
@@ -94,7 +87,7 @@ impl Plot for StrataBars<'_> {
                         style,
                     )))
                     .map_err(e)?;
-                if let Some((lo, hi)) = pair(&c["ci"]) {
+                if let Some((lo, hi)) = pair(c.ci) {
                     error_bar(&mut chart, x, lo, hi, 0.04)?;
                 }
             }

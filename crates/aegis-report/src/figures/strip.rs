@@ -1,8 +1,10 @@
 //! The per-step trajectory strip of selected episodes.
 
+use aegis_analysis::summary::StripEpisode;
+
 use super::*;
 
-pub(super) struct Strip<'a>(pub(super) &'a Value);
+pub(super) struct Strip<'a>(pub(super) &'a Summary);
 
 impl Plot for Strip<'_> {
     fn name(&self) -> &'static str {
@@ -17,28 +19,22 @@ impl Plot for Strip<'_> {
         &self,
         area: &DrawingArea<DB, Shift>,
     ) -> std::result::Result<(), String> {
-        let episodes: Vec<&Value> = self.0["trajectory_strip"]["episodes"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .collect();
+        let episodes: &[StripEpisode] = self
+            .0
+            .trajectory_strip
+            .as_ref()
+            .map_or(&[], |t| &t.episodes);
         let rows = episodes.len().max(1) as f64;
-        let numbers = |ep: &Value, key: &str| -> Vec<f64> {
-            ep[key]
-                .as_array()
-                .into_iter()
-                .flatten()
-                .filter_map(Value::as_f64)
-                .collect()
-        };
+        let steps_of = |v: &[u64]| -> Vec<f64> { v.iter().map(|&t| t as f64).collect() };
         let max_step = episodes
             .iter()
-            .flat_map(|ep| numbers(ep, "step"))
+            .flat_map(|ep| steps_of(&ep.step))
             .fold(1.0, f64::max)
             + 1.0;
+        // Faults (null scores) are drawn black and stay out of the colour scale.
         let scores: Vec<f64> = episodes
             .iter()
-            .flat_map(|ep| numbers(ep, "score"))
+            .flat_map(|ep| ep.score.iter().flatten().copied())
             .collect();
         let (lo, hi) = scores
             .iter()
@@ -49,17 +45,12 @@ impl Plot for Strip<'_> {
         let labels: Vec<String> = episodes
             .iter()
             .map(|ep| {
-                let outcome = match ep["success"].as_bool() {
+                let outcome = match ep.success {
                     Some(true) => "✓",
                     Some(false) => "✗",
                     None => "?",
                 };
-                format!(
-                    "{}/{} {} {outcome}",
-                    ep["task"].as_str().unwrap_or("?"),
-                    ep["seed"],
-                    ep["arm"].as_str().unwrap_or("?")
-                )
+                format!("{}/{} {} {outcome}", ep.task, ep.seed, ep.arm)
             })
             .collect();
         // Room for the longest label (about 7 px per character at the tick font).
@@ -97,12 +88,11 @@ impl Plot for Strip<'_> {
             .map_err(e)?;
         for (k, ep) in episodes.iter().enumerate() {
             let y = (episodes.len() - 1 - k) as f64;
-            let steps = numbers(ep, "step");
-            let score = ep["score"].as_array().cloned().unwrap_or_default();
-            let strong = ep["strong"].as_array().cloned().unwrap_or_default();
+            let steps = steps_of(&ep.step);
+            let (score, strong) = (&ep.score, &ep.strong);
             chart
                 .draw_series(steps.iter().enumerate().map(|(i, x)| {
-                    let colour = match score.get(i).and_then(Value::as_f64) {
+                    let colour = match score.get(i).copied().flatten() {
                         Some(v) => {
                             let r = ((v - lo) / span).clamp(0.0, 1.0);
                             RGBColor(
@@ -121,7 +111,7 @@ impl Plot for Strip<'_> {
                     steps
                         .iter()
                         .enumerate()
-                        .filter(|(i, _)| strong.get(*i).and_then(Value::as_u64) == Some(1))
+                        .filter(|(i, _)| strong.get(*i) == Some(&1))
                         .map(|(_, x)| {
                             Rectangle::new([(*x, y - 0.42), (*x + 1.0, y - 0.3)], GREEN.filled())
                         }),
@@ -129,7 +119,7 @@ impl Plot for Strip<'_> {
                 .map_err(e)?;
             chart
                 .draw_series(
-                    numbers(ep, "fire")
+                    steps_of(&ep.fire)
                         .into_iter()
                         .map(|x| TriangleMarker::new((x + 0.5, y + 0.36), 7, BLACK.filled())),
                 )

@@ -1,0 +1,96 @@
+//! The whole report from the demo `summary.json`, read through the typed
+//! `Summary`: every figure and table the demo supports is written and non-empty.
+
+use std::path::Path;
+
+use aegis_analysis::Summary;
+
+/// The figures the demo summary supports (it has scores, traces, an α sweep
+/// and B's duty cycle, but no replicate draws).
+const FIGURES: [&str; 9] = [
+    "rtr-bars",
+    "recovery-compute",
+    "forest",
+    "strata",
+    "roc",
+    "auroc-fraction",
+    "cost-wedge",
+    "trajectory-strip",
+    "alpha-sweep",
+];
+
+const TABLES: [&str; 6] = [
+    "confirm-rtr",
+    "harm",
+    "budget",
+    "strata",
+    "kill",
+    "deviations",
+];
+
+fn demo() -> Summary {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/demo-summary.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    Summary::from_json_str(&text).unwrap()
+}
+
+fn non_empty(dir: &Path, file: &str) {
+    let path = dir.join(file);
+    let len = std::fs::metadata(&path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .len();
+    assert!(len > 0, "{} is empty", path.display());
+}
+
+#[test]
+fn the_demo_summary_renders_every_figure_and_table() {
+    let dir = tempfile::tempdir().unwrap();
+    aegis_report::write_report(&demo(), dir.path()).unwrap();
+    for name in FIGURES {
+        for ext in ["png", "svg"] {
+            non_empty(dir.path(), &format!("{name}.{ext}"));
+        }
+    }
+    for name in TABLES {
+        for ext in ["csv", "md", "tex"] {
+            non_empty(dir.path(), &format!("{name}.{ext}"));
+        }
+    }
+    non_empty(dir.path(), "report.html");
+    non_empty(dir.path(), "report.md");
+
+    // No replicate draws: the robustness figure is skipped, and says why.
+    assert!(!dir.path().join("robustness.png").exists());
+    let html = std::fs::read_to_string(dir.path().join("report.html")).unwrap();
+    assert!(html.contains("<li><b>robustness</b>: no cell carries more than one draw</li>"));
+    for name in FIGURES {
+        assert!(html.contains(&format!("<figure id=\"{name}\">")), "{name}");
+    }
+    for name in TABLES {
+        assert!(html.contains(&format!("<table id=\"{name}\">")), "{name}");
+    }
+}
+
+#[test]
+fn the_figures_and_tables_follow_the_summary() {
+    let s = demo();
+    let dir = tempfile::tempdir().unwrap();
+    let (figures, skipped) = aegis_report::write_figures(&s, dir.path()).unwrap();
+    let names: Vec<&str> = figures.iter().map(|f| f.name.as_str()).collect();
+    assert_eq!(names, FIGURES);
+    assert_eq!(
+        skipped.iter().map(|k| k.name.as_str()).collect::<Vec<_>>(),
+        ["robustness"]
+    );
+    assert!(figures[0]
+        .caption
+        .contains(&format!("on the {} cells", s.n_a_fail)));
+    let tables = aegis_report::build_tables(&s);
+    assert_eq!(
+        tables.iter().map(|t| t.name.as_str()).collect::<Vec<_>>(),
+        TABLES
+    );
+    // One harm row per arm that ran, in the summary's (sorted) order.
+    let arms: Vec<&str> = tables[1].rows.iter().map(|r| r[0].as_str()).collect();
+    assert_eq!(arms, s.arms.keys().map(String::as_str).collect::<Vec<_>>());
+}

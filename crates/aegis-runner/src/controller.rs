@@ -1,0 +1,292 @@
+//! One controller per arm: what an arm decides at a chunk boundary, behind the
+//! small [`Controller`] trait that [`crate::episode::run`] drives (design §4).
+//!
+//! - [`WeakOnly`] (A) never hands over; [`AlwaysStrong`] never reads the weak
+//!   policy's score and runs the strong policy throughout.
+//! - [`Gated`] (B, safe, second_strong) asks the runtime gate of `aegis-gate`,
+//!   unchanged; safe halts where B would hand over.
+//! - [`Scheduled`] (C) replays its budget-matched schedule; [`Random`] (D) fires
+//!   at B's pooled rate per eligible boundary and draws each hold jointly with
+//!   how B's segment ended.
+//!
+//! HELM rolls back rather than hands over and has its own loop
+//! (`episode::run_helm`).
+
+use aegis_gate::{EpisodeGate, Event, Mode};
+use aegis_streams::Stream;
+
+use crate::arms::{BCell, BReduction, CSchedule, Timeline};
+use crate::error::Result;
+use crate::log::EpisodeLog;
+
+/// A boundary as the controller sees it.
+pub(crate) struct Boundary {
+    /// Chunk index `c`.
+    pub(crate) c: usize,
+    /// Its step `t = cH`.
+    pub(crate) t: usize,
+    /// The weak policy's score (NaN where none was read).
+    pub(crate) score: f32,
+    /// Whether a hand-over may start here: weak mode, `t ≥ t_min`, fires `< K_max`.
+    pub(crate) eligible: bool,
+}
+
+/// What the arm decided at a boundary.
+pub(crate) struct Verdict {
+    /// Whose chunk runs from here.
+    pub(crate) mode: Mode,
+    /// A hand-over starts here.
+    pub(crate) fired: bool,
+    /// A strong segment ended here (back to weak).
+    pub(crate) returned: bool,
+    /// Stop the episode now, before recording this boundary (a gate halt).
+    pub(crate) halt_now: bool,
+    /// Stop the episode after recording a fire (safe).
+    pub(crate) halt_after_fire: bool,
+}
+
+impl Default for Verdict {
+    /// Weak, nothing happens.
+    fn default() -> Self {
+        Verdict {
+            mode: Mode::Weak,
+            fired: false,
+            returned: false,
+            halt_now: false,
+            halt_after_fire: false,
+        }
+    }
+}
+
+/// An arm's rule at each boundary.
+pub(crate) trait Controller {
+    /// Whether the weak policy runs and is scored at the boundaries.
+    fn reads_weak(&self) -> bool {
+        true
+    }
+
+    /// Decides boundary `at` given the current `mode`; may count eligible
+    /// boundaries and faults in `log`.
+    fn decide(&mut self, at: &Boundary, mode: Mode, log: &mut EpisodeLog) -> Result<Verdict>;
+
+    /// For C and D: the strong steps the plan asked for and how many of them
+    /// fall past T, given the finished episode's log.
+    fn planned(&self, _log: &EpisodeLog) -> Option<(usize, usize)> {
+        None
+    }
+}
+
+/// A: the weak policy alone.
+pub(crate) struct WeakOnly;
+
+impl Controller for WeakOnly {
+    fn decide(&mut self, _: &Boundary, _: Mode, _: &mut EpisodeLog) -> Result<Verdict> {
+        Ok(Verdict::default())
+    }
+}
+
+/// always_strong: the strong policy on every chunk.
+pub(crate) struct AlwaysStrong;
+
+impl Controller for AlwaysStrong {
+    fn reads_weak(&self) -> bool {
+        false
+    }
+
+    fn decide(&mut self, _: &Boundary, _: Mode, _: &mut EpisodeLog) -> Result<Verdict> {
+        Ok(Verdict {
+            mode: Mode::Strong,
+            ..Verdict::default()
+        })
+    }
+}
+
+/// B, safe and second_strong: the runtime gate decides.
+pub(crate) struct Gated<'g> {
+    pub(crate) episode: EpisodeGate<'g>,
+    /// safe: stop where B would hand over.
+    pub(crate) halts_on_fire: bool,
+}
+
+impl Controller for Gated<'_> {
+    fn decide(&mut self, at: &Boundary, _: Mode, log: &mut EpisodeLog) -> Result<Verdict> {
+        if at.eligible {
+            log.eligible_boundaries += 1;
+        }
+        let d = self.episode.decide(at.score)?;
+        if d.fault {
+            log.fault_steps.push(at.t as i32);
+        }
+        let mut v = Verdict {
+            mode: d.mode,
+            ..Verdict::default()
+        };
+        match d.event {
+            Some(Event::Fire) => {
+                v.fired = true;
+                v.halt_after_fire = self.halts_on_fire;
+            }
+            Some(Event::Deescalate) => v.returned = true,
+            Some(Event::Halt) => v.halt_now = true,
+            None => {}
+        }
+        Ok(v)
+    }
+}
+
+/// The hold shared by C and D: a strong segment runs for its drawn number of
+/// chunks, then returns at the next boundary.
+#[derive(Default)]
+struct Hold {
+    left: usize,
+}
+
+impl Hold {
+    /// The start of C's and D's decision at a boundary in `mode`: counts an
+    /// eligible boundary, and returns to weak where the running segment has
+    /// ended.
+    fn boundary(&self, at: &Boundary, mode: Mode, log: &mut EpisodeLog) -> Verdict {
+        if at.eligible {
+            log.eligible_boundaries += 1;
+        }
+        if mode == Mode::Strong && self.left == 0 {
+            return Verdict {
+                mode: Mode::Weak,
+                returned: true,
+                ..Verdict::default()
+            };
+        }
+        Verdict {
+            mode,
+            ..Verdict::default()
+        }
+    }
+
+    /// After deciding: one chunk of a strong segment is spent.
+    fn spend(&mut self, mode: Mode) {
+        if mode == Mode::Strong {
+            self.left -= 1;
+        }
+    }
+}
+
+/// C: B's fire count and strong chunks on this cell, on a blind schedule.
+pub(crate) struct Scheduled<'s> {
+    schedule: &'s CSchedule,
+    next: usize,
+    hold: Hold,
+    planned: (usize, usize),
+}
+
+impl<'s> Scheduled<'s> {
+    /// Records the schedule's plan in `log` (fires, tries, fallback).
+    pub(crate) fn new(schedule: &'s CSchedule, line: &Timeline, log: &mut EpisodeLog) -> Self {
+        log.planned_fires = schedule.holds.len();
+        log.schedule_tries = schedule.tries;
+        log.schedule_fallback = schedule.fallback;
+        let chunk = line.chunk;
+        let mut planned = (0, 0);
+        for &(start, hold) in &schedule.holds {
+            planned.0 += hold * chunk;
+            planned.1 += line.hold_steps(start, hold).1;
+        }
+        Scheduled {
+            schedule,
+            next: 0,
+            hold: Hold::default(),
+            planned,
+        }
+    }
+}
+
+impl Controller for Scheduled<'_> {
+    fn decide(&mut self, at: &Boundary, mode: Mode, log: &mut EpisodeLog) -> Result<Verdict> {
+        let mut v = self.hold.boundary(at, mode, log);
+        if v.mode == Mode::Weak && !v.returned {
+            if let Some(&(start, hold)) = self.schedule.holds.get(self.next) {
+                if start == at.c {
+                    self.hold.left = hold;
+                    self.next += 1;
+                    v.mode = Mode::Strong;
+                    v.fired = true;
+                }
+            }
+        }
+        self.hold.spend(v.mode);
+        Ok(v)
+    }
+
+    fn planned(&self, _: &EpisodeLog) -> Option<(usize, usize)> {
+        Some(self.planned)
+    }
+}
+
+/// D: fires at B's pooled rate per eligible boundary; each hold and how it
+/// ended drawn jointly from B's segments in the cell's bucket.
+pub(crate) struct Random<'r> {
+    reduction: &'r BReduction,
+    cell: &'r BCell,
+    stream: Stream,
+    line: Timeline,
+    hold: Hold,
+    /// Strong steps planned by returned draws, and how many fall past T.
+    planned: (usize, usize),
+    /// Strong steps when a hold-until-the-end began (a cut-short draw).
+    until_end_from: Option<usize>,
+}
+
+impl<'r> Random<'r> {
+    /// D on one cell, drawing from `stream` (the arm's keyed stream).
+    pub(crate) fn new(
+        reduction: &'r BReduction,
+        cell: &'r BCell,
+        stream: Stream,
+        line: Timeline,
+    ) -> Self {
+        Random {
+            reduction,
+            cell,
+            stream,
+            line,
+            hold: Hold::default(),
+            planned: (0, 0),
+            until_end_from: None,
+        }
+    }
+}
+
+impl Controller for Random<'_> {
+    fn decide(&mut self, at: &Boundary, mode: Mode, log: &mut EpisodeLog) -> Result<Verdict> {
+        let mut v = self.hold.boundary(at, mode, log);
+        if v.mode == Mode::Weak
+            && !v.returned
+            && at.eligible
+            && self.stream.next_open01() < self.reduction.rate
+        {
+            let seg = self
+                .reduction
+                .draw_segment(self.cell.bucket, &mut self.stream);
+            self.hold.left = if seg.end.cut_short() {
+                // B's segment was cut by its episode's end: hold until this
+                // episode ends.
+                self.until_end_from = Some(log.strong_steps);
+                usize::MAX
+            } else {
+                self.planned.0 += seg.chunks * self.line.chunk;
+                self.planned.1 += self.line.hold_steps(at.c, seg.chunks).1;
+                seg.chunks
+            };
+            v.mode = Mode::Strong;
+            v.fired = true;
+        }
+        self.hold.spend(v.mode);
+        Ok(v)
+    }
+
+    fn planned(&self, log: &EpisodeLog) -> Option<(usize, usize)> {
+        let extra = self
+            .until_end_from
+            .map_or(0, |from| log.strong_steps - from);
+        Some((self.planned.0 + extra, self.planned.1))
+    }
+}
