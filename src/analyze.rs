@@ -4,8 +4,14 @@
 use std::path::{Path, PathBuf};
 
 use aegis_analysis::probe_auc::{auroc_summary, AurocConfig, ScoreRow, ScoreTable};
+use aegis_analysis::summary::{
+    Auroc, ContrastTest, Deviation, DeviationSource, Inputs, KillCriterion, Plan as PlanRecord,
+    PlanStatus, RunParts, Verdict,
+};
 use aegis_analysis::traces::TraceStep;
-use aegis_analysis::{analyze, AnalysisConfig, Arm, Cell, CellTable, Stratum};
+use aegis_analysis::{
+    analyze, AnalysisConfig, Arm, Cell, CellAnalysis, CellTable, Stratum, Summary,
+};
 use anyhow::{bail, Context, Result};
 use serde_json::Value;
 
@@ -376,17 +382,31 @@ struct PlanAnalysis {
     parity_tolerance: Option<Vec<f64>>,
 }
 
+/// A deviation `aegis analyze` records itself (no `source`).
+fn new_deviation(what: impl Into<String>, why: impl Into<String>, effect: &str) -> Deviation {
+    Deviation {
+        effect: effect.into(),
+        source: None,
+        what: what.into(),
+        why: why.into(),
+    }
+}
+
 /// Checks the plan's hash against the recorded one; returns the plan, its
 /// record for the summary, and any deviation.
-fn check_plan(args: &AnalyzeArgs) -> Result<(Plan, Value, Option<Value>)> {
+fn check_plan(args: &AnalyzeArgs) -> Result<(Plan, PlanRecord, Option<Deviation>)> {
     use sha2::{Digest, Sha256};
     let Some(path) = &args.plan else {
-        let record = serde_json::json!({"path": null, "sha256": null, "status": "no plan given"});
-        let deviation = serde_json::json!({
-            "what": "no pre-registration plan was checked",
-            "why": "aegis analyze ran without --plan",
-            "effect": "the analysis settings are the defaults, not verified as frozen before the main factorial",
-        });
+        let record = PlanRecord {
+            path: None,
+            sha256: None,
+            status: PlanStatus::NoPlanGiven,
+        };
+        let deviation = new_deviation(
+            "no pre-registration plan was checked",
+            "aegis analyze ran without --plan",
+            "the analysis settings are the defaults, not verified as frozen before the main factorial",
+        );
         return Ok((Plan::default(), record, Some(deviation)));
     };
     let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
@@ -423,14 +443,17 @@ fn check_plan(args: &AnalyzeArgs) -> Result<(Plan, Value, Option<Value>)> {
     };
     let (status, deviation) = match recorded {
         None => (
-            "not recorded".to_string(),
-            Some(serde_json::json!({
-                "what": "the plan's hash was not recorded with the run",
-                "why": format!("neither --plan-sha256 nor {} was found", recorded_file.display()),
-                "effect": "the plan cannot be shown to be the one frozen before the main factorial",
-            })),
+            PlanStatus::NotRecorded,
+            Some(new_deviation(
+                "the plan's hash was not recorded with the run",
+                format!(
+                    "neither --plan-sha256 nor {} was found",
+                    recorded_file.display()
+                ),
+                "the plan cannot be shown to be the one frozen before the main factorial",
+            )),
         ),
-        Some((h, _)) if h == hash => ("matches".to_string(), None),
+        Some((h, _)) if h == hash => (PlanStatus::Matches, None),
         Some((h, from)) => match &args.accept_plan_change {
             None => bail!(
                 "{}: the plan changed since it was frozen: SHA-256 {hash}, recorded {h} ({from}); \
@@ -438,17 +461,20 @@ fn check_plan(args: &AnalyzeArgs) -> Result<(Plan, Value, Option<Value>)> {
                 path.display()
             ),
             Some(why) => (
-                "changed (accepted)".to_string(),
-                Some(serde_json::json!({
-                    "what": format!("the plan changed after it was frozen (recorded {h}, now {hash})"),
-                    "why": why,
-                    "effect": "the settings of the changed plan were used",
-                })),
+                PlanStatus::ChangedAccepted,
+                Some(new_deviation(
+                    format!("the plan changed after it was frozen (recorded {h}, now {hash})"),
+                    why.as_str(),
+                    "the settings of the changed plan were used",
+                )),
             ),
         },
     };
-    let record =
-        serde_json::json!({"path": path.display().to_string(), "sha256": hash, "status": status});
+    let record = PlanRecord {
+        path: Some(path.display().to_string()),
+        sha256: Some(hash),
+        status,
+    };
     Ok((plan, record, deviation))
 }
 
@@ -506,7 +532,7 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
     let (cells_part, scores_part) = std::thread::scope(|scope| {
         let scores_job = args.scores.as_ref().map(|path| {
             let cfg = &auroc_config;
-            scope.spawn(move || -> Result<(Value, Value, f64, f64)> {
+            scope.spawn(move || -> Result<(Auroc, KillCriterion, f64, f64)> {
                 let t0 = std::time::Instant::now();
                 let scores = read_scores(path)?;
                 let read = t0.elapsed().as_secs_f64();
@@ -515,7 +541,7 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
                 Ok((auroc, k1, read, t0.elapsed().as_secs_f64() - read))
             })
         });
-        let cells_part = (|| -> Result<(CellTable, Vec<Cell>, Value)> {
+        let cells_part = (|| -> Result<(CellTable, Vec<Cell>, CellAnalysis)> {
             let (cells, sweep) = read_cells(&args.cells, headline_alpha)?;
             if !cells.iter().any(|c| c.arm == Arm::A) && sweep.iter().any(|c| c.arm == Arm::A) {
                 bail!(
@@ -526,73 +552,81 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
             }
             // Row errors already name the file and line.
             let table = CellTable::new(cells)?;
-            let summary = analyze(&table, &config)
+            let cells = analyze(&table, &config)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", args.cells.display()))?;
-            Ok((table, sweep, summary))
+            Ok((table, sweep, cells))
         })();
         let scores_part = scores_job.map(|job| job.join().expect("the step-score thread panicked"));
         (cells_part, scores_part)
     });
-    let (table, sweep, mut summary) = cells_part?;
+    let (table, sweep, cells) = cells_part?;
     lap("cells", &mut timings);
-    match scores_part {
+    let (auroc, k1) = match scores_part {
         Some(part) => {
             let (auroc, k1, read, compute) = part?;
-            summary["auroc"] = auroc;
-            summary["kill"]["K1"] = k1;
             timings.insert("scores_read_on_thread".into(), serde_json::json!(read));
             timings.insert("scores_auroc_on_thread".into(), serde_json::json!(compute));
+            (Some(auroc), k1)
         }
-        None => {
-            summary["auroc"] = Value::Null;
-            summary["kill"]["K1"] = serde_json::json!({"triggered": null, "verdict": "not evaluated", "why": "no --scores table given"});
-        }
-    }
-    summary["alpha_sweep"] = if sweep.is_empty() {
-        Value::Null
-    } else {
-        aegis_analysis::sweep::alpha_sweep(&table, headline_alpha, &sweep)?
+        None => (
+            None,
+            KillCriterion {
+                stratification: None,
+                triggered: None,
+                verdict: Verdict::NotEvaluated,
+                why: "no --scores table given".into(),
+            },
+        ),
     };
-    summary["trajectory_strip"] = match &args.traces {
+    let alpha_sweep = if sweep.is_empty() {
+        None
+    } else {
+        Some(aegis_analysis::sweep::alpha_sweep(
+            &table,
+            headline_alpha,
+            &sweep,
+        )?)
+    };
+    let trajectory_strip = match &args.traces {
         Some(path) => {
             let traces = read_traces(path)?;
-            aegis_analysis::traces::strip(&table, &traces, 12)
+            Some(aegis_analysis::traces::strip(&table, &traces, 12))
         }
-        None => Value::Null,
+        None => None,
     };
-    summary["plan"] = plan_record;
-    let deviations = summary["deviations"]
-        .as_array_mut()
-        .expect("deviations is a list");
-    for d in &plan.deviations {
-        deviations.push(serde_json::json!({
-            "what": d.what,
-            "why": d.why,
-            "effect": d.effect,
-            "source": "plan",
-        }));
-    }
-    if let Some(d) = plan_deviation {
-        deviations.push(d);
-    }
-    summary["inputs"] = serde_json::json!({
-        "cells": args.cells.display().to_string(),
-        "scores": args.scores.as_ref().map(|p| p.display().to_string()),
-    });
-    summary["schema_version"] = serde_json::json!(aegis_analysis::SCHEMA_VERSION);
-    // The typed boundary: what is written and rendered is a `Summary`, so a
-    // key the analysis renames or drops is an error here, not a silently
-    // missing figure.
-    let typed: aegis_analysis::Summary = serde_json::from_value(summary)
-        .context("the analysis produced a summary that does not match its schema (a bug)")?;
-    let summary = serde_json::to_value(&typed).expect("a Summary serialises");
+    let mut deviations: Vec<Deviation> = plan
+        .deviations
+        .iter()
+        .map(|d| Deviation {
+            effect: d.effect.clone(),
+            source: Some(DeviationSource::Plan),
+            what: d.what.clone(),
+            why: d.why.clone(),
+        })
+        .collect();
+    deviations.extend(plan_deviation);
+    let summary = Summary::assemble(
+        cells,
+        RunParts {
+            auroc,
+            k1,
+            alpha_sweep,
+            trajectory_strip,
+            plan: plan_record,
+            deviations,
+            inputs: Inputs {
+                cells: args.cells.display().to_string(),
+                scores: args.scores.as_ref().map(|p| p.display().to_string()),
+            },
+        },
+    );
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("{}: cannot create", args.out.display()))?;
-    for warning in summary["warnings"].as_array().into_iter().flatten() {
-        eprintln!("warning: {}", warning.as_str().unwrap_or_default());
+    for warning in &summary.warnings {
+        eprintln!("warning: {warning}");
     }
     print_headline(&summary);
-    aegis_report::write_report(&typed, &args.out)?;
+    aegis_report::write_report(&summary, &args.out)?;
     lap("report", &mut timings);
     if std::env::var_os("AEGIS_TIMINGS").is_some() {
         eprintln!(
@@ -601,58 +635,67 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
             started.elapsed().as_secs_f64()
         );
     }
-    write_json(&args.out.join("summary.json"), &summary)?;
+    let value = serde_json::to_value(&summary)?;
+    write_json(&args.out.join("summary.json"), &value)?;
     // The process exits next: returning the cell table's and the summary's
     // many small allocations one by one took about 6 ms of a 110 ms run
     // (measured on the paper-size bench input), for memory the exit frees anyway.
-    std::mem::forget((table, sweep, summary, typed));
+    std::mem::forget((table, sweep, summary, value));
     Ok(())
 }
 
-fn print_headline(s: &Value) {
-    eprintln!("{} cells, {} A-failing", s["n_cells"], s["n_a_fail"]);
-    for c in s["primary"].as_array().into_iter().flatten() {
-        let budget = &c["budget"];
+/// A count or flag as the headline prints it: `null` when absent.
+fn or_null<T: std::fmt::Display>(v: Option<T>) -> String {
+    v.map_or("null".into(), |v| v.to_string())
+}
+
+fn print_headline(s: &Summary) {
+    eprintln!("{} cells, {} A-failing", s.n_cells, s.n_a_fail);
+    for c in &s.primary {
+        let budget = &c.budget;
         eprintln!(
             "  {:<4} {:<8} wins {}:{}  p = {:.3e}  Holm p = {:.3e}  diff = {}  won = {}{}",
-            c["name"].as_str().unwrap_or("?"),
-            c["test"].as_str().unwrap_or("?"),
-            c["b_wins"],
-            c["other_wins"],
-            c["p"].as_f64().unwrap_or(f64::NAN),
-            c["p_holm"].as_f64().unwrap_or(f64::NAN),
-            c["diff"]
-                .as_f64()
-                .map_or("undefined".into(), |d| format!("{d:+.3}")),
-            c["won"],
-            match (budget["matched"].as_bool(), budget["note"].as_str()) {
-                (Some(false), Some(note)) => format!("  (not budget-matched: {note})"),
-                (Some(false), None) => format!(
+            c.name,
+            match c.test {
+                ContrastTest::Binomial => "binomial",
+                ContrastTest::Mcnemar => "mcnemar",
+            },
+            or_null(c.b_wins),
+            or_null(c.other_wins),
+            c.p,
+            c.p_holm,
+            c.diff.map_or("undefined".into(), |d| format!("{d:+.3}")),
+            c.won,
+            match (budget.matched, &budget.note) {
+                (false, Some(note)) => format!("  (not budget-matched: {note})"),
+                (false, None) => format!(
                     "  NOT BUDGET-MATCHED (strong-step ratio {} on the A-failing pool)",
-                    budget["ratio_a_fail"]
-                        .as_f64()
+                    budget
+                        .ratio_a_fail
                         .map_or("undefined".into(), |r| format!("{r:.3}"))
                 ),
                 _ => String::new(),
             }
         );
-        if c["name"] == "B>A" && s["net_benefit"]["tested"] == true {
-            let n = &s["net_benefit"];
+        if c.name == "B>A" && s.net_benefit.tested {
+            let n = &s.net_benefit;
             eprintln!(
                 "       net benefit over all cells: recovered {} : disrupted {}  p = {:.3e}  BH p = {:.3e}  won = {}",
-                n["recovered"],
-                n["disrupted"],
-                n["p"].as_f64().unwrap_or(f64::NAN),
-                n["p_bh"].as_f64().unwrap_or(f64::NAN),
-                n["won"]
+                or_null(n.recovered),
+                or_null(n.disrupted),
+                n.p.unwrap_or(f64::NAN),
+                n.p_bh.unwrap_or(f64::NAN),
+                n.won
             );
         }
     }
-    for (k, v) in s["kill"].as_object().into_iter().flatten() {
-        eprintln!(
-            "  {k}: triggered = {} ({})",
-            v["triggered"],
-            v["why"].as_str().unwrap_or("")
-        );
+    let kill = &s.kill;
+    for (k, v) in [
+        ("K1", &kill.k1),
+        ("K2", &kill.k2),
+        ("K3", &kill.k3),
+        ("K4", &kill.k4),
+    ] {
+        eprintln!("  {k}: triggered = {} ({})", or_null(v.triggered), v.why);
     }
 }

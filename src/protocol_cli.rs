@@ -119,13 +119,13 @@ pub struct DemoArgs {
 }
 
 /// Draws one progress bar per phase on standard error.
-struct Bars {
+pub(crate) struct Bars {
     quiet: bool,
     bar: std::sync::Mutex<Option<(ProgressBar, usize)>>,
 }
 
 impl Bars {
-    fn new(quiet: bool) -> Bars {
+    pub(crate) fn new(quiet: bool) -> Bars {
         Bars {
             quiet,
             bar: std::sync::Mutex::new(None),

@@ -1,16 +1,13 @@
 //! `aegis world …`: the embedded default world.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use aegis_analysis::stats::wilson;
-use aegis_policy::episode::{run_episode, Actors};
-use aegis_policy::recipes::{Network, Recipe, EXECUTE};
+use aegis_policy::recipes::{Network, Recipe};
 use aegis_policy::saved;
 use aegis_world::render;
 use aegis_world::rollout::{expert_episode, Record, Rollout};
 use aegis_world::suite::Suite;
-use aegis_world::{ExpertConfig, FailureMode, Tabletop};
+use aegis_world::{ExpertConfig, Tabletop};
 use anyhow::{bail, Context, Result};
 use serde_json::{json, Value};
 
@@ -179,7 +176,13 @@ pub fn run(command: WorldCommand) -> Result<()> {
                         bail!("--noise and --perturb apply to the expert only");
                     }
                     let mut learned = LearnedFiles::read(recipe, weights.as_deref())?.policy()?;
-                    learned_rollout(&mut env, &mut *learned, task, seed, render.is_some())?
+                    aegis_runner::eval::learned_rollout(
+                        &mut env,
+                        &mut *learned,
+                        task,
+                        seed,
+                        render.is_some(),
+                    )?
                 }
             };
             if let Some(path) = &render {
@@ -247,7 +250,7 @@ pub fn run(command: WorldCommand) -> Result<()> {
                 onset: !no_onset,
             };
             let rollouts = run_parallel(&jobs, threads, &actor, record)?;
-            let report = summarise(&rollouts, &tasks, &suite);
+            let report = aegis_runner::eval::summarise(&rollouts, &tasks, &suite);
             if let Some(path) = &out {
                 crate::output::write_json(path, &report)?;
             }
@@ -468,122 +471,13 @@ enum Actor {
     Learned(LearnedFiles),
 }
 
-/// The tabletop, recording a rendered frame after the reset and after every step.
-struct Filming<'a> {
-    env: &'a mut Tabletop,
-    horizon: usize,
-    frames: Option<Vec<render::Frame>>,
-}
-
-impl Filming<'_> {
-    fn film(&mut self) -> Result<(), aegis_world::WorldError> {
-        if let Some(frames) = self.frames.as_mut() {
-            frames.push(render::frame(
-                &self.env.privileged()?,
-                render::Controller::Primary,
-                self.horizon,
-            )?);
-        }
-        Ok(())
-    }
-}
-
-impl aegis_world::Environment for Filming<'_> {
-    type Snapshot = aegis_world::tabletop::Snapshot;
-    fn task_count(&self) -> usize {
-        self.env.task_count()
-    }
-    fn horizon(&self, task: usize) -> Result<usize, aegis_world::WorldError> {
-        self.env.horizon(task)
-    }
-    fn action_dim(&self) -> usize {
-        self.env.action_dim()
-    }
-    fn reset(
-        &mut self,
-        task: usize,
-        seed: u64,
-    ) -> Result<aegis_world::Observation, aegis_world::WorldError> {
-        let obs = self.env.reset(task, seed)?;
-        self.film()?;
-        Ok(obs)
-    }
-    fn step(&mut self, action: &[f32]) -> Result<aegis_world::Step, aegis_world::WorldError> {
-        let step = self.env.step(action)?;
-        self.film()?;
-        Ok(step)
-    }
-    fn snapshot(&self) -> Result<Self::Snapshot, aegis_world::WorldError> {
-        self.env.snapshot()
-    }
-    fn restore(&mut self, snapshot: &Self::Snapshot) -> Result<(), aegis_world::WorldError> {
-        self.env.restore(snapshot)
-    }
-}
-
-fn learned_episode(
-    env: &mut Tabletop,
-    policy: &mut dyn aegis_policy::Policy,
-    task: usize,
-    seed: u64,
-) -> Result<Rollout> {
-    Ok(learned_rollout(env, policy, task, seed, false)?.0)
-}
-
-/// One episode of a learned policy (the noise of chunk c from its keyed
-/// stream, H = 10), optionally with one frame per step.
-fn learned_rollout(
-    env: &mut Tabletop,
-    policy: &mut dyn aegis_policy::Policy,
-    task: usize,
-    seed: u64,
-    frames: bool,
-) -> Result<(Rollout, Vec<render::Frame>)> {
-    let name = env.suite().task(task)?.name.clone();
-    let horizon = aegis_world::Environment::horizon(env, task)?;
-    let mut filming = Filming {
-        env,
-        horizon,
-        frames: frames.then(Vec::new),
-    };
-    let out = run_episode(
-        &mut filming,
-        task,
-        &name,
-        seed,
-        Actors {
-            primary: policy,
-            backup: None,
-            execute: EXECUTE,
-            tap: None,
-        },
-    )?;
-    let frames = filming.frames.take().unwrap_or_default();
-    Ok((
-        Rollout {
-            task,
-            seed,
-            policy: policy.id().to_string(),
-            success: out.success,
-            steps: out.steps,
-            failure_mode: out
-                .failure_mode
-                .as_deref()
-                .and_then(|m| FailureMode::ALL.into_iter().find(|f| f.as_str() == m)),
-            unrecoverable_step: None,
-            events: env.events().to_vec(),
-        },
-        frames,
-    ))
-}
-
 fn run_parallel(
     jobs: &[(usize, u64)],
     threads: usize,
     actor: &Actor,
     record: Record,
 ) -> Result<Vec<Rollout>> {
-    crate::world_study::parallel(
+    parallel(
         jobs,
         threads,
         "eval",
@@ -592,7 +486,9 @@ fn run_parallel(
             learned.as_mut(),
         ) {
             (Actor::Expert(config), _) => Ok(expert_episode(env, task, seed, *config, record)?.0),
-            (Actor::Learned(_), Some(p)) => learned_episode(env, p.as_mut(), task, seed),
+            (Actor::Learned(_), Some(p)) => {
+                Ok(aegis_runner::eval::learned_rollout(env, p.as_mut(), task, seed, false)?.0)
+            }
             (Actor::Learned(_), None) => unreachable!("loaded by the worker"),
         },
         &|| match actor {
@@ -600,97 +496,6 @@ fn run_parallel(
             Actor::Expert(_) => Ok(None),
         },
     )
-}
-
-fn rate(k: usize, n: usize) -> Value {
-    let w = wilson(k as u64, n as u64);
-    json!({
-        "success": k,
-        "n": n,
-        "rate": if n > 0 { k as f64 / n as f64 } else { f64::NAN },
-        "wilson": w.map(|w| vec![w.lo, w.hi]),
-    })
-}
-
-/// Onset bins: tenths of the horizon.
-const ONSET_BINS: usize = 10;
-
-fn summarise(rollouts: &[Rollout], tasks: &[usize], suite: &Suite) -> Value {
-    let policy = rollouts
-        .first()
-        .map_or("expert".into(), |r| r.policy.clone());
-    let ok = rollouts.iter().filter(|r| r.success).count();
-    let per_task: Vec<Value> = tasks
-        .iter()
-        .map(|&t| {
-            let of: Vec<&Rollout> = rollouts.iter().filter(|r| r.task == t).collect();
-            let k = of.iter().filter(|r| r.success).count();
-            let mut v = rate(k, of.len());
-            v["task"] = json!(t);
-            v["name"] = json!(suite.tasks()[t].name);
-            v
-        })
-        .collect();
-    let failures: Vec<&Rollout> = rollouts.iter().filter(|r| !r.success).collect();
-    let mut modes: BTreeMap<&str, usize> = BTreeMap::new();
-    for m in FailureMode::ALL {
-        let n = failures
-            .iter()
-            .filter(|r| r.failure_mode == Some(m))
-            .count();
-        if n > 0 {
-            modes.insert(m.as_str(), n);
-        }
-    }
-    let horizon = suite.tasks()[0].horizon;
-    let onsets: Vec<usize> = failures
-        .iter()
-        .filter_map(|r| r.unrecoverable_step)
-        .collect();
-    let mut bins = vec![0usize; ONSET_BINS];
-    for &s in &onsets {
-        bins[(s * ONSET_BINS / horizon).min(ONSET_BINS - 1)] += 1;
-    }
-    let mut sorted = onsets.clone();
-    sorted.sort_unstable();
-    let median = (!sorted.is_empty()).then(|| sorted[sorted.len() / 2]);
-    let by_mode: BTreeMap<&str, Value> = FailureMode::ALL
-        .iter()
-        .filter_map(|m| {
-            let mut s: Vec<usize> = failures
-                .iter()
-                .filter(|r| r.failure_mode == Some(*m))
-                .filter_map(|r| r.unrecoverable_step)
-                .collect();
-            s.sort_unstable();
-            (!s.is_empty()).then(|| {
-                (
-                    m.as_str(),
-                    json!({"n": s.len(), "median": s[s.len() / 2], "min": s[0], "max": s[s.len() - 1]}),
-                )
-            })
-        })
-        .collect();
-    json!({
-        "policy": policy,
-        "pooled": rate(ok, rollouts.len()),
-        "tasks": per_task,
-        "failure_modes": modes,
-        "unrecoverable": {
-            "bin_width_steps": horizon / ONSET_BINS,
-            "histogram": bins,
-            "median_step": median,
-            "by_mode": by_mode,
-        },
-        "episodes": rollouts.iter().map(|r| json!({
-            "task": r.task,
-            "seed": r.seed,
-            "success": r.success,
-            "steps": r.steps,
-            "failure_mode": r.failure_mode,
-            "unrecoverable_step": r.unrecoverable_step,
-        })).collect::<Vec<_>>(),
-    })
 }
 
 fn pct_ci(v: &Value) -> String {
@@ -787,4 +592,36 @@ fn print_rollout(r: &Rollout) {
     for e in &r.events {
         println!("  {}", serde_json::to_string(e).unwrap_or_default());
     }
+}
+
+/// Runs `f` on every `(task, seed)` job over `threads` threads, each with its
+/// own world and the worker state `make` builds, keeping job order; the first
+/// error stops the run and names its job.
+fn parallel<T: Send, W>(
+    jobs: &[(usize, u64)],
+    threads: usize,
+    label: &str,
+    f: &(dyn Fn(&mut Tabletop, &mut W, usize, u64) -> Result<T> + Sync),
+    make: &(dyn Fn() -> Result<W> + Sync),
+) -> Result<Vec<T>> {
+    let make = || Ok((Tabletop::new(), make()?));
+    let bar = indicatif::ProgressBar::new(jobs.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{label} {{bar:30}} {{pos}}/{{len}} episodes  {{per_sec}}  ETA {{eta}}"
+        ))
+        .expect("a valid template"),
+    );
+    let results = aegis_jobs::run(
+        jobs,
+        threads,
+        make,
+        |worker: &mut (Tabletop, W), _, &(task, seed)| {
+            f(&mut worker.0, &mut worker.1, task, seed)
+                .with_context(|| format!("task {task}, seed {seed}"))
+        },
+        || bar.inc(1),
+    );
+    bar.finish_and_clear();
+    results
 }

@@ -602,3 +602,67 @@ fn the_plan_sets_the_parity_tolerance_and_its_deviations_reach_the_summary() {
         assert_one_line_error(&run(), needles);
     }
 }
+
+/// The shipped example with a second draw of every cell (each arm's outcome of
+/// draw 1 is draw 0's, flipped on every seventh row), so that replicate
+/// robustness runs and its figure is drawn.
+#[test]
+fn replicate_draws_give_the_robustness_figure() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(example("cells.csv")).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    let cols: Vec<&str> = header.split(',').collect();
+    let success = cols.iter().position(|c| *c == "success").unwrap();
+    let mut out = format!("{header},draw\n");
+    let rows: Vec<&str> = lines.collect();
+    for draw in 0..2 {
+        for (i, row) in rows.iter().enumerate() {
+            let mut f: Vec<String> = row.split(',').map(str::to_string).collect();
+            if draw == 1 && i % 7 == 0 {
+                f[success] = if f[success] == "1" {
+                    "0".into()
+                } else {
+                    "1".into()
+                };
+            }
+            out.push_str(&format!("{},{draw}\n", f.join(",")));
+        }
+    }
+    let cells = dir.path().join("cells.csv");
+    std::fs::write(&cells, out).unwrap();
+    let o = dir.path().join("o");
+    let r = aegis(
+        &[
+            "analyze",
+            "--cells",
+            cells.to_str().unwrap(),
+            "--boot",
+            "200",
+            "--redraws",
+            "50",
+            "--out",
+            o.to_str().unwrap(),
+        ],
+        dir.path(),
+    );
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let s = read_summary(&o.join("summary.json"));
+    assert_eq!(s["robustness"]["redraws"], 50, "{}", s["robustness"]);
+    assert_eq!(s["robustness"]["unaligned_cells"], 0);
+    for name in ["B>A", "B>C", "B>D"] {
+        assert!(
+            s["robustness"]["contrasts"][name].is_object(),
+            "robustness lacks {name}: {}",
+            s["robustness"]
+        );
+    }
+    for ext in ["png", "svg"] {
+        let f = o.join(format!("robustness.{ext}"));
+        assert!(
+            std::fs::metadata(&f).is_ok_and(|m| m.len() > 1000),
+            "{} was not drawn",
+            f.display()
+        );
+    }
+}

@@ -29,7 +29,7 @@ pub mod summary;
 pub mod sweep;
 pub mod traces;
 
-pub use analysis::{analyze, AnalysisConfig};
+pub use analysis::{analyze, AnalysisConfig, CellAnalysis};
 pub use cells::{Arm, Cell, CellTable, Stratum};
 pub use error::{AnalysisError, Result};
 pub use summary::{Summary, SCHEMA_VERSION};

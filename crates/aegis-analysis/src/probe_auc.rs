@@ -5,11 +5,11 @@
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
-use serde_json::{json, Value};
-
+use crate::analysis::verdict;
 use crate::error::{AnalysisError, Result};
 use crate::resample::{percentile_interval, stream};
 use crate::stats::{auroc, delong};
+use crate::summary::{Auroc, EarlyWindow, FractionAuroc, KillCriterion, SignalAuroc};
 
 /// One row of the step-score table (design §10.2), owned. Tables are held
 /// by column in a [`ScoreTable`]; this is the row type for building one.
@@ -480,15 +480,21 @@ fn roc_points(labels: &[bool], scores: &[f64]) -> Vec<[f64; 2]> {
     points
 }
 
-fn pair(i: Option<[f64; 2]>) -> Value {
-    i.map_or(Value::Null, |[a, b]| json!([a, b]))
+/// A number as the summary holds it: `None` for NaN and the infinities.
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
 }
 
-fn signal_summary(t: &ScoreTable, rows: &[u32], cfg: &AurocConfig, signal: &str) -> Result<Value> {
+fn signal_summary(
+    t: &ScoreTable,
+    rows: &[u32],
+    cfg: &AurocConfig,
+    signal: &str,
+) -> Result<SignalAuroc> {
     let episodes = episodes_of(t, rows)?;
     let n_tasks = episodes.n_tasks;
     let (labels, scores, tasks) = read_all(&episodes, cfg.early_window);
-    let early = match delong(&labels, &scores) {
+    let early_window = match delong(&labels, &scores) {
         Ok(d) => {
             let (ci, skipped) = cluster_ci(
                 &labels,
@@ -498,53 +504,77 @@ fn signal_summary(t: &ScoreTable, rows: &[u32], cfg: &AurocConfig, signal: &str)
                 cfg,
                 &format!("auroc/{signal}/early"),
             );
-            json!({
-                "auroc": d.auroc,
-                "roc": roc_points(&labels, &scores),
-                "delong_ci": [d.ci.lo, d.ci.hi],
-                "delong_variance": d.variance,
-                "cluster_ci": pair(ci),
-                "cluster_resamples_skipped": skipped,
-                "n_episodes": labels.len(),
-                "n_failed": d.positives,
-                "n_tasks": n_tasks,
-            })
+            EarlyWindow {
+                auroc: finite(d.auroc),
+                cluster_ci: ci,
+                cluster_resamples_skipped: Some(skipped as u64),
+                delong_ci: Some([d.ci.lo, d.ci.hi]),
+                delong_variance: finite(d.variance),
+                n_episodes: labels.len() as u64,
+                n_failed: d.positives as u64,
+                n_tasks: Some(n_tasks as u64),
+                roc: Some(roc_points(&labels, &scores)),
+                why: None,
+            }
         }
-        Err(e) => json!({
-            "auroc": Value::Null,
-            "delong_ci": Value::Null,
-            "cluster_ci": Value::Null,
-            "n_episodes": labels.len(),
-            "n_failed": labels.iter().filter(|l| **l).count(),
-            "why": e.to_string(),
-        }),
+        Err(e) => EarlyWindow {
+            auroc: None,
+            cluster_ci: None,
+            cluster_resamples_skipped: None,
+            delong_ci: None,
+            delong_variance: None,
+            n_episodes: labels.len() as u64,
+            n_failed: labels.iter().filter(|l| **l).count() as u64,
+            n_tasks: None,
+            roc: None,
+            why: Some(e.to_string()),
+        },
     };
-    let by_fraction: Vec<Value> = READ_FRACTIONS
+    let by_fraction: Vec<FractionAuroc> = READ_FRACTIONS
         .iter()
         .map(|&f| {
             let (labels, scores, tasks) = read_all(&episodes, f);
             // One sorted pass gives the AUROC and the bootstrap's counts;
             // `auroc` runs only to explain a reading that has none.
             let pairs = TaskPairs::new(&labels, &scores, &tasks, n_tasks);
-            let value = match pairs.auroc().filter(|_| scores.iter().all(|x| x.is_finite())) {
+            let value = match pairs
+                .auroc()
+                .filter(|_| scores.iter().all(|x| x.is_finite()))
+            {
                 Some(a) => Ok(a),
                 None => auroc(&labels, &scores),
             };
             match value {
                 Ok(a) => {
                     let (ci, _) = pairs.bootstrap(cfg, &format!("auroc/{signal}/{f}"));
-                    json!({"fraction": f, "auroc": a, "cluster_ci": pair(ci), "n_episodes": labels.len()})
+                    FractionAuroc {
+                        auroc: finite(a),
+                        cluster_ci: ci,
+                        fraction: f,
+                        n_episodes: Some(labels.len() as u64),
+                        why: None,
+                    }
                 }
-                Err(e) => json!({"fraction": f, "auroc": Value::Null, "cluster_ci": Value::Null, "why": e.to_string()}),
+                Err(e) => FractionAuroc {
+                    auroc: None,
+                    cluster_ci: None,
+                    fraction: f,
+                    n_episodes: None,
+                    why: Some(e.to_string()),
+                },
             }
         })
         .collect();
-    Ok(json!({"early_window": early, "by_fraction": by_fraction}))
+    Ok(SignalAuroc {
+        by_fraction,
+        early_window,
+        exploratory: None,
+    })
 }
 
 /// The `auroc` block of `summary.json` and the K1 verdict. The primary
 /// signal's curves are at the top level; every signal is under `signals`.
-pub fn auroc_summary(scores: &ScoreTable, cfg: &AurocConfig) -> Result<(Value, Value)> {
+pub fn auroc_summary(scores: &ScoreTable, cfg: &AurocConfig) -> Result<(Auroc, KillCriterion)> {
     let mut by_signal: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
     let mut per_id: Vec<Vec<u32>> = vec![Vec::new(); scores.names.len()];
     for (r, &id) in scores.signal.iter().enumerate() {
@@ -562,7 +592,7 @@ pub fn auroc_summary(scores: &ScoreTable, cfg: &AurocConfig) -> Result<(Value, V
         .map_or(1, |n| n.get())
         .clamp(1, jobs.len().max(1));
     let per_thread = jobs.len().div_ceil(threads).max(1);
-    let results: Vec<Result<Value>> = std::thread::scope(|scope| {
+    let results: Vec<Result<SignalAuroc>> = std::thread::scope(|scope| {
         let handles: Vec<_> = jobs
             .chunks(per_thread)
             .map(|chunk| {
@@ -579,19 +609,23 @@ pub fn auroc_summary(scores: &ScoreTable, cfg: &AurocConfig) -> Result<(Value, V
             .flat_map(|h| h.join().expect("an AUROC thread panicked"))
             .collect()
     });
-    let mut signals = serde_json::Map::new();
+    let mut signals = BTreeMap::new();
     for ((name, _), v) in jobs.iter().zip(results) {
         let mut v = v?;
         if *name != cfg.primary_signal && *name != "probe" && name.starts_with("fused") {
-            v["exploratory"] = json!(true);
+            v.exploratory = Some(true);
         }
         signals.insert(name.to_string(), v);
     }
     let primary = signals.get(&cfg.primary_signal).cloned();
-    let k1 = match primary.as_ref().map(|p| &p["early_window"]) {
-        Some(e) if e["delong_ci"].is_array() => {
-            let lo = e["delong_ci"][0].as_f64().unwrap_or(f64::NAN);
-            let hi = e["delong_ci"][1].as_f64().unwrap_or(f64::NAN);
+    let k1 = match primary.as_ref().map(|p| &p.early_window) {
+        Some(
+            e @ EarlyWindow {
+                delong_ci: Some([lo, hi]),
+                ..
+            },
+        ) => {
+            let (lo, hi) = (*lo, *hi);
             // The probe must be shown better than chance: a CI that includes
             // 0.5 or lies below it (an inverted probe) both kill.
             let triggered = lo.is_nan() || lo <= 0.5;
@@ -602,25 +636,46 @@ pub fn auroc_summary(scores: &ScoreTable, cfg: &AurocConfig) -> Result<(Value, V
             } else {
                 "includes 0.5"
             };
-            json!({
-                "triggered": triggered,
-                "verdict": crate::analysis::verdict(Some(triggered)),
-                "why": format!("early-window AUROC {:.4}, DeLong 95% CI [{lo:.4}, {hi:.4}], {position} (kill unless the CI lies wholly above 0.5)",
-                               e["auroc"].as_f64().unwrap_or(f64::NAN)),
-            })
+            KillCriterion {
+                stratification: None,
+                triggered: Some(triggered),
+                verdict: verdict(Some(triggered)),
+                why: format!(
+                    "early-window AUROC {:.4}, DeLong 95% CI [{lo:.4}, {hi:.4}], {position} (kill unless the CI lies wholly above 0.5)",
+                    e.auroc.unwrap_or(f64::NAN)
+                ),
+            }
         }
-        Some(e) => {
-            json!({"triggered": Value::Null, "verdict": crate::analysis::verdict(None), "why": format!("early-window AUROC undefined: {}", e["why"].as_str().unwrap_or("?"))})
-        }
-        None => {
-            json!({"triggered": Value::Null, "verdict": crate::analysis::verdict(None), "why": format!("no rows of signal {:?} in the step-score table", cfg.primary_signal)})
-        }
+        Some(e) => KillCriterion {
+            stratification: None,
+            triggered: None,
+            verdict: verdict(None),
+            why: format!(
+                "early-window AUROC undefined: {}",
+                e.why.as_deref().unwrap_or("?")
+            ),
+        },
+        None => KillCriterion {
+            stratification: None,
+            triggered: None,
+            verdict: verdict(None),
+            why: format!(
+                "no rows of signal {:?} in the step-score table",
+                cfg.primary_signal
+            ),
+        },
     };
-    let mut out =
-        primary.unwrap_or_else(|| json!({"early_window": Value::Null, "by_fraction": []}));
-    out["signal"] = json!(cfg.primary_signal);
-    out["early_window_fraction"] = json!(cfg.early_window);
-    out["signals"] = Value::Object(signals);
+    let (by_fraction, early_window) = match primary {
+        Some(p) => (p.by_fraction, Some(p.early_window)),
+        None => (Vec::new(), None),
+    };
+    let out = Auroc {
+        by_fraction,
+        early_window,
+        early_window_fraction: cfg.early_window,
+        signal: cfg.primary_signal.clone(),
+        signals,
+    };
     Ok((out, k1))
 }
 

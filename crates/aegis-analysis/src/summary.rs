@@ -6,13 +6,15 @@
 //! robustness, consistency checks, the probe precondition (AUROC), the α
 //! sweep, the trajectory strip, and the plan, deviations and inputs of the run.
 //!
-//! [`Summary`] describes exactly what the code paths emit:
-//! `serde_json::from_value::<Summary>(v)` accepts every summary they produce
-//! and `serde_json::to_value(&summary)` gives back the identical value (same
-//! keys, same nulls, same numbers). A JSON `null` is an `Option` without
-//! `skip_serializing_if`; a key that is sometimes absent is an `Option` with
-//! `#[serde(default, skip_serializing_if = "Option::is_none")]`. Numbers that
-//! can be NaN or infinite are `Option<f64>`: serde_json writes them as `null`.
+//! The analysis builds these types directly: [`crate::analyze`] returns the
+//! parts the cell table decides, and [`Summary::assemble`] joins them with
+//! the run's other parts ([`RunParts`]). `serde_json::to_value(&summary)` is
+//! what `summary.json` holds, and [`Summary::from_json_str`] reads it back to
+//! the identical value (same keys, same nulls, same numbers). A JSON `null`
+//! is an `Option` without `skip_serializing_if`; a key that is sometimes
+//! absent is an `Option` with `#[serde(default, skip_serializing_if =
+//! "Option::is_none")]`. Numbers that can be NaN or infinite are
+//! `Option<f64>`, `None` (`null`) for those values.
 //!
 //! `schema_version` ([`SCHEMA_VERSION`]) is bumped on any breaking change to
 //! these types (a key removed, renamed, retyped or made nullable); readers
@@ -89,7 +91,67 @@ pub struct Summary {
     pub warnings: Vec<String>,
 }
 
+/// The parts of a [`Summary`] that the cell table alone cannot fill, for
+/// [`Summary::assemble`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunParts {
+    /// The probe precondition ([`crate::probe_auc::auroc_summary`]); `None` without a step-score table.
+    pub auroc: Option<Auroc>,
+    /// K1, from the step-score table (not evaluated without one).
+    pub k1: KillCriterion,
+    /// The α sweep ([`crate::sweep::alpha_sweep`]); `None` without rows at another α.
+    pub alpha_sweep: Option<Vec<SweepPoint>>,
+    /// The trajectory strip ([`crate::traces::strip`]); `None` without a traces table.
+    pub trajectory_strip: Option<TrajectoryStrip>,
+    /// The pre-registration plan that was checked.
+    pub plan: Plan,
+    /// Deviations recorded outside the cell analysis (the plan's own and the
+    /// plan check's), listed after the analysis's own.
+    pub deviations: Vec<Deviation>,
+    /// The input files of the run.
+    pub inputs: Inputs,
+}
+
 impl Summary {
+    /// The whole summary from the cell analysis ([`crate::analyze`]) and the
+    /// parts of the run it cannot fill, at [`SCHEMA_VERSION`].
+    pub fn assemble(cells: crate::analysis::CellAnalysis, run: RunParts) -> Summary {
+        let mut deviations = cells.deviations;
+        deviations.extend(run.deviations);
+        Summary {
+            schema_version: SCHEMA_VERSION,
+            alpha_sweep: run.alpha_sweep,
+            arms: cells.arms,
+            auroc: run.auroc,
+            budget: cells.budget,
+            consistency: cells.consistency,
+            cost_relative_to_always_strong: cells.cost_relative_to_always_strong,
+            deviations,
+            inputs: run.inputs,
+            kill: Kill {
+                k1: run.k1,
+                k2: cells.kill.k2,
+                k3: cells.kill.k3,
+                k4: cells.kill.k4,
+            },
+            missing_cells: cells.missing_cells,
+            n_a_fail: cells.n_a_fail,
+            n_cells: cells.n_cells,
+            n_rows: cells.n_rows,
+            net_benefit: cells.net_benefit,
+            per_task: cells.per_task,
+            plan: run.plan,
+            power_note: cells.power_note,
+            primary: cells.primary,
+            robustness: cells.robustness,
+            secondary: cells.secondary,
+            settings: cells.settings,
+            strata: cells.strata,
+            trajectory_strip: run.trajectory_strip,
+            warnings: cells.warnings,
+        }
+    }
+
     /// Parses `summary.json`: checks `schema_version` first (a missing or
     /// different version is an error naming the found and expected
     /// versions), then deserialises the whole file.

@@ -3,16 +3,20 @@
 
 use std::collections::BTreeMap;
 
-use serde_json::{json, Value};
-
 use crate::cells::{Arm, Cell, CellTable};
 use crate::error::{AnalysisError, Result};
 use crate::stats::wilson;
+use crate::summary::SweepPoint;
 
 /// One point per α: B's RTR on the headline A-failing pool and its duty cycle.
 /// `headline_alpha` labels the headline table's own B; `sweep` holds the B
-/// rows run at other levels (any other arm there is an error).
-pub fn alpha_sweep(headline: &CellTable, headline_alpha: f64, sweep: &[Cell]) -> Result<Value> {
+/// rows run at other levels (any other arm there is an error). Points are
+/// ascending in α.
+pub fn alpha_sweep(
+    headline: &CellTable,
+    headline_alpha: f64,
+    sweep: &[Cell],
+) -> Result<Vec<SweepPoint>> {
     if let Some(c) = sweep.iter().find(|c| c.arm != Arm::B) {
         return Err(AnalysisError::InvalidInput {
             statistic: "α sweep",
@@ -83,16 +87,16 @@ pub fn alpha_sweep(headline: &CellTable, headline_alpha: f64, sweep: &[Cell]) ->
                 _ => complete = false,
             }
         }
-        points.push(json!({
-            "alpha": alpha,
-            "headline": alpha == headline_alpha,
-            "episodes": cells.len(),
-            "n_a_fail": n,
-            "recovered": recovered,
-            "rtr": if n == 0 { Value::Null } else { json!(recovered as f64 / n as f64) },
-            "rtr_wilson": wilson(recovered, n).map(|i| json!([i.lo, i.hi])),
-            "duty_cycle": if complete && steps > 0 { json!(strong as f64 / steps as f64) } else { Value::Null },
-        }));
+        points.push(SweepPoint {
+            alpha,
+            duty_cycle: (complete && steps > 0).then(|| strong as f64 / steps as f64),
+            episodes: cells.len() as u64,
+            headline: alpha == headline_alpha,
+            n_a_fail: n,
+            recovered,
+            rtr: (n > 0).then(|| recovered as f64 / n as f64),
+            rtr_wilson: wilson(recovered, n).map(|i| [i.lo, i.hi]),
+        });
     }
-    Ok(json!(points))
+    Ok(points)
 }

@@ -4,9 +4,8 @@
 
 use std::collections::BTreeMap;
 
-use serde_json::{json, Value};
-
 use crate::cells::{Arm, CellTable};
+use crate::summary::{StripEpisode, TrajectoryStrip};
 
 /// One executed step of one episode.
 #[derive(Clone, Debug, PartialEq)]
@@ -30,7 +29,7 @@ pub struct TraceStep {
 /// Chooses up to `rows` episodes for the strip: pairs of A and B on cells
 /// where A failed and B recovered (what the controller does), then B episodes
 /// that fired and still failed (misses), then B successes that never fired.
-pub fn strip(table: &CellTable, traces: &[TraceStep], rows: usize) -> Value {
+pub fn strip(table: &CellTable, traces: &[TraceStep], rows: usize) -> TrajectoryStrip {
     let mut by_episode: BTreeMap<(String, i64, Arm), Vec<&TraceStep>> = BTreeMap::new();
     for t in traces {
         by_episode
@@ -84,22 +83,28 @@ pub fn strip(table: &CellTable, traces: &[TraceStep], rows: usize) -> Value {
         chosen.push((t.clone(), *s, Arm::B));
     }
     chosen.truncate(rows);
-    let episodes: Vec<Value> = chosen
+    let episodes: Vec<StripEpisode> = chosen
         .iter()
         .map(|(task, seed, arm)| {
             let mut steps = by_episode[&(task.clone(), *seed, *arm)].clone();
             steps.sort_by_key(|s| s.step);
-            json!({
-                "task": task,
-                "seed": seed,
-                "arm": arm.as_str(),
-                "success": success(task, *seed, *arm),
-                "step": steps.iter().map(|s| s.step).collect::<Vec<_>>(),
-                "score": steps.iter().map(|s| if s.score.is_finite() { json!(s.score) } else { Value::Null }).collect::<Vec<_>>(),
-                "strong": steps.iter().map(|s| s.strong as u8).collect::<Vec<_>>(),
-                "fire": steps.iter().filter(|s| s.fire).map(|s| s.step).collect::<Vec<_>>(),
-            })
+            StripEpisode {
+                arm: arm.as_str().into(),
+                fire: steps.iter().filter(|s| s.fire).map(|s| s.step).collect(),
+                score: steps
+                    .iter()
+                    .map(|s| s.score.is_finite().then_some(s.score))
+                    .collect(),
+                seed: *seed,
+                step: steps.iter().map(|s| s.step).collect(),
+                strong: steps.iter().map(|s| s.strong as u8).collect(),
+                success: success(task, *seed, *arm),
+                task: task.clone(),
+            }
         })
         .collect();
-    json!({"episodes": episodes, "episodes_with_traces": by_episode.len()})
+    TrajectoryStrip {
+        episodes,
+        episodes_with_traces: by_episode.len() as u64,
+    }
 }

@@ -2,8 +2,11 @@
 
 use aegis_analysis::probe_auc::{auroc_summary, AurocConfig, ScoreTable, StepScore};
 use aegis_analysis::stats::{benjamini_hochberg, holm, mcnemar_greater};
-use aegis_analysis::{analyze, AnalysisConfig, Arm, Cell, CellTable, Stratum};
-use serde_json::Value;
+use aegis_analysis::summary::{
+    ContrastTest, MarginalInterval, PrimaryContrast, Robustness, RobustnessRedrawn, Stratification,
+    Verdict,
+};
+use aegis_analysis::{analyze, AnalysisConfig, Arm, Cell, CellAnalysis, CellTable, Stratum};
 
 fn cell(task: &str, seed: i64, arm: Arm, success: bool) -> Cell {
     Cell {
@@ -62,108 +65,89 @@ fn small_boot() -> AnalysisConfig {
     }
 }
 
-fn contrast<'a>(s: &'a Value, name: &str) -> &'a Value {
-    s["primary"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c["name"] == name)
-        .unwrap()
+fn contrast<'a>(s: &'a CellAnalysis, name: &str) -> &'a PrimaryContrast {
+    s.primary.iter().find(|c| c.name == name).unwrap()
+}
+
+fn redrawn(s: &CellAnalysis) -> &RobustnessRedrawn {
+    match &s.robustness {
+        Robustness::Redrawn(r) => r,
+        other => panic!("no replicate redraws: {other:?}"),
+    }
 }
 
 #[test]
 fn counts_rtr_and_the_primary_family() {
     let s = analyze(&CellTable::new(table()).unwrap(), &small_boot()).unwrap();
-    assert_eq!(s["n_cells"], 60);
-    assert_eq!(s["n_a_fail"], 40);
-    let b = &s["arms"]["B"];
-    assert_eq!(
-        (
-            b["recovered"].as_u64(),
-            b["preserved"].as_u64(),
-            b["disrupted"].as_u64()
-        ),
-        (Some(24), Some(18), Some(2))
-    );
-    assert_eq!(b["rtr"], 24.0 / 40.0);
-    assert_eq!(b["net"], 22);
-    assert_eq!(s["arms"]["C"]["recovered"], 11);
+    assert_eq!(s.n_cells, 60);
+    assert_eq!(s.n_a_fail, 40);
+    let b = &s.arms["B"];
+    assert_eq!((b.recovered, b.preserved, b.disrupted), (24, 18, 2));
+    assert_eq!(b.rtr, Some(24.0 / 40.0));
+    assert_eq!(b.net, 22);
+    assert_eq!(s.arms["C"].recovered, 11);
 
     let ba = contrast(&s, "B>A");
     assert_eq!(
-        (
-            ba["test"].as_str(),
-            ba["b_wins"].as_u64(),
-            ba["other_wins"].as_u64()
-        ),
-        (Some("binomial"), Some(24), Some(0))
+        (ba.test, ba.b_wins, ba.other_wins),
+        (ContrastTest::Binomial, Some(24), Some(0))
     );
-    let p = ba["p"].as_f64().unwrap();
+    let p = ba.p;
     assert!((p - 0.5f64.powi(24)).abs() < 1e-12 * p, "{p}");
     // B vs C on the A-failing pool: B-only = 6..24 (18) minus none; C-only = 30..35 (5).
     let bc = contrast(&s, "B>C");
-    assert_eq!(
-        (bc["b_wins"].as_u64(), bc["other_wins"].as_u64()),
-        (Some(18), Some(5))
-    );
-    assert_eq!(bc["p"], mcnemar_greater(18, 5).p);
-    assert_eq!(bc["mid_p"], mcnemar_greater(18, 5).mid_p);
-    assert!((bc["diff"].as_f64().unwrap() - 13.0 / 40.0).abs() < 1e-12);
+    assert_eq!((bc.b_wins, bc.other_wins), (Some(18), Some(5)));
+    assert_eq!(bc.p, mcnemar_greater(18, 5).p);
+    assert_eq!(bc.mid_p, mcnemar_greater(18, 5).mid_p);
+    assert!((bc.diff.unwrap() - 13.0 / 40.0).abs() < 1e-12);
     let bd = contrast(&s, "B>D");
-    assert_eq!(
-        (bd["b_wins"].as_u64(), bd["other_wins"].as_u64()),
-        (Some(14), Some(0))
-    );
+    assert_eq!((bd.b_wins, bd.other_wins), (Some(14), Some(0)));
     // Holm over the three, in input order.
     let ps: Vec<f64> = ["B>A", "B>C", "B>D"]
         .iter()
-        .map(|n| contrast(&s, n)["p"].as_f64().unwrap())
+        .map(|n| contrast(&s, n).p)
         .collect();
     let adjusted = holm(&ps);
     for (n, want) in ["B>A", "B>C", "B>D"].iter().zip(adjusted) {
-        assert_eq!(contrast(&s, n)["p_holm"], want);
         let c = contrast(&s, n);
-        let ci = c["ci"].as_array().unwrap();
-        let (lo, hi) = (ci[0].as_f64().unwrap(), ci[1].as_f64().unwrap());
-        let diff = c["diff"].as_f64().unwrap();
+        assert_eq!(c.p_holm, want);
+        let [lo, hi] = c.ci.unwrap();
+        let diff = c.diff.unwrap();
         assert!(lo <= diff && diff <= hi, "{n}: {lo} {diff} {hi}");
-        assert_eq!(c["won"], want < 0.05 && lo > 0.0);
+        assert_eq!(c.won, want < 0.05 && lo > 0.0);
     }
-    assert_eq!(contrast(&s, "B>C")["won"], true);
+    assert!(contrast(&s, "B>C").won);
 }
 
 #[test]
 fn duty_cycle_cost_and_k3() {
     let s = analyze(&CellTable::new(table()).unwrap(), &small_boot()).unwrap();
-    assert_eq!(s["arms"]["B"]["duty_cycle"], 0.3);
-    assert_eq!(s["arms"]["A"]["duty_cycle"], 0.0);
-    let cost = s["cost_relative_to_always_strong"].as_f64().unwrap();
+    assert_eq!(s.arms["B"].duty_cycle, Some(0.3));
+    assert_eq!(s.arms["A"].duty_cycle, Some(0.0));
+    let cost = s.cost_relative_to_always_strong.unwrap();
     assert!((cost - (0.45 + 0.3 * 4.14) / 4.14).abs() < 1e-12);
-    assert_eq!(s["kill"]["K3"]["triggered"], false);
+    assert_eq!(s.kill.k3.triggered, Some(false));
 }
 
 #[test]
 fn strata_are_terciles_of_a_when_absent_and_that_is_a_deviation() {
     let s = analyze(&CellTable::new(table()).unwrap(), &small_boot()).unwrap();
-    assert_eq!(s["deviations"].as_array().unwrap().len(), 1);
+    assert_eq!(s.deviations.len(), 1);
     // 3 tasks → one per stratum; each holds 20 cells.
     for st in ["easy", "medium", "hard"] {
-        assert_eq!(s["strata"][st]["n_cells"], 20, "{st}");
+        assert_eq!(s.strata[st].n_cells, 20, "{st}");
     }
     // Floors: with ~13 A-failing cells per stratum no contrast reaches 20 discordant pairs.
     for st in ["easy", "medium", "hard"] {
-        assert_eq!(s["strata"][st]["floor_met"], false);
-        for c in s["strata"][st]["primary"].as_array().unwrap() {
-            assert!(c["verdict"]
-                .as_str()
-                .unwrap()
-                .contains("not a within-stratum confirmation"));
+        assert!(!s.strata[st].floor_met);
+        for c in &s.strata[st].primary {
+            assert!(c.verdict.contains("not a within-stratum confirmation"));
         }
     }
-    assert!(s["power_note"].as_array().unwrap().iter().any(|n| n
-        .as_str()
-        .unwrap()
-        .starts_with("UNDERPOWERED: 40 A-failing")));
+    assert!(s
+        .power_note
+        .iter()
+        .any(|n| n.starts_with("UNDERPOWERED: 40 A-failing")));
 }
 
 #[test]
@@ -177,15 +161,12 @@ fn a_stratum_column_is_used_as_given() {
         });
     }
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
-    assert!(s["deviations"].as_array().unwrap().is_empty());
-    assert_eq!(s["strata"]["hard"]["n_a_fail"], 30);
-    assert_eq!(s["strata"]["medium"]["n_cells"], 0);
+    assert!(s.deviations.is_empty());
+    assert_eq!(s.strata["hard"].n_a_fail, 30);
+    assert_eq!(s.strata["medium"].n_cells, 0);
     // In the hard stratum B vs A has 24 discordant pairs: the floor is met for that contrast.
-    let hard_ba = &s["strata"]["hard"]["primary"][0];
-    assert_eq!(
-        (hard_ba["name"].as_str(), hard_ba["floor_met"].as_bool()),
-        (Some("B>A"), Some(true))
-    );
+    let hard_ba = &s.strata["hard"].primary[0];
+    assert_eq!((hard_ba.name.as_str(), hard_ba.floor_met), ("B>A", true));
 }
 
 #[test]
@@ -202,7 +183,7 @@ fn the_bootstrap_is_seeded_and_reproducible() {
     };
     let seed0 = analyze(&t, &few).unwrap();
     let seed7 = analyze(&t, &AnalysisConfig { seed: 7, ..few }).unwrap();
-    assert_ne!(contrast(&seed0, "B>C")["ci"], contrast(&seed7, "B>C")["ci"]);
+    assert_ne!(contrast(&seed0, "B>C").ci, contrast(&seed7, "B>C").ci);
 }
 
 #[test]
@@ -211,14 +192,11 @@ fn no_a_failing_cells_leaves_rtr_undefined_with_a_warning() {
         .flat_map(|i| [cell("t", i, Arm::A, true), cell("t", i, Arm::B, true)])
         .collect();
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
-    assert_eq!(s["n_a_fail"], 0);
-    assert_eq!(s["arms"]["B"]["rtr"], Value::Null);
-    assert!(s["warnings"][0]
-        .as_str()
-        .unwrap()
-        .contains("no A-failing cells"));
+    assert_eq!(s.n_a_fail, 0);
+    assert_eq!(s.arms["B"].rtr, None);
+    assert!(s.warnings[0].contains("no A-failing cells"));
     // Zero discordant pairs: p = 1.
-    assert_eq!(contrast(&s, "B>A")["p"], 1.0);
+    assert_eq!(contrast(&s, "B>A").p, 1.0);
 }
 
 #[test]
@@ -226,11 +204,11 @@ fn missing_arms_are_listed_and_duplicates_refused() {
     let mut cells = table();
     cells.retain(|c| !(c.arm == Arm::D && c.seed < 3));
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
-    assert_eq!(s["missing_cells"]["D"].as_array().unwrap().len(), 3);
-    assert!(s["warnings"].as_array().unwrap().iter().any(|w| w
-        .as_str()
-        .unwrap()
-        .starts_with("arm D is missing for 3 of 60")));
+    assert_eq!(s.missing_cells["D"].len(), 3);
+    assert!(s
+        .warnings
+        .iter()
+        .any(|w| w.starts_with("arm D is missing for 3 of 60")));
 
     let mut dup = table();
     dup.push(cell("t0", 0, Arm::B, true));
@@ -256,11 +234,9 @@ fn k2_needs_the_control_arms() {
         })
         .collect();
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
-    assert_eq!(s["kill"]["K2"]["triggered"], Value::Null);
-    assert!(s["kill"]["K2"]["why"]
-        .as_str()
-        .unwrap()
-        .contains("needs arms B, C and D"));
+    assert_eq!(s.kill.k2.triggered, None);
+    assert_eq!(s.kill.k2.verdict, Verdict::NotEvaluated);
+    assert!(s.kill.k2.why.contains("needs arms B, C and D"));
 }
 
 #[test]
@@ -288,12 +264,12 @@ fn replicate_robustness_redraws_one_draw_per_cell() {
         .collect();
     cells.extend(extra);
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
-    let r = &s["robustness"]["contrasts"]["B>C"];
-    assert_eq!(r["redraws"], 200);
-    let median = r["median"].as_f64().unwrap();
+    let r = &redrawn(&s).contrasts["B>C"];
+    assert_eq!(r.redraws, 200);
+    let median = r.median;
     // With half of B's draws failing, B's RTR gap over C is about 24/2/40 − 11/40 ≈ 0.025.
     assert!(median < 13.0 / 40.0 && median > -0.2, "{median}");
-    assert!(r["min"].as_f64().unwrap() <= median);
+    assert!(r.min <= median);
 }
 
 fn step(task: &str, ep: usize, label: bool, fraction: f64, score: f64) -> StepScore {
@@ -337,13 +313,14 @@ fn early_window_auroc_reads_only_early_steps() {
         },
     )
     .unwrap();
-    assert_eq!(auroc["early_window"]["auroc"], 1.0);
-    assert_eq!(auroc["early_window"]["n_episodes"], 40);
-    assert_eq!(k1["triggered"], false);
-    let last = &auroc["by_fraction"][9];
-    assert_eq!(last["fraction"], 1.0);
+    let early = auroc.early_window.as_ref().unwrap();
+    assert_eq!(early.auroc, Some(1.0));
+    assert_eq!(early.n_episodes, 40);
+    assert_eq!(k1.triggered, Some(false));
+    let last = &auroc.by_fraction[9];
+    assert_eq!(last.fraction, 1.0);
     assert!(
-        last["auroc"].as_f64().unwrap() < 0.5,
+        last.auroc.unwrap() < 0.5,
         "all-steps mean favours successes here"
     );
 }
@@ -352,13 +329,11 @@ fn early_window_auroc_reads_only_early_steps() {
 fn one_class_only_is_reported_not_fatal_and_labels_must_agree() {
     let rows: Vec<StepScore> = (0..5).map(|ep| step("a", ep, true, 0.1, 0.5)).collect();
     let (auroc, k1) = auroc_summary(&rows.iter().collect(), &AurocConfig::default()).unwrap();
-    assert!(auroc["early_window"]["why"]
-        .as_str()
-        .unwrap()
-        .contains("both classes"));
-    assert!(auroc["early_window"]["delong_ci"].is_null());
-    assert_eq!(auroc["early_window"]["n_failed"], 5);
-    assert_eq!(k1["triggered"], Value::Null);
+    let early = auroc.early_window.as_ref().unwrap();
+    assert!(early.why.as_deref().unwrap().contains("both classes"));
+    assert_eq!(early.delong_ci, None);
+    assert_eq!(early.n_failed, 5);
+    assert_eq!(k1.triggered, None);
     let bad = [step("a", 1, true, 0.1, 0.5), step("a", 1, false, 0.2, 0.5)];
     let err = auroc_summary(&bad.iter().collect(), &AurocConfig::default())
         .unwrap_err()
@@ -401,28 +376,12 @@ fn holm_always_runs_over_the_three_primary_contrasts() {
     let mut cells = table();
     cells.retain(|c| c.arm != Arm::D);
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
-    let names: Vec<&str> = s["primary"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|c| c["name"].as_str().unwrap())
-        .collect();
+    let names: Vec<&str> = s.primary.iter().map(|c| c.name.as_str()).collect();
     assert_eq!(names, ["B>A", "B>C", "B>D"]);
     let bd = contrast(&s, "B>D");
-    assert_eq!(
-        (
-            bd["tested"].as_bool(),
-            bd["p"].as_f64(),
-            bd["won"].as_bool()
-        ),
-        (Some(false), Some(1.0), Some(false))
-    );
-    let ps = [
-        contrast(&s, "B>A")["p"].as_f64().unwrap(),
-        contrast(&s, "B>C")["p"].as_f64().unwrap(),
-        1.0,
-    ];
-    assert_eq!(contrast(&s, "B>C")["p_holm"], holm(&ps)[1]);
+    assert_eq!((bd.tested, bd.p, bd.won), (false, 1.0, false));
+    let ps = [contrast(&s, "B>A").p, contrast(&s, "B>C").p, 1.0];
+    assert_eq!(contrast(&s, "B>C").p_holm, holm(&ps)[1]);
 }
 
 #[test]
@@ -430,10 +389,10 @@ fn below_the_floor_a_stratum_reports_no_interval() {
     let s = analyze(&CellTable::new(table()).unwrap(), &small_boot()).unwrap();
     let mut below = 0;
     for st in ["easy", "medium", "hard"] {
-        for c in s["strata"][st]["primary"].as_array().unwrap() {
-            if c["floor_met"] == false {
+        for c in &s.strata[st].primary {
+            if !c.floor_met {
                 below += 1;
-                assert_eq!(c["ci"], Value::Null, "{st} {}", c["name"]);
+                assert_eq!(c.ci, None, "{st} {}", c.name);
             }
         }
     }
@@ -447,7 +406,7 @@ fn costs_are_settings_and_enter_the_cost_ratio() {
         ..small_boot()
     };
     let s = analyze(&CellTable::new(table()).unwrap(), &cfg).unwrap();
-    let cost = s["cost_relative_to_always_strong"].as_f64().unwrap();
+    let cost = s.cost_relative_to_always_strong.unwrap();
     assert!((cost - (1.0 + 0.5 + 0.3 * 10.0) / 10.0).abs() < 1e-12);
     let zero_strong = AnalysisConfig {
         costs: (1.0, 0.0, 0.0),
@@ -475,35 +434,25 @@ fn k2_fires_when_the_gain_is_a_difficulty_thermometer() {
         push(Arm::Helm, (25..60).contains(&i));
     }
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
-    assert_eq!(contrast(&s, "B>C")["won"], false);
-    let medium_bc = &s["strata"]["medium"]["primary"][1];
+    assert!(!contrast(&s, "B>C").won);
+    let medium_bc = &s.strata["medium"].primary[1];
     assert_eq!(
-        (medium_bc["name"].as_str(), medium_bc["floor_met"].as_bool()),
-        (Some("B>C"), Some(true))
+        (medium_bc.name.as_str(), medium_bc.floor_met),
+        ("B>C", true)
     );
-    assert_eq!(
-        s["kill"]["K2"]["triggered"], true,
-        "{}",
-        s["kill"]["K2"]["why"]
-    );
+    assert_eq!(s.kill.k2.triggered, Some(true), "{}", s.kill.k2.why);
     // The secondary contrast against helm, which wins 35 : 25 here.
-    let helm = &s["secondary"][0];
-    assert_eq!(
-        (helm["b_wins"].as_u64(), helm["other_wins"].as_u64()),
-        (Some(25), Some(35))
-    );
-    assert!(helm["p"].as_f64().unwrap() > 0.5 && helm["p_other_greater"].as_f64().unwrap() < 0.5);
-    let two = helm["p_two_sided"].as_f64().unwrap();
-    assert!((two - 2.0 * helm["p_other_greater"].as_f64().unwrap()).abs() < 1e-12);
+    let helm = &s.secondary[0];
+    assert_eq!((helm.b_wins, helm.other_wins), (25, 35));
+    assert!(helm.p > 0.5 && helm.p_other_greater < 0.5);
+    let two = helm.p_two_sided;
+    assert!((two - 2.0 * helm.p_other_greater).abs() < 1e-12);
     // BH runs over helm and the net benefit (B recovers 25 cells, disrupts none).
-    let net = &s["net_benefit"];
-    assert_eq!(
-        (net["recovered"].as_u64(), net["disrupted"].as_u64()),
-        (Some(25), Some(0))
-    );
-    let adjusted = benjamini_hochberg(&[helm["p"].as_f64().unwrap(), net["p"].as_f64().unwrap()]);
-    assert_eq!(helm["p_bh"], adjusted[0]);
-    assert_eq!(net["p_bh"], adjusted[1]);
+    let net = &s.net_benefit;
+    assert_eq!((net.recovered, net.disrupted), (Some(25), Some(0)));
+    let adjusted = benjamini_hochberg(&[helm.p, net.p.unwrap()]);
+    assert_eq!(helm.p_bh, adjusted[0]);
+    assert_eq!(net.p_bh, Some(adjusted[1]));
 }
 
 #[test]
@@ -512,8 +461,11 @@ fn small_cells_quote_clopper_pearson() {
         .flat_map(|i| [cell("t", i, Arm::A, i < 3), cell("t", i, Arm::B, i < 15)])
         .collect();
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
-    assert_eq!(s["arms"]["A"]["marginal_interval"], "clopper_pearson");
-    assert_eq!(s["arms"]["B"]["marginal_interval"], "wilson");
+    assert_eq!(
+        s.arms["A"].marginal_interval,
+        MarginalInterval::ClopperPearson
+    );
+    assert_eq!(s.arms["B"].marginal_interval, MarginalInterval::Wilson);
 }
 
 /// A grid of three strata with 60 A-failing cells each, where B recovers 30
@@ -549,24 +501,24 @@ fn k2_grid(w: i64) -> Vec<Cell> {
 #[test]
 fn k2_ignores_b_over_a_and_calls_an_unmet_floor_underpowered() {
     let s = analyze(&CellTable::new(k2_grid(5)).unwrap(), &small_boot()).unwrap();
-    assert_eq!(contrast(&s, "B>A")["won"], true);
-    assert_eq!(contrast(&s, "B>C")["won"], false);
-    assert_eq!(contrast(&s, "B>D")["won"], false);
+    assert!(contrast(&s, "B>A").won);
+    assert!(!contrast(&s, "B>C").won);
+    assert!(!contrast(&s, "B>D").won);
     for st in ["easy", "medium", "hard"] {
-        let list = s["strata"][st]["primary"].as_array().unwrap();
-        let by = |n: &str| list.iter().find(|c| c["name"] == n).unwrap();
-        assert_eq!(by("B>A")["floor_met"], true, "{st}");
-        assert!(by("B>A")["diff"].as_f64().unwrap() > 0.0, "{st}");
+        let list = &s.strata[st].primary;
+        let by = |n: &str| list.iter().find(|c| c.name == n).unwrap();
+        assert!(by("B>A").floor_met, "{st}");
+        assert!(by("B>A").diff.unwrap() > 0.0, "{st}");
         for n in ["B>C", "B>D"] {
-            assert_eq!(by(n)["floor_met"], false, "{st} {n}");
-            assert_eq!(by(n)["diff"], 0.0, "{st} {n}");
+            assert!(!by(n).floor_met, "{st} {n}");
+            assert_eq!(by(n).diff, Some(0.0), "{st} {n}");
         }
     }
-    let k2 = &s["kill"]["K2"];
-    assert_eq!(k2["triggered"], true, "{}", k2["why"]);
-    assert_eq!(k2["verdict"], "TRIGGERED");
-    assert_eq!(k2["stratification"], "not shown");
-    let why = k2["why"].as_str().unwrap();
+    let k2 = &s.kill.k2;
+    assert_eq!(k2.triggered, Some(true), "{}", k2.why);
+    assert_eq!(k2.verdict, Verdict::Triggered);
+    assert_eq!(k2.stratification, Some(Stratification::NotShown));
+    let why = &k2.why;
     assert!(
         why.contains("UNDERPOWERED") && why.contains("no stratum meets"),
         "{why}"
@@ -578,16 +530,16 @@ fn k2_ignores_b_over_a_and_calls_an_unmet_floor_underpowered() {
 #[test]
 fn k2_triggers_at_the_floor_with_no_gain_over_c_and_d() {
     let s = analyze(&CellTable::new(k2_grid(10)).unwrap(), &small_boot()).unwrap();
-    assert_eq!(contrast(&s, "B>A")["won"], true);
+    assert!(contrast(&s, "B>A").won);
     for st in ["easy", "medium", "hard"] {
-        for c in s["strata"][st]["primary"].as_array().unwrap() {
-            assert_eq!(c["floor_met"], true, "{st} {}", c["name"]);
+        for c in &s.strata[st].primary {
+            assert!(c.floor_met, "{st} {}", c.name);
         }
     }
-    let k2 = &s["kill"]["K2"];
-    assert_eq!(k2["triggered"], true, "{}", k2["why"]);
-    assert_eq!(k2["stratification"], "does not survive");
-    assert!(k2["why"].as_str().unwrap().contains("B>C hard: no gain"));
+    let k2 = &s.kill.k2;
+    assert_eq!(k2.triggered, Some(true), "{}", k2.why);
+    assert_eq!(k2.stratification, Some(Stratification::DoesNotSurvive));
+    assert!(k2.why.contains("B>C hard: no gain"));
 }
 
 /// An inverted probe (failures score low) has an early-window DeLong CI wholly
@@ -606,17 +558,17 @@ fn k1_triggers_on_an_inverted_probe() {
         ..AurocConfig::default()
     };
     let (auroc, k1) = auroc_summary(&rows.iter().collect::<ScoreTable>(), &cfg).unwrap();
-    let hi = auroc["early_window"]["delong_ci"][1].as_f64().unwrap();
+    let [_, hi] = auroc.early_window.unwrap().delong_ci.unwrap();
     assert!(hi < 0.5, "CI upper end {hi}");
-    assert_eq!(k1["triggered"], true, "{}", k1["why"]);
-    assert_eq!(k1["verdict"], "TRIGGERED");
-    assert!(k1["why"].as_str().unwrap().contains("wholly below 0.5"));
+    assert_eq!(k1.triggered, Some(true), "{}", k1.why);
+    assert_eq!(k1.verdict, Verdict::Triggered);
+    assert!(k1.why.contains("wholly below 0.5"));
     // A probe no better than chance also triggers.
     let flat: Vec<StepScore> = (0..40)
         .map(|ep| step(["a", "b"][ep % 2], ep, ep % 2 == 0, 0.1, 0.5))
         .collect();
     let (_, k1) = auroc_summary(&flat.iter().collect::<ScoreTable>(), &cfg).unwrap();
-    assert_eq!(k1["triggered"], true, "{}", k1["why"]);
+    assert_eq!(k1.triggered, Some(true), "{}", k1.why);
 }
 
 /// Cells 0..30 carry two draws, cells 30..40 three. Within each draw index A,
@@ -649,16 +601,16 @@ fn crn_grid() -> Vec<Cell> {
 #[test]
 fn replicate_robustness_keeps_the_crn_pairing() {
     let s = analyze(&CellTable::new(crn_grid()).unwrap(), &small_boot()).unwrap();
-    let r = &s["robustness"];
-    assert_eq!(r["unaligned_cells"], 0);
-    assert_eq!(r["note"], Value::Null);
+    let r = redrawn(&s);
+    assert_eq!(r.unaligned_cells, 0);
+    assert_eq!(r.note, None);
     for name in ["B>A", "B>C", "B>D"] {
-        let c = &r["contrasts"][name];
-        assert_eq!(c["redraws"], 200, "{name}");
-        assert_eq!(c["median"], 0.0, "{name}");
-        assert_eq!(c["min"], 0.0, "{name}");
-        assert_eq!(c["interval"], serde_json::json!([0.0, 0.0]), "{name}");
-        assert_eq!(c["share_positive"], 0.0, "{name}");
+        let c = &r.contrasts[name];
+        assert_eq!(c.redraws, 200, "{name}");
+        assert_eq!(c.median, 0.0, "{name}");
+        assert_eq!(c.min, 0.0, "{name}");
+        assert_eq!(c.interval, [0.0, 0.0], "{name}");
+        assert_eq!(c.share_positive, 0.0, "{name}");
     }
 }
 
@@ -673,18 +625,18 @@ fn unaligned_cells_are_counted_and_labelled() {
         }
     }
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
-    let r = &s["robustness"];
-    assert_eq!(r["unaligned_cells"], 3);
-    assert!(r["note"].as_str().unwrap().starts_with("3 cell(s)"));
+    let r = redrawn(&s);
+    assert_eq!(r.unaligned_cells, 3);
+    assert!(r.note.as_deref().unwrap().starts_with("3 cell(s)"));
     // The 37 aligned cells still pair, so B>A's gap moves only through the
     // three: at most 3 B-wins over a pool that always holds the 7 cells failing
     // in every draw (i = 3, 9, 15, 21, 27, 33, 39).
-    let c = &r["contrasts"]["B>A"];
-    assert!(c["min"].as_f64().unwrap() >= 0.0);
-    assert!(c["interval"][1].as_f64().unwrap() <= 3.0 / 7.0, "{c}");
+    let c = &r.contrasts["B>A"];
+    assert!(c.min >= 0.0);
+    assert!(c.interval[1] <= 3.0 / 7.0, "{c:?}");
     // Independent picks there pair A's failing draw 0 of cell 1 with B's
     // succeeding re-roll in about a quarter of the redraws.
-    assert!(c["share_positive"].as_f64().unwrap() > 0.0, "{c}");
+    assert!(c.share_positive > 0.0, "{c:?}");
 }
 
 #[test]
@@ -693,9 +645,9 @@ fn net_benefit_is_untested_without_b() {
         .flat_map(|i| [cell("t", i, Arm::A, i < 2), cell("t", i, Arm::C, true)])
         .collect();
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
-    assert_eq!(s["net_benefit"]["tested"], false);
-    assert_eq!(s["net_benefit"]["won"], false);
-    assert_eq!(s["net_benefit"]["p"], Value::Null);
+    assert!(!s.net_benefit.tested);
+    assert!(!s.net_benefit.won);
+    assert_eq!(s.net_benefit.p, None);
 }
 
 /// C spends 27 strong steps where B spends 30 (ratio 0.9), D spends B's 30.
@@ -712,63 +664,48 @@ fn budget_parity_ratios_and_the_tolerance() {
         c.unspent_horizon = Some(0);
     }
     let s = analyze(&CellTable::new(cells.clone()).unwrap(), &small_boot()).unwrap();
-    let bc = &contrast(&s, "B>C")["budget"];
-    assert!(
-        (bc["ratio_a_fail"].as_f64().unwrap() - 0.9).abs() < 1e-12,
-        "{bc}"
-    );
-    assert!(
-        (bc["ratio_all"].as_f64().unwrap() - 0.9).abs() < 1e-12,
-        "{bc}"
-    );
-    assert_eq!(bc["tolerance"], serde_json::json!([0.95, 1.05]));
-    assert_eq!(bc["matched"], false);
-    let bd = &contrast(&s, "B>D")["budget"];
-    assert_eq!(
-        (bd["ratio_a_fail"].as_f64(), bd["matched"].as_bool()),
-        (Some(1.0), Some(true))
-    );
+    let bc = &contrast(&s, "B>C").budget;
+    assert!((bc.ratio_a_fail.unwrap() - 0.9).abs() < 1e-12, "{bc:?}");
+    assert!((bc.ratio_all.unwrap() - 0.9).abs() < 1e-12, "{bc:?}");
+    assert_eq!(bc.tolerance, [0.95, 1.05]);
+    assert!(!bc.matched);
+    let bd = &contrast(&s, "B>D").budget;
+    assert_eq!((bd.ratio_a_fail, bd.matched), (Some(1.0), true));
     // A is weak-only: ratio 0, not matched, and said to be so by design.
-    let ba = &contrast(&s, "B>A")["budget"];
-    assert_eq!(
-        (ba["ratio_a_fail"].as_f64(), ba["matched"].as_bool()),
-        (Some(0.0), Some(false))
-    );
-    assert!(ba["note"].as_str().unwrap().contains("weak-only"));
+    let ba = &contrast(&s, "B>A").budget;
+    assert_eq!((ba.ratio_a_fail, ba.matched), (Some(0.0), false));
+    assert!(ba.note.as_deref().unwrap().contains("weak-only"));
     // The top-level block: sums beside B's, and the unspent steps by cause.
-    let c = &s["budget"]["arms"]["C"];
+    let c = &s.budget.arms["C"];
     assert_eq!(
         (
-            c["a_fail"]["n_cells"].as_u64(),
-            c["a_fail"]["strong_steps"].as_u64(),
-            c["a_fail"]["b_strong_steps"].as_u64()
+            c.a_fail.n_cells,
+            c.a_fail.strong_steps,
+            c.a_fail.b_strong_steps
         ),
-        (Some(40), Some(40 * 27), Some(40 * 30))
+        (40, Some(40 * 27), Some(40 * 30))
     );
-    assert_eq!(c["all"]["strong_steps"], 60 * 27);
-    assert_eq!(c["all"]["planned_strong_steps"], 60 * 30);
+    assert_eq!(c.all.strong_steps, Some(60 * 27));
+    assert_eq!(c.all.planned_strong_steps, Some(60 * 30));
     // C succeeds on 11 A-failing cells and on all 20 A-successes.
-    assert_eq!(c["a_fail"]["unspent"]["success"], 2 * 11);
-    assert_eq!(c["all"]["unspent"]["success"], 2 * 31);
-    assert_eq!(c["all"]["unspent"]["failure"], 60);
-    assert_eq!(c["all"]["unspent"]["horizon"], 0);
+    assert_eq!(c.a_fail.unspent.success, Some(2 * 11));
+    assert_eq!(c.all.unspent.success, Some(2 * 31));
+    assert_eq!(c.all.unspent.failure, Some(60));
+    assert_eq!(c.all.unspent.horizon, Some(0));
     // D's table leaves the columns empty: unknown, not zero.
-    let d = &s["budget"]["arms"]["D"];
-    assert_eq!(d["all"]["unspent"]["success"], Value::Null);
-    assert_eq!(d["all"]["planned_strong_steps"], Value::Null);
-    assert!(s["budget"]["arms"].get("B").is_none());
-    assert_eq!(
-        s["settings"]["parity_tolerance"],
-        serde_json::json!([0.95, 1.05])
-    );
+    let d = &s.budget.arms["D"];
+    assert_eq!(d.all.unspent.success, None);
+    assert_eq!(d.all.planned_strong_steps, None);
+    assert!(!s.budget.arms.contains_key("B"));
+    assert_eq!(s.settings.parity_tolerance, [0.95, 1.05]);
 
     let wide = AnalysisConfig {
         parity_tolerance: (0.85, 1.05),
         ..small_boot()
     };
     let s = analyze(&CellTable::new(cells).unwrap(), &wide).unwrap();
-    assert_eq!(contrast(&s, "B>C")["budget"]["matched"], true);
-    assert_eq!(s["budget"]["tolerance"], serde_json::json!([0.85, 1.05]));
+    assert!(contrast(&s, "B>C").budget.matched);
+    assert_eq!(s.budget.tolerance, [0.85, 1.05]);
 }
 
 /// An unknown strong-step count or a B that spent nothing leaves the ratio
@@ -786,14 +723,10 @@ fn an_undefined_ratio_is_not_budget_matched() {
         .for_each(|c| c.strong_steps = Some(0));
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
     for name in ["B>C", "B>D"] {
-        let b = &contrast(&s, name)["budget"];
-        assert_eq!(
-            (b["ratio_a_fail"].clone(), b["matched"].as_bool()),
-            (Value::Null, Some(false)),
-            "{name}"
-        );
+        let b = &contrast(&s, name).budget;
+        assert_eq!((b.ratio_a_fail, b.matched), (None, false), "{name}");
     }
-    assert_eq!(s["budget"]["arms"]["C"]["all"]["strong_steps"], Value::Null);
+    assert_eq!(s.budget.arms["C"].all.strong_steps, None);
 }
 
 #[test]

@@ -235,25 +235,18 @@ fn net_benefit_is_the_exact_mcnemar_of_recovered_against_disrupted() {
         ..AnalysisConfig::default()
     };
     let s = analyze(&CellTable::new(cells).unwrap(), &cfg).unwrap();
-    let n = &s["net_benefit"];
+    let n = &s.net_benefit;
     assert_eq!(
-        (
-            n["recovered"].as_u64(),
-            n["disrupted"].as_u64(),
-            n["n_cells"].as_u64()
-        ),
-        (Some(37), Some(21), Some(120))
+        (n.recovered, n.disrupted, n.n_cells),
+        (Some(37), Some(21), 120)
     );
     let (p, mid_p) = (0.023970162035833492, 0.01817158997852695);
-    assert!((n["p"].as_f64().unwrap() - p).abs() < 1e-12 * p, "{n}");
-    assert!(
-        (n["mid_p"].as_f64().unwrap() - mid_p).abs() < 1e-12 * mid_p,
-        "{n}"
-    );
+    assert!((n.p.unwrap() - p).abs() < 1e-12 * p, "{n:?}");
+    assert!((n.mid_p.unwrap() - mid_p).abs() < 1e-12 * mid_p, "{n:?}");
     // Alone in the secondary family (no helm, no second_strong): BH leaves p.
-    assert_eq!(n["p_bh"], n["p"]);
-    assert_eq!(n["won"], true);
+    assert_eq!(n.p_bh, n.p);
+    assert!(n.won);
     // B>A on A's failing pool is the sign test on the 37 recoveries.
-    assert_eq!(s["primary"][0]["name"], "B>A");
-    assert_eq!(s["primary"][0]["b_wins"], 37);
+    assert_eq!(s.primary[0].name, "B>A");
+    assert_eq!(s.primary[0].b_wins, Some(37));
 }

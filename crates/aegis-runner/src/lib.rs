@@ -12,11 +12,13 @@ pub mod config;
 mod controller;
 pub mod episode;
 mod error;
+pub mod eval;
 pub mod ledger;
 pub mod log;
 pub mod parquet;
 pub mod probe_train;
 pub mod protocol;
+pub mod study;
 
 pub use arms::{ArmKind, BReduction};
 pub use config::RunConfig;

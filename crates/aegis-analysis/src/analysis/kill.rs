@@ -1,0 +1,124 @@
+//! The kill criteria the cell table decides (design §6): K2 (the gain must
+//! survive stratification, or B must beat C or D), K3 (B's duty cycle) and
+//! K4 (a manual entry). K1 reads the step-score table: see
+//! [`crate::probe_auc::auroc_summary`].
+
+use std::collections::BTreeMap;
+
+use super::{verdict, AnalysisConfig, CellKill};
+use crate::cells::{Arm, Stratum};
+use crate::summary::{
+    KillCriterion, PrimaryContrast, Stratification, StratumContrast, StratumSummary, Verdict,
+};
+
+/// K2 from the primary family and the strata, K3 from B's duty cycle, and K4.
+pub(super) fn kill(
+    arms: &[Arm],
+    primary: &[PrimaryContrast],
+    strata: &BTreeMap<String, StratumSummary>,
+    b_duty: Option<f64>,
+    cfg: &AnalysisConfig,
+) -> CellKill {
+    let k2 = if [Arm::B, Arm::C, Arm::D].iter().all(|a| arms.contains(a)) {
+        k2(primary, strata, cfg)
+    } else {
+        KillCriterion {
+            stratification: None,
+            triggered: None,
+            verdict: verdict(None),
+            why: "needs arms B, C and D in the cell table".into(),
+        }
+    };
+    let k3 = match b_duty {
+        Some(r) => KillCriterion {
+            stratification: None,
+            triggered: Some(r > 0.5),
+            verdict: verdict(Some(r > 0.5)),
+            why: format!("B's duty cycle is {r:.4} (kill above 0.5)"),
+        },
+        None => KillCriterion {
+            stratification: None,
+            triggered: None,
+            verdict: verdict(None),
+            why: "the cell table has no steps/strong_steps for arm B".into(),
+        },
+    };
+    let k4 = KillCriterion {
+        stratification: None,
+        triggered: None,
+        verdict: Verdict::ManualEntry,
+        why: "manual entry: a prior-art check, not computable from logs".into(),
+    };
+    CellKill { k2, k3, k4 }
+}
+
+/// K2, with arms B, C and D present: triggered when the gain survives none
+/// of stratification, B>C and B>D.
+fn k2(
+    primary: &[PrimaryContrast],
+    strata: &BTreeMap<String, StratumSummary>,
+    cfg: &AnalysisConfig,
+) -> KillCriterion {
+    let won = |name: &str| primary.iter().any(|c| c.name == name && c.won);
+    let (beats_c, beats_d) = (won("B>C"), won("B>D"));
+    // K2's stratification rule, on B>C and B>D only (B>A gains on A's
+    // failing pool by construction): every one of them that meets the floor
+    // in a stratum must show a gain there.
+    let judged: Vec<(Stratum, &StratumContrast)> = Stratum::ALL
+        .into_iter()
+        .flat_map(|s| {
+            strata[s.as_str()]
+                .primary
+                .iter()
+                .filter(|c| c.floor_met && (c.name == "B>C" || c.name == "B>D"))
+                .map(move |c| (s, c))
+        })
+        .collect();
+    let gain = |c: &StratumContrast| c.diff.is_some_and(|d| d > 0.0);
+    // Survival is shown only when some B>C or B>D stratum meets the floor.
+    let any_stratum_met = !judged.is_empty();
+    let stratified = any_stratum_met && judged.iter().all(|(_, c)| gain(c));
+    let triggered = !stratified && !beats_c && !beats_d;
+    let stratification = if !any_stratum_met {
+        format!(
+            "not shown, UNDERPOWERED: no stratum meets the {}-discordant-pair floor for B>C or B>D",
+            cfg.floor_discordant
+        )
+    } else {
+        let listed: Vec<String> = judged
+            .iter()
+            .map(|(s, c)| {
+                format!(
+                    "{} {}: {}",
+                    c.name,
+                    s.as_str(),
+                    if gain(c) { "gain" } else { "no gain" }
+                )
+            })
+            .collect();
+        format!(
+            "{} (B>C and B>D where they meet the floor: {})",
+            if stratified {
+                "survives"
+            } else {
+                "does not survive"
+            },
+            listed.join(", ")
+        )
+    };
+    KillCriterion {
+        stratification: Some(if !any_stratum_met {
+            Stratification::NotShown
+        } else if stratified {
+            Stratification::Survives
+        } else {
+            Stratification::DoesNotSurvive
+        }),
+        triggered: Some(triggered),
+        verdict: verdict(Some(triggered)),
+        why: format!(
+            "gain across strata: {stratification}; B>C won: {beats_c}, B>D won: {beats_d} \
+             (kill when the gain survives none of the three)"
+        ),
+    }
+}
