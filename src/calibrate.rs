@@ -6,8 +6,8 @@ use aegis_gate::{CalibrationConfig, CalibrationScore, Calibrator};
 use anyhow::{bail, Result};
 use serde_json::json;
 
-use crate::csv_table::CsvTable;
 use crate::output::{fmt_threshold, write_json};
+use aegis_analysis::tables::CsvTable;
 
 /// Fit split-conformal, time-varying thresholds (design §3.2) from the scores of
 /// successful calibration trajectories.
@@ -105,31 +105,33 @@ fn load(path: &std::path::Path, signal: &str) -> Result<Loaded> {
                     out.skipped_failed += 1;
                     continue;
                 }
-                _ => return Err(row.error(c, "a label is 0 (success) or 1 (failure)")),
+                _ => return Err(row.error(c, "a label is 0 (success) or 1 (failure)").into()),
             }
         }
         let f = row.float(fraction)?;
         if !(0.0..=1.0).contains(&f) {
-            return Err(row.error(fraction, "a fraction t/T lies in [0, 1]"));
+            return Err(row.error(fraction, "a fraction t/T lies in [0, 1]").into());
         }
         let s = row.float(score)?;
         if !s.is_finite() {
-            return Err(row.error(score, "calibration scores must be finite"));
+            return Err(row.error(score, "calibration scores must be finite").into());
         }
         let s32 = s as f32;
         if !s32.is_finite() {
-            return Err(row.error(score, "out of f32 range"));
+            return Err(row.error(score, "out of f32 range").into());
         }
         let ep = row.text(episode);
         if ep.is_empty() {
-            return Err(row.error(episode, "an episode id is required"));
+            return Err(row.error(episode, "an episode id is required").into());
         }
         let stratum_name = stratum.map(|c| row.text(c)).filter(|s| !s.is_empty());
         if stratum_name == Some(aegis_gate::conformal::SHARED) {
-            return Err(row.error(
-                stratum.expect("a stratum column"),
-                "\"shared\" is reserved for the table fitted on every score",
-            ));
+            return Err(row
+                .error(
+                    stratum.expect("a stratum column"),
+                    "\"shared\" is reserved for the table fitted on every score",
+                )
+                .into());
         }
         out.scores.push(CalibrationScore {
             // Episode ids repeat across tasks in design §10.2 tables.

@@ -3,7 +3,6 @@
 mod analyze;
 mod audit;
 mod calibrate;
-mod csv_table;
 mod output;
 mod protocol_cli;
 mod replay;

@@ -6,8 +6,8 @@ use aegis_gate::{Calibration, CostUnits, FaultPolicy, Gate, GateConfig};
 use anyhow::{bail, Context, Result};
 use serde_json::json;
 
-use crate::csv_table::CsvTable;
 use crate::output::{score_json, write_json};
+use aegis_analysis::tables::CsvTable;
 
 /// How a non-finite score is handled.
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -104,7 +104,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     let trace = CsvTable::read(&args.trace)?;
     let step_col = trace.require("step")?;
     let score_col = trace.require("score")?;
-    if trace.len() == 0 {
+    if trace.is_empty() {
         bail!("{}: the trace has no rows", args.trace.display());
     }
     let mut episode = gate.episode();
@@ -117,25 +117,29 @@ pub fn run(args: ReplayArgs) -> Result<()> {
             } else {
                 format!("steps must be below the horizon {}", args.horizon)
             };
-            return Err(row.error(step_col, &why));
+            return Err(row.error(step_col, &why).into());
         }
         if step != episode.next_step() {
-            return Err(row.error(
+            return Err(row
+                .error(
                 step_col,
                 &format!(
                     "expected the next chunk boundary, step {} (boundaries are multiples of --chunk {}, in order, from 0)",
                     episode.next_step(),
                     args.chunk
                 ),
-            ));
+                )
+                .into());
         }
         let wide = row.float(score_col)?;
         let score = wide as f32;
         if wide.is_finite() && !score.is_finite() {
-            return Err(row.error(
-                score_col,
-                "out of f32 range (a finite score must fit an f32)",
-            ));
+            return Err(row
+                .error(
+                    score_col,
+                    "out of f32 range (a finite score must fit an f32)",
+                )
+                .into());
         }
         let d = episode.decide_at(step, score)?;
         decisions.push(json!({

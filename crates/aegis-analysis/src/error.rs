@@ -12,6 +12,10 @@ pub enum AnalysisError {
         /// Why.
         reason: String,
     },
+    /// An input table that cannot be read or holds a bad value; the message
+    /// names the file, the line, the column and the value.
+    #[error("{0}")]
+    Input(String),
     /// Inputs of mismatched lengths or out-of-domain values.
     #[error("invalid input to {statistic}: {reason}")]
     InvalidInput {

@@ -27,6 +27,7 @@ pub mod resample;
 pub mod stats;
 pub mod summary;
 pub mod sweep;
+pub mod tables;
 pub mod traces;
 
 pub use analysis::{analyze, AnalysisConfig, CellAnalysis};

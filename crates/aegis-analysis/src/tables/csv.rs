@@ -3,7 +3,12 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use crate::error::{AnalysisError, Result};
+
+/// A table error: the message already names the file (and line, column, value).
+fn input(message: String) -> AnalysisError {
+    AnalysisError::Input(message)
+}
 
 /// A CSV file read whole, with its header mapped to column indices.
 pub struct CsvTable {
@@ -58,24 +63,30 @@ impl CsvTable {
     /// The header, with an open reader positioned at the first data row.
     fn open(path: &Path) -> Result<(CsvTable, csv::Reader<std::fs::File>)> {
         let file = std::fs::File::open(path)
-            .with_context(|| format!("{}: cannot open", path.display()))?;
+            .map_err(|e| input(format!("{}: cannot open: {e}", path.display())))?;
         // Fields are trimmed when read (`Row::text`): trimming every field of
         // every record in the parser costs more than the rest of the parse.
         // The csv reader buffers its input itself.
         let mut reader = csv::ReaderBuilder::new().from_reader(file);
         let header: Vec<String> = reader
             .headers()
-            .with_context(|| format!("{}: cannot read the header", path.display()))?
+            .map_err(|e| input(format!("{}: cannot read the header: {e}", path.display())))?
             .iter()
             .map(|h| h.trim().to_string())
             .collect();
         if header.iter().all(String::is_empty) {
-            bail!("{}: empty file (expected a header row)", path.display());
+            return Err(input(format!(
+                "{}: empty file (expected a header row)",
+                path.display()
+            )));
         }
         let mut columns = HashMap::new();
         for (i, name) in header.iter().enumerate() {
             if columns.insert(name.clone(), i).is_some() {
-                bail!("{}: line 1: column {name:?} appears twice", path.display());
+                return Err(input(format!(
+                    "{}: line 1: column {name:?} appears twice",
+                    path.display()
+                )));
             }
         }
         let table = CsvTable {
@@ -93,14 +104,19 @@ impl CsvTable {
         self.rows.len()
     }
 
+    /// Whether the table has no data rows.
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+
     /// The index of a required column, or an error listing the header.
     pub fn require(&self, name: &str) -> Result<usize> {
         self.columns.get(name).copied().ok_or_else(|| {
-            anyhow::anyhow!(
+            input(format!(
                 "{}: line 1: missing column {name:?} (the header has: {})",
                 self.path.display(),
                 self.header.join(", ")
-            )
+            ))
         })
     }
 
@@ -119,10 +135,15 @@ impl CsvTable {
     }
 }
 
-fn record_error(path: &Path, e: &csv::Error) -> anyhow::Error {
+fn record_error(path: &Path, e: &csv::Error) -> AnalysisError {
     match e.position() {
-        Some(p) => anyhow::anyhow!("{}: line {}: {}", path.display(), p.line(), csv_reason(e)),
-        None => anyhow::anyhow!("{}: {e}", path.display()),
+        Some(p) => input(format!(
+            "{}: line {}: {}",
+            path.display(),
+            p.line(),
+            csv_reason(e)
+        )),
+        None => input(format!("{}: {e}", path.display())),
     }
 }
 
@@ -163,14 +184,14 @@ impl Row<'_> {
     }
 
     /// An error about this row's `column`, naming file, line, column and value.
-    pub fn error(&self, column: usize, problem: &str) -> anyhow::Error {
-        anyhow::anyhow!(
+    pub fn error(&self, column: usize, problem: &str) -> AnalysisError {
+        input(format!(
             "{}: line {}: column {:?} = {:?}: {problem}",
             self.table.path.display(),
             self.line,
             self.name(column),
             self.text(column)
-        )
+        ))
     }
 
     /// A float (`nan`, `inf`, `-inf` are accepted here; callers decide what they mean).
