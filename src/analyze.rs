@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use aegis_analysis::plan::Plan;
 use aegis_analysis::probe_auc::{auroc_summary, AurocConfig};
 use aegis_analysis::summary::{
     Auroc, ContrastTest, Deviation, DeviationSource, Inputs, KillCriterion, Plan as PlanRecord,
@@ -103,47 +104,6 @@ fn parse_tolerance(text: &str) -> std::result::Result<(f64, f64), String> {
     }
 }
 
-/// The `[analysis]` table of a pre-registration plan and its recorded
-/// `[[deviations]]`; other tables are the runner's and are ignored here.
-#[derive(serde::Deserialize, Default)]
-struct Plan {
-    #[serde(default)]
-    analysis: PlanAnalysis,
-    /// Deviations recorded when the plan was frozen (e.g. an accepted reuse
-    /// of main seeds); each joins the summary's deviations.
-    #[serde(default)]
-    deviations: Vec<PlanDeviation>,
-}
-
-/// One `[[deviations]]` table of the plan: what, why, effect.
-#[derive(serde::Deserialize)]
-struct PlanDeviation {
-    what: String,
-    why: String,
-    effect: String,
-}
-
-#[derive(serde::Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-struct PlanAnalysis {
-    boot: Option<usize>,
-    seed: Option<u64>,
-    fwer: Option<f64>,
-    fdr: Option<f64>,
-    floor_discordant: Option<u64>,
-    floor_a_fail: Option<usize>,
-    floor_episodes: Option<usize>,
-    redraws: Option<usize>,
-    power_effect: Option<f64>,
-    cluster_boot: Option<usize>,
-    early_window: Option<f64>,
-    alpha: Option<f64>,
-    cost_weak: Option<f64>,
-    cost_probe: Option<f64>,
-    cost_strong: Option<f64>,
-    parity_tolerance: Option<Vec<f64>>,
-}
-
 /// A deviation `aegis analyze` records itself (no `source`).
 fn new_deviation(what: impl Into<String>, why: impl Into<String>, effect: &str) -> Deviation {
     Deviation {
@@ -178,21 +138,8 @@ fn check_plan(args: &AnalyzeArgs) -> Result<(Plan, PlanRecord, Option<Deviation>
         .collect();
     let text =
         String::from_utf8(bytes).map_err(|_| anyhow::anyhow!("{}: not UTF-8", path.display()))?;
-    let plan: Plan = toml::from_str(&text).map_err(|e| {
-        anyhow::anyhow!(
-            "{}: {}",
-            path.display(),
-            e.to_string().replace('\n', " ").trim()
-        )
-    })?;
-    if let Some(t) = &plan.analysis.parity_tolerance {
-        if t.len() != 2 {
-            bail!(
-                "{}: [analysis] parity_tolerance = {t:?}: expected two numbers [lo, hi]",
-                path.display()
-            );
-        }
-    }
+    let plan =
+        Plan::from_toml_str(&text).map_err(|m| anyhow::anyhow!("{}: {m}", path.display()))?;
     let recorded_file = args.cells.with_file_name("plan.sha256");
     let recorded = match &args.plan_sha256 {
         Some(h) => Some((h.trim().to_lowercase(), "--plan-sha256".to_string())),

@@ -34,13 +34,8 @@ pub const CONTRADICTIONS_FOUND: i32 = 3;
 pub fn run(args: AuditArgs) -> Result<bool> {
     let text = std::fs::read_to_string(&args.table)
         .with_context(|| format!("{}: cannot read", args.table.display()))?;
-    let table: PublishedTable = toml::from_str(&text).map_err(|e| {
-        anyhow::anyhow!(
-            "{}: {}",
-            args.table.display(),
-            e.to_string().replace('\n', " ").trim()
-        )
-    })?;
+    let table = PublishedTable::from_toml_str(&text)
+        .map_err(|m| anyhow::anyhow!("{}: {m}", args.table.display()))?;
     let report = audit(&table);
     let contradictions: Vec<&str> = report["contradictions"]
         .as_array()

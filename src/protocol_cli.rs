@@ -204,7 +204,7 @@ fn options(args: &RunArgs) -> Result<RunOptions> {
 
 fn open(args: &RunArgs) -> Result<RunDir> {
     let config = match &args.config {
-        Some(p) => Some(RunConfig::load(p)?),
+        Some(p) => Some(aegis_runner::config::load(p)?),
         None => None,
     };
     Ok(RunDir::open(&args.dir, config)?)
@@ -465,7 +465,7 @@ pub fn demo_config(seeds: u64) -> RunConfig {
 /// `aegis demo`.
 pub fn demo(args: DemoArgs) -> Result<()> {
     let config = demo_config(args.seeds);
-    config.validate("<demo>")?;
+    config.validate("<demo>", &aegis_runner::config::embedded())?;
     let run = RunDir::open(&args.out.join("run"), Some(config))?;
     let mut opts = RunOptions::default();
     if let Some(t) = args.threads {

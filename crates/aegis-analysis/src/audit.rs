@@ -25,6 +25,14 @@ pub struct PublishedTable {
     pub contrasts: Vec<PublishedContrast>,
 }
 
+impl PublishedTable {
+    /// Parses the TOML of `docs/audit.md`; the error says which key or value
+    /// is bad (the caller adds the file name).
+    pub fn from_toml_str(text: &str) -> Result<PublishedTable, String> {
+        toml::from_str(text).map_err(|e| e.to_string().replace('\n', " ").trim().to_string())
+    }
+}
+
 /// The table's header facts.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -98,6 +98,13 @@ impl Stratum {
         }
     }
 
+    /// The stratum of the task ranked `rank` of `n` by weak-only success,
+    /// highest first: tercile `⌊3·rank/n⌋`, so ten tasks split 4/3/3. The
+    /// pilot's frozen strata and the analysis's fallback both use this rule.
+    pub fn tercile(rank: usize, n: usize) -> Stratum {
+        Stratum::ALL[(3 * rank / n.max(1)).min(2)]
+    }
+
     /// Parses a stratum name.
     pub fn parse(name: &str) -> Result<Stratum> {
         Stratum::ALL

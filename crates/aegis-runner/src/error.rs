@@ -37,6 +37,9 @@ pub enum RunnerError {
     /// The run directory holds a different configuration or plan.
     #[error("{0}")]
     Mismatch(String),
+    /// A run file (configuration, episode log, seed ledger) is bad.
+    #[error(transparent)]
+    Format(#[from] aegis_formats::FormatError),
     /// A file could not be written atomically.
     #[error(transparent)]
     Write(#[from] aegis_fs::WriteError),

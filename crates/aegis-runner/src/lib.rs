@@ -13,15 +13,13 @@ mod controller;
 pub mod episode;
 mod error;
 pub mod eval;
-pub mod ledger;
-pub mod log;
 pub mod parquet;
 pub mod probe_train;
 pub mod protocol;
 pub mod study;
 
+pub use aegis_formats::{ledger, log, EpisodeLog};
 pub use arms::{ArmKind, BReduction};
 pub use config::RunConfig;
 pub use error::{Result, RunnerError};
-pub use log::EpisodeLog;
 pub use protocol::{Progress, RunDir, RunOptions, Shard, Silent, Stage};

@@ -560,7 +560,7 @@ impl Tabletop {
             cab.yaw.cos() as f32,
             cab.yaw.sin() as f32,
         ]);
-        debug_assert_eq!(state.len(), STATE_DIM);
+        assert_eq!(state.len(), STATE_DIM);
         Observation {
             state,
             instruction: ep.task,

@@ -56,7 +56,7 @@ pub(super) fn contrast(
     let (mut p, paired) = pairs(o, pool, Arm::B, other);
     if other == Arm::A {
         // On A's own failing pool A never wins: the sign test on B's recoveries.
-        debug_assert_eq!(p.other_wins, 0);
+        assert_eq!(p.other_wins, 0);
         p.other_wins = 0;
     }
     let tail = mcnemar_greater(p.b_wins, p.other_wins);

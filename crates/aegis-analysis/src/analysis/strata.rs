@@ -53,7 +53,7 @@ pub(super) fn assign(
             reason: "the stratum column is filled for some cells and empty for others".into(),
         });
     }
-    // Terciles of A's per-task success: top third easy, bottom third hard.
+    // Terciles of A's per-task success, by the pilot's rule (`Stratum::tercile`).
     let mut per_task: BTreeMap<&str, (u64, u64)> = BTreeMap::new();
     for ((task, _), arms) in &table.by_key {
         if let Some(c) = arms.get(&Arm::A).and_then(|d| d.values().next()) {
@@ -67,20 +67,10 @@ pub(super) fn assign(
         .map(|(t, (s, n))| (*t, *s as f64 / *n as f64))
         .collect();
     tasks.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(b.0)));
-    let third = (tasks.len() as f64 / 3.0).round() as usize;
     let assign: BTreeMap<&str, Stratum> = tasks
         .iter()
         .enumerate()
-        .map(|(rank, (t, _))| {
-            let s = if rank < third {
-                Stratum::Easy
-            } else if rank >= tasks.len() - third {
-                Stratum::Hard
-            } else {
-                Stratum::Medium
-            };
-            (*t, s)
-        })
+        .map(|(rank, (t, _))| (*t, Stratum::tercile(rank, tasks.len())))
         .collect();
     deviations.push(Deviation {
         effect: "strata are estimated from the same episodes they stratify".into(),

@@ -1,6 +1,7 @@
 //! Reading the documented CSV tables with errors that name file, line and value.
 
 use std::collections::HashMap;
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use crate::error::{AnalysisError, Result};
@@ -8,6 +9,62 @@ use crate::error::{AnalysisError, Result};
 /// A table error: the message already names the file (and line, column, value).
 fn input(message: String) -> AnalysisError {
     AnalysisError::Input(message)
+}
+
+/// Where a table comes from: a file, or bytes already in memory that errors
+/// name as a file.
+#[derive(Clone, Copy, Debug)]
+pub enum Source<'a> {
+    /// A file on disk.
+    File(&'a Path),
+    /// Bytes in memory; `name` stands for the file in errors.
+    Bytes {
+        /// The name errors give.
+        name: &'a Path,
+        /// The table's bytes.
+        bytes: &'a [u8],
+    },
+}
+
+impl<'a> Source<'a> {
+    /// The path errors name.
+    pub fn path(&self) -> &'a Path {
+        match *self {
+            Source::File(p) => p,
+            Source::Bytes { name, .. } => name,
+        }
+    }
+
+    /// The source's size in bytes, when known without reading it.
+    pub fn len_hint(&self) -> usize {
+        match *self {
+            Source::File(p) => std::fs::metadata(p).map_or(0, |m| m.len() as usize),
+            Source::Bytes { bytes, .. } => bytes.len(),
+        }
+    }
+
+    fn reader(&self) -> Result<Box<dyn Read + 'a>> {
+        match *self {
+            Source::File(path) => {
+                Ok(Box::new(std::fs::File::open(path).map_err(|e| {
+                    input(format!("{}: cannot open: {e}", path.display()))
+                })?))
+            }
+            Source::Bytes { bytes, .. } => Ok(Box::new(bytes)),
+        }
+    }
+}
+
+impl<'a> From<&'a Path> for Source<'a> {
+    fn from(path: &'a Path) -> Source<'a> {
+        Source::File(path)
+    }
+}
+
+impl<'a> From<&'a PathBuf> for Source<'a> {
+    fn from(path: &'a PathBuf) -> Source<'a> {
+        Source::File(path)
+    }
 }
 
 /// A CSV file read whole, with its header mapped to column indices.
@@ -21,9 +78,11 @@ pub struct CsvTable {
 }
 
 impl CsvTable {
-    /// Reads `path`; every row must have as many fields as the header.
-    pub fn read(path: &Path) -> Result<CsvTable> {
-        let (mut table, mut reader) = CsvTable::open(path)?;
+    /// Reads a table; every row must have as many fields as the header.
+    pub fn read<'a>(source: impl Into<Source<'a>>) -> Result<CsvTable> {
+        let source = source.into();
+        let path = source.path();
+        let (mut table, mut reader) = CsvTable::open(source)?;
         for record in reader.records() {
             let record = record.map_err(|e| record_error(path, &e))?;
             let line = record.position().map_or(0, |p| p.line());
@@ -32,15 +91,17 @@ impl CsvTable {
         Ok(table)
     }
 
-    /// Streams `path` row by row without keeping the rows: `columns` resolves
+    /// Streams a table row by row without keeping the rows: `columns` resolves
     /// the column indices from the header, then `each` sees every row. For
     /// tables too large to hold as strings.
-    pub fn stream<C>(
-        path: &Path,
+    pub fn stream<'a, C>(
+        source: impl Into<Source<'a>>,
         columns: impl FnOnce(&CsvTable) -> Result<C>,
         mut each: impl FnMut(&C, Row<'_>) -> Result<()>,
     ) -> Result<()> {
-        let (table, mut reader) = CsvTable::open(path)?;
+        let source = source.into();
+        let path = source.path();
+        let (table, mut reader) = CsvTable::open(source)?;
         let cols = columns(&table)?;
         let mut record = csv::StringRecord::new();
         while reader
@@ -61,9 +122,9 @@ impl CsvTable {
     }
 
     /// The header, with an open reader positioned at the first data row.
-    fn open(path: &Path) -> Result<(CsvTable, csv::Reader<std::fs::File>)> {
-        let file = std::fs::File::open(path)
-            .map_err(|e| input(format!("{}: cannot open: {e}", path.display())))?;
+    fn open<'a>(source: Source<'a>) -> Result<(CsvTable, csv::Reader<Box<dyn Read + 'a>>)> {
+        let path = source.path();
+        let file = source.reader()?;
         // Fields are trimmed when read (`Row::text`): trimming every field of
         // every record in the parser costs more than the rest of the parse.
         // The csv reader buffers its input itself.

@@ -5,9 +5,7 @@
 
 mod csv;
 
-use std::path::Path;
-
-pub use self::csv::{CsvTable, Row};
+pub use self::csv::{CsvTable, Row, Source};
 
 use crate::cells::{Arm, Cell, Stratum};
 use crate::error::{AnalysisError, Result};
@@ -16,12 +14,16 @@ use crate::traces::TraceStep;
 
 /// The cell table's rows: those at the headline α (or without an `alpha`)
 /// and, second, the B rows of the α sweep at other levels.
-pub fn read_cells(path: &Path, headline_alpha: f64) -> Result<(Vec<Cell>, Vec<Cell>)> {
+pub fn read_cells<'a>(
+    source: impl Into<Source<'a>>,
+    headline_alpha: f64,
+) -> Result<(Vec<Cell>, Vec<Cell>)> {
+    let source = source.into();
     // Rows of the bench input average 49 bytes: the file's size over 40
     // reserves a little more than needed rather than growing the vector.
-    let guess = std::fs::metadata(path).map_or(0, |m| m.len() as usize / 40);
+    let guess = source.len_hint() / 40;
     let (mut cells, mut sweep) = (Vec::with_capacity(guess), Vec::new());
-    CsvTable::stream(path, columns, |c, row| {
+    CsvTable::stream(source, columns, |c, row| {
         let cell = cell_of(c, &row)?;
         if cell
             .alpha
@@ -36,7 +38,7 @@ pub fn read_cells(path: &Path, headline_alpha: f64) -> Result<(Vec<Cell>, Vec<Ce
     if cells.is_empty() && sweep.is_empty() {
         return Err(AnalysisError::Input(format!(
             "{}: the cell table has no rows",
-            path.display()
+            source.path().display()
         )));
     }
     Ok((cells, sweep))
@@ -182,8 +184,8 @@ fn cell_of(c: &CellColumns, row: &Row<'_>) -> Result<Cell> {
     Ok(cell)
 }
 
-pub fn read_traces(path: &Path) -> Result<Vec<TraceStep>> {
-    let t = CsvTable::read(path)?;
+pub fn read_traces<'a>(source: impl Into<Source<'a>>) -> Result<Vec<TraceStep>> {
+    let t = CsvTable::read(source)?;
     let (task, seed, arm, step, score, strong, fire) = (
         t.require("task")?,
         t.require("seed")?,
@@ -208,13 +210,14 @@ pub fn read_traces(path: &Path) -> Result<Vec<TraceStep>> {
     Ok(out)
 }
 
-pub fn read_scores(path: &Path) -> Result<ScoreTable> {
+pub fn read_scores<'a>(source: impl Into<Source<'a>>) -> Result<ScoreTable> {
+    let source = source.into();
     // Rows of the bench input average 43 bytes: the file's size over 40
     // reserves a little more than needed rather than growing seven columns.
-    let guess = std::fs::metadata(path).map_or(0, |m| m.len() as usize / 40);
+    let guess = source.len_hint() / 40;
     let mut out = ScoreTable::with_capacity(guess);
     CsvTable::stream(
-        path,
+        source,
         |t| {
             Ok((
                 t.require("task")?,
@@ -249,7 +252,7 @@ pub fn read_scores(path: &Path) -> Result<ScoreTable> {
     if out.is_empty() {
         return Err(AnalysisError::Input(format!(
             "{}: the step-score table has no rows",
-            path.display()
+            source.path().display()
         )));
     }
     Ok(out)

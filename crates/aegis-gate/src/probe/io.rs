@@ -144,100 +144,119 @@ impl Probe {
             path: json_path.clone(),
             source,
         })?;
-        let sidecar: Sidecar = serde_json::from_slice(&text)
-            .map_err(|e| file_error(&json_path, format!("bad sidecar: {e}")))?;
-        if sidecar.format != PROBE_FORMAT {
-            return Err(file_error(
-                &json_path,
-                format!("format is {:?}, expected {PROBE_FORMAT:?}", sidecar.format),
-            ));
-        }
-        if sidecar.version != PROBE_VERSION {
-            return Err(file_error(
-                &json_path,
-                format!(
-                    "version {} is not supported (this build reads {PROBE_VERSION})",
-                    sidecar.version
-                ),
-            ));
-        }
-        if sidecar.hidden_activation != "relu" || sidecar.output != "sigmoid" {
-            return Err(file_error(
-                &json_path,
-                format!(
-                    "activations {:?}/{:?} are not supported (relu/sigmoid)",
-                    sidecar.hidden_activation, sidecar.output
-                ),
-            ));
-        }
+        let sidecar = parse_sidecar(&json_path, &text)?;
         let weights_path = json_path.with_file_name(&sidecar.weights);
         let bytes = std::fs::read(&weights_path).map_err(|source| GateError::Io {
             path: weights_path.clone(),
             source,
         })?;
-        let st = SafeTensors::deserialize(&bytes)
-            .map_err(|e| file_error(&weights_path, format!("not a safetensors file: {e}")))?;
-        let reader = Reader {
-            path: &weights_path,
-            st: &st,
-        };
-        let d = sidecar.d;
-        let h = sidecar.hidden;
-        let mut expected: Vec<&str> = Vec::new();
-        let params = match sidecar.kind.as_str() {
-            "mlp" => {
-                expected.extend(["fc1.weight", "fc1.bias", "fc2.weight", "fc2.bias"]);
-                ProbeParams::Mlp {
-                    fc1_weight: reader.get("fc1.weight", &[h, d])?,
-                    fc1_bias: reader.get("fc1.bias", &[h])?,
-                    fc2_weight: reader.get("fc2.weight", &[1, h])?,
-                    fc2_bias: reader.get("fc2.bias", &[1])?[0],
-                }
-            }
-            "linear" => {
-                expected.extend(["linear.weight", "linear.bias"]);
-                ProbeParams::Linear {
-                    weight: reader.get("linear.weight", &[1, d])?,
-                    bias: reader.get("linear.bias", &[1])?[0],
-                }
-            }
-            other => {
-                return Err(file_error(
-                    &json_path,
-                    format!("kind {other:?} is not a probe kind (mlp, linear)"),
-                ))
-            }
-        };
-        let normaliser = match sidecar.normaliser.as_str() {
-            "standardize" => {
-                expected.extend(["normaliser.mean", "normaliser.std"]);
-                Some(Normaliser {
-                    mean: reader.get("normaliser.mean", &[d])?,
-                    std: reader.get("normaliser.std", &[d])?,
-                })
-            }
-            "none" => None,
-            other => {
-                return Err(file_error(
-                    &json_path,
-                    format!("normaliser {other:?} is not known (standardize, none)"),
-                ))
-            }
-        };
-        if let Some(extra) = st.names().into_iter().find(|n| !expected.contains(n)) {
-            return Err(file_error(
-                &weights_path,
-                format!("unexpected tensor {extra:?} for a {} probe", sidecar.kind),
-            ));
-        }
-        let meta = ProbeMeta {
-            tap: sidecar.tap,
-            pooling: sidecar.pooling,
-            extra: sidecar.extra,
-        };
-        Probe::new(d, params, normaliser, meta)
-            .map_err(|e| file_error(&weights_path, e.to_string()))
+        build(&json_path, sidecar, &weights_path, &bytes)
     }
+
+    /// A probe from its sidecar's JSON and its safetensors bytes, checked as
+    /// [`Probe::load`] checks files (the sidecar's `weights` name is not
+    /// followed); errors name `<sidecar>` and `<weights>`.
+    pub fn from_bytes(sidecar_json: &[u8], weights: &[u8]) -> Result<Probe> {
+        let (json_path, weights_path) = (Path::new("<sidecar>"), Path::new("<weights>"));
+        let sidecar = parse_sidecar(json_path, sidecar_json)?;
+        build(json_path, sidecar, weights_path, weights)
+    }
+}
+
+/// Reads a sidecar and checks its format, version and activations.
+fn parse_sidecar(json_path: &Path, text: &[u8]) -> Result<Sidecar> {
+    let sidecar: Sidecar = serde_json::from_slice(&text)
+        .map_err(|e| file_error(&json_path, format!("bad sidecar: {e}")))?;
+    if sidecar.format != PROBE_FORMAT {
+        return Err(file_error(
+            &json_path,
+            format!("format is {:?}, expected {PROBE_FORMAT:?}", sidecar.format),
+        ));
+    }
+    if sidecar.version != PROBE_VERSION {
+        return Err(file_error(
+            &json_path,
+            format!(
+                "version {} is not supported (this build reads {PROBE_VERSION})",
+                sidecar.version
+            ),
+        ));
+    }
+    if sidecar.hidden_activation != "relu" || sidecar.output != "sigmoid" {
+        return Err(file_error(
+            &json_path,
+            format!(
+                "activations {:?}/{:?} are not supported (relu/sigmoid)",
+                sidecar.hidden_activation, sidecar.output
+            ),
+        ));
+    }
+    Ok(sidecar)
+}
+
+/// Checks every tensor of `bytes` against the sidecar and builds the probe.
+fn build(json_path: &Path, sidecar: Sidecar, weights_path: &Path, bytes: &[u8]) -> Result<Probe> {
+    let st = SafeTensors::deserialize(&bytes)
+        .map_err(|e| file_error(weights_path, format!("not a safetensors file: {e}")))?;
+    let reader = Reader {
+        path: weights_path,
+        st: &st,
+    };
+    let d = sidecar.d;
+    let h = sidecar.hidden;
+    let mut expected: Vec<&str> = Vec::new();
+    let params = match sidecar.kind.as_str() {
+        "mlp" => {
+            expected.extend(["fc1.weight", "fc1.bias", "fc2.weight", "fc2.bias"]);
+            ProbeParams::Mlp {
+                fc1_weight: reader.get("fc1.weight", &[h, d])?,
+                fc1_bias: reader.get("fc1.bias", &[h])?,
+                fc2_weight: reader.get("fc2.weight", &[1, h])?,
+                fc2_bias: reader.get("fc2.bias", &[1])?[0],
+            }
+        }
+        "linear" => {
+            expected.extend(["linear.weight", "linear.bias"]);
+            ProbeParams::Linear {
+                weight: reader.get("linear.weight", &[1, d])?,
+                bias: reader.get("linear.bias", &[1])?[0],
+            }
+        }
+        other => {
+            return Err(file_error(
+                json_path,
+                format!("kind {other:?} is not a probe kind (mlp, linear)"),
+            ))
+        }
+    };
+    let normaliser = match sidecar.normaliser.as_str() {
+        "standardize" => {
+            expected.extend(["normaliser.mean", "normaliser.std"]);
+            Some(Normaliser {
+                mean: reader.get("normaliser.mean", &[d])?,
+                std: reader.get("normaliser.std", &[d])?,
+            })
+        }
+        "none" => None,
+        other => {
+            return Err(file_error(
+                json_path,
+                format!("normaliser {other:?} is not known (standardize, none)"),
+            ))
+        }
+    };
+    if let Some(extra) = st.names().into_iter().find(|n| !expected.contains(n)) {
+        return Err(file_error(
+            weights_path,
+            format!("unexpected tensor {extra:?} for a {} probe", sidecar.kind),
+        ));
+    }
+    let meta = ProbeMeta {
+        tap: sidecar.tap,
+        pooling: sidecar.pooling,
+        extra: sidecar.extra,
+    };
+    Probe::new(d, params, normaliser, meta).map_err(|e| file_error(weights_path, e.to_string()))
 }
 
 struct Reader<'a, 'data> {

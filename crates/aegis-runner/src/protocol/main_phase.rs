@@ -187,5 +187,5 @@ pub(super) fn npz_files(dir: &Path) -> Vec<PathBuf> {
 pub fn main_logs(run: &RunDir) -> Result<Vec<EpisodeLog>> {
     let dir = run.episodes_dir("main");
     let names = npz_files(&dir);
-    names.iter().map(|p| EpisodeLog::read(p)).collect()
+    names.iter().map(|p| Ok(EpisodeLog::read(p)?)).collect()
 }

@@ -15,7 +15,7 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
     }
     let mut config: Option<(String, PathBuf)> = None;
     for s in shards {
-        let cfg = RunConfig::load(&s.join(CONFIG_FILE))?;
+        let cfg = crate::config::load(&s.join(CONFIG_FILE))?;
         match &config {
             None => config = Some((cfg.hash(), s.clone())),
             Some((h, first)) if *h != cfg.hash() => {
@@ -31,7 +31,7 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
         }
     }
     let first = &shards[0];
-    let cfg = RunConfig::load(&first.join(CONFIG_FILE))?;
+    let cfg = crate::config::load(&first.join(CONFIG_FILE))?;
     let run = RunDir::open(out, Some(cfg))?;
     // Whole-run products: identical wherever present.
     let products = [

@@ -19,6 +19,7 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use aegis_analysis::Stratum;
 use aegis_gate::{
     Calibration, CalibrationConfig, CalibrationScore, Calibrator, FaultPolicy, Gate, GateConfig,
     PoolingMode, Probe, ProbeMeta, ThresholdTable,

@@ -33,7 +33,7 @@ pub fn pilot(run: &RunDir, opts: &RunOptions, progress: &dyn Progress) -> Result
 }
 
 /// Terciles of weak-only success per task: tasks sorted by success (ties by
-/// name), the first third `easy`, the last third `hard` (index `⌊3i/n⌋`).
+/// name), the first third `easy`, the last third `hard` ([`Stratum::tercile`]: index `⌊3i/n⌋`).
 pub fn strata_from_pilot(logs: &[EpisodeLog]) -> Value {
     let mut by_task: BTreeMap<String, (u64, u64)> = BTreeMap::new();
     for l in logs {
@@ -47,11 +47,10 @@ pub fn strata_from_pilot(logs: &[EpisodeLog]) -> Value {
         .collect();
     order.sort_by(|a, b| b.1.total_cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
     let n = order.len();
-    let names = ["easy", "medium", "hard"];
     let mut strata = serde_json::Map::new();
     let mut rates = serde_json::Map::new();
     for (i, (t, r)) in order.iter().enumerate() {
-        strata.insert(t.clone(), json!(names[(3 * i / n).min(2)]));
+        strata.insert(t.clone(), json!(Stratum::tercile(i, n).as_str()));
         rates.insert(t.clone(), json!(r));
     }
     let total: u64 = by_task.values().map(|v| v.0).sum();

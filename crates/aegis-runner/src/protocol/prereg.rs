@@ -33,7 +33,7 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
     s.push_str(&format!("probe_sha256 = {probe_hash:?}\nthresholds_sha256 = {thresholds_hash:?}\nstrata_sha256 = {strata_hash:?}\n"));
     s.push_str(&format!(
         "tasks = {:?}\nmain_seeds = [{}, {}]\narms = [{}]\nalpha_sweep = {:?}\n",
-        c.tasks(),
+        c.tasks(&crate::config::embedded()),
         c.grid.main_seed_start,
         c.grid.main_seed_start + c.grid.seeds,
         c.arms
@@ -112,7 +112,7 @@ pub fn prereg_freeze(run: &RunDir, accept_seed_reuse: Option<&str>) -> Result<St
         run: run.root.display().to_string(),
         world: WORLD.into(),
         policies,
-        tasks: c.tasks(),
+        tasks: c.tasks(&crate::config::embedded()),
         main_seeds: [
             c.grid.main_seed_start,
             c.grid.main_seed_start + c.grid.seeds,

@@ -22,10 +22,13 @@ impl RunDir {
     pub fn open(root: &Path, config: Option<RunConfig>) -> Result<RunDir> {
         let file = root.join(CONFIG_FILE);
         if let Some(config) = &config {
-            config.validate(&format!("the configuration given for {}", root.display()))?;
+            config.validate(
+                &format!("the configuration given for {}", root.display()),
+                &crate::config::embedded(),
+            )?;
         }
         let existing = if file.is_file() {
-            Some(RunConfig::load(&file)?)
+            Some(crate::config::load(&file)?)
         } else {
             None
         };
@@ -141,7 +144,7 @@ impl RunDir {
     /// The grid's cells in order: `(task index, seed)` for a phase's seeds.
     pub(super) fn cells(&self, first_seed: u64, seeds: u64) -> Vec<(usize, u64)> {
         let mut out = Vec::new();
-        for t in self.config.tasks() {
+        for t in self.config.tasks(&crate::config::embedded()) {
             for s in first_seed..first_seed + seeds {
                 out.push((t, s));
             }

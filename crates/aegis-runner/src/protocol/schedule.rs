@@ -292,7 +292,7 @@ pub(super) fn read_owed(
         .map(|o| {
             let p = owed_path(&dir, &suite, o, draw);
             if p.is_file() {
-                EpisodeLog::read(&p).map(Some)
+                Ok(Some(EpisodeLog::read(&p)?))
             } else {
                 Ok(None)
             }

@@ -12,7 +12,7 @@ use std::path::Path;
 
 use npyz::WriterBuilder;
 
-use crate::error::{Result, RunnerError};
+use crate::error::{FormatError, Result};
 
 /// Everything logged about one episode.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -87,7 +87,7 @@ pub struct EpisodeLog {
     pub return_steps: Vec<i32>,
     /// Strong chunks of each escalation (to the return or the episode's end).
     pub segment_chunks: Vec<i32>,
-    /// How each escalation ended ([`crate::arms::SegmentEnd::code`]: 0 returned,
+    /// How each escalation ended ([`crate::arm::SegmentEnd::code`]: 0 returned,
     /// 1 cut by success, 2 cut by T, 3 cut by a terminal failure).
     pub segment_ends: Vec<i32>,
     /// Steps whose score was non-finite.
@@ -251,14 +251,14 @@ impl EpisodeLog {
 
     /// Writes the NPZ atomically.
     pub fn write(&self, path: &Path) -> Result<()> {
-        let bytes = self.to_npz().map_err(|e| RunnerError::io(path, e))?;
+        let bytes = self.to_npz().map_err(|e| FormatError::io(path, e))?;
         Ok(aegis_fs::write_atomic(path, &bytes)?)
     }
 
     /// Reads and checks an NPZ written by [`Self::write`].
     pub fn read(path: &Path) -> Result<EpisodeLog> {
-        let bytes = std::fs::read(path).map_err(|e| RunnerError::io(path, e))?;
-        EpisodeLog::from_npz(&bytes).map_err(|m| RunnerError::corrupt(path, m))
+        let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+        EpisodeLog::from_npz(&bytes).map_err(|m| FormatError::corrupt(path, m))
     }
 
     /// Parses NPZ bytes; the error says which array is missing or wrong.
@@ -437,7 +437,7 @@ impl EpisodeLog {
         if let Some(code) = self
             .segment_ends
             .iter()
-            .find(|c| crate::arms::SegmentEnd::from_code(**c).is_none())
+            .find(|c| crate::arm::SegmentEnd::from_code(**c).is_none())
         {
             return Err(format!(
                 "array `segment_ends` holds {code}, not a segment end (0..=3)"

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Result, RunnerError};
+use crate::error::{FormatError, Result};
 
 /// One frozen plan.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -73,21 +73,30 @@ impl Ledger {
     /// Reads the ledger at `path` (absent: empty). A line that is not an
     /// entry is an error naming the file and the line.
     pub fn open(path: &Path) -> Result<Ledger> {
+        if !path.is_file() {
+            return Ok(Ledger {
+                path: path.to_path_buf(),
+                entries: Vec::new(),
+            });
+        }
+        let text = std::fs::read_to_string(path).map_err(|e| FormatError::io(path, e))?;
+        Ledger::parse(&text, path)
+    }
+
+    /// The ledger whose JSON Lines text is `text`, kept at `path` (errors name it).
+    pub fn parse(text: &str, path: &Path) -> Result<Ledger> {
         let mut entries = Vec::new();
-        if path.is_file() {
-            let text = std::fs::read_to_string(path).map_err(|e| RunnerError::io(path, e))?;
-            for (i, line) in text.lines().enumerate() {
-                if line.trim().is_empty() {
-                    continue;
-                }
-                let entry: LedgerEntry = serde_json::from_str(line).map_err(|e| {
-                    RunnerError::corrupt(
-                        path,
-                        format!("line {}: not a seed-ledger entry: {e}", i + 1),
-                    )
-                })?;
-                entries.push(entry);
+        for (i, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
             }
+            let entry: LedgerEntry = serde_json::from_str(line).map_err(|e| {
+                FormatError::corrupt(
+                    path,
+                    format!("line {}: not a seed-ledger entry: {e}", i + 1),
+                )
+            })?;
+            entries.push(entry);
         }
         Ok(Ledger {
             path: path.to_path_buf(),
@@ -126,17 +135,17 @@ impl Ledger {
     /// Appends an entry as one line (and syncs it to disk).
     pub fn append(&mut self, entry: LedgerEntry) -> Result<()> {
         if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| RunnerError::io(dir, e))?;
+            std::fs::create_dir_all(dir).map_err(|e| FormatError::io(dir, e))?;
         }
         let line = serde_json::to_string(&entry).expect("an entry serialises") + "\n";
         let mut f = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(&self.path)
-            .map_err(|e| RunnerError::io(&self.path, e))?;
+            .map_err(|e| FormatError::io(&self.path, e))?;
         f.write_all(line.as_bytes())
             .and_then(|_| f.sync_all())
-            .map_err(|e| RunnerError::io(&self.path, e))?;
+            .map_err(|e| FormatError::io(&self.path, e))?;
         self.entries.push(entry);
         Ok(())
     }
