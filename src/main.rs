@@ -8,6 +8,7 @@ mod protocol_cli;
 mod replay;
 mod world;
 mod world_study;
+mod world_train;
 
 use clap::{Parser, Subcommand};
 

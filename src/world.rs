@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use aegis_policy::recipes::{Network, Recipe};
+use aegis_policy::recipes::Recipe;
 use aegis_policy::saved;
 use aegis_world::render;
 use aegis_world::rollout::{expert_episode, Record, Rollout};
@@ -205,7 +205,7 @@ pub fn run(command: WorldCommand) -> Result<()> {
             quick,
             steps,
             threads,
-        } => train(policy, &out, quick, steps, threads),
+        } => crate::world_train::train(policy, &out, quick, steps, threads),
         WorldCommand::Eval {
             policy,
             seeds,
@@ -264,110 +264,6 @@ pub fn run(command: WorldCommand) -> Result<()> {
     }
 }
 
-fn train(
-    policy: Learned,
-    out: &std::path::Path,
-    quick: bool,
-    steps: Option<usize>,
-    threads: Option<usize>,
-) -> Result<()> {
-    let recipe = match policy {
-        Learned::Weak => Recipe::Weak,
-        Learned::Strong => Recipe::Strong,
-        Learned::SecondStrong => Recipe::SecondStrong,
-    };
-    let threads = thread_count(threads)?;
-    let spec = recipe.demos(quick);
-    let mut tc = recipe.training(quick);
-    if let Some(n) = steps {
-        if n == 0 {
-            bail!("--steps must be at least 1");
-        }
-        tc.steps = n;
-    }
-    let started = std::time::Instant::now();
-    let episodes =
-        spec.tasks.len() * spec.noise.len() * (spec.seeds.end - spec.seeds.start) as usize;
-    let bar = indicatif::ProgressBar::new(episodes as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "demonstrations {bar:30} {pos}/{len} episodes  ETA {eta}",
-        )
-        .expect("a valid template"),
-    );
-    let data = aegis_policy::demos::generate(&spec, threads, &|| bar.inc(1))?;
-    bar.finish_and_clear();
-    let demo_seconds = started.elapsed().as_secs_f64();
-    eprintln!(
-        "{}: {} samples from {} episodes ({} solved by the driving expert) in {demo_seconds:.1} s",
-        recipe.id(),
-        data.len(),
-        data.episodes.0,
-        data.episodes.1
-    );
-    let bar = indicatif::ProgressBar::new(tc.steps as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "training {bar:30} {pos}/{len} steps  {msg}  ETA {eta}",
-        )
-        .expect("a valid template"),
-    );
-    let mut losses: Vec<(usize, f32)> = Vec::new();
-    let mut progress = |step: usize, loss: f32| {
-        bar.set_position(step as u64);
-        bar.set_message(format!("loss {loss:.4}"));
-        losses.push((step, loss));
-    };
-    let (weights, network, loss) = match recipe.network() {
-        Network::Flow(c) => {
-            let (_, w, c, l) = aegis_policy::train::train_flow(c, &data, &tc, &mut progress)?;
-            (w, Network::Flow(c), l)
-        }
-        Network::Regress(c) => {
-            let (_, w, c, l) = aegis_policy::train::train_regress(c, &data, &tc, &mut progress)?;
-            (w, Network::Regress(c), l)
-        }
-    };
-    bar.finish_and_clear();
-    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
-    aegis_fs::write_atomic(&out.join(saved::WEIGHTS), &weights)?;
-    aegis_fs::write_atomic(
-        &out.join(saved::CONFIG),
-        saved::config_json(&network).as_bytes(),
-    )?;
-    let report = json!({
-        "policy": recipe.id(),
-        "quick": quick,
-        "demonstrations": {
-            "tasks": spec.tasks,
-            "seeds": [spec.seeds.start, spec.seeds.end],
-            "noise": spec.noise,
-            "stride": spec.stride,
-            "episodes": data.episodes.0,
-            "solved": data.episodes.1,
-            "samples": data.len(),
-        },
-        "training": {
-            "steps": tc.steps,
-            "batch": tc.batch,
-            "lr": tc.lr,
-            "weight_decay": tc.weight_decay,
-            "seed": tc.seed,
-            "losses": losses,
-            "final_loss": loss,
-        },
-        "seconds": started.elapsed().as_secs_f64(),
-    });
-    crate::output::write_json(&out.join("train.json"), &report)?;
-    eprintln!(
-        "{}: final loss {loss:.4} after {} steps, {:.1} s in all",
-        recipe.id(),
-        tc.steps,
-        started.elapsed().as_secs_f64()
-    );
-    Ok(())
-}
-
 fn list(json: bool) -> Result<()> {
     let suite = Suite::libero_spatial();
     if json {
@@ -407,7 +303,7 @@ pub fn parse_seeds(text: &str) -> Result<std::ops::Range<u64>> {
     Ok(a..b)
 }
 
-fn thread_count(threads: Option<usize>) -> Result<usize> {
+pub(crate) fn thread_count(threads: Option<usize>) -> Result<usize> {
     Ok(match threads {
         Some(0) => bail!("--threads must be at least 1"),
         Some(n) => n,

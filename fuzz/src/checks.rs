@@ -11,8 +11,11 @@ use std::path::Path;
 
 use aegis_analysis::tables::{read_cells, read_scores, read_traces, Source};
 
+/// A target's check of one input.
+pub type Check = fn(&[u8]);
+
 /// Every target: its name (the corpus folder) and its check.
-pub const TARGETS: &[(&str, fn(&[u8]))] = &[
+pub const TARGETS: &[(&str, Check)] = &[
     ("cells_csv", cells_csv),
     ("scores_csv", scores_csv),
     ("traces_csv", traces_csv),

@@ -80,7 +80,8 @@ pub enum FaultPolicy {
 
 /// Compute units charged per chunk. Defaults from the paper's parameter counts
 /// in billions: SmolVLA 0.45, π0.5 4.14, and a probe read counted as free.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct CostUnits {
     /// `C_w`: the weak policy, paid at every boundary (it supplies the score).
     pub weak: f64,

@@ -224,10 +224,10 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
     let strong_cost = if use_second {
         job.costs.second_strong
     } else {
-        job.costs.strong
+        job.costs.units.strong
     };
     let probe_cost = if job.arm.gated() {
-        job.costs.probe
+        job.costs.units.probe
     } else {
         0.0
     };
@@ -418,7 +418,7 @@ pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<Epi
             rec.log.failure_mode = "halted".into();
         }
     }
-    rec.log.compute = (job.costs.weak + probe_cost) * rec.log.weak_chunks as f64
+    rec.log.compute = (job.costs.units.weak + probe_cost) * rec.log.weak_chunks as f64
         + strong_cost * rec.log.strong_chunks as f64;
     rec.log.check().map_err(RunnerError::Order)?;
     Ok(rec.log)
@@ -479,7 +479,7 @@ fn run_helm(
         gate.config().horizon,
     );
     let table = gate.table();
-    let unit = job.costs.weak + job.costs.probe;
+    let unit = job.costs.units.weak + job.costs.units.probe;
     // The scene at every boundary of the current path (a rollback may reach
     // back past an earlier rollback's target).
     let mut snapshots: Vec<(aegis_world::tabletop::Snapshot, aegis_world::Observation)> =

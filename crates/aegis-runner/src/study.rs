@@ -224,27 +224,33 @@ pub fn run(
         .flat_map(|t| config.seeds.clone().map(move |s| (t, s)))
         .collect();
     let make = || Ok((weak()?, strong()?));
+    // One closed-loop episode of the weak policy, with an optional takeover and tap.
+    fn one<'a>(
+        env: &mut Tabletop,
+        task: usize,
+        seed: u64,
+        weak: &'a mut dyn Policy,
+        backup: Option<(&'a mut dyn Policy, usize)>,
+        tap: Option<&'a mut PoolingTap>,
+    ) -> Result<EpisodeOutcome> {
+        let name = env.suite().task(task)?.name.clone();
+        let actors = Actors {
+            primary: weak,
+            backup,
+            execute: EXECUTE,
+            tap,
+        };
+        Ok(run_episode(env, task, &name, seed, actors)?)
+    }
     let weak_only = episodes(
         "weak only",
         &jobs,
         config,
         &make,
         &|env, weak, _, task, seed| {
-            let name = env.suite().task(task)?.name.clone();
             // The gate's pooling (design §3.2), as the runner and a deployed gate read it.
             let mut tap = PoolingTap::new(layer.clone(), EXECUTE, PoolingMode::default());
-            Ok(run_episode(
-                env,
-                task,
-                &name,
-                seed,
-                Actors {
-                    primary: weak,
-                    backup: None,
-                    execute: EXECUTE,
-                    tap: Some(&mut tap),
-                },
-            )?)
+            one(env, task, seed, weak, None, Some(&mut tap))
         },
         progress,
     )?;
@@ -261,21 +267,7 @@ pub fn run(
         &failed,
         config,
         &make,
-        &|env, weak, strong, task, seed| {
-            let name = env.suite().task(task)?.name.clone();
-            Ok(run_episode(
-                env,
-                task,
-                &name,
-                seed,
-                Actors {
-                    primary: weak,
-                    backup: Some((strong, at)),
-                    execute: EXECUTE,
-                    tap: None,
-                },
-            )?)
-        },
+        &|env, weak, strong, task, seed| one(env, task, seed, weak, Some((strong, at)), None),
         progress,
     )?;
     // Failures that were already over before the takeover cannot be recovered

@@ -402,7 +402,7 @@ fn helm_never_exceeds_r_max_nor_bs_extra_compute() {
     for h in arm(&logs, "helm") {
         let b = get(&logs, h, "B");
         assert!(h.fires <= cfg.arms.r_max);
-        let cap = b.strong_chunks as f64 * cfg.costs.strong;
+        let cap = b.strong_chunks as f64 * cfg.costs.units.strong;
         assert!((h.compute_cap - cap).abs() < 1e-9);
         assert!(
             h.extra_compute <= cap + 1e-9,
@@ -413,7 +413,9 @@ fn helm_never_exceeds_r_max_nor_bs_extra_compute() {
         );
         assert_eq!(h.strong_steps, 0);
         assert!(
-            (h.compute - (h.weak_chunks as f64) * (cfg.costs.weak + cfg.costs.probe)).abs() < 1e-9
+            (h.compute - (h.weak_chunks as f64) * (cfg.costs.units.weak + cfg.costs.units.probe))
+                .abs()
+                < 1e-9
         );
         rolled += h.fires;
     }

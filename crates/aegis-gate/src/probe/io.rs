@@ -165,17 +165,17 @@ impl Probe {
 
 /// Reads a sidecar and checks its format, version and activations.
 fn parse_sidecar(json_path: &Path, text: &[u8]) -> Result<Sidecar> {
-    let sidecar: Sidecar = serde_json::from_slice(&text)
-        .map_err(|e| file_error(&json_path, format!("bad sidecar: {e}")))?;
+    let sidecar: Sidecar = serde_json::from_slice(text)
+        .map_err(|e| file_error(json_path, format!("bad sidecar: {e}")))?;
     if sidecar.format != PROBE_FORMAT {
         return Err(file_error(
-            &json_path,
+            json_path,
             format!("format is {:?}, expected {PROBE_FORMAT:?}", sidecar.format),
         ));
     }
     if sidecar.version != PROBE_VERSION {
         return Err(file_error(
-            &json_path,
+            json_path,
             format!(
                 "version {} is not supported (this build reads {PROBE_VERSION})",
                 sidecar.version
@@ -184,7 +184,7 @@ fn parse_sidecar(json_path: &Path, text: &[u8]) -> Result<Sidecar> {
     }
     if sidecar.hidden_activation != "relu" || sidecar.output != "sigmoid" {
         return Err(file_error(
-            &json_path,
+            json_path,
             format!(
                 "activations {:?}/{:?} are not supported (relu/sigmoid)",
                 sidecar.hidden_activation, sidecar.output
@@ -196,7 +196,7 @@ fn parse_sidecar(json_path: &Path, text: &[u8]) -> Result<Sidecar> {
 
 /// Checks every tensor of `bytes` against the sidecar and builds the probe.
 fn build(json_path: &Path, sidecar: Sidecar, weights_path: &Path, bytes: &[u8]) -> Result<Probe> {
-    let st = SafeTensors::deserialize(&bytes)
+    let st = SafeTensors::deserialize(bytes)
         .map_err(|e| file_error(weights_path, format!("not a safetensors file: {e}")))?;
     let reader = Reader {
         path: weights_path,

@@ -131,7 +131,7 @@ pub fn main_phase(
         for o in &b_owed {
             let path = owed_path(&dir, &suite, o, opts.draw);
             reduction
-                .add(&EpisodeLog::read(&path)?, c.costs.strong)
+                .add(&EpisodeLog::read(&path)?, c.costs.units.strong)
                 .map_err(|e| RunnerError::corrupt(&path, e))?;
         }
         reduction.finish();

@@ -117,11 +117,7 @@ impl RunDir {
                 FaultSetting::Infinite => FaultPolicy::TreatAsInfinite,
                 FaultSetting::Halt => FaultPolicy::Halt,
             },
-            costs: aegis_gate::CostUnits {
-                weak: self.config.costs.weak,
-                probe: self.config.costs.probe,
-                strong: self.config.costs.strong,
-            },
+            costs: self.config.costs.units,
         }
     }
 

@@ -229,16 +229,15 @@ impl Default for SignalSettings {
     }
 }
 
-/// Compute units per chunk (the paper's parameter counts in billions).
+/// Compute units per chunk (the paper's parameter counts in billions): the
+/// gate's own [`aegis_gate::CostUnits`] (`weak`, `probe`, `strong`, written
+/// inline in `[costs]`) and the second strong policy's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CostSettings {
-    /// C_w.
-    pub weak: f64,
-    /// C_probe.
-    pub probe: f64,
-    /// C_s.
-    pub strong: f64,
+    /// C_w, C_probe and C_s, as the gate charges them.
+    #[serde(flatten)]
+    pub units: aegis_gate::CostUnits,
     /// The second strong policy's C_s.
     pub second_strong: f64,
 }
@@ -246,12 +245,10 @@ pub struct CostSettings {
 impl Default for CostSettings {
     /// The gate's default compute units; the second strong policy costs as much as the first.
     fn default() -> Self {
-        let c = aegis_gate::CostUnits::default();
+        let units = aegis_gate::CostUnits::default();
         CostSettings {
-            weak: c.weak,
-            probe: c.probe,
-            strong: c.strong,
-            second_strong: c.strong,
+            second_strong: units.strong,
+            units,
         }
     }
 }
@@ -381,231 +378,6 @@ impl RunConfig {
         hex(&Sha256::digest(&json))
     }
 
-    /// Checks every field; the error names the first bad one.
-    pub fn validate(&self, file: &str, backend: &Backend) -> Result<()> {
-        let bad = |field: &str, message: String| FormatError::Config {
-            file: file.into(),
-            field: field.into(),
-            message,
-        };
-        let g = &self.grid;
-        if g.seeds == 0 {
-            return Err(bad("grid.seeds", "must be at least 1".into()));
-        }
-        if g.n_pilot == 0 {
-            return Err(bad("grid.n_pilot", "must be at least 1".into()));
-        }
-        if g.n_collect < 4 {
-            return Err(bad(
-                "grid.n_collect",
-                format!(
-                    "is {}; the 70/15/15 split needs at least 4 episodes per task",
-                    g.n_collect
-                ),
-            ));
-        }
-        for &t in &g.tasks {
-            if t >= backend.tasks {
-                return Err(bad(
-                    "grid.tasks",
-                    format!(
-                        "task {t} does not exist; the suite has tasks 0..{}",
-                        backend.tasks.saturating_sub(1)
-                    ),
-                ));
-            }
-        }
-        let mut sorted = g.tasks.clone();
-        sorted.sort_unstable();
-        sorted.dedup();
-        if sorted.len() != g.tasks.len() {
-            return Err(bad("grid.tasks", "lists a task twice".into()));
-        }
-        let ranges = [
-            ("grid.main_seed_start", g.main_seed_start, g.seeds),
-            ("grid.pilot_seed_start", g.pilot_seed_start, g.n_pilot),
-            ("grid.collect_seed_start", g.collect_seed_start, g.n_collect),
-        ];
-        for (i, (name, start, n)) in ranges.iter().enumerate() {
-            let end = start
-                .checked_add(*n)
-                .ok_or_else(|| bad(name, format!("{start} + {n} seeds overflows")))?;
-            for (other, ostart, on) in &ranges[i + 1..] {
-                if *start < ostart + on && *ostart < end {
-                    return Err(bad(
-                        name,
-                        format!(
-                            "seeds {start}..{end} overlap {other}'s {ostart}..{}; the phases' seeds must be disjoint",
-                            ostart + on
-                        ),
-                    ));
-                }
-            }
-            for (lo, hi) in TRAINING_SEEDS {
-                if *start < hi && lo < end {
-                    return Err(bad(
-                        name,
-                        format!(
-                            "seeds {start}..{end} overlap the shipped policies' training seeds {lo}..{hi}"
-                        ),
-                    ));
-                }
-            }
-        }
-        let [lo, hi] = self.analysis.parity_tolerance;
-        if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= 1.0 && hi >= 1.0) {
-            return Err(bad(
-                "analysis.parity_tolerance",
-                format!("is [{lo}, {hi}]; it must be [lo, hi] with 0 < lo <= 1 <= hi"),
-            ));
-        }
-        let gs = &self.gate;
-        if !(gs.alpha > 0.0 && gs.alpha < 1.0) {
-            return Err(bad(
-                "gate.alpha",
-                format!("is {}; it must lie in (0, 1)", gs.alpha),
-            ));
-        }
-        if gs.bins == 0 {
-            return Err(bad("gate.bins", "must be at least 1".into()));
-        }
-        if !(gs.q_low > 0.0 && gs.q_low < 1.0) {
-            return Err(bad(
-                "gate.q_low",
-                format!("is {}; it must lie in (0, 1)", gs.q_low),
-            ));
-        }
-        for (name, v) in [
-            ("gate.t_min_fraction", gs.t_min_fraction),
-            ("gate.k_max_fraction", gs.k_max_fraction),
-        ] {
-            if !(0.0..=1.0).contains(&v) {
-                return Err(bad(name, format!("is {v}; it must lie in [0, 1]")));
-            }
-        }
-        if gs.hold == 0 {
-            return Err(bad("gate.hold", "must be at least 1 chunk".into()));
-        }
-        if gs.chunk == 0 || gs.chunk > backend.chunk {
-            return Err(bad(
-                "gate.chunk",
-                format!(
-                    "is {}; it must lie in 1..={} (the policies' predicted chunk length)",
-                    gs.chunk, backend.chunk
-                ),
-            ));
-        }
-        let p = &self.probe;
-        if p.kind == ProbeKind::Mlp && p.hidden == 0 {
-            return Err(bad("probe.hidden", "must be at least 1 for an MLP".into()));
-        }
-        if p.layer.trim().is_empty() {
-            return Err(bad("probe.layer", "names no layer".into()));
-        }
-        if !(p.early_window > 0.0 && p.early_window <= 1.0) {
-            return Err(bad(
-                "probe.early_window",
-                format!("is {}; it must lie in (0, 1]", p.early_window),
-            ));
-        }
-        let sum: f64 = p.split.iter().sum();
-        if p.split.iter().any(|s| s.is_nan() || *s <= 0.0) || (sum - 1.0).abs() > 1e-9 {
-            return Err(bad(
-                "probe.split",
-                format!("is {:?}; three positive shares summing to 1", p.split),
-            ));
-        }
-        if p.epochs == 0 {
-            return Err(bad("probe.epochs", "must be at least 1".into()));
-        }
-        if !(p.learning_rate > 0.0 && p.learning_rate.is_finite()) {
-            return Err(bad(
-                "probe.learning_rate",
-                format!("is {}", p.learning_rate),
-            ));
-        }
-        if !(p.weight_decay >= 0.0 && p.weight_decay.is_finite()) {
-            return Err(bad("probe.weight_decay", format!("is {}", p.weight_decay)));
-        }
-        if !(p.live_floor >= 0.0 && p.live_floor.is_finite()) {
-            return Err(bad("probe.live_floor", format!("is {}", p.live_floor)));
-        }
-        if !(0.5..=1.0).contains(&p.auroc_band) {
-            return Err(bad(
-                "probe.auroc_band",
-                format!("is {}; it must lie in [0.5, 1]", p.auroc_band),
-            ));
-        }
-        let a = &self.arms;
-        for required in [ArmKind::A, ArmKind::B] {
-            if !a.run.contains(&required) {
-                return Err(bad(
-                    "arms.run",
-                    format!(
-                        "must include {}: every contrast is against A or B",
-                        required.as_str()
-                    ),
-                ));
-            }
-        }
-        let mut arms = a.run.clone();
-        arms.sort();
-        arms.dedup();
-        if arms.len() != a.run.len() {
-            return Err(bad("arms.run", "lists an arm twice".into()));
-        }
-        if a.length_buckets == 0 {
-            return Err(bad("arms.length_buckets", "must be at least 1".into()));
-        }
-        for &s in &a.alpha_sweep {
-            if !(s > 0.0 && s < 1.0) || (s - gs.alpha).abs() < 1e-12 {
-                return Err(bad(
-                    "arms.alpha_sweep",
-                    format!("holds {s}; each α must lie in (0, 1) and differ from gate.alpha"),
-                ));
-            }
-        }
-        if self.signals.stac_m < 2 {
-            return Err(bad("signals.stac_m", "must be at least 2".into()));
-        }
-        let c = &self.costs;
-        for (name, v) in [
-            ("costs.weak", c.weak),
-            ("costs.probe", c.probe),
-            ("costs.strong", c.strong),
-            ("costs.second_strong", c.second_strong),
-        ] {
-            if !(v >= 0.0 && v.is_finite()) {
-                return Err(bad(name, format!("is {v}; a cost is finite and >= 0")));
-            }
-        }
-        let an = &self.analysis;
-        if an.boot == 0 {
-            return Err(bad("analysis.boot", "must be at least 1".into()));
-        }
-        for (name, v) in [("analysis.fwer", an.fwer), ("analysis.fdr", an.fdr)] {
-            if !(v > 0.0 && v < 1.0) {
-                return Err(bad(name, format!("is {v}; it must lie in (0, 1)")));
-            }
-        }
-        for (name, v) in [
-            ("policies.weak", &self.policies.weak),
-            ("policies.strong", &self.policies.strong),
-            ("policies.second_strong", &self.policies.second_strong),
-        ] {
-            if v != "shipped" && !Path::new(v).join(backend.weights_file).is_file() {
-                return Err(bad(
-                    name,
-                    format!(
-                        "is {v:?}: neither \"shipped\" nor a directory holding {}",
-                        backend.weights_file
-                    ),
-                ));
-            }
-        }
-        Ok(())
-    }
-
     /// The tasks of the grid on `backend`: the listed ones, or all of them.
     pub fn tasks(&self, backend: &Backend) -> Vec<usize> {
         if self.grid.tasks.is_empty() {
@@ -636,86 +408,7 @@ pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+mod validate;
+
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// The embedded backend's limits (the runner's tests check its own against the suite and policies).
-    const BACKEND: Backend = Backend {
-        tasks: 10,
-        chunk: 16,
-        weights_file: "model.safetensors",
-    };
-
-    #[test]
-    fn the_defaults_are_the_papers_and_validate() {
-        let c = RunConfig::default();
-        c.validate("<default>", &BACKEND).unwrap();
-        assert_eq!(c.gate.alpha, 0.10);
-        assert_eq!(c.gate.hold, 3);
-        assert_eq!(c.gate.chunk, 10);
-        assert_eq!(c.grid.seeds, 70);
-        assert_eq!(c.tasks(&BACKEND).len(), 10);
-        assert_eq!(c.arms.r_max, 3);
-        assert_eq!(c.analysis.boot, 10_000);
-        assert_eq!(c.n_min(), 20);
-        // The written-out file reads back to the same configuration.
-        let back = RunConfig::parse(&c.to_toml(), "x.toml", &BACKEND).unwrap();
-        assert_eq!(back, c);
-        assert_eq!(back.hash(), c.hash());
-    }
-
-    #[test]
-    fn the_documented_aegis_toml_holds_the_defaults() {
-        let text = include_str!("../../../aegis.toml");
-        assert_eq!(
-            RunConfig::parse(text, "aegis.toml", &BACKEND).unwrap(),
-            RunConfig::default()
-        );
-    }
-
-    #[test]
-    fn errors_name_the_field() {
-        let e = RunConfig::parse("[gate]\nalpha = 1.5\n", "a.toml", &BACKEND)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("a.toml") && e.contains("gate.alpha") && e.contains("1.5"),
-            "{e}"
-        );
-        let e = RunConfig::parse("[grid]\nmain_seed_start = 1010\n", "b.toml", &BACKEND)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("grid.main_seed_start") && e.contains("training seeds"),
-            "{e}"
-        );
-        let e = RunConfig::parse("[grid]\npilot_seed_start = 300010\n", "c.toml", &BACKEND)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("overlap") && e.contains("disjoint"), "{e}");
-        let e = RunConfig::parse("[gate]\nalfa = 0.1\n", "d.toml", &BACKEND)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("d.toml") && e.contains("alfa"), "{e}");
-        let e = RunConfig::parse("[arms]\nrun = [\"A\", \"C\"]\n", "e.toml", &BACKEND)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("arms.run") && e.contains("B"), "{e}");
-        let e = RunConfig::parse("[grid]\ntasks = [3, 12]\n", "f.toml", &BACKEND)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("grid.tasks") && e.contains("12"), "{e}");
-        let e = RunConfig::parse(
-            "[analysis]\nparity_tolerance = [1.1, 1.2]\n",
-            "g.toml",
-            &BACKEND,
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(
-            e.contains("analysis.parity_tolerance") && e.contains("1.1"),
-            "{e}"
-        );
-    }
-}
+mod tests;

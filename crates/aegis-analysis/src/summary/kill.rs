@@ -1,0 +1,68 @@
+//! The kill criteria K1–K4 and their verdicts.
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+/// The kill criteria of the pre-registration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Kill {
+    /// K1: the probe's early-window DeLong CI must lie wholly above 0.5.
+    #[serde(rename = "K1")]
+    pub k1: KillCriterion,
+    /// K2: B's gain must survive stratification, or B must beat C or D.
+    #[serde(rename = "K2")]
+    pub k2: KillCriterion,
+    /// K3: B's duty cycle must not exceed 0.5.
+    #[serde(rename = "K3")]
+    pub k3: KillCriterion,
+    /// K4: a prior-art check, entered by hand (never computed).
+    #[serde(rename = "K4")]
+    pub k4: KillCriterion,
+}
+
+/// A kill criterion's verdict in words.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub enum Verdict {
+    /// The criterion fired: the project is killed on it.
+    #[serde(rename = "TRIGGERED")]
+    Triggered,
+    /// The criterion was evaluated and did not fire.
+    #[serde(rename = "not triggered")]
+    NotTriggered,
+    /// The input cannot decide the criterion.
+    #[serde(rename = "not evaluated")]
+    NotEvaluated,
+    /// Decided by hand outside the analysis (K4).
+    #[serde(rename = "manual entry")]
+    ManualEntry,
+}
+
+/// Whether B's gain survives stratification (K2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub enum Stratification {
+    /// No stratum meets the discordant-pair floor for B>C or B>D.
+    #[serde(rename = "not shown")]
+    NotShown,
+    /// Every B>C and B>D stratum meeting the floor shows a gain.
+    #[serde(rename = "survives")]
+    Survives,
+    /// Some B>C or B>D stratum meeting the floor shows no gain.
+    #[serde(rename = "does not survive")]
+    DoesNotSurvive,
+}
+
+/// One kill criterion's outcome.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct KillCriterion {
+    /// K2 only, when evaluated: whether the gain survives stratification.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stratification: Option<Stratification>,
+    /// Whether the criterion fired; null when not evaluated (and always for K4).
+    pub triggered: Option<bool>,
+    /// The verdict in words.
+    pub verdict: Verdict,
+    /// The evidence or the reason it was not evaluated, in words.
+    pub why: String,
+}

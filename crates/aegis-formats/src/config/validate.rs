@@ -1,0 +1,233 @@
+//! [`RunConfig::validate`]: every range and consistency check of a
+//! configuration, against the limits of the backend that will run it.
+
+use std::path::Path;
+
+use super::*;
+
+impl RunConfig {
+    /// Checks every field; the error names the first bad one.
+    pub fn validate(&self, file: &str, backend: &Backend) -> Result<()> {
+        let bad = |field: &str, message: String| FormatError::Config {
+            file: file.into(),
+            field: field.into(),
+            message,
+        };
+        let g = &self.grid;
+        if g.seeds == 0 {
+            return Err(bad("grid.seeds", "must be at least 1".into()));
+        }
+        if g.n_pilot == 0 {
+            return Err(bad("grid.n_pilot", "must be at least 1".into()));
+        }
+        if g.n_collect < 4 {
+            return Err(bad(
+                "grid.n_collect",
+                format!(
+                    "is {}; the 70/15/15 split needs at least 4 episodes per task",
+                    g.n_collect
+                ),
+            ));
+        }
+        for &t in &g.tasks {
+            if t >= backend.tasks {
+                return Err(bad(
+                    "grid.tasks",
+                    format!(
+                        "task {t} does not exist; the suite has tasks 0..{}",
+                        backend.tasks.saturating_sub(1)
+                    ),
+                ));
+            }
+        }
+        let mut sorted = g.tasks.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        if sorted.len() != g.tasks.len() {
+            return Err(bad("grid.tasks", "lists a task twice".into()));
+        }
+        let ranges = [
+            ("grid.main_seed_start", g.main_seed_start, g.seeds),
+            ("grid.pilot_seed_start", g.pilot_seed_start, g.n_pilot),
+            ("grid.collect_seed_start", g.collect_seed_start, g.n_collect),
+        ];
+        for (i, (name, start, n)) in ranges.iter().enumerate() {
+            let end = start
+                .checked_add(*n)
+                .ok_or_else(|| bad(name, format!("{start} + {n} seeds overflows")))?;
+            for (other, ostart, on) in &ranges[i + 1..] {
+                if *start < ostart + on && *ostart < end {
+                    return Err(bad(
+                        name,
+                        format!(
+                            "seeds {start}..{end} overlap {other}'s {ostart}..{}; the phases' seeds must be disjoint",
+                            ostart + on
+                        ),
+                    ));
+                }
+            }
+            for (lo, hi) in TRAINING_SEEDS {
+                if *start < hi && lo < end {
+                    return Err(bad(
+                        name,
+                        format!(
+                            "seeds {start}..{end} overlap the shipped policies' training seeds {lo}..{hi}"
+                        ),
+                    ));
+                }
+            }
+        }
+        let [lo, hi] = self.analysis.parity_tolerance;
+        if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= 1.0 && hi >= 1.0) {
+            return Err(bad(
+                "analysis.parity_tolerance",
+                format!("is [{lo}, {hi}]; it must be [lo, hi] with 0 < lo <= 1 <= hi"),
+            ));
+        }
+        let gs = &self.gate;
+        if !(gs.alpha > 0.0 && gs.alpha < 1.0) {
+            return Err(bad(
+                "gate.alpha",
+                format!("is {}; it must lie in (0, 1)", gs.alpha),
+            ));
+        }
+        if gs.bins == 0 {
+            return Err(bad("gate.bins", "must be at least 1".into()));
+        }
+        if !(gs.q_low > 0.0 && gs.q_low < 1.0) {
+            return Err(bad(
+                "gate.q_low",
+                format!("is {}; it must lie in (0, 1)", gs.q_low),
+            ));
+        }
+        for (name, v) in [
+            ("gate.t_min_fraction", gs.t_min_fraction),
+            ("gate.k_max_fraction", gs.k_max_fraction),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(bad(name, format!("is {v}; it must lie in [0, 1]")));
+            }
+        }
+        if gs.hold == 0 {
+            return Err(bad("gate.hold", "must be at least 1 chunk".into()));
+        }
+        if gs.chunk == 0 || gs.chunk > backend.chunk {
+            return Err(bad(
+                "gate.chunk",
+                format!(
+                    "is {}; it must lie in 1..={} (the policies' predicted chunk length)",
+                    gs.chunk, backend.chunk
+                ),
+            ));
+        }
+        let p = &self.probe;
+        if p.kind == ProbeKind::Mlp && p.hidden == 0 {
+            return Err(bad("probe.hidden", "must be at least 1 for an MLP".into()));
+        }
+        if p.layer.trim().is_empty() {
+            return Err(bad("probe.layer", "names no layer".into()));
+        }
+        if !(p.early_window > 0.0 && p.early_window <= 1.0) {
+            return Err(bad(
+                "probe.early_window",
+                format!("is {}; it must lie in (0, 1]", p.early_window),
+            ));
+        }
+        let sum: f64 = p.split.iter().sum();
+        if p.split.iter().any(|s| s.is_nan() || *s <= 0.0) || (sum - 1.0).abs() > 1e-9 {
+            return Err(bad(
+                "probe.split",
+                format!("is {:?}; three positive shares summing to 1", p.split),
+            ));
+        }
+        if p.epochs == 0 {
+            return Err(bad("probe.epochs", "must be at least 1".into()));
+        }
+        if !(p.learning_rate > 0.0 && p.learning_rate.is_finite()) {
+            return Err(bad(
+                "probe.learning_rate",
+                format!("is {}", p.learning_rate),
+            ));
+        }
+        if !(p.weight_decay >= 0.0 && p.weight_decay.is_finite()) {
+            return Err(bad("probe.weight_decay", format!("is {}", p.weight_decay)));
+        }
+        if !(p.live_floor >= 0.0 && p.live_floor.is_finite()) {
+            return Err(bad("probe.live_floor", format!("is {}", p.live_floor)));
+        }
+        if !(0.5..=1.0).contains(&p.auroc_band) {
+            return Err(bad(
+                "probe.auroc_band",
+                format!("is {}; it must lie in [0.5, 1]", p.auroc_band),
+            ));
+        }
+        let a = &self.arms;
+        for required in [ArmKind::A, ArmKind::B] {
+            if !a.run.contains(&required) {
+                return Err(bad(
+                    "arms.run",
+                    format!(
+                        "must include {}: every contrast is against A or B",
+                        required.as_str()
+                    ),
+                ));
+            }
+        }
+        let mut arms = a.run.clone();
+        arms.sort();
+        arms.dedup();
+        if arms.len() != a.run.len() {
+            return Err(bad("arms.run", "lists an arm twice".into()));
+        }
+        if a.length_buckets == 0 {
+            return Err(bad("arms.length_buckets", "must be at least 1".into()));
+        }
+        for &s in &a.alpha_sweep {
+            if !(s > 0.0 && s < 1.0) || (s - gs.alpha).abs() < 1e-12 {
+                return Err(bad(
+                    "arms.alpha_sweep",
+                    format!("holds {s}; each α must lie in (0, 1) and differ from gate.alpha"),
+                ));
+            }
+        }
+        if self.signals.stac_m < 2 {
+            return Err(bad("signals.stac_m", "must be at least 2".into()));
+        }
+        let c = &self.costs;
+        for (name, v) in [
+            ("costs.weak", c.units.weak),
+            ("costs.probe", c.units.probe),
+            ("costs.strong", c.units.strong),
+            ("costs.second_strong", c.second_strong),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(bad(name, format!("is {v}; a cost is finite and >= 0")));
+            }
+        }
+        let an = &self.analysis;
+        if an.boot == 0 {
+            return Err(bad("analysis.boot", "must be at least 1".into()));
+        }
+        for (name, v) in [("analysis.fwer", an.fwer), ("analysis.fdr", an.fdr)] {
+            if !(v > 0.0 && v < 1.0) {
+                return Err(bad(name, format!("is {v}; it must lie in (0, 1)")));
+            }
+        }
+        for (name, v) in [
+            ("policies.weak", &self.policies.weak),
+            ("policies.strong", &self.policies.strong),
+            ("policies.second_strong", &self.policies.second_strong),
+        ] {
+            if v != "shipped" && !Path::new(v).join(backend.weights_file).is_file() {
+                return Err(bad(
+                    name,
+                    format!(
+                        "is {v:?}: neither \"shipped\" nor a directory holding {}",
+                        backend.weights_file
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
