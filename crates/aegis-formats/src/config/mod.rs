@@ -254,6 +254,12 @@ impl Default for CostSettings {
 }
 
 /// The analysis plan, frozen into the pre-registration.
+///
+/// Unlike `[costs]`, this table does not embed the library's
+/// [`aegis_analysis::AnalysisConfig`] yet: its keys, in this order, are part
+/// of every recorded configuration hash (pinned in `tests.rs`), it also holds
+/// `cluster_boot` (the AUROC intervals' resamples), and the analysis takes its
+/// compute units from `[costs]`. Its defaults come from the library's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AnalysisSettings {
