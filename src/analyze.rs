@@ -206,6 +206,7 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
         boot: p.boot.unwrap_or(args.boot),
         seed: p.seed.unwrap_or(args.seed),
         redraws: p.redraws.unwrap_or(args.redraws),
+        cluster_boot: p.cluster_boot.unwrap_or(args.cluster_boot),
         fwer: p.fwer.unwrap_or(defaults.fwer),
         fdr: p.fdr.unwrap_or(defaults.fdr),
         floor_discordant: p.floor_discordant.unwrap_or(defaults.floor_discordant),
@@ -228,7 +229,7 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
         None => anyhow::anyhow!("aegis analyze: {e}"),
     })?;
     let auroc_config = AurocConfig {
-        cluster_boot: p.cluster_boot.unwrap_or(args.cluster_boot),
+        cluster_boot: config.cluster_boot,
         seed: config.seed,
         early_window: p
             .early_window

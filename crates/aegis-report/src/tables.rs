@@ -377,6 +377,16 @@ mod tests {
             .expect("the demo summary parses")
     }
 
+    /// The tables of a summary with a deviation, in report order.
+    const EVERY_TABLE: [&str; 6] = [
+        "confirm-rtr",
+        "harm",
+        "budget",
+        "strata",
+        "kill",
+        "deviations",
+    ];
+
     fn names(s: &Summary) -> Vec<String> {
         build_tables(s).into_iter().map(|t| t.name).collect()
     }
@@ -393,17 +403,7 @@ mod tests {
         assert_eq!(d.name, "B>D");
         (d.b_wins, d.other_wins, d.diff, d.ci) = (None, None, None, None);
         (d.tested, d.won) = (false, false);
-        assert_eq!(
-            names(&s),
-            [
-                "confirm-rtr",
-                "harm",
-                "budget",
-                "strata",
-                "kill",
-                "deviations"
-            ]
-        );
+        assert_eq!(names(&s), EVERY_TABLE);
         let tables = build_tables(&s);
         let confirm = &tables[0];
         assert_eq!(confirm.columns.last().unwrap(), "budget");
@@ -476,17 +476,7 @@ mod tests {
             },
         )]
         .into();
-        assert_eq!(
-            names(&s),
-            [
-                "confirm-rtr",
-                "harm",
-                "budget",
-                "strata",
-                "kill",
-                "deviations"
-            ]
-        );
+        assert_eq!(names(&s), EVERY_TABLE);
         let tables = build_tables(&s);
         let names_in_order: Vec<&str> = tables[0].rows.iter().map(|r| r[0].as_str()).collect();
         assert_eq!(

@@ -14,6 +14,8 @@
 
 use std::collections::BTreeMap;
 
+use serde::{Deserialize, Serialize};
+
 use crate::cells::{Arm, Cell, CellKey, CellTable};
 use crate::error::{AnalysisError, Result};
 use crate::summary::{
@@ -35,10 +37,20 @@ mod strata;
 pub use primary::mcnemar_power;
 
 /// Settings of the analysis; the defaults are the pre-registered values.
-#[derive(Clone, Debug, PartialEq)]
+///
+/// It is also the `[analysis]` table of `aegis.toml` (serde, in this field
+/// order: the order is part of every recorded configuration hash). `costs` is
+/// not a key of that table: a run takes its compute units from `[costs]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct AnalysisConfig {
     /// Paired-bootstrap resamples per contrast (and per stratum). Default 10,000.
     pub boot: usize,
+    /// Replicate-robustness redraws. Default 2,000.
+    pub redraws: usize,
+    /// Task-cluster bootstrap resamples of the AUROC intervals
+    /// ([`crate::probe_auc::AurocConfig::cluster_boot`]). Default 2,000.
+    pub cluster_boot: usize,
     /// Seed of every resampling stream.
     pub seed: u64,
     /// Family-wise α of the primary family (Holm). Default 0.05.
@@ -51,32 +63,33 @@ pub struct AnalysisConfig {
     pub floor_a_fail: usize,
     /// Episodes per headline arm (A, B, C, D). Default 700.
     pub floor_episodes: usize,
-    /// Replicate-robustness redraws. Default 2,000.
-    pub redraws: usize,
     /// Effect size for the power note: an RTR gap of 10 percentage points.
     pub power_effect: f64,
-    /// `(C_w, C_probe, C_s)` compute units per step for the cost ratio.
-    pub costs: (f64, f64, f64),
     /// `(lo, hi)`: a contrast of B against X is budget-matched when X's strong
     /// steps over B's on the A-failing pool lie in `[lo, hi]`. Default
     /// (0.95, 1.05).
     pub parity_tolerance: (f64, f64),
+    /// `(C_w, C_probe, C_s)` compute units per step for the cost ratio; not
+    /// read from or written to `[analysis]`.
+    #[serde(skip)]
+    pub costs: (f64, f64, f64),
 }
 
 impl Default for AnalysisConfig {
     fn default() -> Self {
         AnalysisConfig {
             boot: 10_000,
+            redraws: 2_000,
+            cluster_boot: crate::probe_auc::AurocConfig::default().cluster_boot,
             seed: 0,
             fwer: 0.05,
             fdr: 0.10,
             floor_discordant: 20,
             floor_a_fail: 250,
             floor_episodes: 700,
-            redraws: 2_000,
             power_effect: 0.10,
-            costs: (0.45, 0.0, 4.14),
             parity_tolerance: (0.95, 1.05),
+            costs: (0.45, 0.0, 4.14),
         }
     }
 }

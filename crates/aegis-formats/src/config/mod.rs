@@ -28,8 +28,9 @@ pub struct RunConfig {
     pub signals: SignalSettings,
     /// Compute units per chunk.
     pub costs: CostSettings,
-    /// The pre-registered analysis (design §5.1, §6).
-    pub analysis: AnalysisSettings,
+    /// The pre-registered analysis (design §5.1, §6): the analysis crate's own
+    /// settings; their `costs` come from `[costs]` ([`RunConfig::analysis_config`]).
+    pub analysis: aegis_analysis::AnalysisConfig,
     /// Which policies run.
     pub policies: PolicySettings,
 }
@@ -253,61 +254,6 @@ impl Default for CostSettings {
     }
 }
 
-/// The analysis plan, frozen into the pre-registration.
-///
-/// Unlike `[costs]`, this table does not embed the library's
-/// [`aegis_analysis::AnalysisConfig`] yet: its keys, in this order, are part
-/// of every recorded configuration hash (pinned in `tests.rs`), it also holds
-/// `cluster_boot` (the AUROC intervals' resamples), and the analysis takes its
-/// compute units from `[costs]`. Its defaults come from the library's.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct AnalysisSettings {
-    /// Paired-bootstrap resamples.
-    pub boot: usize,
-    /// Replicate-robustness redraws.
-    pub redraws: usize,
-    /// Task-cluster bootstrap resamples for AUROC intervals.
-    pub cluster_boot: usize,
-    /// Seed of the resampling streams.
-    pub seed: u64,
-    /// Family-wise error rate of the primary family (Holm).
-    pub fwer: f64,
-    /// FDR of the secondary family (BH).
-    pub fdr: f64,
-    /// Discordant pairs per primary contrast per stratum.
-    pub floor_discordant: u64,
-    /// A-failing pairs.
-    pub floor_a_fail: usize,
-    /// Episodes per headline arm.
-    pub floor_episodes: usize,
-    /// The shift of the power note.
-    pub power_effect: f64,
-    /// Budget parity: an arm's strong steps over B's on the A-failing pool
-    /// must lie in `[lo, hi]`, or its contrast is labelled "not budget-matched".
-    pub parity_tolerance: [f64; 2],
-}
-
-impl Default for AnalysisSettings {
-    /// The analysis crate's pre-registered defaults.
-    fn default() -> Self {
-        let a = aegis_analysis::AnalysisConfig::default();
-        AnalysisSettings {
-            boot: a.boot,
-            redraws: a.redraws,
-            cluster_boot: aegis_analysis::probe_auc::AurocConfig::default().cluster_boot,
-            seed: a.seed,
-            fwer: a.fwer,
-            fdr: a.fdr,
-            floor_discordant: a.floor_discordant,
-            floor_a_fail: a.floor_a_fail,
-            floor_episodes: a.floor_episodes,
-            power_effect: a.power_effect,
-            parity_tolerance: [a.parity_tolerance.0, a.parity_tolerance.1],
-        }
-    }
-}
-
 /// Where each policy's weights come from: `"shipped"` (embedded in the binary)
 /// or a directory with `model.safetensors` and `config.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -382,6 +328,15 @@ impl RunConfig {
     pub fn hash(&self) -> String {
         let json = serde_json::to_vec(self).expect("the configuration serialises");
         hex(&Sha256::digest(&json))
+    }
+
+    /// The analysis settings with the compute units of `[costs]`.
+    pub fn analysis_config(&self) -> aegis_analysis::AnalysisConfig {
+        let u = &self.costs.units;
+        aegis_analysis::AnalysisConfig {
+            costs: (u.weak, u.probe, u.strong),
+            ..self.analysis.clone()
+        }
     }
 
     /// The tasks of the grid on `backend`: the listed ones, or all of them.

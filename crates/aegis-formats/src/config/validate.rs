@@ -77,7 +77,7 @@ impl RunConfig {
                 }
             }
         }
-        let [lo, hi] = self.analysis.parity_tolerance;
+        let (lo, hi) = self.analysis.parity_tolerance;
         if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= 1.0 && hi >= 1.0) {
             return Err(bad(
                 "analysis.parity_tolerance",

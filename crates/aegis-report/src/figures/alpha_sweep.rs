@@ -42,14 +42,7 @@ impl Plot for AlphaSweep<'_> {
             0.0..x_max,
             0.0..1.0,
         )?;
-        chart
-            .configure_mesh()
-            .max_light_lines(0)
-            .x_desc("duty cycle ρ of B (overhead)")
-            .y_desc("RTR of B")
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(e)?;
+        plain_axes(&mut chart, "duty cycle ρ of B (overhead)", "RTR of B")?;
         chart
             .draw_series(LineSeries::new(
                 points.iter().map(|p| (p.1, p.2)),

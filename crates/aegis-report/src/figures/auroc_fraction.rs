@@ -24,14 +24,7 @@ impl Plot for AurocByFraction<'_> {
             0.05..1.05,
             0.0..1.0,
         )?;
-        chart
-            .configure_mesh()
-            .max_light_lines(0)
-            .x_desc("read fraction f (steps with t ≤ fT)")
-            .y_desc("AUROC")
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(e)?;
+        plain_axes(&mut chart, "read fraction f (steps with t ≤ fT)", "AUROC")?;
         chart
             .draw_series(LineSeries::new(vec![(0.05, 0.5), (1.05, 0.5)], GREY))
             .map_err(e)?;

@@ -68,6 +68,23 @@ pub(super) fn cartesian<'a, DB: DrawingBackend, T: AsRef<str>>(
         .map_err(e)
 }
 
+/// The axes of a chart with plain numeric ticks on both axes: titles, no
+/// minor grid, 14-point tick labels.
+pub(super) fn plain_axes<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, Cartesian>,
+    x_desc: &str,
+    y_desc: &str,
+) -> std::result::Result<(), String> {
+    chart
+        .configure_mesh()
+        .max_light_lines(0)
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(e)
+}
+
 /// The legend box every chart with labelled series uses.
 pub(super) fn legend<'a, DB: DrawingBackend + 'a>(
     chart: &mut ChartContext<

@@ -23,14 +23,11 @@ impl Plot for RecoveryCompute<'_> {
             -0.02..1.02,
             0.0..1.0,
         )?;
-        chart
-            .configure_mesh()
-            .max_light_lines(0)
-            .x_desc("duty cycle ρ (strong steps / executed steps)")
-            .y_desc("RTR")
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(e)?;
+        plain_axes(
+            &mut chart,
+            "duty cycle ρ (strong steps / executed steps)",
+            "RTR",
+        )?;
         let mut placed: Vec<(f64, f64)> = Vec::new();
         for (arm, a) in &self.0.arms {
             let (Some(rho), Some(rtr)) = (a.duty_cycle, a.rtr) else {

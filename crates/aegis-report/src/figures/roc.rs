@@ -26,14 +26,11 @@ impl Plot for Roc<'_> {
         area: &DrawingArea<DB, Shift>,
     ) -> std::result::Result<(), String> {
         let mut chart = cartesian(area, "Early-window ROC", STANDARD, 0.0..1.0, 0.0..1.0)?;
-        chart
-            .configure_mesh()
-            .max_light_lines(0)
-            .x_desc("false-positive rate")
-            .y_desc("true-positive rate (failures caught)")
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(e)?;
+        plain_axes(
+            &mut chart,
+            "false-positive rate",
+            "true-positive rate (failures caught)",
+        )?;
         chart
             .draw_series(LineSeries::new(vec![(0.0, 0.0), (1.0, 1.0)], GREY))
             .map_err(e)?;

@@ -26,7 +26,7 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
         "boot = {}\nseed = {}\nfwer = {:?}\nfdr = {:?}\nfloor_discordant = {}\nfloor_a_fail = {}\nfloor_episodes = {}\nredraws = {}\npower_effect = {:?}\ncluster_boot = {}\nearly_window = {:?}\nalpha = {:?}\ncost_weak = {:?}\ncost_probe = {:?}\ncost_strong = {:?}\nparity_tolerance = [{:?}, {:?}]\n\n",
         a.boot, a.seed, a.fwer, a.fdr, a.floor_discordant, a.floor_a_fail, a.floor_episodes, a.redraws,
         a.power_effect, a.cluster_boot, c.probe.early_window, c.gate.alpha, c.costs.units.weak, c.costs.units.probe, c.costs.units.strong,
-        a.parity_tolerance[0], a.parity_tolerance[1]
+        a.parity_tolerance.0, a.parity_tolerance.1
     ));
     s.push_str("[runner]\n");
     s.push_str(&format!("config_sha256 = {:?}\n", c.hash()));
