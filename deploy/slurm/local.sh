@@ -7,7 +7,7 @@
 set -euo pipefail
 run=$1 n=$2 config=${3:-}
 here=$(dirname "$(readlink -f "$0")")
-export AEGIS=${AEGIS:-aegis} RUN=$run
+export AEGIS=${AEGIS:-aegis} RUN=$run AEGIS_DEPLOY=$here/..
 mkdir -p "$run"
 if [ -n "$config" ]; then cp "$config" "$run/aegis.toml"; fi
 array() {

@@ -7,6 +7,8 @@
 set -euo pipefail
 run=$1 n=$2 config=${3:-}
 here=$(dirname "$(readlink -f "$0")")
+# Slurm runs batch scripts from a spooled copy: the array jobs find deploy/ through this.
+deploy=$(readlink -f "$here/..")
 AEGIS=${AEGIS:-aegis}
 mkdir -p "$run/logs"
 # The run directory records its configuration; every shard copies it.
@@ -14,13 +16,13 @@ if [ -n "$config" ]; then cp "$config" "$run/aegis.toml"; fi
 dep=""
 submit() { sbatch --parsable --output="$run/logs/%x-%A_%a.out" ${dep:+--dependency=afterok:$dep} "$@"; }
 for phase in pilot collect; do
-  dep=$(submit --array=0-$((n - 1)) --export=ALL,RUN="$run",PHASE="$phase",AEGIS="$AEGIS" "$here/phase.sbatch")
+  dep=$(submit --array=0-$((n - 1)) --export=ALL,RUN="$run",PHASE="$phase",AEGIS="$AEGIS",AEGIS_DEPLOY="$deploy" "$here/phase.sbatch")
   dep=$(submit --export=ALL,RUN="$run",AEGIS="$AEGIS" "$here/merge.sbatch")
 done
 dep=$(submit --job-name=aegis-probe --cpus-per-task=2 --wrap \
   "$AEGIS probe train --run $run --quiet && $AEGIS calibrate --run $run && $AEGIS prereg freeze --run $run")
 for stage in 1 2; do
-  dep=$(submit --array=0-$((n - 1)) --export=ALL,RUN="$run",PHASE="main --stage $stage",AEGIS="$AEGIS" "$here/phase.sbatch")
+  dep=$(submit --array=0-$((n - 1)) --export=ALL,RUN="$run",PHASE="main --stage $stage",AEGIS="$AEGIS",AEGIS_DEPLOY="$deploy" "$here/phase.sbatch")
   dep=$(submit --export=ALL,RUN="$run",AEGIS="$AEGIS" "$here/merge.sbatch")
 done
 submit --job-name=aegis-analyze --wrap \
