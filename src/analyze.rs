@@ -70,7 +70,7 @@ pub struct AnalyzeArgs {
     traces: Option<PathBuf>,
     /// The headline α: rows of the cell table with another `alpha` are B runs
     /// of the α sweep, used only for the overhead/recovery curve.
-    #[arg(long, default_value_t = 0.10)]
+    #[arg(long, default_value_t = 0.10, value_parser = parse_level)]
     alpha: f64,
     /// Compute units per step of the weak policy, for the cost ratio (C_w).
     #[arg(long = "cost-weak", default_value_t = 0.45)]
@@ -93,6 +93,17 @@ pub struct AnalyzeArgs {
 }
 
 /// `LO,HI` as two numbers (their range is checked with the other settings).
+/// A miscoverage level α, strictly between 0 and 1.
+fn parse_level(text: &str) -> std::result::Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(a) if a > 0.0 && a < 1.0 => Ok(a),
+        Ok(a) => Err(format!(
+            "{a} is not a level: α lies strictly between 0 and 1"
+        )),
+        Err(_) => Err(format!("{text:?} is not a number")),
+    }
+}
+
 fn parse_tolerance(text: &str) -> std::result::Result<(f64, f64), String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     match parts[..] {

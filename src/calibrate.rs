@@ -222,5 +222,23 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     for (name, s) in calibration.strata() {
         eprintln!("stratum {name}: {}", s.reason);
     }
+    // A bin's upper threshold is +∞ when it holds too few scores for the
+    // conformal rank at α: a gate on such a table can never fire.
+    let open = t.upper().iter().filter(|u| u.is_finite()).count();
+    if open == 0 {
+        eprintln!(
+            "warning: every upper threshold is +inf, so a gate on this table can never fire: \
+             each bin needs at least ceil(1/α) − 1 = {} scores at α = {} (the largest bin holds {})",
+            (1.0 / calibration.alpha()).ceil() as usize - 1,
+            calibration.alpha(),
+            t.n().iter().max().copied().unwrap_or(0)
+        );
+    } else if open < t.bins() {
+        eprintln!(
+            "warning: {} of {} bins have an upper threshold of +inf (too few scores): the gate cannot fire there",
+            t.bins() - open,
+            t.bins()
+        );
+    }
     write_json(&args.out, &json)
 }

@@ -62,6 +62,15 @@ enum GateCommand {
 }
 
 fn main() {
+    // A closed pipe (`aegis world list --json | head -c 400`) ends the process
+    // quietly, as it does for any Unix tool, instead of a panic in `println!`:
+    // restore the default SIGPIPE action, which the Rust runtime sets to ignore.
+    #[cfg(unix)]
+    // SAFETY: called first thing in main, before any other thread exists;
+    // SIG_DFL is a valid handler for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     // Episodes run in parallel on our own worker threads; candle's thread pool
     // inside each small forward pass only adds contention (measured: the demo
     // takes 1.5x as long with it). Results are identical either way.

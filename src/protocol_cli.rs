@@ -207,7 +207,13 @@ fn open(args: &RunArgs) -> Result<RunDir> {
         Some(p) => Some(aegis_runner::config::load(p)?),
         None => None,
     };
-    Ok(RunDir::open(&args.dir, config)?)
+    let given = config.is_some();
+    RunDir::open(&args.dir, config).map_err(|e| match e {
+        aegis_runner::RunnerError::Mismatch(m) if given => {
+            anyhow::anyhow!("{m} (drop --config to continue it)")
+        }
+        e => e.into(),
+    })
 }
 
 /// `aegis pilot`.
@@ -466,7 +472,13 @@ pub fn demo_config(seeds: u64) -> RunConfig {
 pub fn demo(args: DemoArgs) -> Result<()> {
     let config = demo_config(args.seeds);
     config.validate("<demo>", &aegis_runner::config::embedded())?;
-    let run = RunDir::open(&args.out.join("run"), Some(config))?;
+    let run = RunDir::open(&args.out.join("run"), Some(config)).map_err(|e| match e {
+        aegis_runner::RunnerError::Mismatch(m) => anyhow::anyhow!(
+            "{m} (the demo's configuration follows --seeds: give the --seeds this demo was run \
+             with, or another --out)"
+        ),
+        e => e.into(),
+    })?;
     let mut opts = RunOptions::default();
     if let Some(t) = args.threads {
         opts.threads = t.max(1);

@@ -34,7 +34,7 @@ pub struct ReplayArgs {
     #[arg(long, value_name = "R.csv")]
     trace: PathBuf,
     /// The task's maximum episode length T in steps.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     horizon: usize,
     /// Executed steps per chunk H.
     #[arg(long, default_value_t = 10)]
@@ -178,7 +178,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         "strong_chunks": summary.strong_chunks,
         "executed_steps": executed,
         "duty_cycle": summary.duty_cycle(),
-        "compute": summary.compute,
+        "compute": decimal(summary.compute),
         "complete": episode.is_over(),
     });
     let fire_steps: Vec<String> = decisions
@@ -201,4 +201,14 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         if summary.halted { ", halted" } else { "" },
     );
     write_json(&args.out, &out)
+}
+
+/// `x` at nine decimals: a sum of per-chunk units such as 0.45·10 + 4.14·3
+/// prints as 16.92, not as its binary neighbour 16.919999999999998.
+fn decimal(x: f64) -> f64 {
+    if x.is_finite() {
+        format!("{x:.9}").parse().unwrap_or(x)
+    } else {
+        x
+    }
 }

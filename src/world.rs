@@ -59,15 +59,15 @@ pub enum WorldCommand {
         #[arg(long, value_enum, default_value_t = Policy::Expert)]
         policy: Policy,
         /// Seeds `A..B` (A up to B−1), run on every task.
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         seeds: String,
         /// Only these tasks (comma-separated indices); default all.
         #[arg(long, value_delimiter = ',')]
         tasks: Option<Vec<usize>>,
-        /// Standard deviation of Gaussian action noise.
+        /// Standard deviation of Gaussian action noise (the expert only).
         #[arg(long, default_value_t = 0.0)]
         noise: f64,
-        /// Per-step probability of a three-step random shove.
+        /// Per-step probability of a three-step random shove (the expert only).
         #[arg(long, default_value_t = 0.0)]
         perturb: f64,
         /// Worker threads (default: every core). Results do not depend on it.
@@ -230,10 +230,12 @@ pub fn run(command: WorldCommand) -> Result<()> {
                 None => (0..suite.tasks().len()).collect(),
             };
             let config = ExpertConfig { noise, perturb };
-            aegis_world::Expert::new(config)?;
             let threads = thread_count(threads)?;
             let actor = match policy.recipe() {
-                None => Actor::Expert(config),
+                None => {
+                    aegis_world::Expert::new(config)?;
+                    Actor::Expert(config)
+                }
                 Some(recipe) => {
                     if noise != 0.0 || perturb != 0.0 {
                         bail!("--noise and --perturb apply to the expert only");

@@ -20,7 +20,7 @@ pub struct StudyArgs {
     #[arg(long)]
     strong: Option<PathBuf>,
     /// Seeds `A..B`, run on every task.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     seeds: String,
     /// Where the strong policy takes over, as a fraction of T.
     #[arg(long, default_value_t = 0.3)]

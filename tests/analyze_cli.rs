@@ -666,3 +666,48 @@ fn replicate_draws_give_the_robustness_figure() {
         );
     }
 }
+
+#[test]
+fn an_alpha_outside_the_unit_interval_is_refused_before_any_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cells = example("cells.csv");
+    for bad in ["7", "0", "1", "-0.1", "x"] {
+        let flag = format!("--alpha={bad}");
+        let out = aegis(
+            &["analyze", "--cells", &cells, &flag, "--out", "o"],
+            tmp.path(),
+        );
+        assert_eq!(out.status.code(), Some(2), "--alpha {bad} was accepted");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            stderr.contains("--alpha") && stderr.contains(bad),
+            "{stderr}"
+        );
+    }
+    assert!(!tmp.path().join("o").exists(), "nothing is written");
+}
+
+#[test]
+fn a_headline_alpha_that_collides_with_blank_alpha_rows_is_named() {
+    // The example's headline B rows leave alpha blank (run at 0.10); its sweep
+    // has B at 0.05. With --alpha 0.05 both count at the headline.
+    let tmp = tempfile::tempdir().unwrap();
+    let cells = example("cells.csv");
+    let out = aegis(
+        &[
+            "analyze",
+            "--cells",
+            &cells,
+            "--alpha=0.05",
+            "--boot",
+            "10",
+            "--out",
+            "o",
+        ],
+        tmp.path(),
+    );
+    assert_one_line_error(
+        &out,
+        &["duplicate row", "blank alpha", "alpha 0.05", "--alpha"],
+    );
+}

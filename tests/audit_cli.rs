@@ -92,6 +92,23 @@ fn malformed_tables_are_one_line_errors_naming_the_file() {
         ),
         ("missing.toml", "[table]\nn_cells = 10\n", "n_a_fail"),
         ("bad.toml", "[table\n", "bad.toml"),
+        // An unknown arm would drop every check that reads the arm it stands for.
+        (
+            "arm.toml",
+            "[table]\nn_cells = 10\nn_a_fail = 5\n[arms.B]\nsuccess = 4\n[arms.Q]\nsuccess = 2\n",
+            "[arms.Q]: unknown arm \"Q\"",
+        ),
+        (
+            "noarms.toml",
+            "[table]\nn_cells = 10\nn_a_fail = 5\n",
+            "lists no arms",
+        ),
+        (
+            "other.toml",
+            "[table]\nn_cells = 10\nn_a_fail = 5\n[arms.B]\nsuccess = 4\n\
+             [[contrasts]]\nname = \"B>Q\"\nother = \"Q\"\nb_wins = 1\nother_wins = 0\n",
+            "contrast B>Q: other = \"Q\" is not an arm",
+        ),
     ] {
         std::fs::write(dir.path().join(name), text).unwrap();
         let out = audit(name, dir.path());

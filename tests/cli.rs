@@ -280,6 +280,8 @@ fn replay_writes_the_documented_decisions() {
     assert_eq!(decisions[8]["event"], "deescalate");
     assert_eq!(d["fires"], 1);
     assert_eq!(d["strong_steps"], 30);
+    // 0.45 · 10 chunks + 4.14 · 3 strong chunks, printed as a person would write it.
+    assert_eq!(d["compute"].to_string(), "16.92");
 }
 
 #[test]
@@ -394,6 +396,28 @@ fn replay_rejects_bad_thresholds_and_unknown_strata() {
     assert_one_line_error(&out, &["bad.json", "q_low"]);
     let (r, _) = replay(dir.path(), "step,score\n0,0.1\n", &["--chunk", "0"]);
     assert_one_line_error(&r, &["chunk", "0"]);
+    // A negative horizon is a bad value, not an unknown flag.
+    let out = aegis(
+        &[
+            "gate",
+            "replay",
+            "--thresholds",
+            "t.json",
+            "--trace",
+            "r.csv",
+            "--horizon",
+            "-5",
+        ],
+        dir.path(),
+    );
+    assert_eq!(out.status.code(), Some(2));
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        text.contains("'-5'")
+            && text.contains("--horizon")
+            && !text.contains("unexpected argument"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -435,4 +459,71 @@ fn world_list_prints_the_ten_tasks_as_text_and_json() {
     }
     let text = String::from_utf8(aegis(&["world", "list"], dir.path()).stdout).unwrap();
     assert!(text.contains("pick up the black bowl on the cookie box and place it on the plate"));
+}
+
+#[test]
+fn a_closed_pipe_ends_the_command_quietly() {
+    // `aegis world list --json | head -c 0`: the reader is gone before the
+    // first write, so the write meets a closed pipe every time.
+    use std::process::Stdio;
+    for _ in 0..3 {
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_aegis"))
+            .args(["world", "list", "--json"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take());
+        let out = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert_ne!(out.status.code(), Some(101), "{stderr}");
+        #[cfg(unix)]
+        {
+            use std::os::unix::process::ExitStatusExt;
+            assert!(
+                out.status.success() || out.status.signal() == Some(libc::SIGPIPE),
+                "{:?}: {stderr}",
+                out.status
+            );
+        }
+    }
+}
+
+#[test]
+fn calibrate_warns_when_the_gate_could_never_fire() {
+    let dir = tempfile::tempdir().unwrap();
+    let one = write(dir.path(), "one.csv", "episode,fraction,score\n0,0.5,0.3\n");
+    let out = dir.path().join("t.json");
+    let r = aegis(
+        &[
+            "calibrate",
+            "--scores",
+            one.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        dir.path(),
+    );
+    assert!(r.status.success());
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        stderr.contains("warning: every upper threshold is +inf") && stderr.contains("never fire"),
+        "{stderr}"
+    );
+    // Enough scores in every bin: no warning.
+    let scores = write(dir.path(), "s2.csv", &calibration_rows());
+    let r = aegis(
+        &[
+            "calibrate",
+            "--scores",
+            scores.to_str().unwrap(),
+            "--bins",
+            "2",
+            "--out",
+            "t2.json",
+        ],
+        dir.path(),
+    );
+    assert!(!String::from_utf8_lossy(&r.stderr).contains("warning"));
 }

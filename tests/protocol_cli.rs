@@ -212,4 +212,29 @@ fn a_bad_configuration_is_refused_naming_the_file_and_field() {
     );
     let out = aegis(&["main", "--run", run.to_str().unwrap(), "--shard", "3/2"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("3/2"));
+    // An OS error is named once, not once more as the error's source.
+    let out = aegis(&[
+        "pilot",
+        "--run",
+        run.to_str().unwrap(),
+        "--config",
+        tmp.path().to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let msg = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(msg.matches("(os error").count(), 1, "{msg}");
+    assert_eq!(msg.lines().count(), 1, "{msg}");
+    // A demo directory of other settings names the demo's own flag, not --config.
+    let demo = tmp.path().join("demo");
+    std::fs::create_dir_all(demo.join("run")).unwrap();
+    std::fs::write(demo.join("run/aegis.toml"), "[grid]\nseeds = 3\n").unwrap();
+    let out = aegis(&["demo", "--out", demo.to_str().unwrap(), "--seeds", "5"]);
+    let msg = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        msg.contains("another configuration")
+            && msg.contains("--seeds")
+            && !msg.contains("--config"),
+        "{msg}"
+    );
 }

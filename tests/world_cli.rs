@@ -151,6 +151,9 @@ fn unknown_tasks_and_bad_seed_ranges_are_one_line_errors() {
     assert_one_line_error(&out, &["unknown task 12", "0..=9", "0: spatial_00"]);
     let out = aegis(&["world", "eval", "--seeds", "5..5"], dir.path());
     assert_one_line_error(&out, &["--seeds \"5..5\"", "A < B"]);
+    // A negative start is a bad range, not an unknown flag.
+    let out = aegis(&["world", "eval", "--seeds", "-1..2"], dir.path());
+    assert_one_line_error(&out, &["--seeds \"-1..2\"", "A < B"]);
     let out = aegis(
         &["world", "eval", "--seeds", "0..2", "--tasks", "3,40"],
         dir.path(),
@@ -161,6 +164,20 @@ fn unknown_tasks_and_bad_seed_ranges_are_one_line_errors() {
         dir.path(),
     );
     assert_one_line_error(&out, &["noise", "-1"]);
+    // Action noise is the expert's: a learned policy's eval says so, not "expert noise".
+    let out = aegis(
+        &[
+            "world",
+            "eval",
+            "--policy",
+            "strong",
+            "--seeds",
+            "0..1",
+            "--noise=-1",
+        ],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["--noise and --perturb apply to the expert only"]);
 }
 
 #[test]

@@ -29,7 +29,48 @@ impl PublishedTable {
     /// Parses the TOML of `docs/audit.md`; the error says which key or value
     /// is bad (the caller adds the file name).
     pub fn from_toml_str(text: &str) -> Result<PublishedTable, String> {
-        toml::from_str(text).map_err(|e| e.to_string().replace('\n', " ").trim().to_string())
+        let t: PublishedTable =
+            toml::from_str(text).map_err(|e| crate::plan::toml_error(text, &e))?;
+        t.check_names()?;
+        Ok(t)
+    }
+
+    /// Every arm key and every contrast's `other` is an arm of the protocol,
+    /// and there is at least one arm: a misspelt arm would otherwise drop the
+    /// checks that read it without a word.
+    fn check_names(&self) -> Result<(), String> {
+        let valid = || {
+            crate::Arm::ALL
+                .iter()
+                .map(|a| a.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        if self.arms.is_empty() {
+            return Err(format!(
+                "the table lists no arms ([arms.A], [arms.B], ...), so there is nothing to check; arms: {}",
+                valid()
+            ));
+        }
+        for name in self.arms.keys() {
+            if crate::Arm::parse(name).is_err() {
+                return Err(format!(
+                    "[arms.{name}]: unknown arm {name:?} (valid: {})",
+                    valid()
+                ));
+            }
+        }
+        for c in &self.contrasts {
+            if crate::Arm::parse(&c.other).is_err() {
+                return Err(format!(
+                    "contrast {}: other = {:?} is not an arm (valid: {})",
+                    c.name,
+                    c.other,
+                    valid()
+                ));
+            }
+        }
+        Ok(())
     }
 }
 

@@ -201,10 +201,20 @@ impl CellTable {
             .min_by_key(|w| w[1]);
         if let Some(w) = duplicate {
             let (previous, cell) = (&cells[w[0]], &cells[w[1]]);
+            // A blank `alpha` counts at the headline level: a row that names
+            // the headline α explicitly then collides with it.
+            let hint = match (previous.alpha, cell.alpha) {
+                (None, Some(a)) | (Some(a), None) => format!(
+                    "; one row has a blank alpha and the other alpha {a}, and both count at the \
+                     headline α {a}: pass the headline level the blank rows were run at \
+                     (--alpha), or fill the alpha column"
+                ),
+                _ => String::new(),
+            };
             return Err(AnalysisError::InvalidInput {
                 statistic: "cell table",
                 reason: format!(
-                    "{}: duplicate row for task {:?}, seed {}, arm {}, draw {} (first at {})",
+                    "{}: duplicate row for task {:?}, seed {}, arm {}, draw {} (first at {}){hint}",
                     cell.origin, cell.task, cell.seed, cell.arm, cell.draw, previous.origin
                 ),
             });

@@ -54,8 +54,7 @@ impl Plan {
     /// Parses a plan's TOML text; the error says which key or value is bad
     /// (the caller adds the file name).
     pub fn from_toml_str(text: &str) -> Result<Plan, String> {
-        let plan: Plan = toml::from_str(text)
-            .map_err(|e| e.to_string().replace('\n', " ").trim().to_string())?;
+        let plan: Plan = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
         if let Some(t) = &plan.analysis.parity_tolerance {
             if t.len() != 2 {
                 return Err(format!(
@@ -64,6 +63,27 @@ impl Plan {
             }
         }
         Ok(plan)
+    }
+}
+
+/// A TOML error on one line: where (line and column, from its span) and what,
+/// without the multi-line snippet whose caret would point at nothing once joined.
+pub(crate) fn toml_error(text: &str, e: &toml::de::Error) -> String {
+    let what = e.message().trim().replace('\n', " ");
+    match e.span() {
+        Some(span) => {
+            let before = &text[..span.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+            let found = text
+                .get(span.clone())
+                .map(|s| s.lines().next().unwrap_or("").trim())
+                .filter(|s| !s.is_empty())
+                .map(|s| format!(" (at `{s}`)"))
+                .unwrap_or_default();
+            format!("line {line}, column {column}: {what}{found}")
+        }
+        None => what,
     }
 }
 
@@ -83,7 +103,10 @@ mod tests {
         assert_eq!(p.deviations.len(), 1);
         assert_eq!(p.deviations[0].why, "y");
         let e = Plan::from_toml_str("[analysis]\nbooot = 5\n").unwrap_err();
-        assert!(e.contains("booot"), "{e}");
+        assert!(
+            e.contains("booot") && e.starts_with("line 2, column 1:"),
+            "{e}"
+        );
         let e = Plan::from_toml_str("[analysis]\nparity_tolerance = [0.9]\n").unwrap_err();
         assert!(e.contains("two numbers"), "{e}");
     }

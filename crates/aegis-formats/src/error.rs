@@ -16,12 +16,12 @@ pub enum FormatError {
         message: String,
     },
     /// A file could not be read or written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {io}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The underlying error.
-        source: std::io::Error,
+        io: std::io::Error,
     },
     /// A log or ledger is truncated, corrupt or inconsistent.
     #[error("{}: {message}", path.display())]
@@ -41,10 +41,10 @@ pub type Result<T> = std::result::Result<T, FormatError>;
 
 impl FormatError {
     /// An I/O error on `path`.
-    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> FormatError {
+    pub fn io(path: impl Into<PathBuf>, io: std::io::Error) -> FormatError {
         FormatError::Io {
             path: path.into(),
-            source,
+            io,
         }
     }
 

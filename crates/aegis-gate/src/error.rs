@@ -98,12 +98,12 @@ pub enum GateError {
     },
 
     /// A file could not be read or written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {io}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The underlying error.
-        source: std::io::Error,
+        io: std::io::Error,
     },
 }
 
@@ -111,7 +111,7 @@ impl From<aegis_fs::WriteError> for GateError {
     fn from(e: aegis_fs::WriteError) -> GateError {
         GateError::Io {
             path: e.path,
-            source: e.io,
+            io: e.io,
         }
     }
 }

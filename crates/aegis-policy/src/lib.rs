@@ -52,12 +52,12 @@ pub enum PolicyError {
     #[error("environment: {0}")]
     World(#[from] aegis_world::WorldError),
     /// Reading or writing a file.
-    #[error("{path}: {source}")]
+    #[error("{path}: {io}")]
     Io {
         /// The file.
         path: String,
         /// What went wrong.
-        source: std::io::Error,
+        io: std::io::Error,
     },
 }
 

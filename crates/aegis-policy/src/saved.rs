@@ -62,9 +62,9 @@ pub fn from_bytes(
 pub fn load(dir: &Path) -> Result<Box<dyn Policy + Send>, PolicyError> {
     let read = |name: &str| {
         let path = dir.join(name);
-        std::fs::read(&path).map_err(|source| PolicyError::Io {
+        std::fs::read(&path).map_err(|io| PolicyError::Io {
             path: path.display().to_string(),
-            source,
+            io,
         })
     };
     let weights = read(WEIGHTS)?;

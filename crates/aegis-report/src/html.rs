@@ -76,7 +76,7 @@ pub fn write_report(s: &Summary, dir: &Path) -> Result<()> {
     }
     html.push_str("</body>\n</html>\n");
     let path = dir.join("report.html");
-    std::fs::write(&path, html).map_err(|source| ReportError::Io { path, source })?;
+    std::fs::write(&path, html).map_err(|io| ReportError::Io { path, io })?;
 
     let mut md = String::from("# AEGIS report\n\n");
     for l in &headline {
@@ -94,7 +94,7 @@ pub fn write_report(s: &Summary, dir: &Path) -> Result<()> {
         md.push('\n');
     }
     let path = dir.join("report.md");
-    std::fs::write(&path, md).map_err(|source| ReportError::Io { path, source })
+    std::fs::write(&path, md).map_err(|io| ReportError::Io { path, io })
 }
 
 /// What the headline says of a contrast's budget parity: nothing when it is

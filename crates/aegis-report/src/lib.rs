@@ -41,12 +41,12 @@ pub enum ReportError {
         reason: String,
     },
     /// A file could not be written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {io}", path.display())]
     Io {
         /// The file.
         path: std::path::PathBuf,
         /// The underlying error.
-        source: std::io::Error,
+        io: std::io::Error,
     },
 }
 

@@ -360,7 +360,7 @@ pub fn write_tables(s: &Summary, dir: &Path) -> Result<()> {
             ("tex", t.to_latex()),
         ] {
             let path = dir.join(format!("{}.{ext}", t.name));
-            std::fs::write(&path, text).map_err(|source| ReportError::Io { path, source })?;
+            std::fs::write(&path, text).map_err(|io| ReportError::Io { path, io })?;
         }
     }
     Ok(())

@@ -16,12 +16,12 @@ pub enum RunnerError {
         message: String,
     },
     /// A file could not be read or written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {io}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The underlying error.
-        source: std::io::Error,
+        io: std::io::Error,
     },
     /// A log or table is truncated, corrupt or inconsistent.
     #[error("{}: {message}", path.display())]
@@ -65,10 +65,10 @@ pub type Result<T> = std::result::Result<T, RunnerError>;
 
 impl RunnerError {
     /// An I/O error on `path`.
-    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> RunnerError {
+    pub fn io(path: impl Into<PathBuf>, io: std::io::Error) -> RunnerError {
         RunnerError::Io {
             path: path.into(),
-            source,
+            io,
         }
     }
 

@@ -140,15 +140,15 @@ impl Probe {
         } else {
             sidecar_path(path)
         };
-        let text = std::fs::read(&json_path).map_err(|source| GateError::Io {
+        let text = std::fs::read(&json_path).map_err(|io| GateError::Io {
             path: json_path.clone(),
-            source,
+            io,
         })?;
         let sidecar = parse_sidecar(&json_path, &text)?;
         let weights_path = json_path.with_file_name(&sidecar.weights);
-        let bytes = std::fs::read(&weights_path).map_err(|source| GateError::Io {
+        let bytes = std::fs::read(&weights_path).map_err(|io| GateError::Io {
             path: weights_path.clone(),
-            source,
+            io,
         })?;
         build(&json_path, sidecar, &weights_path, &bytes)
     }

@@ -107,7 +107,7 @@ fn render(plot: &impl Plot, dir: &Path, rgb: &mut Vec<u8>) -> Result<Figure> {
         (dir.join(format!("{name}.svg")), svg.as_bytes()),
         (dir.join(format!("{name}.png")), &png[..]),
     ] {
-        std::fs::write(&path, bytes).map_err(|source| ReportError::Io { path, source })?;
+        std::fs::write(&path, bytes).map_err(|io| ReportError::Io { path, io })?;
     }
     Ok(Figure {
         name: name.to_string(),

@@ -36,7 +36,7 @@ impl RunDir {
             (Some(old), Some(new)) if old.hash() != new.hash() => {
                 return Err(RunnerError::Mismatch(format!(
                     "{}: this run was started with another configuration (SHA-256 {} here, {} given); \
-                     use a new run directory, or drop --config to continue with the recorded one",
+                     use a new run directory, or continue this one with its recorded configuration",
                     file.display(),
                     &old.hash()[..12],
                     &new.hash()[..12]
