@@ -360,7 +360,9 @@ fn analyze_run(run: &RunDir, out: &Path) -> Result<()> {
     crate::analyze::run(args)
 }
 
-fn print_summary(run: &RunDir, rows: &[CellRow], report: &Path) -> Result<()> {
+/// The end-of-run summary; `probe_shown` when the probe's line was already
+/// printed after its training (not repeated then).
+fn print_summary(run: &RunDir, rows: &[CellRow], report: &Path, probe_shown: bool) -> Result<()> {
     let s = protocol::summary_of(&run.config, rows);
     eprintln!();
     eprintln!(
@@ -392,8 +394,9 @@ fn print_summary(run: &RunDir, rows: &[CellRow], report: &Path) -> Result<()> {
             eprintln!("{:<14} extra compute {r:.3} of B's on the same cells", "");
         }
     }
-    let probe = protocol::probe_report(run)?;
-    print_probe(&probe);
+    if !probe_shown {
+        print_probe(&protocol::probe_report(run)?);
+    }
     eprintln!("report: {}", report.join("report.html").display());
     Ok(())
 }
@@ -443,7 +446,7 @@ fn run_protocol(
         bail!("the main factorial did not complete");
     }
     analyze_run(run, report).context("analysing the run")?;
-    print_summary(run, &out.rows, report)?;
+    print_summary(run, &out.rows, report, !quiet)?;
     eprintln!("total: {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
 }

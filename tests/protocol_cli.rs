@@ -82,6 +82,13 @@ fn a_run_killed_mid_phase_resumes_to_the_same_logs_as_an_uninterrupted_one() {
         assert!(full.join(f).is_file(), "{f} missing");
     }
 
+    // Run again on the finished directory, not quiet: every phase is done, and
+    // the probe's line is printed once (after its phase), not again in the summary.
+    let again = aegis(&["run", "--run", full_s]);
+    assert!(again.status.success());
+    let log = String::from_utf8_lossy(&again.stderr);
+    assert_eq!(log.matches("probe: test-split").count(), 1, "{log}");
+
     // The phases one by one; the main factorial refuses to start unfrozen.
     ok(&["pilot", "--run", killed_s, "--config", cfg, "--quiet"]);
     ok(&["collect", "--run", killed_s, "--quiet"]);
