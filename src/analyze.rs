@@ -3,18 +3,15 @@
 
 use std::path::PathBuf;
 
+use aegis_analysis::pipeline::{self, Analysed, CheckedPlan, Settings, Tables};
 use aegis_analysis::plan::Plan;
-use aegis_analysis::probe_auc::{auroc_summary, AurocConfig};
-use aegis_analysis::summary::{
-    Auroc, ContrastTest, Deviation, DeviationSource, Inputs, KillCriterion, Plan as PlanRecord,
-    PlanStatus, RunParts, Verdict,
-};
-use aegis_analysis::{analyze, AnalysisConfig, Arm, Cell, CellAnalysis, CellTable, Summary};
+use aegis_analysis::summary::{ContrastTest, Deviation, Plan as PlanRecord, PlanStatus};
+use aegis_analysis::tables::Source;
+use aegis_analysis::Summary;
 use anyhow::{bail, Context, Result};
 use serde_json::Value;
 
 use crate::output::write_json;
-use aegis_analysis::tables::{read_cells, read_scores, read_traces};
 
 /// Analyse a rollout set: RTR on the A-failing pool, the primary family
 /// (B>A exact sign test, B>C and B>D exact McNemar, Holm), secondary contrasts
@@ -127,20 +124,10 @@ fn new_deviation(what: impl Into<String>, why: impl Into<String>, effect: &str) 
 
 /// Checks the plan's hash against the recorded one; returns the plan, its
 /// record for the summary, and any deviation.
-fn check_plan(args: &AnalyzeArgs) -> Result<(Plan, PlanRecord, Option<Deviation>)> {
+fn check_plan(args: &AnalyzeArgs) -> Result<CheckedPlan> {
     use sha2::{Digest, Sha256};
     let Some(path) = &args.plan else {
-        let record = PlanRecord {
-            path: None,
-            sha256: None,
-            status: PlanStatus::NoPlanGiven,
-        };
-        let deviation = new_deviation(
-            "no pre-registration plan was checked",
-            "aegis analyze ran without --plan",
-            "the analysis settings are the defaults, not verified as frozen before the main factorial",
-        );
-        return Ok((Plan::default(), record, Some(deviation)));
+        return Ok(CheckedPlan::none("aegis analyze ran without --plan"));
     };
     let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
     let hash: String = Sha256::digest(&bytes)
@@ -195,152 +182,46 @@ fn check_plan(args: &AnalyzeArgs) -> Result<(Plan, PlanRecord, Option<Deviation>
         sha256: Some(hash),
         status,
     };
-    Ok((plan, record, deviation))
+    Ok(CheckedPlan {
+        plan,
+        record,
+        deviation,
+    })
 }
 
 pub fn run(args: AnalyzeArgs) -> Result<()> {
     let started = std::time::Instant::now();
-    let mut timings = serde_json::Map::new();
-    let mut lap = {
-        let mut last = std::time::Instant::now();
-        move |name: &str, timings: &mut serde_json::Map<String, Value>| {
-            let now = std::time::Instant::now();
-            timings.insert(name.into(), serde_json::json!((now - last).as_secs_f64()));
-            last = now;
-        }
-    };
-    let (plan, plan_record, plan_deviation) = check_plan(&args)?;
-    let headline_alpha = plan.analysis.alpha.unwrap_or(args.alpha);
-    let p = &plan.analysis;
-    let defaults = AnalysisConfig::default();
-    let config = AnalysisConfig {
-        boot: p.boot.unwrap_or(args.boot),
-        seed: p.seed.unwrap_or(args.seed),
-        redraws: p.redraws.unwrap_or(args.redraws),
-        cluster_boot: p.cluster_boot.unwrap_or(args.cluster_boot),
-        fwer: p.fwer.unwrap_or(defaults.fwer),
-        fdr: p.fdr.unwrap_or(defaults.fdr),
-        floor_discordant: p.floor_discordant.unwrap_or(defaults.floor_discordant),
-        floor_a_fail: p.floor_a_fail.unwrap_or(defaults.floor_a_fail),
-        floor_episodes: p.floor_episodes.unwrap_or(defaults.floor_episodes),
-        power_effect: p.power_effect.unwrap_or(defaults.power_effect),
-        costs: (
-            p.cost_weak.unwrap_or(args.cost_weak),
-            p.cost_probe.unwrap_or(args.cost_probe),
-            p.cost_strong.unwrap_or(args.cost_strong),
-        ),
-        parity_tolerance: p
-            .parity_tolerance
-            .as_ref()
-            .map_or(args.parity_tolerance, |t| (t[0], t[1])),
+    let checked = check_plan(&args)?;
+    let settings = Settings {
+        boot: args.boot,
+        cluster_boot: args.cluster_boot,
+        redraws: args.redraws,
+        seed: args.seed,
+        alpha: args.alpha,
+        costs: (args.cost_weak, args.cost_probe, args.cost_strong),
+        parity_tolerance: args.parity_tolerance,
     };
     // Settings errors name where the settings came from.
-    config.validate().map_err(|e| match &args.plan {
-        Some(plan) => anyhow::anyhow!("{} (or the command line): {e}", plan.display()),
-        None => anyhow::anyhow!("aegis analyze: {e}"),
-    })?;
-    let auroc_config = AurocConfig {
-        cluster_boot: config.cluster_boot,
-        seed: config.seed,
-        early_window: p
-            .early_window
-            .unwrap_or(AurocConfig::default().early_window),
-        ..AurocConfig::default()
+    let origin = match &args.plan {
+        Some(plan) => format!("{} (or the command line)", plan.display()),
+        None => "aegis analyze".to_string(),
     };
-    // The step-score table (the larger file) is read and analysed on a second
-    // thread while the cells are analysed here; each part draws from its own
-    // keyed streams, so the result does not depend on the thread count.
-    let (cells_part, scores_part) = std::thread::scope(|scope| {
-        let scores_job = args.scores.as_ref().map(|path| {
-            let cfg = &auroc_config;
-            scope.spawn(move || -> Result<(Auroc, KillCriterion, f64, f64)> {
-                let t0 = std::time::Instant::now();
-                let scores = read_scores(path)?;
-                let read = t0.elapsed().as_secs_f64();
-                let (auroc, k1) = auroc_summary(&scores, cfg)
-                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-                Ok((auroc, k1, read, t0.elapsed().as_secs_f64() - read))
-            })
-        });
-        let cells_part = (|| -> Result<(CellTable, Vec<Cell>, CellAnalysis)> {
-            let (cells, sweep) = read_cells(&args.cells, headline_alpha)?;
-            if !cells.iter().any(|c| c.arm == Arm::A) && sweep.iter().any(|c| c.arm == Arm::A) {
-                bail!(
-                    "{}: every arm-A row has an alpha other than the headline --alpha {headline_alpha}; \
-                     only B rows may carry another α",
-                    args.cells.display()
-                );
-            }
-            // Row errors already name the file and line.
-            let table = CellTable::new(cells)?;
-            let cells = analyze(&table, &config)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", args.cells.display()))?;
-            Ok((table, sweep, cells))
-        })();
-        let scores_part = scores_job.map(|job| job.join().expect("the step-score thread panicked"));
-        (cells_part, scores_part)
-    });
-    let (table, sweep, cells) = cells_part?;
-    lap("cells", &mut timings);
-    let (auroc, k1) = match scores_part {
-        Some(part) => {
-            let (auroc, k1, read, compute) = part?;
-            timings.insert("scores_read_on_thread".into(), serde_json::json!(read));
-            timings.insert("scores_auroc_on_thread".into(), serde_json::json!(compute));
-            (Some(auroc), k1)
-        }
-        None => (
-            None,
-            KillCriterion {
-                stratification: None,
-                triggered: None,
-                verdict: Verdict::NotEvaluated,
-                why: "no --scores table given".into(),
-            },
-        ),
+    let tables = Tables {
+        cells: Source::File(&args.cells),
+        scores: args.scores.as_deref().map(Source::File),
+        traces: args.traces.as_deref().map(Source::File),
     };
-    let alpha_sweep = if sweep.is_empty() {
-        None
-    } else {
-        Some(aegis_analysis::sweep::alpha_sweep(
-            &table,
-            headline_alpha,
-            &sweep,
-        )?)
-    };
-    let trajectory_strip = match &args.traces {
-        Some(path) => {
-            let traces = read_traces(path)?;
-            Some(aegis_analysis::traces::strip(&table, &traces, 12))
-        }
-        None => None,
-    };
-    let mut deviations: Vec<Deviation> = plan
-        .deviations
+    let Analysed {
+        summary,
+        table,
+        sweep,
+        timings: parts,
+    } = pipeline::run(tables, &settings, checked, &origin)?;
+    let mut timings: serde_json::Map<String, Value> = parts
         .iter()
-        .map(|d| Deviation {
-            effect: d.effect.clone(),
-            source: Some(DeviationSource::Plan),
-            what: d.what.clone(),
-            why: d.why.clone(),
-        })
+        .map(|(k, v)| (k.to_string(), serde_json::json!(v)))
         .collect();
-    deviations.extend(plan_deviation);
-    let summary = Summary::assemble(
-        cells,
-        RunParts {
-            auroc,
-            k1,
-            alpha_sweep,
-            trajectory_strip,
-            plan: plan_record,
-            deviations,
-            inputs: Inputs {
-                cells: args.cells.display().to_string(),
-                scores: args.scores.as_ref().map(|p| p.display().to_string()),
-            },
-        },
-    );
+    let report_started = std::time::Instant::now();
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("{}: cannot create", args.out.display()))?;
     for warning in &summary.warnings {
@@ -348,7 +229,10 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
     }
     print_headline(&summary);
     aegis_report::write_report(&summary, &args.out)?;
-    lap("report", &mut timings);
+    timings.insert(
+        "report".into(),
+        serde_json::json!(report_started.elapsed().as_secs_f64()),
+    );
     if std::env::var_os("AEGIS_TIMINGS").is_some() {
         eprintln!(
             "timings (s): {} — total {:.3}",

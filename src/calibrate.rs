@@ -2,12 +2,12 @@
 
 use std::path::PathBuf;
 
-use aegis_gate::{CalibrationConfig, CalibrationScore, Calibrator};
+use aegis_gate::{CalibrationConfig, Calibrator};
 use anyhow::{bail, Result};
 use serde_json::json;
 
 use crate::output::{fmt_threshold, write_json};
-use aegis_analysis::tables::CsvTable;
+use aegis_formats::scores::{read_calibration_scores, CalibrationRows};
 
 /// Fit split-conformal, time-varying thresholds (design §3.2) from the scores of
 /// successful calibration trajectories.
@@ -71,88 +71,8 @@ impl std::ops::Deref for Resolved {
     }
 }
 
-struct Loaded {
-    scores: Vec<CalibrationScore>,
-    skipped_failed: usize,
-    skipped_signal: usize,
-}
-
-fn load(path: &std::path::Path, signal: &str) -> Result<Loaded> {
-    let table = CsvTable::read(path)?;
-    let episode = table.require("episode")?;
-    let fraction = table.require("fraction")?;
-    let score = table.require("score")?;
-    let stratum = table.optional("stratum");
-    let task = table.optional("task");
-    let label = table.optional("label");
-    let signal_col = table.optional("signal");
-    let mut out = Loaded {
-        scores: Vec::with_capacity(table.len()),
-        skipped_failed: 0,
-        skipped_signal: 0,
-    };
-    for row in table.rows() {
-        if let Some(c) = signal_col {
-            if row.text(c) != signal {
-                out.skipped_signal += 1;
-                continue;
-            }
-        }
-        if let Some(c) = label {
-            match row.text(c) {
-                "0" => {}
-                "1" => {
-                    out.skipped_failed += 1;
-                    continue;
-                }
-                _ => return Err(row.error(c, "a label is 0 (success) or 1 (failure)").into()),
-            }
-        }
-        let f = row.float(fraction)?;
-        if !(0.0..=1.0).contains(&f) {
-            return Err(row.error(fraction, "a fraction t/T lies in [0, 1]").into());
-        }
-        let s = row.float(score)?;
-        if !s.is_finite() {
-            return Err(row.error(score, "calibration scores must be finite").into());
-        }
-        let s32 = s as f32;
-        if !s32.is_finite() {
-            return Err(row.error(score, "out of f32 range").into());
-        }
-        let ep = row.text(episode);
-        if ep.is_empty() {
-            return Err(row.error(episode, "an episode id is required").into());
-        }
-        let stratum_name = stratum.map(|c| row.text(c)).filter(|s| !s.is_empty());
-        if stratum_name == Some(aegis_gate::conformal::SHARED) {
-            return Err(row
-                .error(
-                    stratum.expect("a stratum column"),
-                    "\"shared\" is reserved for the table fitted on every score",
-                )
-                .into());
-        }
-        out.scores.push(CalibrationScore {
-            // Episode ids repeat across tasks in design §10.2 tables.
-            episode: match task {
-                Some(c) => format!("{}/{ep}", row.text(c)),
-                None => ep.to_string(),
-            },
-            fraction: f,
-            score: s32,
-            stratum: stratum_name.map(str::to_string),
-        });
-    }
-    if out.scores.is_empty() {
-        bail!(
-            "{}: no usable rows ({} rows of failed episodes, {} of other signals skipped)",
-            path.display(),
-            out.skipped_failed,
-            out.skipped_signal
-        );
-    }
-    Ok(out)
+fn load(path: &std::path::Path, signal: &str) -> Result<CalibrationRows> {
+    Ok(read_calibration_scores(path, signal)?)
 }
 
 pub fn run(args: CalibrateArgs) -> Result<()> {

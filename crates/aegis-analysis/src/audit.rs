@@ -35,6 +35,14 @@ impl PublishedTable {
         Ok(t)
     }
 
+    /// As [`PublishedTable::from_toml_str`], from the same document as JSON
+    /// (the Python package's `audit(dict)`).
+    pub fn from_json_str(text: &str) -> Result<PublishedTable, String> {
+        let t: PublishedTable = serde_json::from_str(text).map_err(|e| e.to_string())?;
+        t.check_names()?;
+        Ok(t)
+    }
+
     /// Every arm key and every contrast's `other` is an arm of the protocol,
     /// and there is at least one arm: a misspelt arm would otherwise drop the
     /// checks that read it without a word.

@@ -22,6 +22,7 @@ pub mod analysis;
 pub mod audit;
 pub mod cells;
 mod error;
+pub mod pipeline;
 pub mod plan;
 pub mod probe_auc;
 pub mod resample;

@@ -31,6 +31,9 @@ pub enum FormatError {
         /// What is wrong with it.
         message: String,
     },
+    /// An input table holds a bad value (the message names file, line and column).
+    #[error(transparent)]
+    Table(#[from] aegis_analysis::AnalysisError),
     /// A file could not be written atomically.
     #[error(transparent)]
     Write(#[from] aegis_fs::WriteError),

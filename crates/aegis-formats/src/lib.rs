@@ -16,6 +16,7 @@ pub mod config;
 mod error;
 pub mod ledger;
 pub mod log;
+pub mod scores;
 
 pub use arm::{ArmKind, SegmentEnd};
 pub use config::{Backend, RunConfig};

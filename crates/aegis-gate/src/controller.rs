@@ -18,6 +18,8 @@
 //! one [`EpisodeGate`] state machine per episode, whose [`EpisodeGate::decide`]
 //! neither allocates nor re-checks the configuration.
 
+use std::sync::Arc;
+
 use crate::conformal::{bin_of_step, ceil_robust, ThresholdTable};
 use crate::error::{invalid, GateError, Result};
 
@@ -221,21 +223,20 @@ impl Gate {
         self.config.horizon.div_ceil(self.config.chunk)
     }
 
-    /// A fresh per-episode state machine.
+    /// A fresh per-episode state machine that borrows this gate.
     pub fn episode(&self) -> EpisodeGate<'_> {
         EpisodeGate {
             gate: self,
-            next_chunk: 0,
-            mode: Mode::Weak,
-            fires: 0,
-            since: 0,
-            below: 0,
-            strong_steps: 0,
-            executed_steps: 0,
-            strong_chunks: 0,
-            chunks: 0,
-            halted: false,
-            fault_steps: Vec::with_capacity(self.boundaries().min(FAULT_CAPACITY)),
+            state: EpisodeState::new(self),
+        }
+    }
+
+    /// A fresh per-episode state machine that shares ownership of this gate,
+    /// so that it can live in a controller struct beside the gate's owner.
+    pub fn owned_episode(self: &Arc<Gate>) -> OwnedEpisodeGate {
+        OwnedEpisodeGate {
+            state: EpisodeState::new(self),
+            gate: Arc::clone(self),
         }
     }
 }
@@ -295,10 +296,9 @@ impl EpisodeSummary {
     }
 }
 
-/// One episode's gate state.
+/// The counters of one episode, shared by [`EpisodeGate`] and [`OwnedEpisodeGate`].
 #[derive(Clone, Debug)]
-pub struct EpisodeGate<'g> {
-    gate: &'g Gate,
+struct EpisodeState {
     next_chunk: usize,
     mode: Mode,
     fires: usize,
@@ -312,40 +312,46 @@ pub struct EpisodeGate<'g> {
     fault_steps: Vec<usize>,
 }
 
-impl EpisodeGate<'_> {
-    /// The step of the next boundary to decide.
-    pub fn next_step(&self) -> usize {
-        self.next_chunk * self.gate.config.chunk
+impl EpisodeState {
+    fn new(gate: &Gate) -> EpisodeState {
+        EpisodeState {
+            next_chunk: 0,
+            mode: Mode::Weak,
+            fires: 0,
+            since: 0,
+            below: 0,
+            strong_steps: 0,
+            executed_steps: 0,
+            strong_chunks: 0,
+            chunks: 0,
+            halted: false,
+            fault_steps: Vec::with_capacity(gate.boundaries().min(FAULT_CAPACITY)),
+        }
     }
 
-    /// Who drives now.
-    pub fn mode(&self) -> Mode {
-        self.mode
+    fn next_step(&self, g: &Gate) -> usize {
+        self.next_chunk * g.config.chunk
     }
 
-    /// Whether the episode can take another decision.
-    pub fn is_over(&self) -> bool {
-        self.halted || self.next_step() >= self.gate.config.horizon
+    fn is_over(&self, g: &Gate) -> bool {
+        self.halted || self.next_step(g) >= g.config.horizon
     }
 
-    /// Decides the boundary at `step`, which must be [`Self::next_step`].
-    pub fn decide_at(&mut self, step: usize, score: f32) -> Result<Decision> {
-        if step != self.next_step() {
+    fn decide_at(&mut self, g: &Gate, step: usize, score: f32) -> Result<Decision> {
+        if step != self.next_step(g) {
             return Err(GateError::StepOrder {
-                expected: self.next_step(),
+                expected: self.next_step(g),
                 got: step,
             });
         }
-        self.decide(score)
+        self.decide(g, score)
     }
 
-    /// Decides the next boundary given the weak policy's score there.
-    pub fn decide(&mut self, score: f32) -> Result<Decision> {
-        let g = self.gate;
+    fn decide(&mut self, g: &Gate, score: f32) -> Result<Decision> {
         let (h, horizon, k) = (g.config.chunk, g.config.horizon, g.config.hold);
         let c = self.next_chunk;
         let t = c * h;
-        if self.is_over() {
+        if self.is_over(g) {
             return Err(GateError::EpisodeOver {
                 step: t,
                 horizon,
@@ -413,9 +419,8 @@ impl EpisodeGate<'_> {
         })
     }
 
-    /// Totals so far.
-    pub fn summary(&self) -> EpisodeSummary {
-        let costs = self.gate.config.costs;
+    fn summary(&self, g: &Gate) -> EpisodeSummary {
+        let costs = g.config.costs;
         EpisodeSummary {
             fires: self.fires,
             strong_steps: self.strong_steps,
@@ -428,6 +433,70 @@ impl EpisodeGate<'_> {
             halted: self.halted,
         }
     }
+}
+
+/// The per-episode methods, the same for a borrowed and an owned episode.
+macro_rules! episode_methods {
+    () => {
+        /// The step of the next boundary to decide.
+        pub fn next_step(&self) -> usize {
+            self.state.next_step(&self.gate)
+        }
+
+        /// Who drives now.
+        pub fn mode(&self) -> Mode {
+            self.state.mode
+        }
+
+        /// Whether the episode can take another decision.
+        pub fn is_over(&self) -> bool {
+            self.state.is_over(&self.gate)
+        }
+
+        /// Decides the boundary at `step`, which must be the next one (`next_step`).
+        pub fn decide_at(&mut self, step: usize, score: f32) -> Result<Decision> {
+            self.state.decide_at(&self.gate, step, score)
+        }
+
+        /// Decides the next boundary given the weak policy's score there.
+        pub fn decide(&mut self, score: f32) -> Result<Decision> {
+            self.state.decide(&self.gate, score)
+        }
+
+        /// Totals so far.
+        pub fn summary(&self) -> EpisodeSummary {
+            self.state.summary(&self.gate)
+        }
+
+        /// The gate this episode runs under.
+        pub fn gate(&self) -> &Gate {
+            &self.gate
+        }
+    };
+}
+
+/// One episode's gate state, borrowing its [`Gate`].
+#[derive(Clone, Debug)]
+pub struct EpisodeGate<'g> {
+    gate: &'g Gate,
+    state: EpisodeState,
+}
+
+impl EpisodeGate<'_> {
+    episode_methods!();
+}
+
+/// One episode's gate state that holds its [`Gate`] through an [`Arc`]: it owns
+/// everything it needs, so it can be stored in a struct, moved to another
+/// thread, or handed to Python.
+#[derive(Clone, Debug)]
+pub struct OwnedEpisodeGate {
+    gate: Arc<Gate>,
+    state: EpisodeState,
+}
+
+impl OwnedEpisodeGate {
+    episode_methods!();
 }
 
 #[cfg(test)]

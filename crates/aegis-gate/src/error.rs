@@ -73,6 +73,24 @@ pub enum GateError {
     )]
     NoCapture,
 
+    /// A threshold file is unreadable or inconsistent.
+    #[error("threshold file {}: {reason}", path.display())]
+    ThresholdsFile {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+
+    /// A probe, its thresholds and a gate configuration do not fit each other.
+    #[error("{what} does not fit: {reason}")]
+    Mismatch {
+        /// What was compared (e.g. `the probe's chunk`).
+        what: String,
+        /// The two values and what to do.
+        reason: String,
+    },
+
     /// Calibration data is unusable.
     #[error("calibration data: {0}")]
     Calibration(String),

@@ -47,16 +47,19 @@ mod error;
 pub mod live;
 pub mod pooling;
 pub mod probe;
+pub mod reflex;
 pub mod signals;
 
 pub use conformal::{
     Calibration, CalibrationConfig, CalibrationScore, Calibrator, FalseTriggerRate, StratumSource,
-    ThresholdTable,
+    ThresholdTable, Thresholds,
 };
 pub use controller::{
     CostUnits, Decision, EpisodeGate, EpisodeSummary, Event, FaultPolicy, Gate, GateConfig, Mode,
+    OwnedEpisodeGate,
 };
 pub use error::{GateError, Result};
 pub use live::{check_live_feature, LiveReport};
 pub use pooling::{CaptureSelection, ChunkPooler, PoolingMode, PositionSelection};
 pub use probe::{Isa, Normaliser, Probe, ProbeMeta, ProbeParams};
+pub use reflex::{Reflex, ReflexEpisode};

@@ -203,3 +203,43 @@ impl Calibration {
         })
     }
 }
+
+/// Threshold tables as a deployer loads them: a [`Calibration`] read from the
+/// JSON that `aegis calibrate` writes (`docs/formats.md`).
+pub type Thresholds = Calibration;
+
+impl Calibration {
+    /// Reads a threshold file written by `aegis calibrate` (or by hand, with
+    /// at least `alpha`, `bins`, `q_low` and `tables.shared`); errors name the file.
+    pub fn load(path: impl AsRef<std::path::Path>) -> Result<Calibration> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|io| GateError::Io {
+            path: path.to_path_buf(),
+            io,
+        })?;
+        Calibration::from_json_bytes(path, &bytes)
+    }
+
+    /// As [`Calibration::load`], from bytes; `name` stands for the file in errors.
+    pub fn from_json_bytes(name: impl AsRef<std::path::Path>, bytes: &[u8]) -> Result<Calibration> {
+        let name = name.as_ref();
+        let file = |reason: String| GateError::ThresholdsFile {
+            path: name.to_path_buf(),
+            reason,
+        };
+        let value: Value =
+            serde_json::from_slice(bytes).map_err(|e| file(format!("not JSON: {e}")))?;
+        Calibration::from_json(&value).map_err(|e| match e {
+            GateError::Calibration(reason) => file(reason),
+            other => file(other.to_string()),
+        })
+    }
+
+    /// Writes [`Calibration::to_json`] as pretty JSON, atomically.
+    pub fn save(&self, path: impl AsRef<std::path::Path>) -> Result<()> {
+        let mut text =
+            serde_json::to_string_pretty(&self.to_json()).expect("a JSON value always serialises");
+        text.push('\n');
+        Ok(aegis_fs::write_atomic(path.as_ref(), text.as_bytes())?)
+    }
+}

@@ -26,7 +26,7 @@ mod table;
 
 pub use calibration::{Calibration, FalseTriggerRate, StratumCalibration, StratumSource};
 pub use calibrator::{default_n_min, CalibrationConfig, CalibrationScore, Calibrator};
-pub use json::{f32_json, threshold_from_json, threshold_json, INF_JSON};
+pub use json::{f32_json, threshold_from_json, threshold_json, Thresholds, INF_JSON};
 pub use table::ThresholdTable;
 
 /// Fractions within this of a bin edge belong to the upper bin, so that `t/T`

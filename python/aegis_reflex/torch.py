@@ -1,0 +1,77 @@
+"""A forward hook that feeds a layer's activations to a gate episode.
+
+>>> from aegis_reflex.torch import tap
+>>> hook = tap(policy, "model.vlm_with_expert.lm_expert.layers.15.self_attn.o_proj",
+...            gate.episode())                                          # doctest: +SKIP
+>>> action = policy.select_action(batch)    # each forward of the layer pushes a capture
+>>> decision = hook.episode.decide(step)    # at the chunk boundary
+>>> hook.episode = gate.episode()           # at the next reset
+>>> hook.remove()
+
+For SmolVLA the layer fires once per flow-matching step (ten per chunk), each
+time with ``[1 × 50 × 720]``; the gate pools the executed positions of every
+capture, as the probe's training features were pooled.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ._native import Episode
+
+
+class Tap:
+    """A registered hook; ``episode`` can be swapped at each reset."""
+
+    def __init__(self, module: Any, layer_name: str, episode: Episode | None = None) -> None:
+        try:
+            layer = module.get_submodule(layer_name)
+        except AttributeError as e:
+            names = [n for n, _ in module.named_modules() if n]
+            close = [n for n in names if n.split(".")[-1] == layer_name.split(".")[-1]][:5]
+            hint = f"; layers with that last name: {', '.join(close)}" if close else ""
+            raise ValueError(f"no layer {layer_name!r} in {type(module).__name__}{hint}") from e
+        self.layer_name = layer_name
+        self.episode = episode
+        self.calls = 0
+        self._handle = layer.register_forward_hook(self._hook)
+
+    def _hook(self, _module: Any, _inputs: Any, output: Any) -> None:
+        t = output[0] if isinstance(output, (tuple, list)) else output
+        t = t.detach()
+        if t.dtype.is_floating_point and t.dtype != _float32():
+            t = t.float()
+        if t.dim() == 3:
+            if t.shape[0] != 1:
+                raise ValueError(
+                    f"{self.layer_name}: the gate decides for one episode; the layer's output "
+                    f"has batch {t.shape[0]} (shape {tuple(t.shape)})"
+                )
+            t = t[0]
+        elif t.dim() == 1:
+            t = t[None]
+        self.calls += 1
+        if self.episode is not None:
+            self.episode.push_capture(t.contiguous())
+
+    def remove(self) -> None:
+        """Unregisters the hook."""
+        self._handle.remove()
+
+    def __enter__(self) -> Tap:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.remove()
+
+
+def _float32() -> Any:
+    import torch
+
+    return torch.float32
+
+
+def tap(module: Any, layer_name: str, episode: Episode | None = None) -> Tap:
+    """Registers a forward hook on ``module.get_submodule(layer_name)`` that pushes
+    every output of that layer into ``episode`` (float32, batch of one)."""
+    return Tap(module, layer_name, episode)
