@@ -101,8 +101,10 @@ def replay(
     ``scores`` the weak policy's probe scores there (NaN or inf: a fault)."""
     steps_a = np.asarray(steps)
     if steps_a.dtype.kind not in "iu":
-        if steps_a.dtype.kind == "f" and np.all(np.isfinite(steps_a)) and np.all(
-            steps_a == np.round(steps_a)
+        if (
+            steps_a.dtype.kind == "f"
+            and np.all(np.isfinite(steps_a))
+            and np.all(steps_a == np.round(steps_a))
         ):
             steps_a = steps_a.astype(np.int64)
         else:

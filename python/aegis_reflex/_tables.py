@@ -16,8 +16,10 @@ Table = Any  # a pandas DataFrame or a mapping of column name -> 1-D array-like
 
 
 def _columns(table: Table, what: str) -> dict[str, np.ndarray]:
-    if hasattr(table, "columns") and hasattr(table, "__getitem__") and not isinstance(
-        table, Mapping
+    if (
+        hasattr(table, "columns")
+        and hasattr(table, "__getitem__")
+        and not isinstance(table, Mapping)
     ):
         return {str(c): np.asarray(table[c].to_numpy()) for c in table.columns}
     if isinstance(table, Mapping):
@@ -44,14 +46,14 @@ def _cell(v: Any) -> str:
     if isinstance(v, (np.floating, float)):
         f = float(v)
         if math.isnan(f):
-            return "nan"
+            return ""  # pandas' missing value: an empty cell, as the CSV tables write it
         if math.isinf(f):
             return "inf" if f > 0 else "-inf"
         if f.is_integer() and abs(f) < 2**53:
             return str(int(f))
         return repr(f)  # the shortest text that reads back to the same double
-    if v is None:
-        return ""
+    if v is None or type(v).__name__ in ("NAType", "NaTType"):
+        return ""  # None, pandas.NA: missing
     return str(v)
 
 

@@ -42,12 +42,17 @@ class Tap:
         if t.dtype.is_floating_point and t.dtype != _float32():
             t = t.float()
         if t.dim() == 3:
-            if t.shape[0] != 1:
+            # [1 × positions × d] (batch first, as SmolVLA's expert) or
+            # [positions × 1 × d] (sequence first, as torch.nn.Transformer and ACT).
+            if t.shape[0] == 1:
+                t = t[0]
+            elif t.shape[1] == 1:
+                t = t[:, 0]
+            else:
                 raise ValueError(
                     f"{self.layer_name}: the gate decides for one episode; the layer's output "
-                    f"has batch {t.shape[0]} (shape {tuple(t.shape)})"
+                    f"{tuple(t.shape)} has no batch dimension of 1"
                 )
-            t = t[0]
         elif t.dim() == 1:
             t = t[None]
         self.calls += 1

@@ -1,0 +1,36 @@
+"""Shared fixtures: the repository's examples and the ``aegis`` binary to compare with."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLES = ROOT / "examples"
+FIXTURES = ROOT / "docs" / "fixtures"
+
+
+@pytest.fixture(scope="session")
+def aegis_bin() -> Path:
+    """The command line built from the same checkout (``AEGIS_BIN`` overrides)."""
+    path = Path(os.environ.get("AEGIS_BIN", ROOT / "target" / "release" / "aegis"))
+    if not path.exists():
+        pytest.fail(f"{path} is missing: build it with cargo build --release (or set AEGIS_BIN)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def cli(aegis_bin: Path):
+    """Runs ``aegis ARGS...`` and fails the test unless it exits with ``status``."""
+
+    def run(*args: object, status: int = 0) -> subprocess.CompletedProcess[str]:
+        done = subprocess.run(
+            [str(aegis_bin), *map(str, args)], capture_output=True, text=True, check=False
+        )
+        assert done.returncode == status, f"aegis {' '.join(map(str, args))}: {done.stderr}"
+        return done
+
+    return run

@@ -1,0 +1,86 @@
+"""The gate driven from Python: captures in, decisions out, as replay decides."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import FIXTURES
+
+import aegis_reflex as ar
+
+
+@pytest.fixture(scope="module")
+def gate() -> ar.Gate:
+    probe = ar.Probe.load(FIXTURES / "probe.safetensors")
+    thresholds = ar.Thresholds.load(FIXTURES / "thresholds.json")
+    return ar.Gate(probe, thresholds, horizon=280)
+
+
+def captures(rng: np.random.Generator, c: int, d: int) -> list[np.ndarray]:
+    """Ten flow-step captures of [12 positions × d] whose mean drifts with the chunk."""
+    return [(rng.standard_normal((12, d)) + 0.08 * c).astype(np.float32) for _ in range(10)]
+
+
+def test_a_gate_fed_captures_decides_as_replay_on_its_scores(gate: ar.Gate) -> None:
+    rng = np.random.default_rng(7)
+    ep = gate.episode()
+    decisions = []
+    while not ep.is_over:
+        t = ep.next_step
+        for x in captures(rng, t // 10, ep.d):
+            ep.push_capture(x)
+        decisions.append(ep.decide(t))
+    assert len(decisions) == 28
+    steps = [d.step for d in decisions]
+    scores = [d.score for d in decisions]
+    replayed = ar.replay(ar.Thresholds.load(FIXTURES / "thresholds.json"), steps, scores, 280)
+    assert replayed == decisions
+    summary = ep.summary()
+    assert summary["chunks"] == 28
+    assert summary["fires"] == sum(d.event == "fire" for d in decisions)
+
+
+def test_the_score_is_the_probe_of_the_pooled_captures(gate: ar.Gate) -> None:
+    probe = ar.Probe.load(FIXTURES / "probe.safetensors")
+    rng = np.random.default_rng(3)
+    xs = captures(rng, 5, probe.d)
+    ep = gate.episode()
+    for x in xs:
+        ep.push_capture(x)
+    pooled = np.mean([x[:10] for x in xs], axis=(0, 1), dtype=np.float64).astype(np.float32)
+    expected = probe.score_batch(pooled[None, :])[0]
+    assert ep.decide(0).score == pytest.approx(float(expected), abs=1e-6)
+
+
+def test_captures_in_other_layouts_give_the_same_decisions(gate: ar.Gate) -> None:
+    rng = np.random.default_rng(11)
+    xs = captures(rng, 3, 8)
+    plain, batched, fortran, sliced = (gate.episode() for _ in range(4))
+    for x in xs:
+        plain.push_capture(x)
+        batched.push_capture(x[None])  # [1 × positions × d]
+        fortran.push_capture(np.asfortranarray(x))  # not C-contiguous: copied
+        wide = np.zeros((12, 16), dtype=np.float32)
+        wide[:, 3:11] = x
+        sliced.push_capture(wide[:, 3:11])  # a strided view
+    first = plain.decide(0)
+    for e in (batched, fortran, sliced):
+        assert e.decide(0) == first
+
+
+def test_decide_score_takes_an_external_score(gate: ar.Gate) -> None:
+    ep = gate.episode()
+    d = ep.decide_score(0, 0.25)
+    assert (d.step, d.score, d.mode, d.event) == (0, 0.25, "weak", None)
+    assert ep.next_step == 10
+    fault = ep.decide_score(10, math.nan)
+    assert fault.fault and fault.mode == "weak"  # before t_min a fault cannot fire
+
+
+def test_a_stratum_episode_uses_its_table(gate: ar.Gate) -> None:
+    thresholds = ar.Thresholds.load(FIXTURES / "thresholds.json")
+    stratum = thresholds.strata[0]
+    ep = gate.episode(stratum)
+    assert ep.decide_score(0, 0.1).upper == thresholds.table(stratum)[0][0]

@@ -1,0 +1,118 @@
+"""The torch hook: one capture per forward call of the named layer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import aegis_reflex as ar
+
+torch = pytest.importorskip("torch")
+from aegis_reflex.torch import tap  # noqa: E402
+
+
+def gate_episode(d: int, chunk: int = 10) -> ar.Episode:
+    rng = np.random.default_rng(0)
+    n = 400
+    frame = {
+        "episode": [f"e{i // 10}" for i in range(n)],
+        "fraction": [(i % 10) / 10 + 0.05 for i in range(n)],
+        "score": rng.uniform(0.0, 0.4, n),
+    }
+    thresholds = ar.calibrate(frame)
+    features = rng.standard_normal((200, d)).astype(np.float32)
+    labels = np.repeat([0, 1], 100)
+    features[labels == 1] += 0.5
+    probe = ar.fit_probe(
+        features,
+        labels,
+        [f"e{i // 5}" for i in range(200)],
+        np.tile(np.linspace(0, 0.3, 5), 40),
+        kind="linear",
+        epochs=20,
+        patience=5,
+    )
+    return ar.Gate(probe, thresholds, horizon=100, chunk=chunk).episode()
+
+
+def test_a_hook_on_a_sequential_pushes_one_capture_per_forward() -> None:
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(
+        torch.nn.Linear(4, 8), torch.nn.ReLU(), torch.nn.Linear(8, 6), torch.nn.Tanh()
+    )
+    ep = gate_episode(6)
+    with tap(net, "2", ep) as hook:
+        for _ in range(5):
+            net(torch.randn(1, 12, 4))
+        assert hook.calls == 5 and ep.captures == 5
+        d = ep.decide(0)
+    assert ep.captures == 0 and d.step == 0
+    net(torch.randn(1, 12, 4))  # removed: nothing more is pushed
+    assert hook.calls == 5 and ep.captures == 0
+
+
+def test_the_hook_reads_the_layer_output_it_was_given() -> None:
+    """The pooled score equals the probe's score of the mean of the outputs."""
+    torch.manual_seed(1)
+    layer = torch.nn.Linear(3, 6)
+    net = torch.nn.Sequential(layer)
+    ep = gate_episode(6)
+    seen = []
+    layer.register_forward_hook(lambda _m, _i, o: seen.append(o.detach().numpy().copy()))
+    with tap(net, "0", ep):
+        for _ in range(3):
+            net(torch.randn(1, 10, 3, requires_grad=True))  # autograd on: detached
+    mirror = gate_episode(6)
+    for x in seen:
+        mirror.push_capture(x[0])
+    assert ep.decide(0) == mirror.decide(0)
+
+
+def test_a_missing_layer_and_a_batch_are_named() -> None:
+    net = torch.nn.Sequential(torch.nn.Linear(4, 6))
+    with pytest.raises(ValueError, match="no layer '1'"):
+        tap(net, "1", None)
+    ep = gate_episode(6)
+    with tap(net, "0", ep), pytest.raises(ValueError, match="no batch dimension of 1"):
+        net(torch.randn(2, 12, 4))
+
+
+def test_a_lerobot_policy_built_offline_pushes_one_capture_per_forward() -> None:
+    pytest.importorskip("lerobot")
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+
+    config = ACTConfig(
+        input_features={
+            "observation.state": PolicyFeature(type=FeatureType.STATE, shape=(6,)),
+            "observation.environment_state": PolicyFeature(type=FeatureType.ENV, shape=(4,)),
+        },
+        output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(6,))},
+        chunk_size=20,
+        n_action_steps=10,
+        dim_model=32,
+        n_heads=4,
+        dim_feedforward=64,
+        n_encoder_layers=1,
+        n_decoder_layers=1,
+        use_vae=False,
+        device="cpu",
+    )
+    torch.manual_seed(0)
+    policy = ACTPolicy(config).eval()  # random weights, no hub
+    ep = gate_episode(32)
+    batch = {
+        "observation.state": torch.zeros(1, 6),
+        "observation.environment_state": torch.ones(1, 4),
+    }
+    with tap(policy, "model.decoder.layers.0.linear2", ep) as hook, torch.no_grad():
+        chunk = policy.predict_action_chunk(batch)  # one forward of the decoder
+        assert chunk.shape == (1, 20, 6)
+        assert hook.calls == 1 and ep.captures == 1
+        d = ep.decide(0)  # 20 positions of d = 32, the first 10 pooled
+        policy.reset()
+        for _ in range(12):  # select_action refills its 10-step queue twice
+            policy.select_action(batch)
+        assert hook.calls == 3 and ep.captures == 2
+    assert d.mode == "weak" and np.isfinite(d.score)

@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The Python package's tests: builds the wheel with maturin, installs it into a
+# fresh virtual environment (target/py-test, recreated every run) with the test
+# requirements, and runs pytest there against the release `aegis` binary, so
+# that the tests see the installed package, not the source tree.
+#
+#   scripts/test-python.sh [PYTEST ARGS...]
+#
+# Needs scripts/setup-python.sh (run first if .venv is missing) and
+# target/release/aegis (cargo build --release).
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+venv="$root/.venv"
+"$root/scripts/setup-python.sh"
+if [[ ! -x "$root/target/release/aegis" ]]; then
+    echo "test-python: building target/release/aegis"
+    cargo build --release --manifest-path "$root/Cargo.toml" --bin aegis
+fi
+wheels="$root/target/wheels"
+rm -rf "$wheels"
+(cd "$root/python" && "$venv/bin/maturin" build --release --quiet -o "$wheels")
+wheel="$(ls "$wheels"/aegis_reflex-*.whl)"
+echo "test-python: built $(basename "$wheel")"
+fresh="$root/target/py-test"
+rm -rf "$fresh"
+"$venv/bin/uv" venv --quiet --python "$venv/bin/python" "$fresh"
+"$venv/bin/uv" pip install --quiet --python "$fresh/bin/python" "$wheel" \
+    -r "$root/python/requirements-dev.txt"
+echo "test-python: installed it into a fresh $fresh"
+# From outside the source tree, so that `import aegis_reflex` is the installed wheel.
+cd "$fresh"
+AEGIS_BIN="$root/target/release/aegis" "$fresh/bin/python" -m pytest -p no:cacheprovider \
+    "$root/python/tests" "$@"
