@@ -254,11 +254,22 @@ fn or_null<T: std::fmt::Display>(v: Option<T>) -> String {
     v.map_or("null".into(), |v| v.to_string())
 }
 
+/// The headline on standard output (a result); warnings and file notes stay on standard error.
 fn print_headline(s: &Summary) {
-    eprintln!("{} cells, {} A-failing", s.n_cells, s.n_a_fail);
+    println!("{} cells, {} A-failing", s.n_cells, s.n_a_fail);
     for c in &s.primary {
+        if !c.tested {
+            println!(
+                "  {:<4} not tested{}",
+                c.name,
+                c.why
+                    .as_deref()
+                    .map_or(String::new(), |w| format!(" ({w})"))
+            );
+            continue;
+        }
         let budget = &c.budget;
-        eprintln!(
+        println!(
             "  {:<4} {:<8} wins {}:{}  p = {:.3e}  Holm p = {:.3e}  diff = {}  won = {}{}",
             c.name,
             match c.test {
@@ -284,7 +295,7 @@ fn print_headline(s: &Summary) {
         );
         if c.name == "B>A" && s.net_benefit.tested {
             let n = &s.net_benefit;
-            eprintln!(
+            println!(
                 "       net benefit over all cells: recovered {} : disrupted {}  p = {:.3e}  BH p = {:.3e}  won = {}",
                 or_null(n.recovered),
                 or_null(n.disrupted),
@@ -301,6 +312,11 @@ fn print_headline(s: &Summary) {
         ("K3", &kill.k3),
         ("K4", &kill.k4),
     ] {
-        eprintln!("  {k}: triggered = {} ({})", or_null(v.triggered), v.why);
+        let t = match v.triggered {
+            Some(true) => "TRIGGERED",
+            Some(false) => "not triggered",
+            None => "not evaluated",
+        };
+        println!("  {k} {t}: {}", v.why);
     }
 }

@@ -32,6 +32,9 @@ pub const CONTRADICTIONS_FOUND: i32 = 3;
 
 /// Runs the audit; returns whether the table is consistent.
 pub fn run(args: AuditArgs) -> Result<bool> {
+    if let Some(out) = &args.out {
+        crate::output::check_output_path(out)?;
+    }
     let text = std::fs::read_to_string(&args.table)
         .with_context(|| format!("{}: cannot read", args.table.display()))?;
     let table = PublishedTable::from_toml_str(&text)

@@ -82,6 +82,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     let (Some(scores), Some(out)) = (args.scores.clone(), args.out.clone()) else {
         bail!("--scores and --out are required (or --run DIR for a protocol run)");
     };
+    crate::output::check_output_path(&out)?;
     let args = Resolved { scores, out, args };
     let calibrator = Calibrator::new(CalibrationConfig {
         alpha: args.alpha,

@@ -43,7 +43,7 @@ enum Command {
     /// Protocol phase 6: the factorial of arms (A, B, C, D, always_strong, helm, safe, second_strong).
     Main(protocol_cli::MainArgs),
     /// Every phase in order (pilot, collect, probe train, calibrate, prereg freeze, main), then the analysis and report.
-    Run(protocol_cli::FreezeArgs),
+    Run(protocol_cli::RunAllArgs),
     /// Combine shard run directories into one (same configuration and plan required).
     Merge(protocol_cli::MergeArgs),
     /// The whole protocol on the embedded world with a reduced grid (ten tasks, fewer seeds), ending in the report.

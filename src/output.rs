@@ -18,6 +18,32 @@ pub fn write_json(path: &Path, value: &Value) -> Result<()> {
     Ok(())
 }
 
+/// Checks, before any work, that `path` can take an output file: not a
+/// directory, in a directory that exists (`-`, standard output, always can).
+pub fn check_output_path(path: &Path) -> Result<()> {
+    if path == Path::new("-") {
+        return Ok(());
+    }
+    if path.is_dir() {
+        anyhow::bail!(
+            "{}: is a directory; give a file name for the output",
+            path.display()
+        );
+    }
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if !parent.is_dir() {
+        anyhow::bail!(
+            "{}: the directory {} does not exist",
+            path.display(),
+            parent.display()
+        );
+    }
+    Ok(())
+}
+
 /// A threshold for a terminal: `inf` for +∞.
 pub fn fmt_threshold(v: f32) -> String {
     if v.is_infinite() {

@@ -87,6 +87,18 @@ pub struct FreezeArgs {
     accept_seed_reuse: Option<String>,
 }
 
+/// `aegis run`: the phases, and how the end-of-run summary is printed.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RunAllArgs {
+    #[command(flatten)]
+    freeze: FreezeArgs,
+    /// Print the end-of-run summary as one JSON document on standard output
+    /// (per arm: successes, rate, RTR on the A-failing pool, duty cycle,
+    /// fires; the probe; the report's path) instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
 /// Combine shard directories into one run.
 #[derive(clap::Args, Debug)]
 pub struct MergeArgs {
@@ -116,19 +128,60 @@ pub struct DemoArgs {
     /// No progress bars.
     #[arg(long)]
     quiet: bool,
+    /// Print the end-of-run summary as JSON on standard output (see `aegis run --json`).
+    #[arg(long)]
+    json: bool,
 }
 
-/// Draws one progress bar per phase on standard error.
+/// How often a phase's progress is printed as a plain line when standard
+/// error is not a terminal (Slurm and CI logs).
+const PLAIN_PROGRESS_EVERY: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// Progress on standard error: one bar per phase on a terminal; elsewhere
+/// (a log file, Slurm, CI) a plain line when the phase starts, every
+/// [`PLAIN_PROGRESS_EVERY`], and when it ends.
 pub(crate) struct Bars {
     quiet: bool,
+    terminal: bool,
     bar: std::sync::Mutex<Option<(ProgressBar, usize)>>,
+    plain: std::sync::Mutex<Option<Plain>>,
+}
+
+/// A phase's progress off a terminal.
+struct Plain {
+    phase: String,
+    total: usize,
+    done: usize,
+    resumed: usize,
+    started: Instant,
+    last: Instant,
+}
+
+impl Plain {
+    fn line(&self) -> String {
+        let new = self.done - self.resumed;
+        let secs = self.started.elapsed().as_secs_f64();
+        let rate = if secs > 0.0 { new as f64 / secs } else { 0.0 };
+        let eta = if rate > 0.0 {
+            format!(", ETA {:.0} s", (self.total - self.done) as f64 / rate)
+        } else {
+            String::new()
+        };
+        format!(
+            "{}: {}/{} episodes, {rate:.1}/s{eta}",
+            self.phase, self.done, self.total
+        )
+    }
 }
 
 impl Bars {
     pub(crate) fn new(quiet: bool) -> Bars {
+        use std::io::IsTerminal;
         Bars {
             quiet,
+            terminal: std::io::stderr().is_terminal(),
             bar: std::sync::Mutex::new(None),
+            plain: std::sync::Mutex::new(None),
         }
     }
 }
@@ -136,6 +189,22 @@ impl Bars {
 impl Progress for Bars {
     fn start(&self, phase: &str, total: usize, done: usize, per_cell: usize) {
         if self.quiet {
+            return;
+        }
+        if done > 0 && done < total {
+            eprintln!("resuming {phase}: {done} of {total} episodes done");
+        }
+        if !self.terminal {
+            eprintln!("{phase}: {done}/{total} episodes");
+            let now = Instant::now();
+            *self.plain.lock().expect("lock") = Some(Plain {
+                phase: phase.to_string(),
+                total,
+                done,
+                resumed: done,
+                started: now,
+                last: now,
+            });
             return;
         }
         let bar = ProgressBar::new(total as u64);
@@ -155,6 +224,14 @@ impl Progress for Bars {
     }
 
     fn episode(&self) {
+        if let Some(p) = self.plain.lock().expect("lock").as_mut() {
+            p.done += 1;
+            if p.last.elapsed() >= PLAIN_PROGRESS_EVERY {
+                p.last = Instant::now();
+                eprintln!("{}", p.line());
+            }
+            return;
+        }
         if let Some((b, per_cell)) = self.bar.lock().expect("lock").as_ref() {
             b.inc(1);
             let len = b.length().unwrap_or(0) as usize;
@@ -177,6 +254,13 @@ impl Progress for Bars {
     }
 
     fn finish(&self, _phase: &str) {
+        if let Some(p) = self.plain.lock().expect("lock").take() {
+            eprintln!(
+                "{} (done in {:.1} s)",
+                p.line(),
+                p.started.elapsed().as_secs_f64()
+            );
+        }
         if let Some((b, _)) = self.bar.lock().expect("lock").take() {
             b.finish();
         }
@@ -362,50 +446,80 @@ fn analyze_run(run: &RunDir, out: &Path) -> Result<()> {
 
 /// The end-of-run summary; `probe_shown` when the probe's line was already
 /// printed after its training (not repeated then).
-fn print_summary(run: &RunDir, rows: &[CellRow], report: &Path, probe_shown: bool) -> Result<()> {
+/// A JSON value as the summary table prints it: `-` for null, numbers as written.
+fn cell(v: &Value) -> String {
+    match v {
+        Value::Null => "-".into(),
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// The end-of-run summary on standard output: a table, or with `json` one
+/// JSON document (progress and notes stay on standard error).
+fn print_summary(
+    run: &RunDir,
+    rows: &[CellRow],
+    report: &Path,
+    probe_shown: bool,
+    json: bool,
+) -> Result<()> {
     let s = protocol::summary_of(&run.config, rows);
-    eprintln!();
-    eprintln!(
-        "{:<14} {:>9} {:>8} {:>14} {:>8} {:>6}",
+    if json {
+        let doc = serde_json::json!({
+            "run": run.root.display().to_string(),
+            "report": report.join("report.html").display().to_string(),
+            "summary": s,
+            "probe": protocol::probe_report(run)?,
+        });
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+        return Ok(());
+    }
+    println!();
+    println!(
+        "{:<14} {:>9} {:>6} {:>14} {:>6} {:>6}",
         "arm", "success", "rate", "RTR (A fails)", "duty", "fires"
     );
     for (arm, v) in s["arms"].as_object().into_iter().flatten() {
-        eprintln!(
-            "{:<14} {:>4}/{:<4} {:>8.3} {:>14} {:>8.3} {:>6}",
+        let success = format!("{}/{}", cell(&v["success"]), cell(&v["n"]));
+        let rtr = v["rtr"].as_f64().map_or("undefined".into(), |r| {
+            format!("{r:.3} of {}", cell(&v["a_fail_pool"]))
+        });
+        println!(
+            "{:<14} {:>9} {:>6.3} {:>14} {:>6.3} {:>6}",
             arm,
-            v["success"],
-            v["n"],
+            success,
             v["rate"].as_f64().unwrap_or(f64::NAN),
-            v["rtr"].as_f64().map_or("undefined".into(), |r| format!(
-                "{r:.3} of {}",
-                v["a_fail_pool"]
-            )),
+            rtr,
             v["duty_cycle"].as_f64().unwrap_or(f64::NAN),
-            v["fires"]
+            cell(&v["fires"])
         );
         if let Some(r) = v.get("strong_steps_vs_b").and_then(Value::as_f64) {
             let pool = v
                 .get("strong_steps_vs_b_a_fail")
                 .and_then(Value::as_f64)
                 .map_or(String::new(), |p| format!(", {p:.3} on the A-failing pool"));
-            eprintln!("{:<14} strong steps {r:.3} of B's{pool}", "");
+            println!("{:<14} strong steps {r:.3} of B's{pool}", "");
         }
         if let Some(r) = v.get("extra_compute_ratio").and_then(Value::as_f64) {
-            eprintln!("{:<14} extra compute {r:.3} of B's on the same cells", "");
+            println!("{:<14} extra compute {r:.3} of B's on the same cells", "");
         }
     }
     if !probe_shown {
         print_probe(&protocol::probe_report(run)?);
     }
-    eprintln!("report: {}", report.join("report.html").display());
+    println!("report: {}", report.join("report.html").display());
     Ok(())
 }
 
 /// `aegis run`: every phase in order, then the analysis and report.
-pub fn run_all(args: FreezeArgs) -> Result<()> {
-    let FreezeArgs {
-        run: args,
-        accept_seed_reuse,
+pub fn run_all(args: RunAllArgs) -> Result<()> {
+    let RunAllArgs {
+        freeze: FreezeArgs {
+            run: args,
+            accept_seed_reuse,
+        },
+        json,
     } = args;
     if args.shard.is_some() {
         bail!("aegis run does every phase of the whole grid; to shard, run the phases one by one (see deploy/)");
@@ -416,6 +530,7 @@ pub fn run_all(args: FreezeArgs) -> Result<()> {
         &run,
         &options(&args)?,
         args.quiet,
+        json,
         &report,
         accept_seed_reuse.as_deref(),
     )
@@ -425,6 +540,7 @@ fn run_protocol(
     run: &RunDir,
     opts: &RunOptions,
     quiet: bool,
+    json: bool,
     report: &Path,
     accept_seed_reuse: Option<&str>,
 ) -> Result<()> {
@@ -445,8 +561,18 @@ fn run_protocol(
     if !out.complete {
         bail!("the main factorial did not complete");
     }
-    analyze_run(run, report).context("analysing the run")?;
-    print_summary(run, &out.rows, report, !quiet)?;
+    if out.ran == 0 && report.join("summary.json").is_file() {
+        // Nothing new since the last analysis: the configuration and the plan
+        // cannot have changed (a changed one is refused), so neither can it.
+        eprintln!(
+            "{}: the run is complete ({} episodes); the report is up to date",
+            run.root.display(),
+            out.rows.len()
+        );
+    } else {
+        analyze_run(run, report).context("analysing the run")?;
+    }
+    print_summary(run, &out.rows, report, !quiet, json)?;
     eprintln!("total: {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
 }
@@ -486,5 +612,12 @@ pub fn demo(args: DemoArgs) -> Result<()> {
     if let Some(t) = args.threads {
         opts.threads = t.max(1);
     }
-    run_protocol(&run, &opts, args.quiet, &args.out.join("report"), None)
+    run_protocol(
+        &run,
+        &opts,
+        args.quiet,
+        args.json,
+        &args.out.join("report"),
+        None,
+    )
 }

@@ -69,6 +69,7 @@ pub struct ReplayArgs {
 }
 
 pub fn run(args: ReplayArgs) -> Result<()> {
+    crate::output::check_output_path(&args.out)?;
     let text = std::fs::read(&args.thresholds)
         .with_context(|| format!("{}: cannot read", args.thresholds.display()))?;
     let value: serde_json::Value = serde_json::from_slice(&text)

@@ -506,12 +506,12 @@ fn budget_parity_is_measured_shown_and_its_tolerance_set() {
     assert!(read("budget.tex").contains("\\toprule"));
     let report = read("report.md");
     assert!(
-        report.contains("B>C: ")
-            && report.contains("Not budget-matched: the other arm's strong steps are 0.900 of B's"),
+        report.lines().any(|l| l.starts_with("| B>C |")
+            && l.contains("not budget-matched (its strong steps are 0.900 of B's")),
         "{report}"
     );
     assert!(
-        report.contains("Net benefit of B over A on all 30 cells"),
+        report.contains("net benefit B vs A (all 30 cells)"),
         "{report}"
     );
 

@@ -527,3 +527,44 @@ fn calibrate_warns_when_the_gate_could_never_fire() {
     );
     assert!(!String::from_utf8_lossy(&r.stderr).contains("warning"));
 }
+
+#[test]
+fn a_bad_output_path_is_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    // The score file does not exist either: the output path is checked first.
+    let missing = dir.path().join("missing.csv");
+    let missing = missing.to_str().unwrap();
+    let out = aegis(
+        &[
+            "calibrate",
+            "--scores",
+            missing,
+            "--out",
+            "no/such/dir/t.json",
+        ],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["no/such/dir/t.json", "does not exist"]);
+    let out = aegis(
+        &["calibrate", "--scores", missing, "--out", "."],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["is a directory"]);
+    let t = thresholds(dir.path());
+    let out = aegis(
+        &[
+            "gate",
+            "replay",
+            "--thresholds",
+            t.to_str().unwrap(),
+            "--trace",
+            missing,
+            "--horizon",
+            "280",
+            "--out",
+            "nowhere/d.json",
+        ],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["nowhere/d.json", "does not exist"]);
+}

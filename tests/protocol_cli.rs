@@ -84,10 +84,46 @@ fn a_run_killed_mid_phase_resumes_to_the_same_logs_as_an_uninterrupted_one() {
 
     // Run again on the finished directory, not quiet: every phase is done, and
     // the probe's line is printed once (after its phase), not again in the summary.
+    let summary_before = std::fs::metadata(full.join("report/summary.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
     let again = aegis(&["run", "--run", full_s]);
     assert!(again.status.success());
     let log = String::from_utf8_lossy(&again.stderr);
     assert_eq!(log.matches("probe: test-split").count(), 1, "{log}");
+    // It says the run is complete and leaves the report alone; the summary
+    // table is a result, on standard output, in aligned columns.
+    assert!(log.contains("the run is complete"), "{log}");
+    let after = std::fs::metadata(full.join("report/summary.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    assert_eq!(summary_before, after, "the report was rewritten");
+    let table = String::from_utf8_lossy(&again.stdout);
+    let header = table
+        .lines()
+        .find(|l| l.starts_with("arm "))
+        .unwrap_or_else(|| panic!("no summary table on stdout: {table}"));
+    let rows: Vec<&str> = table
+        .lines()
+        .filter(|l| l.starts_with("A ") || l.starts_with("B "))
+        .collect();
+    assert_eq!(rows.len(), 2, "{table}");
+    for row in rows {
+        assert_eq!(row.len(), header.len(), "misaligned:\n{header}\n{row}");
+    }
+    // Not on a terminal, the phases print plain progress lines.
+    assert!(log.contains("main: ") && log.contains("episodes"), "{log}");
+    // --json: one JSON document on stdout.
+    let json = aegis(&["run", "--run", full_s, "--json", "--quiet"]);
+    let doc: serde_json::Value = serde_json::from_slice(&json.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&json.stdout)));
+    assert!(
+        doc["summary"]["arms"]["B"]["n"].as_u64().unwrap() > 0,
+        "{doc}"
+    );
+    assert!(doc["report"].as_str().unwrap().ends_with("report.html"));
 
     // The phases one by one; the main factorial refuses to start unfrozen.
     ok(&["pilot", "--run", killed_s, "--config", cfg, "--quiet"]);

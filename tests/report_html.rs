@@ -90,7 +90,16 @@ fn every_figure_is_embedded_as_png_and_svg() {
     }
     // B>A is labelled for what it is, and the net benefit stands beside it.
     assert!(html.contains("not budget-matched (weak-only floor)"));
-    assert!(html.contains("Net benefit of B over A on all"));
+    assert!(html.contains("net benefit B vs A (all"));
+    // What was run comes first, then the verdict table and the terms.
+    let (setup, verdict, terms) = (
+        html.find("<h2>Setup</h2>").unwrap(),
+        html.find("<table id=\"verdict\">").unwrap(),
+        html.find("<dl id=\"glossary\">").unwrap(),
+    );
+    assert!(setup < verdict && verdict < terms);
+    assert!(html.contains("Figure 1. ") && html.contains("Table 1. "));
+    assert!(!html.contains("null wins"));
 }
 
 fn chromium() -> Option<&'static str> {
@@ -129,6 +138,7 @@ fn the_page_opens_in_headless_chromium_with_no_broken_image() {
             "--disable-component-update",
             "--disable-sync",
             "--virtual-time-budget=5000",
+            "--window-size=1400,1000",
             "--dump-dom",
         ])
         .arg(format!("--user-data-dir={}", profile.path().display()))
@@ -145,4 +155,32 @@ fn the_page_opens_in_headless_chromium_with_no_broken_image() {
         dom.contains("data-images-broken=\"0\""),
         "broken images in the report"
     );
+    // At a 1,400 px window: no p-value, count or interval breaks across
+    // lines, the page does not overflow sideways, text columns read left.
+    let attr = |name: &str| -> i64 {
+        let key = format!("{name}=\"");
+        let at = dom.find(&key).unwrap_or_else(|| panic!("{name} missing")) + key.len();
+        dom[at..].split('"').next().unwrap().parse().unwrap()
+    };
+    assert!(attr("data-value-cells") > 50, "too few value cells checked");
+    assert_eq!(
+        attr("data-wrapped-values"),
+        0,
+        "value cells wrap at 1,400 px"
+    );
+    assert_eq!(
+        attr("data-page-overflow"),
+        0,
+        "the page overflows at 1,400 px"
+    );
+    assert_eq!(attr("data-text-not-left"), 0, "text cells not left-aligned");
+    // Strata read easy, medium, hard; the deviations table is never empty.
+    let strata = &dom[dom.find("<table id=\"strata\">").unwrap()..];
+    let strata = &strata[..strata.find("</table>").unwrap()];
+    let (e, m, h) = (
+        strata.find(">easy<").unwrap(),
+        strata.find(">medium<").unwrap(),
+        strata.find(">hard<").unwrap(),
+    );
+    assert!(e < m && m < h, "strata out of order");
 }

@@ -40,6 +40,7 @@ __all__ = [
     "audit",
     "calibrate",
     "fit_probe",
+    "pool",
     "replay",
 ]
 __version__: str = _native.__version__
@@ -81,6 +82,22 @@ def calibrate(
             scores = cols
         name, data = "<scores>", to_csv_bytes(scores, "scores")
     return _native.calibrate_csv(name, data, alpha, bins, q_low, n_min, signal)
+
+
+def pool(
+    captures: Sequence[Any],
+    chunk: int = 10,
+    *,
+    select: str = "all",
+    positions: str = "executed",
+) -> np.ndarray:
+    """One chunk's tap captures pooled into the feature ``h_c`` the gate scores,
+    by the gate's own pooler: the mean over the selected captures (``"all"`` or
+    the ``"last"``) of their first ``chunk`` positions (``"executed"``) or of
+    every position (``"all"``). Use it to collect ``fit_probe``'s features."""
+    from ._arrays import as_capture
+
+    return _native.pool_captures([as_capture(c) for c in captures], chunk, select, positions)
 
 
 def replay(

@@ -148,6 +148,12 @@ def analyze_tables(
     redraws: int = 2000,
     alpha: float = 0.10,
 ) -> str: ...
+def pool_captures(
+    captures: list[npt.NDArray[np.float32]],
+    chunk: int = 10,
+    select: str = "all",
+    positions: str = "executed",
+) -> npt.NDArray[np.float32]: ...
 def audit_table(path: str | None = None, json: str | None = None) -> str: ...
 def fit_probe_rows(
     features: npt.NDArray[np.float32],

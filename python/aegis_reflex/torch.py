@@ -23,7 +23,9 @@ from ._native import Episode
 class Tap:
     """A registered hook; ``episode`` can be swapped at each reset."""
 
-    def __init__(self, module: Any, layer_name: str, episode: Episode | None = None) -> None:
+    def __init__(
+        self, module: Any, layer_name: str, episode: Episode | None = None, record: bool = False
+    ) -> None:
         try:
             layer = module.get_submodule(layer_name)
         except AttributeError as e:
@@ -34,6 +36,8 @@ class Tap:
         self.layer_name = layer_name
         self.episode = episode
         self.calls = 0
+        self.record = record
+        self.recorded: list[Any] = []
         self._handle = layer.register_forward_hook(self._hook)
 
     def _hook(self, _module: Any, _inputs: Any, output: Any) -> None:
@@ -56,8 +60,16 @@ class Tap:
         elif t.dim() == 1:
             t = t[None]
         self.calls += 1
+        if self.record:
+            self.recorded.append(t.contiguous().cpu().numpy().copy())
         if self.episode is not None:
             self.episode.push_capture(t.contiguous())
+
+    def take(self) -> list[Any]:
+        """The captures recorded since the last ``take`` (with ``record=True``),
+        as float32 numpy arrays; ``aegis_reflex.pool`` turns them into a feature."""
+        out, self.recorded = self.recorded, []
+        return out
 
     def remove(self) -> None:
         """Unregisters the hook."""
@@ -76,7 +88,10 @@ def _float32() -> Any:
     return torch.float32
 
 
-def tap(module: Any, layer_name: str, episode: Episode | None = None) -> Tap:
+def tap(
+    module: Any, layer_name: str, episode: Episode | None = None, *, record: bool = False
+) -> Tap:
     """Registers a forward hook on ``module.get_submodule(layer_name)`` that pushes
-    every output of that layer into ``episode`` (float32, batch of one)."""
-    return Tap(module, layer_name, episode)
+    every output of that layer into ``episode`` (float32, batch of one) and, with
+    ``record=True``, keeps a copy for ``Tap.take`` (collecting probe features)."""
+    return Tap(module, layer_name, episode, record)

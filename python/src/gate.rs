@@ -23,6 +23,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyDecision>()?;
     m.add_function(wrap_pyfunction!(calibrate_csv, m)?)?;
     m.add_function(wrap_pyfunction!(replay, m)?)?;
+    m.add_function(wrap_pyfunction!(pool_captures, m)?)?;
     Ok(())
 }
 
@@ -122,7 +123,7 @@ impl PyProbe {
 
     fn __repr__(&self) -> String {
         format!(
-            "Probe(kind={:?}, d={}, tap={:?})",
+            "Probe(kind='{}', d={}, tap='{}')",
             self.inner.params().kind(),
             self.inner.dim(),
             self.inner.meta().tap
@@ -154,10 +155,16 @@ impl PyThresholds {
     /// Reads a threshold JSON file written by `aegis calibrate` or `Thresholds.save`.
     #[staticmethod]
     fn load(path: PathBuf) -> PyResult<PyThresholds> {
-        let inner = Calibration::load(&path).map_err(py_err)?;
-        let bytes = std::fs::read(&path).map_err(|e| AegisErrorIo(&path, e))?;
-        let value: serde_json::Value = serde_json::from_slice(&bytes)
-            .map_err(|e| crate::AegisError::new_err(format!("{}: {e}", path.display())))?;
+        let bytes = std::fs::read(&path).map_err(|io| {
+            py_err(aegis_gate::GateError::Io {
+                path: path.clone(),
+                io,
+            })
+        })?;
+        let inner = Calibration::from_json_bytes(&path, &bytes).map_err(py_err)?;
+        // Parsed once more for what `aegis calibrate` writes beside the tables.
+        let value: serde_json::Value =
+            serde_json::from_slice(&bytes).expect("from_json_bytes parsed it");
         let mut extra = serde_json::Map::new();
         for key in ["source", "heldout_false_trigger"] {
             if let Some(v) = value.get(key) {
@@ -216,21 +223,17 @@ impl PyThresholds {
 
     fn __repr__(&self) -> String {
         format!(
-            "Thresholds(alpha={}, bins={}, q_low={}, strata={:?})",
+            "Thresholds(alpha={}, bins={}, q_low={}, strata=[{}])",
             self.inner.alpha(),
             self.inner.bins(),
             self.inner.q_low(),
             self.strata()
+                .iter()
+                .map(|s| format!("'{s}'"))
+                .collect::<Vec<_>>()
+                .join(", ")
         )
     }
-}
-
-#[allow(non_snake_case)]
-fn AegisErrorIo(path: &std::path::Path, e: std::io::Error) -> PyErr {
-    py_err(aegis_gate::GateError::Io {
-        path: path.to_path_buf(),
-        io: e,
-    })
 }
 
 fn fault_policy(name: &str) -> PyResult<FaultPolicy> {
@@ -408,13 +411,13 @@ impl From<aegis_gate::Decision> for PyDecision {
 impl PyDecision {
     fn __repr__(&self) -> String {
         format!(
-            "Decision(step={}, score={}, upper={}, lower={}, mode={:?}, event={})",
+            "Decision(step={}, score={}, upper={}, lower={}, mode='{}', event={})",
             self.step,
             self.score,
             self.upper,
             self.lower,
             self.mode,
-            self.event.map_or("None".into(), |e| format!("{e:?}"))
+            self.event.map_or("None".into(), |e| format!("'{e}'"))
         )
     }
 }
@@ -620,4 +623,39 @@ fn replay(
         out.push(d.into());
     }
     Ok(out)
+}
+
+/// One chunk's captures pooled into `h_c` exactly as the gate pools them
+/// (the same `ChunkPooler`), for collecting a probe's training features.
+#[pyfunction]
+#[pyo3(signature = (captures, chunk=10, select="all", positions="executed"))]
+fn pool_captures<'py>(
+    py: Python<'py>,
+    captures: Vec<PyReadonlyArray2<'py, f32>>,
+    chunk: usize,
+    select: &str,
+    positions: &str,
+) -> PyResult<Bound<'py, numpy::PyArray1<f32>>> {
+    let mode: aegis_gate::PoolingMode =
+        serde_json::from_value(serde_json::json!({"captures": select, "positions": positions}))
+            .map_err(|_| {
+                crate::AegisError::new_err(format!(
+                    "pooling captures = {select:?}, positions = {positions:?}: captures is \"all\" or \"last\", positions \"executed\" or \"all\""
+                ))
+            })?;
+    let Some(first) = captures.first() else {
+        return Err(crate::AegisError::new_err("no captures to pool"));
+    };
+    let d = first.shape()[1];
+    let mut pooler = aegis_gate::ChunkPooler::new(d, chunk, mode).map_err(py_err)?;
+    for (i, c) in captures.iter().enumerate() {
+        let values = c
+            .as_slice()
+            .map_err(|_| PyValueError::new_err(format!("captures[{i}] is not C-contiguous")))?;
+        pooler
+            .push_capture(values, c.shape()[0])
+            .map_err(|e| crate::AegisError::new_err(format!("captures[{i}]: {e}")))?;
+    }
+    let pooled = pooler.finish().map_err(py_err)?.to_vec();
+    Ok(numpy::PyArray1::from_vec(py, pooled))
 }

@@ -84,3 +84,28 @@ def test_a_stratum_episode_uses_its_table(gate: ar.Gate) -> None:
     stratum = thresholds.strata[0]
     ep = gate.episode(stratum)
     assert ep.decide_score(0, 0.1).upper == thresholds.table(stratum)[0][0]
+
+
+def test_pool_gives_the_feature_the_gate_scores(gate: ar.Gate) -> None:
+    probe = ar.Probe.load(FIXTURES / "probe.safetensors")
+    xs = captures(np.random.default_rng(5), 2, probe.d)
+    ep = gate.episode()
+    for x in xs:
+        ep.push_capture(x)
+    feature = ar.pool(xs, chunk=10)
+    assert feature.shape == (probe.d,)
+    assert ep.decide(0).score == pytest.approx(
+        float(probe.score_batch(feature[None, :])[0]), abs=1e-6
+    )
+    last = ar.pool(xs, chunk=10, select="last", positions="all")
+    np.testing.assert_allclose(last, xs[-1].mean(axis=0), rtol=1e-5)
+    with pytest.raises(ar.AegisError, match="captures is"):
+        ar.pool(xs, select="first")
+
+
+def test_reprs_read_as_python(gate: ar.Gate) -> None:
+    d = gate.episode().decide_score(0, 0.5)
+    assert repr(d).startswith("Decision(step=0, score=0.5,") and "mode='weak', event=None" in repr(
+        d
+    )
+    assert repr(ar.Probe.load(FIXTURES / "probe.safetensors")).startswith("Probe(kind='mlp', d=8")

@@ -116,3 +116,31 @@ def test_a_lerobot_policy_built_offline_pushes_one_capture_per_forward() -> None
             policy.select_action(batch)
         assert hook.calls == 3 and ep.captures == 2
     assert d.mode == "weak" and np.isfinite(d.score)
+
+
+def test_a_recording_tap_collects_features_for_fit_probe() -> None:
+    torch.manual_seed(2)
+    net = torch.nn.Sequential(torch.nn.Linear(4, 6))
+    with tap(net, "0", record=True) as hook:
+        for _ in range(3):
+            net(torch.randn(1, 12, 4))
+        recorded = hook.take()
+    assert len(recorded) == 3 and recorded[0].shape == (12, 6) and hook.recorded == []
+    feature = ar.pool(recorded, chunk=10)
+    np.testing.assert_allclose(
+        feature, np.mean([r[:10] for r in recorded], axis=(0, 1)), rtol=1e-5, atol=1e-6
+    )
+
+
+def test_cpu_tensors_and_contiguous_arrays_are_read_without_a_copy() -> None:
+    from aegis_reflex._arrays import as_capture
+
+    t = torch.randn(1, 12, 6)
+    view = as_capture(t)
+    assert view.__array_interface__["data"][0] == t.data_ptr()  # the tensor's own memory
+    x = np.zeros((12, 6), dtype=np.float32)
+    assert as_capture(x) is x
+    grad = torch.randn(12, 6, requires_grad=True)
+    assert as_capture(grad).__array_interface__["data"][0] == grad.data_ptr()
+    with pytest.raises(TypeError, match="float32, got float64"):
+        as_capture(torch.zeros(12, 6, dtype=torch.float64))

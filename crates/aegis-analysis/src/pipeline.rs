@@ -240,6 +240,7 @@ pub fn run(
         })
         .collect();
     deviations.extend(deviation);
+    let setup = plan.setup();
     let summary = Summary::assemble(
         cells,
         RunParts {
@@ -248,6 +249,7 @@ pub fn run(
             alpha_sweep,
             trajectory_strip,
             plan: record,
+            setup,
             deviations,
             inputs: Inputs {
                 cells: tables.cells.path().display().to_string(),

@@ -15,6 +15,63 @@ pub struct Plan {
     /// of main seeds); each joins the summary's deviations.
     #[serde(default)]
     pub deviations: Vec<PlanDeviation>,
+    /// What the runner froze beside the analysis: the world, the policies,
+    /// the grid and the hashes of its inputs (absent from hand-written plans).
+    #[serde(default)]
+    pub runner: Option<PlanRunner>,
+}
+
+/// The plan's `[runner]` table, as far as the report shows it; other keys are ignored.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(default)]
+#[allow(missing_docs)] // each field is the `[runner]` key of the same name
+pub struct PlanRunner {
+    pub world: Option<String>,
+    pub config_sha256: Option<String>,
+    pub probe_sha256: Option<String>,
+    pub thresholds_sha256: Option<String>,
+    pub tasks: Vec<u64>,
+    pub main_seeds: Option<[u64; 2]>,
+    pub arms: Vec<String>,
+    pub policies: std::collections::BTreeMap<String, PlanPolicy>,
+}
+
+/// One `[runner.policies.ROLE]` table.
+#[derive(Clone, Debug, Deserialize)]
+#[allow(missing_docs)]
+pub struct PlanPolicy {
+    pub source: String,
+    pub weights_sha256: String,
+}
+
+impl Plan {
+    /// The summary's record of what was run, from `[runner]` (and the headline α).
+    pub fn setup(&self) -> Option<crate::summary::Setup> {
+        let r = self.runner.as_ref()?;
+        Some(crate::summary::Setup {
+            world: r.world.clone(),
+            policies: r
+                .policies
+                .iter()
+                .map(|(role, p)| {
+                    (
+                        role.clone(),
+                        crate::summary::PolicyRecord {
+                            source: p.source.clone(),
+                            weights_sha256: p.weights_sha256.clone(),
+                        },
+                    )
+                })
+                .collect(),
+            tasks: r.tasks.clone(),
+            main_seeds: r.main_seeds,
+            arms: r.arms.clone(),
+            alpha: self.analysis.alpha,
+            config_sha256: r.config_sha256.clone(),
+            probe_sha256: r.probe_sha256.clone(),
+            thresholds_sha256: r.thresholds_sha256.clone(),
+        })
+    }
 }
 
 /// One `[[deviations]]` table of the plan: what, why, effect.
@@ -109,5 +166,25 @@ mod tests {
         );
         let e = Plan::from_toml_str("[analysis]\nparity_tolerance = [0.9]\n").unwrap_err();
         assert!(e.contains("two numbers"), "{e}");
+    }
+
+    #[test]
+    fn the_runner_table_becomes_the_summary_setup() {
+        let p = Plan::from_toml_str(
+            "[analysis]\nalpha = 0.1\n[runner]\nworld = \"embedded\"\nconfig_sha256 = \"abc\"\n\
+             tasks = [0, 1, 2]\nmain_seeds = [1000, 1070]\narms = [\"A\", \"B\"]\nalpha_sweep = []\n\
+             [runner.policies.weak]\nsource = \"shipped\"\nweights_sha256 = \"ff00\"\n",
+        )
+        .unwrap();
+        let s = p.setup().unwrap();
+        assert_eq!(s.world.as_deref(), Some("embedded"));
+        assert_eq!(s.tasks, [0, 1, 2]);
+        assert_eq!(s.main_seeds, Some([1000, 1070]));
+        assert_eq!(s.alpha, Some(0.1));
+        assert_eq!(s.policies["weak"].weights_sha256, "ff00");
+        assert!(Plan::from_toml_str("[analysis]\n")
+            .unwrap()
+            .setup()
+            .is_none());
     }
 }

@@ -19,6 +19,7 @@
 //! ```
 
 mod figures;
+mod front;
 mod html;
 mod table;
 mod tables;

@@ -49,21 +49,34 @@ impl Table {
         out
     }
 
-    /// An HTML `<table>` with its caption, text escaped.
+    /// An HTML `<table>` with its caption, text escaped. Columns of words are
+    /// left-aligned and may wrap (class `t`); columns of numbers, p-values and
+    /// intervals are right-aligned and never break inside a value.
     pub fn to_html(&self) -> String {
+        let text: Vec<bool> = (0..self.columns.len())
+            .map(|j| {
+                j == 0
+                    || (!self.rows.is_empty()
+                        && self
+                            .rows
+                            .iter()
+                            .all(|r| r.get(j).is_none_or(|c| is_text(c))))
+            })
+            .collect();
+        let class = |j: usize| if text[j] { " class=\"t\"" } else { "" };
         let mut out = format!(
             "<table id=\"{}\">\n<caption>{}</caption>\n<thead><tr>",
             html_escape(&self.name),
             html_escape(&self.caption)
         );
-        for c in &self.columns {
-            out.push_str(&format!("<th>{}</th>", html_escape(c)));
+        for (j, c) in self.columns.iter().enumerate() {
+            out.push_str(&format!("<th{}>{}</th>", class(j), html_escape(c)));
         }
         out.push_str("</tr></thead>\n<tbody>\n");
         for r in &self.rows {
             out.push_str("<tr>");
-            for c in r {
-                out.push_str(&format!("<td>{}</td>", html_escape(c)));
+            for (j, c) in r.iter().enumerate() {
+                out.push_str(&format!("<td{}>{}</td>", class(j), html_escape(c)));
             }
             out.push_str("</tr>\n");
         }
@@ -100,6 +113,18 @@ impl Table {
         out.push_str("\\bottomrule\n\\end{tabular}\n\\end{table}\n");
         out
     }
+}
+
+/// Whether a cell is words (a label, a reason) rather than a number, a
+/// p-value, a count pair or an interval: more than three letters, not
+/// counting an exponent's `e`, `inf`/`nan`, or a dash for "none".
+fn is_text(cell: &str) -> bool {
+    let letters = cell
+        .chars()
+        .filter(|c| c.is_alphabetic() && *c != 'e')
+        .count();
+    let numeric_words = ["inf", "nan", "NaN", "yes", "no"];
+    letters > 3 && !numeric_words.contains(&cell.trim())
 }
 
 /// Escapes `&`, `<`, `>` and quotes for HTML text and attributes.

@@ -95,6 +95,8 @@ struct ContrastRow<'a> {
     ci: Option<Bounds>,
     won: bool,
     budget: &'a ContrastBudget,
+    /// False for a primary contrast whose arm did not run.
+    tested: bool,
 }
 
 impl<'a> From<&'a PrimaryContrast> for ContrastRow<'a> {
@@ -111,6 +113,7 @@ impl<'a> From<&'a PrimaryContrast> for ContrastRow<'a> {
             ci: c.ci,
             won: c.won,
             budget: &c.budget,
+            tested: c.tested,
         }
     }
 }
@@ -129,12 +132,20 @@ impl<'a> From<&'a SecondaryContrast> for ContrastRow<'a> {
             ci: c.ci,
             won: c.won,
             budget: &c.budget,
+            tested: true,
         }
     }
 }
 
 impl ContrastRow<'_> {
     fn cells(&self) -> Vec<String> {
+        if !self.tested {
+            let mut row = vec![self.name.to_string(), test_name(self.test).to_string()];
+            row.extend(std::iter::repeat_n("—".to_string(), 7));
+            row.push("not tested".into());
+            row.push("—".into());
+            return row;
+        }
         vec![
             self.name.to_string(),
             test_name(self.test).to_string(),
@@ -303,7 +314,16 @@ pub fn build_tables(s: &Summary) -> Vec<Table> {
     };
 
     let mut strata_rows = Vec::new();
-    for (name, st) in &s.strata {
+    // Easy, medium, hard, then any other name in its own order.
+    let rank = |n: &str| {
+        ["easy", "medium", "hard"]
+            .iter()
+            .position(|k| *k == n)
+            .unwrap_or(3)
+    };
+    let mut ordered: Vec<_> = s.strata.iter().collect();
+    ordered.sort_by_key(|(name, _)| rank(name));
+    for (name, st) in ordered {
         for c in &st.primary {
             strata_rows.push(vec![
                 name.clone(),
@@ -322,7 +342,8 @@ pub fn build_tables(s: &Summary) -> Vec<Table> {
     let strata = Table {
         name: "strata".into(),
         caption: "Within-stratum contrasts; below the discordant-pair floor only exact / mid-P are reported, \
-                  never as within-stratum confirmation"
+                  never as within-stratum confirmation (on a small grid such as the demo's, strata below the \
+                  floor, flagged UNDERPOWERED in the power note, are expected)"
             .into(),
         columns: columns(&["stratum", "contrast", "A-failing", "B wins", "other wins", "p", "mid-P", "RTR diff", "95% CI", "floor met"]),
         rows: strata_rows,
@@ -342,11 +363,14 @@ pub fn build_tables(s: &Summary) -> Vec<Table> {
         name: "deviations".into(),
         caption: "Deviations from the pre-registration: what, why, effect".into(),
         columns: columns(&["what", "why", "effect"]),
-        rows: s
-            .deviations
-            .iter()
-            .map(|d| vec![d.what.clone(), d.why.clone(), d.effect.clone()])
-            .collect(),
+        rows: if s.deviations.is_empty() {
+            vec![vec!["none".into(), String::new(), String::new()]]
+        } else {
+            s.deviations
+                .iter()
+                .map(|d| vec![d.what.clone(), d.why.clone(), d.effect.clone()])
+                .collect()
+        },
     };
     vec![confirm, harm, budget_table(s), strata, kill, deviations]
 }
@@ -409,8 +433,23 @@ mod tests {
         assert_eq!(confirm.columns.last().unwrap(), "budget");
         assert_eq!(confirm.rows.len(), 3);
         assert_eq!(confirm.rows[2][..4], ["B>D", "mcnemar", "—", "—"]);
-        assert_eq!(confirm.rows[2][7..10], ["—", "—", "no"]);
+        assert_eq!(confirm.rows[2][7..10], ["—", "—", "not tested"]);
+        // Never p = 1 for a contrast that was not run.
+        assert_eq!(confirm.rows[2][4..7], ["—", "—", "—"]);
         assert!(tables[2].rows.is_empty());
+    }
+
+    #[test]
+    fn strata_run_easy_medium_hard_and_no_deviations_say_none() {
+        let mut s = demo();
+        s.deviations.clear();
+        let tables = build_tables(&s);
+        let strata = tables.iter().find(|t| t.name == "strata").unwrap();
+        let mut order: Vec<&str> = strata.rows.iter().map(|r| r[0].as_str()).collect();
+        order.dedup();
+        assert_eq!(order, ["easy", "medium", "hard"]);
+        let deviations = tables.iter().find(|t| t.name == "deviations").unwrap();
+        assert_eq!(deviations.rows, [["none", "", ""]]);
     }
 
     #[test]

@@ -56,12 +56,14 @@ pub use kill::{Kill, KillCriterion, Stratification, Verdict};
 pub use robustness::{
     Histogram, RobustContrast, Robustness, RobustnessNoReplicates, RobustnessRedrawn,
 };
-pub use run::{ConsistencyCheck, Deviation, DeviationSource, Inputs, Plan, PlanStatus};
+pub use run::{
+    ConsistencyCheck, Deviation, DeviationSource, Inputs, Plan, PlanStatus, PolicyRecord, Setup,
+};
 pub use settings::{Costs, Settings};
 pub use trajectory_strip::{StripEpisode, TrajectoryStrip};
 
 /// The version of the `summary.json` shape these types describe; bumped on any breaking change.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// A closed interval `[lo, hi]` (a 95% confidence or percentile interval unless stated otherwise).
 pub type Bounds = [f64; 2];
@@ -70,7 +72,7 @@ pub type Bounds = [f64; 2];
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Summary {
-    /// Version of this shape (`SCHEMA_VERSION`, now 1); a reader refuses any other.
+    /// Version of this shape (`SCHEMA_VERSION`, now 2: version 1 had no `setup`); a reader refuses any other.
     pub schema_version: u32,
     /// B's recovery and duty cycle at each calibration level α, ascending in α; null when the cell table has no rows at another α.
     pub alpha_sweep: Option<Vec<SweepPoint>>,
@@ -114,6 +116,9 @@ pub struct Summary {
     pub secondary: Vec<SecondaryContrast>,
     /// The analysis settings used.
     pub settings: Settings,
+    /// What was run (world, policies, grid, hashes), from the checked plan; null without one.
+    #[serde(default)]
+    pub setup: Option<Setup>,
     /// The primary contrasts within each difficulty stratum, keyed by stratum (`easy`, `medium`, `hard`; always all three).
     pub strata: BTreeMap<String, StratumSummary>,
     /// Episodes with per-step traces for the report's trajectory strip; null when no traces table was given.
@@ -141,6 +146,8 @@ pub struct RunParts {
     pub deviations: Vec<Deviation>,
     /// The input files of the run.
     pub inputs: Inputs,
+    /// What was run, from the checked plan's `[runner]` table.
+    pub setup: Option<Setup>,
 }
 
 impl Summary {
@@ -177,6 +184,7 @@ impl Summary {
             robustness: cells.robustness,
             secondary: cells.secondary,
             settings: cells.settings,
+            setup: run.setup,
             strata: cells.strata,
             trajectory_strip: run.trajectory_strip,
             warnings: cells.warnings,

@@ -47,6 +47,43 @@ pub struct Inputs {
     pub scores: Option<String>,
 }
 
+/// What was run, as the frozen plan's `[runner]` table records it: the world
+/// backend, the policies and their weights, the grid, and the hashes of the
+/// probe, thresholds and configuration. Null when no plan with a `[runner]`
+/// table was checked (e.g. `aegis analyze` on someone else's cell table).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Setup {
+    /// The world backend (`embedded`: the rapier tabletop of design §7; `libero`).
+    pub world: Option<String>,
+    /// Each policy role (`weak`, `strong`, `second_strong`) and its weights.
+    pub policies: std::collections::BTreeMap<String, PolicyRecord>,
+    /// The task ids of the grid.
+    pub tasks: Vec<u64>,
+    /// The main factorial's seeds, half-open `[start, end)`.
+    pub main_seeds: Option<[u64; 2]>,
+    /// The arms the main factorial ran.
+    pub arms: Vec<String>,
+    /// The headline calibration level α.
+    pub alpha: Option<f64>,
+    /// SHA-256 of the run's configuration.
+    pub config_sha256: Option<String>,
+    /// SHA-256 of the probe's weights.
+    pub probe_sha256: Option<String>,
+    /// SHA-256 of the headline threshold file.
+    pub thresholds_sha256: Option<String>,
+}
+
+/// One policy of the run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyRecord {
+    /// Where its weights came from (`shipped`, a directory, a hub id).
+    pub source: String,
+    /// SHA-256 of its weights file.
+    pub weights_sha256: String,
+}
+
 /// How the plan's hash compared with the one recorded when it was frozen.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub enum PlanStatus {

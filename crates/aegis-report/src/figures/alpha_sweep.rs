@@ -43,15 +43,26 @@ impl Plot for AlphaSweep<'_> {
             0.0..1.0,
         )?;
         plain_axes(&mut chart, "duty cycle ρ of B (overhead)", "RTR of B")?;
+        let line: Vec<(f64, f64)> = points.iter().map(|p| (p.1, p.2)).collect();
         chart
-            .draw_series(LineSeries::new(
-                points.iter().map(|p| (p.1, p.2)),
-                BLUE.stroke_width(2),
-            ))
+            .draw_series(LineSeries::new(line.clone(), BLUE.stroke_width(2)))
             .map_err(e)?;
-        for (alpha, rho, rtr, ci, headline) in &points {
+        const R: i32 = 7;
+        let cap = x_max * 0.006;
+        // Reserve every marker, bar and segment before placing any label.
+        let mut labels = Labeller::new(&chart, 14);
+        for pair in line.windows(2) {
+            labels.line(&chart, pair[0], pair[1]);
+        }
+        for (_, rho, rtr, ci, _) in &points {
+            labels.marker(&chart, (*rho, *rtr), R);
+            if let Some(ci) = ci {
+                labels.bar(&chart, *rho, *ci, cap);
+            }
+        }
+        for (i, (alpha, rho, rtr, ci, headline)) in points.iter().enumerate() {
             if let Some((lo, hi)) = ci {
-                error_bar(&mut chart, *rho, *lo, *hi, x_max * 0.006)?;
+                error_bar(&mut chart, *rho, *lo, *hi, cap)?;
             }
             let style = if *headline {
                 BLUE.filled()
@@ -59,22 +70,30 @@ impl Plot for AlphaSweep<'_> {
                 WHITE.filled()
             };
             chart
-                .draw_series(std::iter::once(Circle::new((*rho, *rtr), 7, style)))
+                .draw_series(std::iter::once(Circle::new((*rho, *rtr), R, style)))
                 .map_err(e)?;
             chart
                 .draw_series(std::iter::once(Circle::new(
                     (*rho, *rtr),
-                    7,
+                    R,
                     BLUE.stroke_width(2),
                 )))
                 .map_err(e)?;
-            chart
-                .draw_series(std::iter::once(Text::new(
-                    format!("α = {alpha}"),
-                    (*rho + x_max * 0.02, *rtr - 0.07),
-                    ("sans-serif", 14),
-                )))
-                .map_err(e)?;
+            // Neighbouring points sit close in ρ: alternate their labels above
+            // and below the error bar.
+            let sides = if i % 2 == 0 {
+                [Side::N, Side::S, Side::E, Side::W]
+            } else {
+                [Side::S, Side::N, Side::E, Side::W]
+            };
+            labels.place(
+                &mut chart,
+                (*rho, *rtr),
+                R,
+                *ci,
+                &format!("α = {alpha}"),
+                &sides,
+            )?;
         }
         Ok(())
     }

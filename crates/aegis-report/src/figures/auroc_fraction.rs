@@ -37,14 +37,8 @@ impl Plot for AurocByFraction<'_> {
             ))
             .map_err(e)?;
         let auroc = self.0.auroc.as_ref();
-        let primary = auroc.map(|a| a.signal.as_str());
-        let mut others = [ORANGE, GREEN, RED].into_iter().cycle();
         for (name, sig) in auroc.into_iter().flat_map(|a| &a.signals) {
-            let colour = if Some(name.as_str()) == primary {
-                BLUE
-            } else {
-                others.next().expect("cycle")
-            };
+            let colour = auroc.map_or(BLUE, |a| signal_colour(a, name));
             let rows = &sig.by_fraction;
             let band: Vec<(f64, f64, f64)> = rows
                 .iter()

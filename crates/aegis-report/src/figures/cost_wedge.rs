@@ -9,9 +9,15 @@ impl Plot for CostWedge<'_> {
         "cost-wedge"
     }
     fn caption(&self) -> String {
-        "Compute per step, in parameter-count units: always-strong pays C_s on every step; AEGIS pays C_w + C_probe on \
-         every step plus C_s on the strong fraction ρ (a schematic from parameter counts, not wall-clock)."
-            .into()
+        let c = &self.0.settings.costs;
+        format!(
+            "Compute per action chunk, in compute units: one unit is one billion policy parameters run once, so a \
+             chunk costs its policy's parameter count in billions (here C_w = {}, C_s = {}, C_probe = {}; the \
+             defaults are SmolVLA 0.45 and π0.5 4.14, a probe read free). Always-strong pays C_s on every chunk; \
+             AEGIS pays C_w + C_probe on every chunk plus C_s on the strong fraction ρ. A schematic from parameter \
+             counts, not wall-clock; bands of zero cost are left out.",
+            c.weak, c.strong, c.probe
+        )
     }
     fn draw<DB: DrawingBackend>(
         &self,
@@ -28,7 +34,7 @@ impl Plot for CostWedge<'_> {
         let top = cs.max(cw + cp + rho * cs) * 1.15;
         let mut chart = cartesian(
             area,
-            format!("Cost per step (ρ = {rho:.3})"),
+            format!("Cost per chunk (ρ = {rho:.3})"),
             STANDARD,
             -0.5..1.5,
             0.0..top,
@@ -45,7 +51,7 @@ impl Plot for CostWedge<'_> {
                     .map(|s| s.to_string())
                     .unwrap_or_default()
             })
-            .y_desc("compute units per step")
+            .y_desc("compute units per chunk (1 unit = 10⁹ parameters)")
             .label_style(("sans-serif", 14))
             .draw()
             .map_err(e)?;
@@ -61,7 +67,8 @@ impl Plot for CostWedge<'_> {
             (rho * cs, GREEN, "strong ρ·C_s"),
         ];
         let mut base = 0.0;
-        for (height, colour, label) in segments {
+        // A band of zero cost (the probe, by default) is neither drawn nor listed.
+        for (height, colour, label) in segments.into_iter().filter(|s| s.0 > 0.0) {
             chart
                 .draw_series(std::iter::once(Rectangle::new(
                     [(0.7, base), (1.3, base + height)],

@@ -9,8 +9,13 @@ impl Plot for Forest<'_> {
         "forest"
     }
     fn caption(&self) -> String {
-        "Per-task recovered-task rate of B (Wilson 95%), with the pooled estimate as a diamond."
-            .into()
+        let pooled = self.0.arms.get("B").and_then(|b| b.rtr);
+        format!(
+            "Per-task recovered-task rate of B (Wilson 95%), tasks from the top, with the pooled estimate over the \
+             A-failing pool as a diamond; the dashed line marks that pooled RTR of B{}, so a task's distance from it \
+             is its departure from the pooled rate.",
+            pooled.map_or(String::new(), |r| format!(" ({r:.3})"))
+        )
     }
     fn draw<DB: DrawingBackend>(
         &self,
@@ -22,7 +27,11 @@ impl Plot for Forest<'_> {
             .iter()
             .map(|t| format!("{} (n={})", t.task, t.n_a_fail))
             .collect();
-        let names: Vec<String> = std::iter::once("pooled".to_string()).chain(names).collect();
+        // Row 0 (the bottom) is the pooled estimate; the first task is the top row.
+        let names: Vec<String> = std::iter::once("pooled".to_string())
+            .chain(names.into_iter().rev())
+            .collect();
+        let row = |k: usize| (tasks.len() - k) as f64;
         // Room for the longest task name (about 7 px per character at the tick font).
         let widest = names.iter().map(|l| l.chars().count()).max().unwrap_or(0) as u32;
         let mut chart = cartesian(
@@ -34,7 +43,8 @@ impl Plot for Forest<'_> {
                 x_label: 50,
                 y_label: (widest * 7 + 16).clamp(110, 420),
             },
-            0.0..1.0,
+            // A little beyond [0, 1], so markers at the ends and the 1.0 tick show whole.
+            -0.03..1.03,
             -0.5..rows - 0.5,
         )?;
         chart
@@ -53,8 +63,20 @@ impl Plot for Forest<'_> {
             .label_style(("sans-serif", 13))
             .draw()
             .map_err(e)?;
+        // The reference: the pooled RTR of B, behind the rows.
+        let b = self.0.arms.get("B");
+        if let Some(rtr) = b.and_then(|b| b.rtr) {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    vec![(rtr, -0.5), (rtr, rows - 0.5)],
+                    6,
+                    4,
+                    GREY.stroke_width(2),
+                ))
+                .map_err(e)?;
+        }
         for (k, t) in tasks.iter().enumerate() {
-            let y = (k + 1) as f64;
+            let y = row(k);
             if let Some((lo, hi)) = pair(t.wilson) {
                 let rtr = t.rtr;
                 chart
@@ -71,7 +93,6 @@ impl Plot for Forest<'_> {
                     .map_err(e)?;
             }
         }
-        let b = self.0.arms.get("B");
         if let (Some(rtr), Some((lo, hi))) =
             (b.and_then(|b| b.rtr), pair(b.and_then(|b| b.rtr_wilson)))
         {

@@ -1,7 +1,8 @@
 //! What every figure shares: the embedded font, the page size and palette, the
-//! Cartesian frame with its margins, the legend and the error bar.
+//! signal colours, the Cartesian frame with its margins, the legend, the error
+//! bar and the point labeller.
 
-use aegis_analysis::summary::Bounds;
+use aegis_analysis::summary::{Auroc, Bounds};
 
 use super::*;
 
@@ -12,6 +13,35 @@ pub(super) const GREEN: RGBColor = RGBColor(46, 139, 87);
 pub(super) const GREY: RGBColor = RGBColor(130, 130, 130);
 pub(super) const RED: RGBColor = RGBColor(190, 60, 50);
 pub(super) const ORANGE: RGBColor = RGBColor(220, 140, 40);
+pub(super) const PURPLE: RGBColor = RGBColor(120, 80, 160);
+pub(super) const BROWN: RGBColor = RGBColor(140, 90, 50);
+
+/// The colour of a score signal, the same in every figure that draws signals
+/// (`roc`, `auroc-fraction`): the primary signal blue, the others, in name
+/// order, orange, green, red, purple, brown (so `chunk_delta`, `mad_k` and
+/// `stac_var` are orange, green and red).
+pub(super) fn signal_colour(auroc: &Auroc, name: &str) -> RGBColor {
+    const OTHERS: [RGBColor; 5] = [ORANGE, GREEN, RED, PURPLE, BROWN];
+    if name == auroc.signal {
+        return BLUE;
+    }
+    let rank = auroc
+        .signals
+        .keys()
+        .filter(|n| **n != auroc.signal)
+        .position(|n| n == name)
+        .unwrap_or(0);
+    OTHERS[rank % OTHERS.len()]
+}
+
+/// A tick label that prints whole numbers without a decimal point (`50`, not `50.0`).
+pub(super) fn tick(v: &f64) -> String {
+    if v.fract() == 0.0 && v.abs() < 1e15 {
+        format!("{}", *v as i64)
+    } else {
+        format!("{v}")
+    }
+}
 
 pub(super) fn e<E: std::fmt::Display>(err: E) -> String {
     err.to_string()

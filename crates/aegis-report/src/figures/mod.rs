@@ -1,8 +1,9 @@
 //! The figures of design §7, drawn with plotters from the typed `summary.json`
 //! ([`Summary`]), each as PNG and SVG. Text uses DejaVu Sans, embedded (no
-//! system fonts needed).
+//! system fonts needed), adjusted for plotters' bitmap text (`font`).
 //!
-//! `layout` holds what the figures share; each figure is one file.
+//! `layout` holds what the figures share, `labels` places point labels; each
+//! figure is one file.
 
 use std::path::Path;
 
@@ -16,7 +17,9 @@ use crate::{ReportError, Result};
 mod alpha_sweep;
 mod auroc_fraction;
 mod cost_wedge;
+mod font;
 mod forest;
+mod labels;
 mod layout;
 mod recovery_compute;
 mod robustness;
@@ -31,6 +34,7 @@ use alpha_sweep::*;
 use auroc_fraction::*;
 use cost_wedge::*;
 use forest::*;
+use labels::*;
 use layout::{BLUE, GREEN, GREY, ORANGE, RED};
 use recovery_compute::*;
 use robustness::*;
@@ -144,9 +148,11 @@ fn encode_png(rgb: &[u8]) -> std::result::Result<Vec<u8>, png::EncodingError> {
 pub fn write_figures(s: &Summary, dir: &Path) -> Result<(Vec<Figure>, Vec<Skipped>)> {
     // plotters keeps its fonts in a process-wide registry; registering the same
     // embedded bytes again is harmless.
-    register_font("sans-serif", FontStyle::Normal, FONT).map_err(|_| ReportError::Figure {
-        name: "font".into(),
-        reason: "the embedded DejaVu Sans did not load".into(),
+    register_font("sans-serif", FontStyle::Normal, font::figure_font()).map_err(|_| {
+        ReportError::Figure {
+            name: "font".into(),
+            reason: "the embedded DejaVu Sans did not load".into(),
+        }
     })?;
     type Job<'a> = Box<dyn Fn(&mut Vec<u8>) -> Result<Figure> + Send + Sync + 'a>;
     let mut jobs: Vec<Job<'_>> = vec![

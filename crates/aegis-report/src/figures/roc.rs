@@ -43,11 +43,7 @@ impl Plot for Roc<'_> {
                 .flatten()
                 .map(|&[fpr, tpr]| (fpr, tpr))
                 .collect();
-            let colour = if Some(name.as_str()) == auroc.map(|a| a.signal.as_str()) {
-                BLUE
-            } else {
-                ORANGE
-            };
+            let colour = auroc.map_or(BLUE, |a| signal_colour(a, name));
             let auc = sig.early_window.auroc.unwrap_or(f64::NAN);
             chart
                 .draw_series(LineSeries::new(points, colour.stroke_width(3)))

@@ -11,9 +11,17 @@ impl Plot for Strip<'_> {
         "trajectory-strip"
     }
     fn caption(&self) -> String {
-        "Per-step view of selected episodes: colour is the logged risk score (grey low, red high; black a fault), the \
-         green band marks steps driven by the strong policy, triangles mark gate fires; ✓/✗ is the episode outcome."
-            .into()
+        let strip = self.0.trajectory_strip.as_ref();
+        let shown = strip.map_or(0, |t| t.episodes.len());
+        let traced = strip.map_or(0, |t| t.episodes_with_traces);
+        format!(
+            "Per-step view of {shown} of the {traced} traced episodes, chosen in (task, seed) order: first A/B pairs on \
+             cells where A failed and B recovered (at most a quarter of the rows), then B episodes where the gate \
+             fired and the episode still failed (at most a quarter), then B successes where it never fired. Colour \
+             is the logged risk score, scaled from the lowest to the highest shown (grey low, red high; black a \
+             fault), the green band marks steps driven by the strong policy, triangles mark gate fires; ✓/✗ is the \
+             episode outcome."
+        )
     }
     fn draw<DB: DrawingBackend>(
         &self,
@@ -25,6 +33,8 @@ impl Plot for Strip<'_> {
             .as_ref()
             .map_or(&[], |t| &t.episodes);
         let rows = episodes.len().max(1) as f64;
+        let width = area.dim_in_pixel().0;
+        let (area, key) = area.split_horizontally(width.saturating_sub(KEY_WIDTH));
         let steps_of = |v: &[u64]| -> Vec<f64> { v.iter().map(|&t| t as f64).collect() };
         let max_step = episodes
             .iter()
@@ -56,7 +66,7 @@ impl Plot for Strip<'_> {
         // Room for the longest label (about 7 px per character at the tick font).
         let widest = labels.iter().map(|l| l.chars().count()).max().unwrap_or(0) as u32;
         let mut chart = cartesian(
-            area,
+            &area,
             "Trajectory strip",
             Layout {
                 font: 22,
@@ -82,6 +92,7 @@ impl Plot for Strip<'_> {
                     .cloned()
                     .unwrap_or_default()
             })
+            .x_label_formatter(&tick)
             .x_desc("step")
             .label_style(("sans-serif", 12))
             .draw()
@@ -93,14 +104,7 @@ impl Plot for Strip<'_> {
             chart
                 .draw_series(steps.iter().enumerate().map(|(i, x)| {
                     let colour = match score.get(i).copied().flatten() {
-                        Some(v) => {
-                            let r = ((v - lo) / span).clamp(0.0, 1.0);
-                            RGBColor(
-                                (170.0 + 40.0 * r) as u8,
-                                (170.0 - 120.0 * r) as u8,
-                                (170.0 - 120.0 * r) as u8,
-                            )
-                        }
+                        Some(v) => ramp((v - lo) / span),
                         None => BLACK,
                     };
                     Rectangle::new([(*x, y - 0.28), (*x + 1.0, y + 0.28)], colour.filled())
@@ -125,6 +129,81 @@ impl Plot for Strip<'_> {
                 )
                 .map_err(e)?;
         }
-        Ok(())
+        draw_key(&key, lo, hi)
     }
+}
+
+/// The width of the key beside the strip, in pixels.
+const KEY_WIDTH: u32 = 150;
+
+/// The score colour at `r` in [0, 1]: grey at the lowest shown score, red at the highest.
+fn ramp(r: f64) -> RGBColor {
+    let r = r.clamp(0.0, 1.0);
+    RGBColor(
+        (170.0 + 40.0 * r) as u8,
+        (170.0 - 120.0 * r) as u8,
+        (170.0 - 120.0 * r) as u8,
+    )
+}
+
+/// The key: the score ramp from `lo` to `hi`, the fault colour, the strong
+/// band, the fire marker and the outcome marks, in pixels of `key`.
+fn draw_key<DB: DrawingBackend>(
+    key: &DrawingArea<DB, Shift>,
+    lo: f64,
+    hi: f64,
+) -> std::result::Result<(), String> {
+    let text = |s: &str, at: (i32, i32)| Text::new(s.to_string(), at, ("sans-serif", 13));
+    let (x, w) = (8, 18);
+    let mut y = 60;
+    key.draw(&text("risk score", (x, y))).map_err(e)?;
+    y += 22;
+    // The ramp, high at the top.
+    const STEPS: i32 = 40;
+    const HEIGHT: i32 = 120;
+    for i in 0..STEPS {
+        let r = 1.0 - f64::from(i) / f64::from(STEPS - 1);
+        let top = y + HEIGHT * i / STEPS;
+        let bottom = y + HEIGHT * (i + 1) / STEPS;
+        key.draw(&Rectangle::new(
+            [(x, top), (x + w, bottom)],
+            ramp(r).filled(),
+        ))
+        .map_err(e)?;
+    }
+    let value = |v: f64| {
+        if v.is_finite() {
+            format!("{v:.2}")
+        } else {
+            "—".into()
+        }
+    };
+    key.draw(&text(&format!("{} high", value(hi)), (x + w + 6, y - 2)))
+        .map_err(e)?;
+    key.draw(&text(
+        &format!("{} low", value(lo)),
+        (x + w + 6, y + HEIGHT - 12),
+    ))
+    .map_err(e)?;
+    y += HEIGHT + 16;
+    key.draw(&Rectangle::new([(x, y), (x + w, y + 14)], BLACK.filled()))
+        .map_err(e)?;
+    key.draw(&text("fault (no score)", (x + w + 6, y)))
+        .map_err(e)?;
+    y += 26;
+    key.draw(&Rectangle::new(
+        [(x, y + 4), (x + w, y + 9)],
+        GREEN.filled(),
+    ))
+    .map_err(e)?;
+    key.draw(&text("strong policy", (x + w + 6, y)))
+        .map_err(e)?;
+    y += 26;
+    key.draw(&TriangleMarker::new((x + w / 2, y + 7), 7, BLACK.filled()))
+        .map_err(e)?;
+    key.draw(&text("gate fires", (x + w + 6, y))).map_err(e)?;
+    y += 26;
+    key.draw(&text("✓ / ✗  success / failure", (x, y)))
+        .map_err(e)?;
+    Ok(())
 }

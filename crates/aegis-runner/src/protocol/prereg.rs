@@ -29,6 +29,7 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
         a.parity_tolerance.0, a.parity_tolerance.1
     ));
     s.push_str("[runner]\n");
+    s.push_str(&format!("world = {}\n", toml_string(WORLD)));
     s.push_str(&format!("config_sha256 = {:?}\n", c.hash()));
     s.push_str(&format!("probe_sha256 = {probe_hash:?}\nthresholds_sha256 = {thresholds_hash:?}\nstrata_sha256 = {strata_hash:?}\n"));
     s.push_str(&format!(
@@ -44,6 +45,14 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
             .join(", "),
         c.arms.alpha_sweep
     ));
+    let policies = run.policy_hashes()?;
+    for (role, p) in policies.as_object().into_iter().flatten() {
+        s.push_str(&format!(
+            "\n[runner.policies.{role}]\nsource = {}\nweights_sha256 = {}\n",
+            toml_string(p["source"].as_str().unwrap_or_default()),
+            toml_string(p["weights_sha256"].as_str().unwrap_or_default())
+        ));
+    }
     Ok(s)
 }
 

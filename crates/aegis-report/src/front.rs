@@ -1,0 +1,305 @@
+//! The report's front matter: what was run, the verdict table, the kill
+//! criteria one line each, a glossary, and one-sentence takeaways computed
+//! from the numbers.
+
+use aegis_analysis::summary::{PlanStatus, Setup};
+use aegis_analysis::Summary;
+
+use crate::table::Table;
+use crate::tables::kill_criteria;
+
+/// The setup paragraph: world, policies with their weight hashes, grid, plan,
+/// α and the number of cells, in sentences.
+pub(crate) fn setup_paragraph(s: &Summary) -> Vec<String> {
+    let mut out = Vec::new();
+    match &s.setup {
+        Some(setup) => out.extend(setup_sentences(setup, s)),
+        None => out.push(format!(
+            "Analysed from the cell table {} alone: no plan recorded the world, the policies or the grid.",
+            s.inputs.cells
+        )),
+    }
+    let plan = match (&s.plan.sha256, s.plan.status) {
+        (Some(h), status) => format!(
+            "Pre-registration plan SHA-256 {} ({}).",
+            short(h),
+            match status {
+                PlanStatus::Matches => "matches the hash recorded when it was frozen",
+                PlanStatus::ChangedAccepted =>
+                    "changed since it was frozen; accepted as a deviation",
+                PlanStatus::NotRecorded => "no hash was recorded with the run",
+                PlanStatus::NoPlanGiven => "no plan given",
+            }
+        ),
+        (None, _) => "No pre-registration plan was checked.".into(),
+    };
+    out.push(format!(
+        "{} cells (task × seed), {} of them A-failing; {} rows in all. {plan}",
+        s.n_cells, s.n_a_fail, s.n_rows
+    ));
+    out
+}
+
+fn short(hash: &str) -> &str {
+    &hash[..hash.len().min(12)]
+}
+
+fn setup_sentences(setup: &Setup, s: &Summary) -> Vec<String> {
+    let mut out = Vec::new();
+    let world = setup.world.as_deref().unwrap_or("unrecorded");
+    out.push(match world {
+        "embedded" => "World: the embedded default, a rapier3d physics tabletop with ten LIBERO-Spatial-style \
+                       tasks and small behaviour-cloned policies; not LIBERO."
+            .into(),
+        other => format!("World: {other}."),
+    });
+    if !setup.policies.is_empty() {
+        let roles: Vec<String> = ["weak", "strong", "second_strong"]
+            .iter()
+            .filter_map(|role| {
+                setup.policies.get(*role).map(|p| {
+                    format!(
+                        "{role} {} (weights SHA-256 {})",
+                        p.source,
+                        short(&p.weights_sha256)
+                    )
+                })
+            })
+            .collect();
+        out.push(format!("Policies: {}.", roles.join("; ")));
+    }
+    let seeds = setup
+        .main_seeds
+        .map_or("unrecorded seeds".into(), |[a, b]| {
+            format!(
+                "main seeds {a}..{b} ({} per task, half-open)",
+                b.saturating_sub(a)
+            )
+        });
+    out.push(format!(
+        "Grid: {} tasks × {seeds}; arms {}; headline α = {}.",
+        setup.tasks.len(),
+        if setup.arms.is_empty() {
+            s.arms.keys().cloned().collect::<Vec<_>>().join(", ")
+        } else {
+            setup.arms.join(", ")
+        },
+        setup.alpha.map_or("unrecorded".into(), |a| format!("{a}"))
+    ));
+    if let (Some(p), Some(t)) = (&setup.probe_sha256, &setup.thresholds_sha256) {
+        out.push(format!(
+            "Probe SHA-256 {}, thresholds SHA-256 {}.",
+            short(p),
+            short(t)
+        ));
+    }
+    out
+}
+
+/// The glossary: the arms and the terms the report uses.
+pub(crate) const GLOSSARY: &[(&str, &str)] = &[
+    ("A", "the weak policy alone (weak-only)."),
+    ("B", "AEGIS: the weak policy with the probe-driven gate handing chunks to the strong policy."),
+    ("C", "blind control: the strong policy for as many steps as B used, on a schedule that ignores the probe (budget-matched)."),
+    ("D", "random-trigger control: the gate's mechanics fired at random times with B's budget (budget-matched)."),
+    ("always_strong", "the strong policy for the whole episode (the compute ceiling)."),
+    ("helm", "rollback-and-retry: restore a snapshot and re-run with the strong policy."),
+    ("safe", "the gate with a conservative threshold."),
+    ("second_strong", "the gate handing over to a second strong policy of another family."),
+    ("RTR", "recovered-task rate: Pr[arm succeeds | A fails on that (task, seed)], on the A-failing pool."),
+    ("A-failing pool", "the cells (task, seed) where A failed; RTR and the primary family are computed on it."),
+    ("duty cycle", "the share of executed steps run by the strong policy."),
+    ("compute units", "per chunk, the policies' parameter counts in billions by default (weak 0.45, strong 4.14; a probe read is free)."),
+    ("K1", "kill criterion: the probe's early-window AUROC interval does not lie wholly above 0.5."),
+    ("K2", "kill criterion: the gain survives neither stratification nor the blind and random controls."),
+    ("K3", "kill criterion: B's duty cycle exceeds 50%."),
+    ("K4", "kill criterion: the replicate-robustness check fails."),
+];
+
+/// The verdict table: one row per primary contrast (and the net benefit):
+/// wins:losses, Holm p, RTR difference with its CI, verdict.
+pub(crate) fn verdict_table(s: &Summary) -> Table {
+    let sci = |p: f64| format!("{p:.2e}");
+    let mut rows = Vec::new();
+    for c in &s.primary {
+        if !c.tested {
+            rows.push(vec![
+                c.name.clone(),
+                "—".into(),
+                "—".into(),
+                "—".into(),
+                format!(
+                    "not tested{}",
+                    c.why
+                        .as_deref()
+                        .map_or(String::new(), |w| format!(" ({w})"))
+                ),
+            ]);
+            continue;
+        }
+        let counts = match (c.b_wins, c.other_wins) {
+            (Some(b), Some(o)) => format!("{b}:{o}"),
+            _ => "—".into(),
+        };
+        let diff = match (c.diff, c.ci) {
+            (Some(d), Some([lo, hi])) => format!("{d:+.3} [{lo:+.3}, {hi:+.3}]"),
+            (Some(d), None) => format!("{d:+.3}"),
+            _ => "—".into(),
+        };
+        let mut verdict = if c.won { "won" } else { "not won" }.to_string();
+        if !c.budget.matched {
+            verdict.push_str(&match &c.budget.note {
+                Some(note) => format!(" (not budget-matched by design: {note})"),
+                None => format!(
+                    ", not budget-matched (its strong steps are {} of B's on the A-failing pool)",
+                    c.budget
+                        .ratio_a_fail
+                        .map_or("an undefined fraction".into(), |r| format!("{r:.3}"))
+                ),
+            });
+        }
+        rows.push(vec![c.name.clone(), counts, sci(c.p_holm), diff, verdict]);
+    }
+    let n = &s.net_benefit;
+    if n.tested {
+        rows.push(vec![
+            format!("net benefit B vs A (all {} cells)", n.n_cells),
+            match (n.recovered, n.disrupted) {
+                (Some(r), Some(d)) => format!("{r}:{d}"),
+                _ => "—".into(),
+            },
+            n.p_bh.map_or("—".into(), |p| format!("{} (BH)", sci(p))),
+            "—".into(),
+            if n.won { "won" } else { "not won" }.into(),
+        ]);
+    }
+    Table {
+        name: "verdict".into(),
+        caption: "The primary family (Holm) and the net benefit (BH): B's wins against the other arm's on the \
+                  A-failing pool (for the net benefit: cells B recovered against cells B disrupted, over all cells), \
+                  the adjusted p, and B's RTR minus the other's with its paired-bootstrap 95% CI"
+            .into(),
+        columns: ["contrast", "wins:losses", "Holm p", "RTR difference [95% CI]", "verdict"]
+            .map(String::from)
+            .to_vec(),
+        rows,
+    }
+}
+
+/// One line per kill criterion.
+pub(crate) fn kill_lines(s: &Summary) -> Vec<String> {
+    kill_criteria(&s.kill)
+        .into_iter()
+        .map(|(k, v)| {
+            let t = match v.triggered {
+                Some(true) => "TRIGGERED",
+                Some(false) => "not triggered",
+                None => "not evaluated",
+            };
+            format!("{k} {t}: {}", v.why)
+        })
+        .collect()
+}
+
+/// A one-sentence takeaway for a figure, computed from the summary; `None`
+/// when the figure's numbers say it themselves (its caption).
+pub(crate) fn figure_takeaway(s: &Summary, figure: &str) -> Option<String> {
+    let rtr = |arm: &str| s.arms.get(arm).and_then(|a| a.rtr);
+    match figure {
+        "rtr-bars" => {
+            let b = rtr("B")?;
+            let others: Vec<String> = ["C", "D", "always_strong"]
+                .iter()
+                .filter_map(|a| rtr(a).map(|r| format!("{a} {r:.2}")))
+                .collect();
+            Some(format!(
+                "B recovers {:.0}% of the {} A-failing cells{}.",
+                100.0 * b,
+                s.n_a_fail,
+                if others.is_empty() {
+                    String::new()
+                } else {
+                    format!(" (RTR {b:.2}; {})", others.join(", "))
+                }
+            ))
+        }
+        "cost-wedge" | "recovery-compute" => s.cost_relative_to_always_strong.map(|c| {
+            format!(
+                "B costs {:.0}% of always-strong's compute per step.",
+                100.0 * c
+            )
+        }),
+        "forest" => {
+            let tasks = &s.per_task;
+            let recovered = tasks.iter().filter(|t| t.recovered > 0).count();
+            (!tasks.is_empty()).then(|| {
+                format!(
+                    "B recovers at least one A-failure in {recovered} of {} tasks.",
+                    tasks.len()
+                )
+            })
+        }
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn demo() -> Summary {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/fixtures/demo-summary.json"
+        );
+        Summary::from_json_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn an_untested_contrast_says_so_and_never_null_or_p_1() {
+        let mut s = demo();
+        let d = &mut s.primary[2];
+        (d.tested, d.why) = (false, Some("arm D did not run".into()));
+        let t = verdict_table(&s);
+        let row = &t.rows[2];
+        assert_eq!(row[0], "B>D");
+        assert_eq!(row[1..4], ["—", "—", "—"]);
+        assert_eq!(row[4], "not tested (arm D did not run)");
+        assert!(!t.rows.iter().flatten().any(|c| c.contains("null")));
+    }
+
+    #[test]
+    fn the_verdict_table_reads_counts_p_and_intervals() {
+        let s = demo();
+        let t = verdict_table(&s);
+        let b_a = &t.rows[0];
+        let c = &s.primary[0];
+        assert_eq!(
+            b_a[1],
+            format!("{}:{}", c.b_wins.unwrap(), c.other_wins.unwrap())
+        );
+        assert!(b_a[3].contains('[') && b_a[3].contains(']'), "{b_a:?}");
+        assert!(b_a[4].starts_with("won") || b_a[4].starts_with("not won"));
+    }
+
+    #[test]
+    fn the_setup_names_the_embedded_world_and_a_missing_plan() {
+        let mut s = demo();
+        s.setup = None;
+        let text = setup_paragraph(&s).join(" ");
+        assert!(text.contains("no plan recorded the world"), "{text}");
+        s.setup = Some(Setup {
+            world: Some("embedded".into()),
+            tasks: (0..10).collect(),
+            main_seeds: Some([1000, 1020]),
+            alpha: Some(0.1),
+            ..Setup::default()
+        });
+        let text = setup_paragraph(&s).join(" ");
+        assert!(
+            text.contains("not LIBERO")
+                && text.contains("10 tasks × main seeds 1000..1020 (20 per task"),
+            "{text}"
+        );
+    }
+}
