@@ -190,6 +190,13 @@ fn check_plan(args: &AnalyzeArgs) -> Result<CheckedPlan> {
 }
 
 pub fn run(args: AnalyzeArgs) -> Result<()> {
+    run_with(args, &mut std::io::stdout())
+}
+
+/// As [`run`], with the headline written to `headline` (standard output for
+/// `aegis analyze`; standard error inside `aegis run`, whose result is its
+/// end-of-run summary).
+pub fn run_with(args: AnalyzeArgs, headline: &mut dyn std::io::Write) -> Result<()> {
     let started = std::time::Instant::now();
     let checked = check_plan(&args)?;
     let settings = Settings {
@@ -227,7 +234,7 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
     for warning in &summary.warnings {
         eprintln!("warning: {warning}");
     }
-    print_headline(&summary);
+    print_headline(&summary, headline)?;
     aegis_report::write_report(&summary, &args.out)?;
     timings.insert(
         "report".into(),
@@ -254,22 +261,25 @@ fn or_null<T: std::fmt::Display>(v: Option<T>) -> String {
     v.map_or("null".into(), |v| v.to_string())
 }
 
-/// The headline on standard output (a result); warnings and file notes stay on standard error.
-fn print_headline(s: &Summary) {
-    println!("{} cells, {} A-failing", s.n_cells, s.n_a_fail);
+/// The headline (a result: standard output for `aegis analyze`); warnings and
+/// file notes stay on standard error.
+fn print_headline(s: &Summary, out: &mut dyn std::io::Write) -> std::io::Result<()> {
+    writeln!(out, "{} cells, {} A-failing", s.n_cells, s.n_a_fail)?;
     for c in &s.primary {
         if !c.tested {
-            println!(
+            writeln!(
+                out,
                 "  {:<4} not tested{}",
                 c.name,
                 c.why
                     .as_deref()
                     .map_or(String::new(), |w| format!(" ({w})"))
-            );
+            )?;
             continue;
         }
         let budget = &c.budget;
-        println!(
+        writeln!(
+            out,
             "  {:<4} {:<8} wins {}:{}  p = {:.3e}  Holm p = {:.3e}  diff = {}  won = {}{}",
             c.name,
             match c.test {
@@ -292,17 +302,18 @@ fn print_headline(s: &Summary) {
                 ),
                 _ => String::new(),
             }
-        );
+        )?;
         if c.name == "B>A" && s.net_benefit.tested {
             let n = &s.net_benefit;
-            println!(
+            writeln!(
+            out,
                 "       net benefit over all cells: recovered {} : disrupted {}  p = {:.3e}  BH p = {:.3e}  won = {}",
                 or_null(n.recovered),
                 or_null(n.disrupted),
                 n.p.unwrap_or(f64::NAN),
                 n.p_bh.unwrap_or(f64::NAN),
                 n.won
-            );
+            )?;
         }
     }
     let kill = &s.kill;
@@ -317,6 +328,7 @@ fn print_headline(s: &Summary) {
             Some(false) => "not triggered",
             None => "not evaluated",
         };
-        println!("  {k} {t}: {}", v.why);
+        writeln!(out, "  {k} {t}: {}", v.why)?;
     }
+    Ok(())
 }

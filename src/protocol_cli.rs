@@ -159,11 +159,14 @@ struct Plain {
 
 impl Plain {
     fn line(&self) -> String {
-        let new = self.done - self.resumed;
+        let new = self.done.saturating_sub(self.resumed);
         let secs = self.started.elapsed().as_secs_f64();
         let rate = if secs > 0.0 { new as f64 / secs } else { 0.0 };
         let eta = if rate > 0.0 {
-            format!(", ETA {:.0} s", (self.total - self.done) as f64 / rate)
+            format!(
+                ", ETA {:.0} s",
+                self.total.saturating_sub(self.done) as f64 / rate
+            )
         } else {
             String::new()
         };
@@ -441,11 +444,10 @@ fn analyze_run(run: &RunDir, out: &Path) -> Result<()> {
     }
     use clap::Parser;
     let WrapCmd::Analyze(args) = Wrap::try_parse_from(argv)?.cmd;
-    crate::analyze::run(args)
+    // Inside a run the analysis headline is a log line; the result is the end-of-run summary.
+    crate::analyze::run_with(args, &mut std::io::stderr())
 }
 
-/// The end-of-run summary; `probe_shown` when the probe's line was already
-/// printed after its training (not repeated then).
 /// A JSON value as the summary table prints it: `-` for null, numbers as written.
 fn cell(v: &Value) -> String {
     match v {
@@ -456,7 +458,8 @@ fn cell(v: &Value) -> String {
 }
 
 /// The end-of-run summary on standard output: a table, or with `json` one
-/// JSON document (progress and notes stay on standard error).
+/// JSON document (progress and notes stay on standard error); `probe_shown`
+/// when the probe's line was already printed after its training (not repeated then).
 fn print_summary(
     run: &RunDir,
     rows: &[CellRow],

@@ -70,7 +70,20 @@ fn a_run_killed_mid_phase_resumes_to_the_same_logs_as_an_uninterrupted_one() {
     let (full_s, killed_s) = (full.to_str().unwrap(), killed.to_str().unwrap());
 
     // The uninterrupted reference, every phase and the report.
-    ok(&["run", "--run", full_s, "--config", cfg, "--quiet"]);
+    // With --json, standard output is one JSON document, even though the
+    // analysis runs inside (its headline goes to standard error).
+    let first = aegis(&["run", "--run", full_s, "--config", cfg, "--quiet", "--json"]);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let doc: serde_json::Value = serde_json::from_slice(&first.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&first.stdout)));
+    assert!(
+        doc["summary"]["arms"]["A"]["n"].as_u64().unwrap() > 0,
+        "{doc}"
+    );
     for f in [
         "report/summary.json",
         "report/report.html",

@@ -163,9 +163,9 @@ def main() -> None:
             rows["aegis"].append(run_aegis())
             rows["numpy"].append(run_numpy())
             rows["calls"].append(run_calls())
-    med = {k: statistics.median(v) for k, v in rows.items()}
-    for k, v in rows.items():
-        print(json.dumps({"what": k, "ns_per_decision": [round(x) for x in v]}))
+    med = {what: statistics.median(v) for what, v in rows.items()}
+    for what, v in rows.items():
+        print(json.dumps({"what": what, "ns_per_decision": [round(x) for x in v]}))
     print(
         json.dumps(
             {
