@@ -239,6 +239,63 @@ pub(crate) fn figure_takeaway(s: &Summary, figure: &str) -> Option<String> {
                 )
             })
         }
+        "roc" => {
+            let a = s.auroc.as_ref()?;
+            let e = a.early_window.as_ref()?;
+            let auc = e.auroc?;
+            let best_other = a
+                .signals
+                .iter()
+                .filter(|(name, _)| **name != a.signal)
+                .filter_map(|(name, sig)| sig.early_window.auroc.map(|v| (name, v)))
+                .max_by(|x, y| x.1.total_cmp(&y.1));
+            Some(match best_other {
+                Some((name, v)) => format!(
+                    "The {} signal separates failing from successful episodes early (AUROC {auc:.2}), {} the best complementary signal, {name} ({v:.2}).",
+                    a.signal,
+                    if auc > v { "above" } else { "not above" }
+                ),
+                None => format!("The {} signal's early-window AUROC is {auc:.2}.", a.signal),
+            })
+        }
+        "auroc-fraction" => {
+            let a = s.auroc.as_ref()?;
+            let best = a
+                .by_fraction
+                .iter()
+                .filter_map(|f| f.auroc.map(|v| (f.fraction, v)))
+                .max_by(|x, y| x.1.total_cmp(&y.1))?;
+            Some(format!(
+                "The probe reads failure best at t/T = {:.2} (AUROC {:.2}).",
+                best.0, best.1
+            ))
+        }
+        "strata" => {
+            let met = s.strata.values().filter(|st| st.floor_met).count();
+            Some(format!(
+                "{met} of the {} strata meet the discordant-pair floor; the others are reported as exact p-values only.",
+                s.strata.len()
+            ))
+        }
+        "alpha-sweep" => {
+            let points = s.alpha_sweep.as_ref()?;
+            let (lo, hi) = (points.first()?, points.last()?);
+            Some(format!(
+                "From α = {} to α = {}, B's recovery goes from {} to {} and its duty cycle from {} to {}.",
+                lo.alpha,
+                hi.alpha,
+                lo.rtr.map_or("—".into(), |r| format!("{r:.2}")),
+                hi.rtr.map_or("—".into(), |r| format!("{r:.2}")),
+                lo.duty_cycle.map_or("—".into(), |r| format!("{r:.2}")),
+                hi.duty_cycle.map_or("—".into(), |r| format!("{r:.2}")),
+            ))
+        }
+        "trajectory-strip" => s.trajectory_strip.as_ref().map(|t| {
+            format!(
+                "{} traced episodes, each a row of its per-step risk scores.",
+                t.episodes.len()
+            )
+        }),
         _ => None,
     }
 }
@@ -301,5 +358,31 @@ mod tests {
                 && text.contains("10 tasks × main seeds 1000..1020 (20 per task"),
             "{text}"
         );
+    }
+
+    #[test]
+    fn every_figure_of_the_demo_has_a_takeaway_from_its_numbers() {
+        let s = demo();
+        for figure in [
+            "rtr-bars",
+            "recovery-compute",
+            "forest",
+            "strata",
+            "roc",
+            "auroc-fraction",
+            "cost-wedge",
+        ] {
+            let t = figure_takeaway(&s, figure).unwrap_or_else(|| panic!("{figure}: no takeaway"));
+            assert!(
+                t.ends_with('.') && t.chars().any(|c| c.is_ascii_digit()),
+                "{figure}: {t}"
+            );
+        }
+        if s.alpha_sweep.is_some() {
+            assert!(figure_takeaway(&s, "alpha-sweep").is_some());
+        }
+        if s.trajectory_strip.is_some() {
+            assert!(figure_takeaway(&s, "trajectory-strip").is_some());
+        }
     }
 }
