@@ -95,13 +95,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
         .calibrate(&loaded.scores)
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.scores.display()))?;
     let mut json = calibration.to_json();
-    json["source"] = json!({
-        "scores": args.scores.display().to_string(),
-        "signal": args.signal,
-        "rows_used": loaded.scores.len(),
-        "rows_skipped_failed": loaded.skipped_failed,
-        "rows_skipped_other_signal": loaded.skipped_signal,
-    });
+    json["source"] = loaded.source_json(&args.scores.display().to_string(), &args.signal);
     if let Some(path) = &args.heldout {
         let heldout = load(path, &args.signal)?;
         let r = calibration

@@ -7,14 +7,12 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use aegis_formats::config::{ProbeKind, ProbeSettings};
-use aegis_gate::{PoolingMode, Probe, ProbeMeta};
-use aegis_runner::probe_train::{split_by_outcome, train, ProbeEpisode};
+use aegis_runner::probe_train::{fit, split_by_outcome, ProbeEpisode};
 use numpy::{PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use serde_json::json;
 
 use crate::gate::PyProbe;
-use crate::{py_err, AegisError};
+use crate::AegisError;
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(fit_probe_rows, m)?)?;
@@ -101,7 +99,7 @@ fn fit_probe_rows(
         weight_decay,
         ..ProbeSettings::default()
     };
-    let mut extra: serde_json::Map<String, serde_json::Value> = serde_json::from_str(extra_json)
+    let extra: serde_json::Map<String, serde_json::Value> = serde_json::from_str(extra_json)
         .map_err(|e| bad(format!("extra: not a JSON object: {e}")))?;
     // Episodes in order of first appearance; every row of one episode must agree on its outcome.
     let mut index: BTreeMap<&str, usize> = BTreeMap::new();
@@ -126,58 +124,25 @@ fn fit_probe_rows(
             "episode {id:?} has no boundary in the early window (fraction <= {early_window})"
         )));
     }
-    let outcome = py.detach(|| -> Result<_, String> {
-        let success: Vec<bool> = eps.iter().map(|(f, _)| !f).collect();
-        let [tr, va, te] = split_by_outcome(&success, settings.split);
-        let make = |idx: &[usize]| -> Vec<ProbeEpisode> {
-            idx.iter()
-                .map(|i| ProbeEpisode {
-                    features: eps[*i].1.clone(),
-                    failed: eps[*i].0,
-                })
-                .collect()
-        };
-        let (train_set, val, test) = (make(&tr), make(&va), make(&te));
-        let (params, norm, report) =
-            train(&settings, d, &train_set, &val, seed).map_err(|e| e.to_string())?;
-        Ok((params, norm, report, train_set.len(), val.len(), test))
-    });
-    let (params, norm, report, n_train, n_val, test) = outcome.map_err(bad)?;
-    extra.insert("val_early_auroc".into(), json!(report.val_auroc));
-    extra.insert("best_epoch".into(), json!(report.best_epoch));
-    let probe = Probe::new(
-        d,
-        params,
-        Some(norm),
-        ProbeMeta {
-            tap,
-            pooling: PoolingMode::default(),
-            extra,
-        },
-    )
-    .map_err(py_err)?;
-    let mut labels = Vec::with_capacity(test.len());
-    let mut scores = Vec::with_capacity(test.len());
-    for e in &test {
-        let s = probe.score_batch(&e.features).map_err(py_err)?;
-        labels.push(e.failed);
-        scores.push(s.iter().map(|x| *x as f64).sum::<f64>() / s.len().max(1) as f64);
-    }
-    let delong = aegis_analysis::stats::delong(&labels, &scores)
-        .map_err(|e| bad(format!("the test split: {e}")))?;
-    let fit = json!({
-        "kind": probe.params().kind(),
-        "d": d,
-        "early_window": early_window,
-        "split": {"train": n_train, "validation": n_val, "test": test.len(),
-                  "rule": "trajectory-level, stratified by outcome, keyed shuffle probe-split"},
-        "training": {"epochs": report.epochs, "best_epoch": report.best_epoch,
-                     "val_early_auroc": report.val_auroc, "train_loss": report.train_loss},
-        "test": {"early_auroc": delong.auroc, "delong_ci": [delong.ci.lo, delong.ci.hi],
-                 "positives": delong.positives, "negatives": delong.negatives},
-    });
+    let fitted = py
+        .detach(|| {
+            let success: Vec<bool> = eps.iter().map(|(f, _)| !f).collect();
+            let [tr, va, te] = split_by_outcome(&success, settings.split);
+            let make = |idx: &[usize]| -> Vec<ProbeEpisode> {
+                idx.iter()
+                    .map(|i| ProbeEpisode {
+                        features: eps[*i].1.clone(),
+                        failed: eps[*i].0,
+                    })
+                    .collect()
+            };
+            let (train_set, val, test) = (make(&tr), make(&va), make(&te));
+            fit(&settings, d, [&train_set, &val, &test], seed, extra)
+        })
+        .map_err(|e| bad(e.to_string()))?;
+    let report = fitted.report_json(early_window).to_string();
     Ok(PyProbe {
-        inner: Arc::new(probe),
-        report: Some(fit.to_string()),
+        inner: Arc::new(fitted.probe),
+        report: Some(report),
     })
 }

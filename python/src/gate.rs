@@ -161,10 +161,13 @@ impl PyThresholds {
                 io,
             })
         })?;
-        let inner = Calibration::from_json_bytes(&path, &bytes).map_err(py_err)?;
-        // Parsed once more for what `aegis calibrate` writes beside the tables.
-        let value: serde_json::Value =
-            serde_json::from_slice(&bytes).expect("from_json_bytes parsed it");
+        let value: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| {
+            py_err(aegis_gate::GateError::ThresholdsFile {
+                path: path.clone(),
+                reason: format!("not JSON: {e}"),
+            })
+        })?;
+        let inner = Calibration::from_json_named(&path, &value).map_err(py_err)?;
         let mut extra = serde_json::Map::new();
         for key in ["source", "heldout_false_trigger"] {
             if let Some(v) = value.get(key) {
@@ -551,16 +554,7 @@ fn calibrate_csv(
         .calibrate(&rows.scores)
         .map_err(|e| crate::AegisError::new_err(format!("{name}: {e}")))?;
     let mut extra = serde_json::Map::new();
-    extra.insert(
-        "source".into(),
-        serde_json::json!({
-            "scores": name,
-            "signal": signal,
-            "rows_used": rows.scores.len(),
-            "rows_skipped_failed": rows.skipped_failed,
-            "rows_skipped_other_signal": rows.skipped_signal,
-        }),
-    );
+    extra.insert("source".into(), rows.source_json(name, signal));
     Ok(PyThresholds {
         inner: Arc::new(calibration),
         extra,

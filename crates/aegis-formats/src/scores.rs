@@ -18,6 +18,20 @@ pub struct CalibrationRows {
     pub skipped_signal: usize,
 }
 
+impl CalibrationRows {
+    /// The `source` entry `aegis calibrate` writes beside the tables: the
+    /// score file (`name`), the signal, and the rows used and skipped.
+    pub fn source_json(&self, name: &str, signal: &str) -> serde_json::Value {
+        serde_json::json!({
+            "scores": name,
+            "signal": signal,
+            "rows_used": self.scores.len(),
+            "rows_skipped_failed": self.skipped_failed,
+            "rows_skipped_other_signal": self.skipped_signal,
+        })
+    }
+}
+
 /// Reads a calibration score table. Rows with `label` 1 (failed episodes) and
 /// rows whose `signal` is not `signal` are skipped and counted; fractions must
 /// lie in [0, 1] and scores be finite f32 values; `stratum` "shared" is

@@ -118,9 +118,13 @@ impl Reflex {
 
     /// The checked gate of a stratum (`None`: the shared table).
     pub fn gate(&self, stratum: Option<&str>) -> Result<&Gate> {
+        self.shared_gate(stratum).map(|g| &**g)
+    }
+
+    fn shared_gate(&self, stratum: Option<&str>) -> Result<&Arc<Gate>> {
         match stratum {
             None | Some(crate::conformal::SHARED) => Ok(&self.shared),
-            Some(name) => self.strata.get(name).map(|g| &**g).ok_or_else(|| {
+            Some(name) => self.strata.get(name).ok_or_else(|| {
                 GateError::Calibration(format!(
                     "no threshold table for stratum {name:?} (the tables have: shared{})",
                     self.strata
@@ -134,16 +138,13 @@ impl Reflex {
 
     /// A fresh episode under the stratum's table (`None`: the shared one).
     pub fn episode(&self, stratum: Option<&str>) -> Result<ReflexEpisode> {
-        let gate = match stratum {
-            None | Some(crate::conformal::SHARED) => Arc::clone(&self.shared),
-            Some(name) => {
-                self.gate(Some(name))?;
-                Arc::clone(&self.strata[name])
-            }
-        };
-        let chunk = gate.config().chunk;
+        let gate = self.shared_gate(stratum)?;
         Ok(ReflexEpisode {
-            pooler: ChunkPooler::new(self.probe.dim(), chunk, self.probe.meta().pooling)?,
+            pooler: ChunkPooler::new(
+                self.probe.dim(),
+                gate.config().chunk,
+                self.probe.meta().pooling,
+            )?,
             probe: Arc::clone(&self.probe),
             episode: gate.owned_episode(),
         })

@@ -7,8 +7,8 @@
 //! is deterministic. The episode score is the mean of the episode's
 //! early-window step scores (design §6).
 
-use aegis_analysis::stats::auroc;
-use aegis_gate::{Normaliser, ProbeParams};
+use aegis_analysis::stats::{auroc, Delong};
+use aegis_gate::{Normaliser, PoolingMode, Probe, ProbeMeta, ProbeParams};
 use aegis_streams::StreamKey;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
@@ -194,6 +194,83 @@ pub fn split_by_outcome(success: &[bool], shares: [f64; 3]) -> [Vec<usize>; 3] {
 /// AUROC of episode scores, or an error naming the split when one class is missing.
 pub fn split_auroc(split: &str, labels: &[bool], scores: &[f64]) -> Result<f64> {
     auroc(labels, scores).map_err(|e| RunnerError::Order(format!("the {split} split: {e}")))
+}
+
+/// A probe trained, built with its provenance and scored on the test split:
+/// what `aegis probe train` and the Python package's `fit_probe` share.
+#[derive(Clone, Debug)]
+pub struct Fitted {
+    /// The probe, its sidecar's `extra` holding the caller's keys plus
+    /// `val_early_auroc` and `best_epoch`.
+    pub probe: Probe,
+    /// How training went.
+    pub report: TrainReport,
+    /// The test split's early-window AUROC with its DeLong interval (episode
+    /// score = mean of its early-window step scores).
+    pub test: Delong,
+    /// Trajectories in the train, validation and test splits.
+    pub sizes: [usize; 3],
+}
+
+impl Fitted {
+    /// The report keys both callers write: kind, d, early window, split,
+    /// training and test.
+    pub fn report_json(&self, early_window: f64) -> serde_json::Value {
+        let (r, t, [n_train, n_val, n_test]) = (&self.report, &self.test, self.sizes);
+        serde_json::json!({
+            "kind": self.probe.params().kind(),
+            "d": self.probe.dim(),
+            "early_window": early_window,
+            "split": {"train": n_train, "validation": n_val, "test": n_test,
+                      "rule": "trajectory-level, stratified by outcome, keyed shuffle probe-split"},
+            "training": {"epochs": r.epochs, "best_epoch": r.best_epoch,
+                         "val_early_auroc": r.val_auroc, "train_loss": r.train_loss},
+            "test": {"early_auroc": t.auroc, "delong_ci": [t.ci.lo, t.ci.hi],
+                     "positives": t.positives, "negatives": t.negatives},
+        })
+    }
+}
+
+/// Trains the probe on `train` (early stopping on `val`), builds it for the
+/// tap `tap` with `extra` as provenance, and scores the `test` split.
+pub fn fit(
+    settings: &ProbeSettings,
+    d: usize,
+    [train_set, val, test]: [&[ProbeEpisode]; 3],
+    seed: u64,
+    mut extra: serde_json::Map<String, serde_json::Value>,
+) -> Result<Fitted> {
+    let (params, norm, report) = train(settings, d, train_set, val, seed)?;
+    extra.insert(
+        "val_early_auroc".into(),
+        serde_json::json!(report.val_auroc),
+    );
+    extra.insert("best_epoch".into(), serde_json::json!(report.best_epoch));
+    let probe = Probe::new(
+        d,
+        params,
+        Some(norm),
+        ProbeMeta {
+            tap: settings.layer.clone(),
+            pooling: PoolingMode::default(),
+            extra,
+        },
+    )?;
+    let mut labels = Vec::with_capacity(test.len());
+    let mut scores = Vec::with_capacity(test.len());
+    for e in test {
+        let s = probe.score_batch(&e.features)?;
+        labels.push(e.failed);
+        scores.push(s.iter().map(|x| *x as f64).sum::<f64>() / s.len().max(1) as f64);
+    }
+    let delong = aegis_analysis::stats::delong(&labels, &scores)
+        .map_err(|e| RunnerError::Order(format!("the test split: {e}")))?;
+    Ok(Fitted {
+        probe,
+        report,
+        test: delong,
+        sizes: [train_set.len(), val.len(), test.len()],
+    })
 }
 
 /// Trains the probe; `d` is the feature width.

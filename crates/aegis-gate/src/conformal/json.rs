@@ -229,9 +229,20 @@ impl Calibration {
         };
         let value: Value =
             serde_json::from_slice(bytes).map_err(|e| file(format!("not JSON: {e}")))?;
-        Calibration::from_json(&value).map_err(|e| match e {
-            GateError::Calibration(reason) => file(reason),
-            other => file(other.to_string()),
+        Calibration::from_json_named(name, &value)
+    }
+
+    /// As [`Calibration::from_json`], with errors naming the file `name`.
+    pub fn from_json_named(
+        name: impl AsRef<std::path::Path>,
+        value: &Value,
+    ) -> Result<Calibration> {
+        Calibration::from_json(value).map_err(|e| GateError::ThresholdsFile {
+            path: name.as_ref().to_path_buf(),
+            reason: match e {
+                GateError::Calibration(reason) => reason,
+                other => other.to_string(),
+            },
         })
     }
 

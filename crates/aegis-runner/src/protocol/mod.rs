@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 use aegis_analysis::Stratum;
 use aegis_gate::{
     Calibration, CalibrationConfig, CalibrationScore, Calibrator, FaultPolicy, Gate, GateConfig,
-    PoolingMode, Probe, ProbeMeta, ThresholdTable,
+    PoolingMode, Probe, ThresholdTable,
 };
 use aegis_policy::recipes::Recipe;
 use aegis_policy::Policy;

@@ -38,51 +38,25 @@ pub fn probe_train(run: &RunDir, progress: &dyn Progress) -> Result<Value> {
         val.len(),
         test.len()
     ));
-    let (params, norm, report) = probe_train::train(p, d, &train, &val, run.config.analysis.seed)?;
-    let mut extra = serde_json::Map::new();
-    extra.insert("val_early_auroc".into(), json!(report.val_auroc));
-    extra.insert("best_epoch".into(), json!(report.best_epoch));
-    let probe = Probe::new(
+    let fitted = probe_train::fit(
+        p,
         d,
-        params,
-        Some(norm),
-        ProbeMeta {
-            tap: p.layer.clone(),
-            pooling: PoolingMode::default(),
-            extra,
-        },
+        [&train, &val, &test],
+        run.config.analysis.seed,
+        serde_json::Map::new(),
     )?;
-    // Test split: episode score = mean of its early-window step scores.
-    let mut labels = Vec::new();
-    let mut scores = Vec::new();
-    for e in &test {
-        let s = probe.score_batch(&e.features)?;
-        labels.push(e.failed);
-        scores.push(s.iter().map(|x| *x as f64).sum::<f64>() / s.len().max(1) as f64);
-    }
-    let delong = aegis_analysis::stats::delong(&labels, &scores)
-        .map_err(|e| RunnerError::Order(format!("the test split: {e}")))?;
+    let (probe, delong) = (&fitted.probe, &fitted.test);
     let dir = run.phase_dir("probe");
     std::fs::create_dir_all(&dir).map_err(|e| RunnerError::io(&dir, e))?;
     probe.save(dir.join("probe.safetensors"))?;
     let met = delong.ci.lo > 0.5 && delong.auroc >= p.auroc_band;
-    let value = json!({
-        "tap": p.layer,
-        "kind": probe.params().kind(),
-        "d": d,
-        "early_window": p.early_window,
-        "split": {"train": train.len(), "validation": val.len(), "test": test.len(),
-                  "rule": "trajectory-level, stratified by outcome, keyed shuffle probe-split"},
-        "training": {"epochs": report.epochs, "best_epoch": report.best_epoch,
-                     "val_early_auroc": report.val_auroc, "train_loss": report.train_loss},
-        "test": {"early_auroc": delong.auroc, "delong_ci": [delong.ci.lo, delong.ci.hi],
-                 "positives": delong.positives, "negatives": delong.negatives},
-        "live_feature": {"mean_std": live.mean_std, "floor": live.floor, "mean_abs": live.mean_abs,
-                         "episodes_used": live.episodes_used},
-        "precondition": {"band": p.auroc_band, "met": met,
-                         "verdict": if met { "the test-split early-window AUROC clears the pre-registered band".to_string() }
-                                    else { format!("K1: the test-split early-window AUROC {:.3} [{:.3}, {:.3}] does not clear the band {}", delong.auroc, delong.ci.lo, delong.ci.hi, p.auroc_band) }},
-    });
+    let mut value = fitted.report_json(p.early_window);
+    value["tap"] = json!(p.layer);
+    value["live_feature"] = json!({"mean_std": live.mean_std, "floor": live.floor, "mean_abs": live.mean_abs,
+                                   "episodes_used": live.episodes_used});
+    value["precondition"] = json!({"band": p.auroc_band, "met": met,
+        "verdict": if met { "the test-split early-window AUROC clears the pre-registered band".to_string() }
+                   else { format!("K1: the test-split early-window AUROC {:.3} [{:.3}, {:.3}] does not clear the band {}", delong.auroc, delong.ci.lo, delong.ci.hi, p.auroc_band) }});
     write_json(&dir.join("report.json"), &value)?;
     Ok(value)
 }
