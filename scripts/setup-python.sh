@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
 # Creates the project's Python environment in .venv (Python >= 3.12: lerobot
 # needs it) with the tools and libraries of python/requirements-dev.txt:
-# maturin, pytest, ruff, numpy, pandas, safetensors, torch and lerobot.
+# maturin, pytest, ruff, numpy, pandas, safetensors, torch, lerobot with SmolVLA,
+# hf-libero (LIBERO-Spatial in MuJoCo) and msgpack for the runner's workers;
+# then LIBERO's assets and init states, each checked against the SHA-256
+# manifests in scripts/ (scripts/setup-libero.sh).
 #
 #   scripts/setup-python.sh            # create or bring up to date; prints what it did
 #   AEGIS_PYTHON=/path/to/python3.12 scripts/setup-python.sh
@@ -35,6 +38,8 @@ stamp="$venv/.aegis-requirements.sha256"
 want="$(sha256sum "$req" | cut -d' ' -f1)"
 if [[ -x "$venv/bin/python" && -f "$stamp" && "$(cat "$stamp")" == "$want" ]]; then
     echo "setup-python: $venv is up to date ($("$venv/bin/python" --version), requirements $want)"
+    # LIBERO's verified assets and init states (its own stamp; idempotent).
+    "$root/scripts/setup-libero.sh" "$venv"
     exit 0
 fi
 
@@ -53,4 +58,6 @@ fi
 echo "$want" > "$stamp"
 echo "setup-python: installed python/requirements-dev.txt into $venv:"
 "$venv/bin/uv" pip list --python "$venv/bin/python" 2>/dev/null \
-    | grep -iE '^(maturin|numpy|pandas|pytest|ruff|safetensors|torch|lerobot) ' | sed 's/^/  /'
+    | grep -iE '^(maturin|numpy|pandas|pytest|ruff|safetensors|torch|lerobot|transformers|hf-libero|robosuite|mujoco|msgpack) ' | sed 's/^/  /'
+# LIBERO's verified assets and init states (its own stamp; idempotent).
+"$root/scripts/setup-libero.sh" "$venv"

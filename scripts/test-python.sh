@@ -17,10 +17,12 @@ if [[ ! -x "$root/target/release/aegis" ]]; then
     cargo build --release --manifest-path "$root/Cargo.toml" --bin aegis
 fi
 wheels="$root/target/wheels"
-rm -rf "$wheels"
-(cd "$root/python" && "$venv/bin/maturin" build --release --quiet -o "$wheels")
+if [[ "${AEGIS_REUSE_WHEEL:-0}" != 1 || -z "$(ls "$wheels"/aegis_reflex-*.whl 2>/dev/null)" ]]; then
+    rm -rf "$wheels"
+    (cd "$root/python" && "$venv/bin/maturin" build --release --quiet -o "$wheels")
+fi
 wheel="$(ls "$wheels"/aegis_reflex-*.whl)"
-echo "test-python: built $(basename "$wheel")"
+echo "test-python: testing $(basename "$wheel")"
 fresh="$root/target/py-test"
 rm -rf "$fresh"
 "$venv/bin/uv" venv --quiet --python "$venv/bin/python" "$fresh"

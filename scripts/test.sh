@@ -2,10 +2,19 @@
 # Every test: the Rust workspace's (in the release profile, sharing the demo's
 # build), then the Python package's (scripts/test-python.sh: the wheel built and
 # installed into a fresh environment, pytest against the CLI).
+#
+# The Rust tests that drive real Python workers (LIBERO, LeRobot) are marked
+# #[ignore] so that a plain `cargo test` needs no Python; this script makes the
+# environment (scripts/setup-python.sh), installs the package into it
+# (scripts/install-package.sh) and runs them too.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
-echo "== cargo test --workspace --release"
-cargo test --workspace --release
+echo "== the Python environment and the package the workers import"
+scripts/setup-python.sh
+cargo build --release --bin aegis
+scripts/install-package.sh
+echo "== cargo test --workspace --release (with the Python-worker tests)"
+AEGIS_WORKER_PYTHON="$root/.venv/bin/python" cargo test --workspace --release -- --include-ignored
 echo "== Python package tests"
-scripts/test-python.sh -q
+AEGIS_REUSE_WHEEL=1 scripts/test-python.sh -q

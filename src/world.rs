@@ -14,11 +14,15 @@ use serde_json::{json, Value};
 /// The embedded tabletop world: ten LIBERO-Spatial-style tasks on rapier3d.
 #[derive(clap::Subcommand, Debug)]
 pub enum WorldCommand {
-    /// List the tasks: id, instruction and horizon.
+    /// List the tasks: id, instruction, the benchmark's horizon and the run's episode length.
     List {
-        /// Print JSON (`[{"id","name","instruction","horizon","relation"}]`).
+        /// Print JSON (`[{"id","name","instruction","horizon","episode_steps"}]`, and
+        /// `"relation"` for the embedded world).
         #[arg(long)]
         json: bool,
+        /// The world of this configuration (aegis.toml; `[world]`), not the embedded default.
+        #[arg(long, value_name = "aegis.toml")]
+        config: Option<PathBuf>,
     },
     /// Run one episode and report how it ended.
     ///
@@ -150,7 +154,7 @@ pub enum Learned {
 
 pub fn run(command: WorldCommand) -> Result<()> {
     match command {
-        WorldCommand::List { json } => list(json),
+        WorldCommand::List { json, config } => list(json, config.as_deref()),
         WorldCommand::Rollout {
             task,
             seed,
@@ -266,27 +270,48 @@ pub fn run(command: WorldCommand) -> Result<()> {
     }
 }
 
-fn list(json: bool) -> Result<()> {
+fn list(json: bool, config: Option<&std::path::Path>) -> Result<()> {
+    let config = match config {
+        Some(p) => aegis_runner::config::load(p)?,
+        None => aegis_runner::RunConfig::default(),
+    };
+    let catalog = aegis_runner::config::catalog(&config);
     let suite = Suite::libero_spatial();
+    let embedded = catalog.world == "embedded";
     if json {
-        let tasks: Vec<_> = suite
+        let tasks: Vec<_> = catalog
             .tasks()
             .iter()
-            .map(|t| {
-                json!({
-                    "id": t.id,
+            .enumerate()
+            .map(|(id, t)| {
+                let mut v = json!({
+                    "id": id,
                     "name": t.name,
                     "instruction": t.instruction,
                     "horizon": t.horizon,
-                    "relation": t.relation,
-                })
+                    "episode_steps": aegis_runner::config::horizon(&config, t),
+                });
+                if embedded {
+                    v["relation"] = json!(suite.tasks()[id].relation);
+                }
+                v
             })
             .collect();
         println!("{}", serde_json::to_string_pretty(&tasks)?);
     } else {
-        println!("{:>2}  {:>7}  instruction", "id", "horizon");
-        for t in suite.tasks() {
-            println!("{:>2}  {:>7}  {}", t.id, t.horizon, t.instruction);
+        println!("{} world, suite {}", catalog.world, catalog.suite);
+        println!(
+            "{:>2}  {:>7}  {:>8}  instruction",
+            "id", "horizon", "episode"
+        );
+        for (id, t) in catalog.tasks().iter().enumerate() {
+            println!(
+                "{:>2}  {:>7}  {:>8}  {}",
+                id,
+                t.horizon,
+                aegis_runner::config::horizon(&config, t),
+                t.instruction
+            );
         }
     }
     Ok(())

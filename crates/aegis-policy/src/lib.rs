@@ -48,6 +48,9 @@ pub enum PolicyError {
     /// An observation the policy cannot read.
     #[error("observation: {0}")]
     Observation(String),
+    /// A backend outside Rust failed (a LeRobot policy in a Python worker, say).
+    #[error("{0}")]
+    Backend(String),
     /// The environment failed during an episode or a demonstration.
     #[error("environment: {0}")]
     World(#[from] aegis_world::WorldError),

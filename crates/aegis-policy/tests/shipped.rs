@@ -74,7 +74,10 @@ const EMBEDDING: [f32; 16] = [
 fn observation() -> Observation {
     Observation {
         state: STATE.to_vec(),
+        state_fields: Vec::new().into(),
         instruction: 3,
+        instruction_text: "".into(),
+        images: Vec::new(),
         instruction_embedding: EMBEDDING.to_vec(),
         step: 0,
     }

@@ -16,7 +16,7 @@ use aegis_gate::{Gate, Mode, PoolingMode, Probe};
 use aegis_policy::episode::PoolingTap;
 use aegis_policy::{Chunk, Policy, Tap};
 use aegis_streams::{Stream, StreamKey};
-use aegis_world::{Environment, Tabletop};
+use aegis_world::Environment;
 
 use crate::arms::{ArmKind, BCell, BReduction, CSchedule, SegmentEnd, Timeline};
 use crate::config::CostSettings;
@@ -182,12 +182,11 @@ type WeakPassFn<'f> =
     dyn Fn(&mut Actors, &aegis_world::Observation, usize, u64, u64) -> Result<WeakPass> + 'f;
 
 /// Runs one episode and returns its log.
-pub fn run(env: &mut Tabletop, actors: &mut Actors, job: &Job<'_>) -> Result<EpisodeLog> {
+pub fn run<E: Environment>(env: &mut E, actors: &mut Actors, job: &Job<'_>) -> Result<EpisodeLog> {
     let gate = job.gate;
     let cfg = gate.config();
     let h = cfg.chunk;
-    let spec = env.suite().task(job.task)?.clone();
-    let task_name = spec.name.clone();
+    let task_name = env.task_name(job.task)?;
     let horizon = env.horizon(job.task)?;
     if horizon != cfg.horizon {
         return Err(RunnerError::Order(format!(
@@ -461,8 +460,8 @@ fn account_unspent(
 /// rollbacks; a rollback whose discarded weak passes would take HELM's extra
 /// compute over `cap` (B's on the cell) is not taken.
 #[allow(clippy::too_many_arguments)]
-fn run_helm(
-    env: &mut Tabletop,
+fn run_helm<E: Environment>(
+    env: &mut E,
     actors: &mut Actors,
     job: &Job<'_>,
     mut rec: Recorder,
@@ -482,8 +481,7 @@ fn run_helm(
     let unit = job.costs.units.weak + job.costs.units.probe;
     // The scene at every boundary of the current path (a rollback may reach
     // back past an earlier rollback's target).
-    let mut snapshots: Vec<(aegis_world::tabletop::Snapshot, aegis_world::Observation)> =
-        Vec::new();
+    let mut snapshots: Vec<(E::Snapshot, aegis_world::Observation)> = Vec::new();
     let mut generation = 0u64;
     let mut extra = 0.0f64;
     let mut weak_calls = 0usize;

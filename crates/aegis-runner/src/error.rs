@@ -52,12 +52,21 @@ pub enum RunnerError {
     /// The environment failed.
     #[error(transparent)]
     World(#[from] aegis_world::WorldError),
+    /// A Python worker failed.
+    #[error(transparent)]
+    Bridge(Box<aegis_bridge::BridgeError>),
     /// The NN library failed while training the probe.
     #[error("probe training: {0}")]
     Candle(#[from] candle_core::Error),
     /// A statistic could not be computed.
     #[error(transparent)]
     Analysis(#[from] aegis_analysis::AnalysisError),
+}
+
+impl From<aegis_bridge::BridgeError> for RunnerError {
+    fn from(e: aegis_bridge::BridgeError) -> RunnerError {
+        RunnerError::Bridge(Box::new(e))
+    }
 }
 
 /// The runner's result type.

@@ -41,6 +41,12 @@ impl aegis_world::Environment for Filming<'_> {
     fn task_count(&self) -> usize {
         self.env.task_count()
     }
+    fn task_name(&self, task: usize) -> std::result::Result<String, aegis_world::WorldError> {
+        self.env.task_name(task)
+    }
+    fn instruction(&self, task: usize) -> std::result::Result<String, aegis_world::WorldError> {
+        self.env.instruction(task)
+    }
     fn horizon(&self, task: usize) -> std::result::Result<usize, aegis_world::WorldError> {
         self.env.horizon(task)
     }

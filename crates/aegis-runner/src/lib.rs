@@ -8,6 +8,7 @@
 //! backend; the runtime gate comes from `aegis-gate` unchanged.
 
 pub mod arms;
+pub mod backend;
 pub mod config;
 mod controller;
 pub mod episode;

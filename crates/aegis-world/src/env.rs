@@ -1,5 +1,7 @@
 //! The environment interface.
 
+use std::sync::Arc;
+
 /// Errors of environments and of the suite.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -38,14 +40,78 @@ pub enum WorldError {
     Backend(String),
 }
 
+/// One camera's image: `height × width × channels` bytes in row-major HWC
+/// order (8-bit RGB for the LIBERO backend). The bytes are shared, not copied,
+/// when an observation is cloned (HELM's snapshots, several arms).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Image {
+    /// The camera's name as the backend gives it (`agentview`, `eye_in_hand`, …).
+    pub name: String,
+    /// Rows.
+    pub height: usize,
+    /// Columns.
+    pub width: usize,
+    /// Channels per pixel.
+    pub channels: usize,
+    /// `height · width · channels` bytes.
+    pub data: Arc<[u8]>,
+}
+
+impl Image {
+    /// An image, checked: `data` must hold exactly `height · width · channels` bytes.
+    pub fn new(
+        name: impl Into<String>,
+        height: usize,
+        width: usize,
+        channels: usize,
+        data: Arc<[u8]>,
+    ) -> Result<Image, WorldError> {
+        let name = name.into();
+        let want = height
+            .checked_mul(width)
+            .and_then(|n| n.checked_mul(channels));
+        if want != Some(data.len()) {
+            return Err(WorldError::Backend(format!(
+                "camera `{name}`: {height}×{width}×{channels} needs {} bytes, got {}",
+                want.map_or("more than usize".to_string(), |n| n.to_string()),
+                data.len()
+            )));
+        }
+        Ok(Image {
+            name,
+            height,
+            width,
+            channels,
+            data,
+        })
+    }
+}
+
+/// One named field of an observation's state vector: `len` entries, in order.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct StateField {
+    /// The field's name (`ee_position`, `robot0_eef_pos`, …).
+    pub name: String,
+    /// Its width.
+    pub len: usize,
+}
+
 /// What a policy sees after a reset or a step.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Observation {
-    /// Low-dimensional state (end-effector pose, gripper, object poses), in a
-    /// layout each backend documents.
+    /// Low-dimensional state (end-effector pose, gripper, object poses), in the
+    /// layout `state_fields` names.
     pub state: Vec<f32>,
+    /// The name and width of each field of `state`, in order (their widths sum
+    /// to `state.len()`); shared by every observation of a backend.
+    pub state_fields: Arc<[StateField]>,
     /// The task's instruction, as an index into the suite.
     pub instruction: usize,
+    /// The task's instruction text, as the benchmark states it.
+    pub instruction_text: Arc<str>,
+    /// Camera images, in the backend's order (none for the embedded world,
+    /// whose policies read the state).
+    pub images: Vec<Image>,
     /// A fixed embedding of the instruction's text (the same for every step
     /// and seed of a task), standing in for a frozen language encoder.
     pub instruction_embedding: Vec<f32>,
@@ -73,10 +139,16 @@ pub struct Step {
 /// the runner checks determinism where it needs it instead of trusting it.
 pub trait Environment {
     /// A full copy of the simulation state (for HELM-style rollback).
-    type Snapshot;
+    type Snapshot: Clone;
 
     /// Number of tasks in the suite.
     fn task_count(&self) -> usize;
+
+    /// The task's short name, the key of its random streams and its logs.
+    fn task_name(&self, task: usize) -> Result<String, WorldError>;
+
+    /// The task's instruction text.
+    fn instruction(&self, task: usize) -> Result<String, WorldError>;
 
     /// The task's maximum episode length `T` in steps.
     fn horizon(&self, task: usize) -> Result<usize, WorldError>;

@@ -21,6 +21,7 @@
 //! # Ok::<(), aegis_world::WorldError>(())
 //! ```
 
+pub mod catalog;
 mod env;
 pub mod expert;
 pub mod render;
@@ -28,6 +29,7 @@ pub mod rollout;
 pub mod suite;
 pub mod tabletop;
 
-pub use env::{check_action, Environment, Observation, Step, WorldError};
+pub use catalog::{Catalog, TaskEntry};
+pub use env::{check_action, Environment, Image, Observation, StateField, Step, WorldError};
 pub use expert::{Expert, ExpertConfig};
 pub use tabletop::{FailureMode, Tabletop};

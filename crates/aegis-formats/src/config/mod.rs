@@ -12,6 +12,11 @@ use sha2::{Digest, Sha256};
 use crate::arm::ArmKind;
 use crate::error::{FormatError, Result};
 
+mod backends;
+pub use backends::{
+    PolicyBackend, PolicySpec, PolicyTable, WorkerSettings, WorldBackend, WorldSettings,
+};
+
 /// The whole configuration of a run.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -33,6 +38,12 @@ pub struct RunConfig {
     pub analysis: aegis_analysis::AnalysisConfig,
     /// Which policies run.
     pub policies: PolicySettings,
+    /// Which environment runs the episodes (not written when it is the embedded default).
+    #[serde(skip_serializing_if = "WorldSettings::is_default")]
+    pub world: WorldSettings,
+    /// The Python workers (not written when every setting is the default).
+    #[serde(skip_serializing_if = "WorkerSettings::is_default")]
+    pub workers: WorkerSettings,
 }
 
 /// Tasks and seeds. Each phase draws its seeds from its own range, so the
@@ -254,26 +265,38 @@ impl Default for CostSettings {
     }
 }
 
-/// Where each policy's weights come from: `"shipped"` (embedded in the binary)
-/// or a directory with `model.safetensors` and `config.json`.
+/// Where each policy comes from: `"shipped"` (embedded in the binary), a
+/// directory with `model.safetensors` and `config.json`, or a table naming a
+/// backend (`[policies.weak] backend = "lerobot"`, …; see [`PolicyTable`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PolicySettings {
     /// The weak policy.
-    pub weak: String,
+    pub weak: PolicySpec,
     /// The strong policy.
-    pub strong: String,
+    pub strong: PolicySpec,
     /// The second strong policy (another family).
-    pub second_strong: String,
+    pub second_strong: PolicySpec,
 }
 
 impl Default for PolicySettings {
     fn default() -> Self {
         PolicySettings {
-            weak: "shipped".into(),
-            strong: "shipped".into(),
-            second_strong: "shipped".into(),
+            weak: PolicySpec::shipped(),
+            strong: PolicySpec::shipped(),
+            second_strong: PolicySpec::shipped(),
         }
+    }
+}
+
+impl PolicySettings {
+    /// `(role, spec)` in the order weak, strong, second_strong.
+    pub fn roles(&self) -> [(&'static str, &PolicySpec); 3] {
+        [
+            ("weak", &self.weak),
+            ("strong", &self.strong),
+            ("second_strong", &self.second_strong),
+        ]
     }
 }
 
@@ -295,12 +318,27 @@ pub const TRAINING_SEEDS: [(u64, u64); 2] = [(1000, 1030), (2000, 2060)];
 impl RunConfig {
     /// Reads `path` and checks it against `backend`.
     pub fn load(path: &Path, backend: &Backend) -> Result<RunConfig> {
+        RunConfig::load_for(path, |_| *backend)
+    }
+
+    /// Reads `path` and checks it against the limits of the backend it names
+    /// (`limits` maps the parsed configuration, e.g. its `[world]`, to them).
+    pub fn load_for(path: &Path, limits: impl Fn(&RunConfig) -> Backend) -> Result<RunConfig> {
         let text = std::fs::read_to_string(path).map_err(|e| FormatError::io(path, e))?;
-        RunConfig::parse(&text, &path.display().to_string(), backend)
+        RunConfig::parse_for(&text, &path.display().to_string(), limits)
     }
 
     /// Parses TOML text and checks it against `backend`; `file` names it in errors.
     pub fn parse(text: &str, file: &str, backend: &Backend) -> Result<RunConfig> {
+        RunConfig::parse_for(text, file, |_| *backend)
+    }
+
+    /// Parses TOML text and checks it against the limits `limits` gives for it.
+    pub fn parse_for(
+        text: &str,
+        file: &str,
+        limits: impl Fn(&RunConfig) -> Backend,
+    ) -> Result<RunConfig> {
         let config: RunConfig = toml::from_str(text).map_err(|e| {
             let message = e.message().to_string();
             let field = e
@@ -314,7 +352,7 @@ impl RunConfig {
                 message,
             }
         })?;
-        config.validate(file, backend)?;
+        config.validate(file, &limits(&config))?;
         Ok(config)
     }
 

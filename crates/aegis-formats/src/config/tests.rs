@@ -114,3 +114,93 @@ fn errors_name_the_field() {
         "{e}"
     );
 }
+
+const LIBERO: &str = "[world]\nbackend = \"libero\"\nresolution = 128\nmax_steps = 40\n\
+[policies.weak]\nbackend = \"lerobot\"\npath = \"lerobot/smolvla_libero\"\ndevice = \"cpu\"\n\
+[policies.strong]\nbackend = \"openpi\"\nurl = \"ws://gpu-host:8000\"\n\
+[policies.second_strong]\nbackend = \"lerobot\"\npath = \"lerobot/pi05_libero\"\n";
+
+#[test]
+fn a_libero_configuration_round_trips_and_the_embedded_one_keeps_its_hash() {
+    let c = RunConfig::parse(LIBERO, "l.toml", &BACKEND).unwrap();
+    assert_eq!(c.world.backend, WorldBackend::Libero);
+    assert_eq!((c.world.resolution, c.world.max_steps), (128, 40));
+    assert_eq!(c.policies.weak.backend(), PolicyBackend::Lerobot);
+    assert_eq!(c.policies.strong.source(), "openpi:ws://gpu-host:8000");
+    let back = RunConfig::parse(&c.to_toml(), "l2.toml", &BACKEND).unwrap();
+    assert_eq!(back, c);
+    // The default tables are not written, so an embedded configuration's text
+    // and hash are what they were before [world] and [workers] existed.
+    let d = RunConfig::default().to_toml();
+    assert!(!d.contains("[world]") && !d.contains("[workers]"), "{d}");
+    assert!(d.contains("weak = \"shipped\""), "{d}");
+    let explicit = RunConfig::parse(
+        "[world]\nbackend = \"embedded\"\n[policies.weak]\nbackend = \"embedded\"\npath = \"shipped\"\n",
+        "e.toml",
+        &BACKEND,
+    )
+    .unwrap();
+    assert_eq!(explicit.world, WorldSettings::default());
+    assert_eq!(explicit.policies.weak.embedded_path(), Some("shipped"));
+}
+
+#[test]
+fn backend_errors_name_the_field() {
+    let err = |text: &str| {
+        RunConfig::parse(text, "b.toml", &BACKEND)
+            .unwrap_err()
+            .to_string()
+    };
+    let e = err("[world]\nbackend = \"isaac\"\n");
+    assert!(e.contains("b.toml") && e.contains("isaac"), "{e}");
+    let e = err("[world]\nresolution = 128\n");
+    assert!(
+        e.contains("world.resolution") && e.contains("libero"),
+        "{e}"
+    );
+    let e = err(&LIBERO.replace("resolution = 128", "resolution = 4"));
+    assert!(
+        e.contains("world.resolution") && e.contains("16..=1024"),
+        "{e}"
+    );
+    let e = err(&LIBERO.replace(
+        "backend = \"libero\"",
+        "backend = \"libero\"\nsuite = \"libero_10\"",
+    ));
+    assert!(e.contains("world.suite") && e.contains("libero_10"), "{e}");
+    // A LeRobot policy on the embedded world, and the embedded policies on LIBERO.
+    let e = err("[policies.weak]\nbackend = \"lerobot\"\npath = \"x\"\n");
+    assert!(
+        e.contains("policies.weak.backend") && e.contains("camera images"),
+        "{e}"
+    );
+    let e = err("[world]\nbackend = \"libero\"\n");
+    assert!(
+        e.contains("policies.weak") && e.contains("embedded world's state"),
+        "{e}"
+    );
+    // An unknown key inside a policy table names itself.
+    let e = err(&LIBERO.replace("device = \"cpu\"", "devcie = \"cpu\""));
+    assert!(e.contains("devcie"), "{e}");
+    let e = err(&LIBERO.replace("path = \"lerobot/smolvla_libero\"\n", ""));
+    assert!(
+        e.contains("policies.weak.path") && e.contains("hub id"),
+        "{e}"
+    );
+    let e = err(&LIBERO.replace("ws://gpu-host:8000", "http://gpu-host:8000"));
+    assert!(
+        e.contains("policies.strong.url") && e.contains("ws://"),
+        "{e}"
+    );
+    // The weak policy must expose its activations: openpi's server does not.
+    let e = err(&LIBERO.replace(
+        "backend = \"lerobot\"\npath = \"lerobot/smolvla_libero\"\ndevice = \"cpu\"",
+        "backend = \"openpi\"\nurl = \"ws://h:1\"",
+    ));
+    assert!(
+        e.contains("policies.weak.backend") && e.contains("activations"),
+        "{e}"
+    );
+    let e = err(&format!("{LIBERO}[workers]\ntimeout_s = 0\n"));
+    assert!(e.contains("workers.timeout_s"), "{e}");
+}

@@ -213,19 +213,145 @@ impl RunConfig {
                 return Err(bad(name, format!("is {v}; it must lie in (0, 1)")));
             }
         }
-        for (name, v) in [
-            ("policies.weak", &self.policies.weak),
-            ("policies.strong", &self.policies.strong),
-            ("policies.second_strong", &self.policies.second_strong),
+        self.validate_backends(file, backend)?;
+        Ok(())
+    }
+}
+
+impl RunConfig {
+    /// `[world]`, `[workers]` and `[policies.*]`: each policy's backend must
+    /// read what the world observes.
+    fn validate_backends(&self, file: &str, backend: &Backend) -> Result<()> {
+        let bad = |field: &str, message: String| FormatError::Config {
+            file: file.into(),
+            field: field.into(),
+            message,
+        };
+        let w = &self.world;
+        let defaults = WorldSettings::default();
+        match w.backend {
+            WorldBackend::Embedded => {
+                for (field, set) in [
+                    ("world.suite", w.suite != defaults.suite),
+                    ("world.resolution", w.resolution != defaults.resolution),
+                    ("world.max_steps", w.max_steps != defaults.max_steps),
+                ] {
+                    if set {
+                        return Err(bad(
+                            field,
+                            "applies only to world.backend = \"libero\"".into(),
+                        ));
+                    }
+                }
+            }
+            WorldBackend::Libero => {
+                if w.suite != "libero_spatial" {
+                    return Err(bad(
+                        "world.suite",
+                        format!(
+                            "is {:?}; the supported suite is \"libero_spatial\"",
+                            w.suite
+                        ),
+                    ));
+                }
+                if !(16..=1024).contains(&w.resolution) {
+                    return Err(bad(
+                        "world.resolution",
+                        format!("is {}; it must lie in 16..=1024 pixels", w.resolution),
+                    ));
+                }
+            }
+        }
+        let k = &self.workers;
+        for (field, v) in [
+            ("workers.timeout_s", k.timeout_s),
+            ("workers.startup_timeout_s", k.startup_timeout_s),
         ] {
-            if v != "shipped" && !Path::new(v).join(backend.weights_file).is_file() {
+            if !(v.is_finite() && v > 0.0) {
                 return Err(bad(
-                    name,
-                    format!(
-                        "is {v:?}: neither \"shipped\" nor a directory holding {}",
-                        backend.weights_file
-                    ),
+                    field,
+                    format!("is {v}; it must be a positive number of seconds"),
                 ));
+            }
+        }
+        for (role, spec) in self.policies.roles() {
+            let field = format!("policies.{role}");
+            let world = w.backend.as_str();
+            match spec {
+                PolicySpec::Embedded(_)
+                | PolicySpec::Table(PolicyTable {
+                    backend: PolicyBackend::Embedded,
+                    ..
+                }) => {
+                    let v = spec.embedded_path().unwrap_or_default();
+                    if w.backend != WorldBackend::Embedded {
+                        return Err(bad(
+                            &field,
+                            format!("the embedded policies read the embedded world's state; world.backend is {world:?}: choose backend = \"lerobot\" or \"openpi\""),
+                        ));
+                    }
+                    if v != "shipped" && !Path::new(v).join(backend.weights_file).is_file() {
+                        return Err(bad(
+                            &field,
+                            format!(
+                                "is {v:?}: neither \"shipped\" nor a directory holding {}",
+                                backend.weights_file
+                            ),
+                        ));
+                    }
+                }
+                PolicySpec::Table(t) => {
+                    let name = t.backend.as_str();
+                    if w.backend == WorldBackend::Embedded {
+                        return Err(bad(
+                            &format!("{field}.backend"),
+                            format!("is {name:?}, which needs camera images and an instruction: set world.backend = \"libero\" (the embedded world has neither)"),
+                        ));
+                    }
+                    match t.backend {
+                        PolicyBackend::Lerobot => {
+                            if t.path.is_empty() {
+                                return Err(bad(
+                                    &format!("{field}.path"),
+                                    "is missing: a pretrained directory or a hub id (lerobot/smolvla_libero)".into(),
+                                ));
+                            }
+                            if !t.url.is_empty() || t.compute_units != 0.0 {
+                                return Err(bad(
+                                    &format!("{field}.url"),
+                                    "applies only to backend = \"openpi\"".into(),
+                                ));
+                            }
+                        }
+                        PolicyBackend::Openpi => {
+                            if role == "weak" {
+                                return Err(bad(
+                                    &format!("{field}.backend"),
+                                    "is \"openpi\", whose server returns actions but no activations; the weak policy needs its tapped layer (use backend = \"lerobot\")".into(),
+                                ));
+                            }
+                            if !(t.url.starts_with("ws://") || t.url.starts_with("wss://")) {
+                                return Err(bad(
+                                    &format!("{field}.url"),
+                                    format!("is {:?}; it must be ws://host:port or wss://host:port, a policy server you started", t.url),
+                                ));
+                            }
+                            if !t.path.is_empty() || !t.device.is_empty() || t.random_weights {
+                                return Err(bad(
+                                    &format!("{field}.path"),
+                                    "path, device and random_weights apply only to backend = \"lerobot\"; the openpi server loads its own checkpoint".into(),
+                                ));
+                            }
+                            if !(t.compute_units.is_finite() && t.compute_units >= 0.0) {
+                                return Err(bad(
+                                    &format!("{field}.compute_units"),
+                                    format!("is {}; it must be >= 0", t.compute_units),
+                                ));
+                            }
+                        }
+                        PolicyBackend::Embedded => unreachable!("matched above"),
+                    }
+                }
             }
         }
         Ok(())

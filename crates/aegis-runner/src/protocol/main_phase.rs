@@ -125,11 +125,11 @@ pub fn main_phase(
             });
         }
         // One B log in memory at a time.
-        let suite = Suite::libero_spatial();
+        let suite = &run.catalog;
         let dir = run.episodes_dir("main");
         let mut reduction = BReduction::empty(c.arms.length_buckets);
         for o in &b_owed {
-            let path = owed_path(&dir, &suite, o, opts.draw);
+            let path = owed_path(&dir, suite, o, opts.draw);
             reduction
                 .add(&EpisodeLog::read(&path)?, c.costs.units.strong)
                 .map_err(|e| RunnerError::corrupt(&path, e))?;

@@ -25,16 +25,14 @@ use aegis_gate::{
     PoolingMode, Probe, ThresholdTable,
 };
 use aegis_policy::recipes::Recipe;
-use aegis_policy::Policy;
 use aegis_streams::StreamKey;
-use aegis_world::suite::Suite;
-use aegis_world::Tabletop;
+use aegis_world::{Catalog, TaskEntry};
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};
 
 use crate::arms::{ArmKind, BReduction};
 use crate::config::{hex, FaultSetting, RunConfig};
-use crate::episode::{self, Actors, Control, Job};
+use crate::episode::{self, Control, Job};
 use crate::error::{Result, RunnerError};
 use crate::log::{episode_file_name, EpisodeLog};
 use crate::probe_train::{self, ProbeEpisode};

@@ -29,12 +29,15 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
         a.parity_tolerance.0, a.parity_tolerance.1
     ));
     s.push_str("[runner]\n");
-    s.push_str(&format!("world = {}\n", toml_string(WORLD)));
+    s.push_str(&format!("world = {}\n", toml_string(world_name(c))));
+    if let Some(note) = crn_note(c) {
+        s.push_str(&format!("common_random_numbers = {}\n", toml_string(&note)));
+    }
     s.push_str(&format!("config_sha256 = {:?}\n", c.hash()));
     s.push_str(&format!("probe_sha256 = {probe_hash:?}\nthresholds_sha256 = {thresholds_hash:?}\nstrata_sha256 = {strata_hash:?}\n"));
     s.push_str(&format!(
         "tasks = {:?}\nmain_seeds = [{}, {}]\narms = [{}]\nalpha_sweep = {:?}\n",
-        c.tasks(&crate::config::embedded()),
+        c.tasks(&crate::config::limits(c)),
         c.grid.main_seed_start,
         c.grid.main_seed_start + c.grid.seeds,
         c.arms
@@ -61,8 +64,31 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
 pub(super) const DEVIATIONS_MARKER: &str =
     "\n# Deviations accepted when this plan was frozen (SPEC §5.1).\n";
 
-/// The world backend, for the seed ledger.
-pub(super) const WORLD: &str = "embedded";
+/// The world backend, for the plan and the seed ledger (`embedded`, `libero`).
+pub(super) fn world_name(c: &RunConfig) -> &'static str {
+    c.world.backend.as_str()
+}
+
+/// How far common random numbers hold, when not bit for bit (design §4.1):
+/// a policy behind an openpi server draws its own sampling noise.
+pub(super) fn crn_note(c: &RunConfig) -> Option<String> {
+    use crate::config::PolicyBackend;
+    let remote: Vec<&str> = c
+        .policies
+        .roles()
+        .into_iter()
+        .filter(|(_, p)| p.backend() == PolicyBackend::Openpi)
+        .map(|(role, _)| role)
+        .collect();
+    if remote.is_empty() {
+        return None;
+    }
+    Some(format!(
+        "the weak policy's noise comes from the keyed streams in every arm; {} runs behind an openpi server, \
+         which draws its own sampling noise, so its chunks are not common random numbers across arms",
+        remote.join(" and ")
+    ))
+}
 
 impl RunDir {
     /// The seed ledger's file: `grid.seed_ledger`, or `aegis-seed-ledger.jsonl`
@@ -119,9 +145,9 @@ pub fn prereg_freeze(run: &RunDir, accept_seed_reuse: Option<&str>) -> Result<St
         plan_sha256: String::new(),
         plan_base_sha256: base_hash.clone(),
         run: run.root.display().to_string(),
-        world: WORLD.into(),
+        world: world_name(c).into(),
         policies,
-        tasks: c.tasks(&crate::config::embedded()),
+        tasks: c.tasks(&crate::config::limits(c)),
         main_seeds: [
             c.grid.main_seed_start,
             c.grid.main_seed_start + c.grid.seeds,

@@ -8,6 +8,8 @@ pub struct RunDir {
     pub root: PathBuf,
     /// Its configuration.
     pub config: RunConfig,
+    /// The tasks of the world the configuration names.
+    pub catalog: Catalog,
 }
 
 pub(super) const CONFIG_FILE: &str = "aegis.toml";
@@ -24,7 +26,7 @@ impl RunDir {
         if let Some(config) = &config {
             config.validate(
                 &format!("the configuration given for {}", root.display()),
-                &crate::config::embedded(),
+                &crate::config::limits(config),
             )?;
         }
         let existing = if file.is_file() {
@@ -58,6 +60,7 @@ impl RunDir {
         }
         let run = RunDir {
             root: root.to_path_buf(),
+            catalog: crate::config::catalog(&config),
             config,
         };
         let record = root.join("run.json");
@@ -77,21 +80,25 @@ impl RunDir {
         Ok(run)
     }
 
-    /// SHA-256 of each policy's weights, shipped or from a directory.
+    /// SHA-256 of each policy's weights, shipped or from a directory; for a
+    /// policy in a worker, what the worker reported when it loaded it.
     pub(super) fn policy_hashes(&self) -> Result<Value> {
         let p = &self.config.policies;
         let mut out = serde_json::Map::new();
-        for (name, spec, recipe) in [
-            ("weak", &p.weak, Recipe::Weak),
-            ("strong", &p.strong, Recipe::Strong),
-            ("second_strong", &p.second_strong, Recipe::SecondStrong),
-        ] {
-            let hash = if spec == "shipped" {
-                hex(&Sha256::digest(aegis_policy::shipped::files(recipe).0))
-            } else {
-                sha256_file(&Path::new(spec).join(aegis_policy::saved::WEIGHTS))?
+        for ((name, spec), recipe) in
+            p.roles()
+                .into_iter()
+                .zip([Recipe::Weak, Recipe::Strong, Recipe::SecondStrong])
+        {
+            let hash = match spec.embedded_path() {
+                Some("shipped") => hex(&Sha256::digest(aegis_policy::shipped::files(recipe).0)),
+                Some(dir) => sha256_file(&Path::new(dir).join(aegis_policy::saved::WEIGHTS))?,
+                None => crate::backend::worker_weights_hash(self, name)?,
             };
-            out.insert(name.into(), json!({"source": spec, "weights_sha256": hash}));
+            out.insert(
+                name.into(),
+                json!({"source": spec.source(), "weights_sha256": hash}),
+            );
         }
         Ok(Value::Object(out))
     }
@@ -121,26 +128,10 @@ impl RunDir {
         }
     }
 
-    pub(super) fn actors(&self) -> Result<Actors> {
-        let load = |spec: &str, recipe: Recipe| -> Result<Box<dyn Policy + Send>> {
-            Ok(if spec == "shipped" {
-                aegis_policy::shipped::load(recipe)?
-            } else {
-                aegis_policy::saved::load(Path::new(spec))?
-            })
-        };
-        let p = &self.config.policies;
-        Ok(Actors {
-            weak: load(&p.weak, Recipe::Weak)?,
-            strong: load(&p.strong, Recipe::Strong)?,
-            second: load(&p.second_strong, Recipe::SecondStrong)?,
-        })
-    }
-
     /// The grid's cells in order: `(task index, seed)` for a phase's seeds.
     pub(super) fn cells(&self, first_seed: u64, seeds: u64) -> Vec<(usize, u64)> {
         let mut out = Vec::new();
-        for t in self.config.tasks(&crate::config::embedded()) {
+        for t in self.config.tasks(&crate::config::limits(&self.config)) {
             for s in first_seed..first_seed + seeds {
                 out.push((t, s));
             }

@@ -2,6 +2,7 @@
 //! and the work pool that runs them.
 
 use super::*;
+use crate::backend::Backends;
 
 /// One episode a phase owes.
 #[derive(Clone, Debug)]
@@ -13,8 +14,8 @@ pub(super) struct Owed {
     pub(super) sweep: bool,
 }
 
-pub(super) fn owed_path(dir: &Path, suite: &Suite, o: &Owed, draw: u64) -> PathBuf {
-    let name = &suite.tasks()[o.task].name;
+pub(super) fn owed_path(dir: &Path, catalog: &Catalog, o: &Owed, draw: u64) -> PathBuf {
+    let name = &catalog.tasks()[o.task].name;
     dir.join(episode_file_name(
         name,
         o.seed,
@@ -95,7 +96,7 @@ pub(super) fn run_owed(
     opts: &RunOptions,
     progress: &dyn Progress,
 ) -> Result<usize> {
-    let suite = Suite::libero_spatial();
+    let suite = &run.catalog;
     let dir = run.episodes_dir(plan.phase);
     std::fs::create_dir_all(&dir).map_err(|e| RunnerError::io(&dir, e))?;
     sweep_temporaries(&dir)?;
@@ -104,7 +105,7 @@ pub(super) fn run_owed(
         .iter()
         .filter(|o| {
             !complete(
-                &owed_path(&dir, &suite, o, opts.draw),
+                &owed_path(&dir, suite, o, opts.draw),
                 plan.phase,
                 o,
                 opts.draw,
@@ -123,18 +124,23 @@ pub(super) fn run_owed(
         per_cell(&plan.owed),
     );
     let threads = opts.threads.clamp(1, todo.len().max(1));
-    type Worker = (Tabletop, Actors, BTreeMap<(u64, String, usize), Gate>);
-    let init = || -> Result<Worker> { Ok((Tabletop::new(), run.actors()?, BTreeMap::new())) };
+    type Worker = (Backends, BTreeMap<(u64, String, usize), Gate>);
+    let started = std::sync::atomic::AtomicUsize::new(0);
+    let init = || -> Result<Worker> {
+        let index = started.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        Ok((run.backends(index)?, BTreeMap::new()))
+    };
     // Seconds per arm on a worker thread; kept out of the logs, which stay bit-identical.
     let timed = aegis_jobs::run(
         &todo,
         threads,
         init,
-        |(env, actors, gates): &mut Worker, _, o: &&Owed| -> Result<(String, f64)> {
+        |(backends, gates): &mut Worker, _, o: &&Owed| -> Result<(String, f64)> {
             let o: &Owed = o;
-            let spec = suite.tasks()[o.task].clone();
+            let spec: &TaskEntry = &suite.tasks()[o.task];
+            let horizon = crate::config::horizon(&run.config, spec);
             let stratum = plan.strata.get(&spec.name).cloned().unwrap_or_default();
-            let key = (o.alpha.to_bits(), stratum.clone(), spec.horizon);
+            let key = (o.alpha.to_bits(), stratum.clone(), horizon);
             if !gates.contains_key(&key) {
                 let table = match plan.calibrations.get(&o.alpha.to_bits()) {
                     // A stratum with no calibration scores at all uses the shared table.
@@ -145,10 +151,7 @@ pub(super) fn run_owed(
                         .clone(),
                     None => never_fire(run.config.gate.bins)?,
                 };
-                gates.insert(
-                    key.clone(),
-                    Gate::new(run.gate_config(spec.horizon), table)?,
-                );
+                gates.insert(key.clone(), Gate::new(run.gate_config(horizon), table)?);
             }
             let gate = &gates[&key];
             let b_cell = plan
@@ -158,7 +161,7 @@ pub(super) fn run_owed(
                 (ArmKind::C, Some(r), Some(cell)) => {
                     let mut s = arm_stream(&spec.name, o.seed, "C", opts.draw);
                     let line = crate::arms::Timeline::new(
-                        spec.horizon,
+                        horizon,
                         run.config.gate.chunk,
                         gate.t_min(),
                         run.config.gate.hold,
@@ -206,9 +209,31 @@ pub(super) fn run_owed(
                 control,
             };
             let t0 = std::time::Instant::now();
-            let log = episode::run(env, actors, &job)?;
+            // A failed worker is restarted and the episode re-run from its start,
+            // so no partial episode is ever logged.
+            let mut attempt = 0;
+            let log = loop {
+                match episode::run(&mut backends.world, &mut backends.actors, &job) {
+                    Ok(log) => break log,
+                    Err(e)
+                        if backends.worker.is_some() && attempt < run.config.workers.restarts =>
+                    {
+                        attempt += 1;
+                        progress.note(&format!(
+                            "{} on {} seed {}: {e}\nrestarting the worker and re-running the episode from its start (attempt {} of {})",
+                            o.arm.as_str(),
+                            spec.name,
+                            o.seed,
+                            attempt + 1,
+                            run.config.workers.restarts + 1
+                        ));
+                        backends.restart()?;
+                    }
+                    Err(e) => return Err(e),
+                }
+            };
             let took = t0.elapsed().as_secs_f64();
-            log.write(&owed_path(&dir, &suite, o, opts.draw))?;
+            log.write(&owed_path(&dir, suite, o, opts.draw))?;
             let arm_key = if o.sweep {
                 "B (alpha sweep)".to_string()
             } else {
@@ -286,11 +311,11 @@ pub(super) fn read_owed(
     owed: &[Owed],
     draw: u64,
 ) -> Result<Vec<Option<EpisodeLog>>> {
-    let suite = Suite::libero_spatial();
+    let suite = &run.catalog;
     let dir = run.episodes_dir(phase);
     owed.iter()
         .map(|o| {
-            let p = owed_path(&dir, &suite, o, draw);
+            let p = owed_path(&dir, suite, o, draw);
             if p.is_file() {
                 Ok(Some(EpisodeLog::read(&p)?))
             } else {
@@ -302,10 +327,10 @@ pub(super) fn read_owed(
 
 /// How many of the owed episodes have no file yet (nothing is read).
 pub(super) fn missing_owed(run: &RunDir, phase: &str, owed: &[Owed], draw: u64) -> usize {
-    let suite = Suite::libero_spatial();
+    let suite = &run.catalog;
     let dir = run.episodes_dir(phase);
     owed.iter()
-        .filter(|o| !owed_path(&dir, &suite, o, draw).is_file())
+        .filter(|o| !owed_path(&dir, suite, o, draw).is_file())
         .count()
 }
 

@@ -21,6 +21,14 @@ impl Environment for Tabletop {
         self.suite.tasks().len()
     }
 
+    fn task_name(&self, task: usize) -> Result<String, WorldError> {
+        Ok(self.suite.task(task)?.name.clone())
+    }
+
+    fn instruction(&self, task: usize) -> Result<String, WorldError> {
+        Ok(self.suite.task(task)?.instruction.clone())
+    }
+
     fn horizon(&self, task: usize) -> Result<usize, WorldError> {
         Ok(self.suite.task(task)?.horizon)
     }
@@ -63,6 +71,7 @@ impl Environment for Tabletop {
             outcome: None,
             order,
             embedding: instruction_embedding(&spec.instruction),
+            instruction: spec.instruction.as_str().into(),
             grasped: [false; 2],
             events: Vec::new(),
         });

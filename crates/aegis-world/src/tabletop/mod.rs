@@ -168,6 +168,7 @@ struct Episode {
     /// Observation order of the bowls: `order[0]` is the index (0 target, 1 other) shown first.
     order: [usize; 2],
     embedding: Vec<f32>,
+    instruction: std::sync::Arc<str>,
     grasped: [bool; 2],
     events: Vec<Event>,
 }
@@ -178,6 +179,18 @@ pub struct Tabletop {
     world: PhysicsWorld,
     episode: Option<Episode>,
     bowl_order: BowlOrder,
+    state_fields: std::sync::Arc<[crate::StateField]>,
+}
+
+/// [`STATE_FIELDS`] as the observations carry it.
+fn state_fields() -> std::sync::Arc<[crate::StateField]> {
+    STATE_FIELDS
+        .iter()
+        .map(|&(name, len)| crate::StateField {
+            name: name.into(),
+            len,
+        })
+        .collect()
 }
 
 impl Default for Tabletop {
@@ -198,6 +211,7 @@ impl Tabletop {
             world: PhysicsWorld::new(),
             episode: None,
             bowl_order: BowlOrder::default(),
+            state_fields: state_fields(),
         }
     }
 

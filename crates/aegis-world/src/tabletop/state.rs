@@ -122,7 +122,10 @@ impl Tabletop {
         assert_eq!(state.len(), STATE_DIM);
         Observation {
             state,
+            state_fields: self.state_fields.clone(),
             instruction: ep.task,
+            instruction_text: ep.instruction.clone(),
+            images: Vec::new(),
             instruction_embedding: ep.embedding.clone(),
             step: ep.step,
         }

@@ -1,0 +1,355 @@
+//! The backends a run drives, chosen in `aegis.toml`: the world (`[world]`)
+//! and each policy role (`[policies.ROLE]`). One [`World`] and one set of
+//! [`Actors`] per runner thread.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use aegis_bridge::wire::map;
+use aegis_bridge::{SharedWorker, Worker, WorkerEnv, WorkerPolicy, WorkerSpec};
+use aegis_policy::recipes::Recipe;
+use aegis_policy::Policy;
+use aegis_world::{Environment, Observation, Step, Tabletop, WorldError};
+use rmpv::Value;
+use sha2::{Digest, Sha256};
+
+use crate::config::{hex, PolicyBackend, PolicySpec, PolicyTable, WorldBackend};
+use crate::episode::Actors;
+use crate::error::{Result, RunnerError};
+use crate::protocol::RunDir;
+
+/// The environment of one runner thread.
+pub enum World {
+    /// The embedded tabletop.
+    Embedded(Box<Tabletop>),
+    /// An environment in a Python worker (LIBERO).
+    Worker(Box<WorkerEnv>),
+}
+
+/// A snapshot of a [`World`].
+#[derive(Clone)]
+pub enum WorldSnapshot {
+    /// The embedded tabletop's.
+    Embedded(Box<aegis_world::tabletop::Snapshot>),
+    /// A worker environment's.
+    Worker(aegis_bridge::WorkerSnapshot),
+}
+
+/// Calls `$call` on whichever environment the world holds.
+macro_rules! each {
+    ($world:expr, $env:ident => $call:expr) => {
+        match $world {
+            World::Embedded($env) => $call,
+            World::Worker($env) => $call,
+        }
+    };
+}
+
+impl Environment for World {
+    type Snapshot = WorldSnapshot;
+
+    fn task_count(&self) -> usize {
+        each!(self, e => e.task_count())
+    }
+
+    fn task_name(&self, task: usize) -> std::result::Result<String, WorldError> {
+        each!(self, e => e.task_name(task))
+    }
+
+    fn instruction(&self, task: usize) -> std::result::Result<String, WorldError> {
+        each!(self, e => e.instruction(task))
+    }
+
+    fn horizon(&self, task: usize) -> std::result::Result<usize, WorldError> {
+        each!(self, e => e.horizon(task))
+    }
+
+    fn action_dim(&self) -> usize {
+        each!(self, e => e.action_dim())
+    }
+
+    fn reset(&mut self, task: usize, seed: u64) -> std::result::Result<Observation, WorldError> {
+        each!(self, e => e.reset(task, seed))
+    }
+
+    fn step(&mut self, action: &[f32]) -> std::result::Result<Step, WorldError> {
+        each!(self, e => e.step(action))
+    }
+
+    fn snapshot(&self) -> std::result::Result<WorldSnapshot, WorldError> {
+        match self {
+            World::Embedded(t) => Ok(WorldSnapshot::Embedded(Box::new(t.snapshot()?))),
+            World::Worker(w) => Ok(WorldSnapshot::Worker(w.snapshot()?)),
+        }
+    }
+
+    fn restore(&mut self, snapshot: &WorldSnapshot) -> std::result::Result<(), WorldError> {
+        match (self, snapshot) {
+            (World::Embedded(t), WorldSnapshot::Embedded(s)) => t.restore(s),
+            (World::Worker(w), WorldSnapshot::Worker(s)) => w.restore(s),
+            _ => Err(WorldError::State(
+                "a snapshot of another world backend".into(),
+            )),
+        }
+    }
+}
+
+/// What one runner thread drives: its world, its three policies, and the
+/// Python worker behind any of them (restarted when it fails).
+pub struct Backends {
+    /// The environment.
+    pub world: World,
+    /// The policies.
+    pub actors: Actors,
+    /// The thread's worker, when a backend lives in Python.
+    pub worker: Option<SharedWorker>,
+}
+
+impl Backends {
+    /// Restarts the thread's worker (a fresh process; the environment and
+    /// the policies are opened and loaded again). `false` when there is none.
+    pub fn restart(&self) -> Result<bool> {
+        match &self.worker {
+            Some(w) => {
+                lock_worker(w).restart()?;
+                Ok(true)
+            }
+            None => Ok(false),
+        }
+    }
+}
+
+fn lock_worker(w: &SharedWorker) -> std::sync::MutexGuard<'_, Worker> {
+    w.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The Python interpreter for workers: `[workers] python`, `$AEGIS_WORKER_PYTHON`,
+/// `.venv/bin/python` in the current directory or beside the checkout the
+/// binary was built in, else `python3`.
+pub fn worker_python(configured: &str) -> PathBuf {
+    if !configured.is_empty() {
+        return PathBuf::from(configured);
+    }
+    if let Some(p) = std::env::var_os("AEGIS_WORKER_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let local = PathBuf::from(".venv/bin/python");
+    if local.is_file() {
+        return local;
+    }
+    // target/release/aegis → the checkout's .venv.
+    if let Ok(exe) = std::env::current_exe() {
+        if let Some(root) = exe.parent().and_then(Path::parent).and_then(Path::parent) {
+            let p = root.join(".venv/bin/python");
+            if p.is_file() {
+                return p;
+            }
+        }
+    }
+    PathBuf::from("python3")
+}
+
+impl RunDir {
+    /// Whether any backend of this run lives in a Python worker.
+    pub fn needs_worker(&self) -> bool {
+        self.config.world.backend != WorldBackend::Embedded
+            || self
+                .config
+                .policies
+                .roles()
+                .iter()
+                .any(|(_, p)| p.backend() == PolicyBackend::Lerobot)
+    }
+
+    /// The world, the policies and the worker of runner thread `index`.
+    pub fn backends(&self, index: usize) -> Result<Backends> {
+        let worker = if self.needs_worker() {
+            let w = &self.config.workers;
+            let spec = WorkerSpec {
+                name: format!("worker {index}"),
+                python: worker_python(&w.python),
+                args: vec!["-m".into(), "aegis_reflex.worker".into()],
+                env: vec![
+                    ("PYTHONUNBUFFERED".into(), "1".into()),
+                    (
+                        "AEGIS_TORCH_THREADS".into(),
+                        std::env::var("AEGIS_TORCH_THREADS").unwrap_or_else(|_| "1".into()),
+                    ),
+                ],
+                log: self
+                    .root
+                    .join("workers")
+                    .join(format!("worker-{index}.log")),
+                timeout: Duration::from_secs_f64(w.timeout_s),
+                startup_timeout: Duration::from_secs_f64(w.startup_timeout_s),
+            };
+            Some(Arc::new(Mutex::new(Worker::start(spec)?)))
+        } else {
+            None
+        };
+        let world = match self.config.world.backend {
+            WorldBackend::Embedded => World::Embedded(Box::new(Tabletop::new())),
+            WorldBackend::Libero => {
+                let w = &self.config.world;
+                let settings = map(vec![
+                    ("backend", Value::from("libero")),
+                    ("suite", Value::from(w.suite.as_str())),
+                    ("resolution", Value::from(w.resolution as u64)),
+                    // Policies read images only at chunk boundaries.
+                    ("render_every", Value::from(self.config.gate.chunk as u64)),
+                ]);
+                let env = WorkerEnv::open(
+                    worker.clone().expect("a LIBERO world has a worker"),
+                    settings,
+                    w.max_steps,
+                )?;
+                let live: Vec<(String, String)> = env
+                    .info()
+                    .tasks
+                    .iter()
+                    .map(|t| (t.0.clone(), t.1.clone()))
+                    .collect();
+                self.catalog.check(&live)?;
+                World::Worker(Box::new(env))
+            }
+        };
+        let p = &self.config.policies;
+        let actors = Actors {
+            weak: self.policy("weak", &p.weak, Recipe::Weak, worker.as_ref())?,
+            strong: self.policy("strong", &p.strong, Recipe::Strong, worker.as_ref())?,
+            second: self.policy(
+                "second_strong",
+                &p.second_strong,
+                Recipe::SecondStrong,
+                worker.as_ref(),
+            )?,
+        };
+        Ok(Backends {
+            world,
+            actors,
+            worker,
+        })
+    }
+
+    fn policy(
+        &self,
+        role: &str,
+        spec: &PolicySpec,
+        recipe: Recipe,
+        worker: Option<&SharedWorker>,
+    ) -> Result<Box<dyn Policy + Send>> {
+        if let Some(path) = spec.embedded_path() {
+            return Ok(if path == "shipped" {
+                aegis_policy::shipped::load(recipe)?
+            } else {
+                aegis_policy::saved::load(Path::new(path))?
+            });
+        }
+        let PolicySpec::Table(t) = spec else {
+            unreachable!("an embedded spec has a path")
+        };
+        match t.backend {
+            PolicyBackend::Lerobot => {
+                let worker = worker.expect("a LeRobot policy has a worker").clone();
+                let mut settings = vec![
+                    ("path", Value::from(t.path.as_str())),
+                    (
+                        "device",
+                        Value::from(if t.device.is_empty() {
+                            "cpu"
+                        } else {
+                            t.device.as_str()
+                        }),
+                    ),
+                    ("random_weights", Value::from(t.random_weights)),
+                ];
+                if t.n_action_steps > 0 {
+                    settings.push(("n_action_steps", Value::from(t.n_action_steps as u64)));
+                }
+                let policy = WorkerPolicy::load(worker, role, map(settings))?;
+                let p = policy.info().chunk_len;
+                if p < self.config.gate.chunk {
+                    return Err(RunnerError::Order(format!(
+                        "policies.{role}: {} hands over chunks of {p} actions, fewer than gate.chunk = {}",
+                        t.path, self.config.gate.chunk
+                    )));
+                }
+                Ok(Box::new(policy))
+            }
+            PolicyBackend::Openpi => Err(RunnerError::Order(format!(
+                "policies.{role}: the openpi client is not built yet"
+            ))),
+            PolicyBackend::Embedded => unreachable!("handled above"),
+        }
+    }
+}
+
+/// The weights hash recorded for a policy that runs outside this process:
+/// a LeRobot policy's `model.safetensors` (a local directory, or the hub id's
+/// snapshot in the Hugging Face cache), `random:` and the hash of its
+/// `config.json` for random weights, and `remote` for an openpi server, whose
+/// checkpoint the client cannot see.
+pub(crate) fn worker_weights_hash(run: &RunDir, role: &str) -> Result<String> {
+    let spec = run
+        .config
+        .policies
+        .roles()
+        .into_iter()
+        .find(|(r, _)| *r == role)
+        .map(|(_, s)| s.clone())
+        .ok_or_else(|| RunnerError::Order(format!("no policy role {role}")))?;
+    let PolicySpec::Table(t) = spec else {
+        return Err(RunnerError::Order(format!(
+            "policies.{role} is an embedded policy"
+        )));
+    };
+    match t.backend {
+        crate::config::PolicyBackend::Openpi => Ok(format!("remote ({})", t.url)),
+        _ => {
+            let dir = pretrained_dir(&t).ok_or_else(|| {
+                RunnerError::Order(format!(
+                    "policies.{role}.path: {:?} is neither a directory nor a model in the Hugging Face cache ({}); \
+                     download it first (`hf download {}`) or give a local directory",
+                    t.path,
+                    hub_cache().display(),
+                    t.path
+                ))
+            })?;
+            if t.random_weights {
+                let config = dir.join("config.json");
+                let bytes = std::fs::read(&config).map_err(|e| RunnerError::io(&config, e))?;
+                Ok(format!("random:{}", hex(&Sha256::digest(bytes))))
+            } else {
+                let weights = dir.join("model.safetensors");
+                let bytes = std::fs::read(&weights).map_err(|e| RunnerError::io(&weights, e))?;
+                Ok(hex(&Sha256::digest(bytes)))
+            }
+        }
+    }
+}
+
+/// The Hugging Face hub cache: `HF_HUB_CACHE`, `HF_HOME/hub`, or `~/.cache/huggingface/hub`.
+fn hub_cache() -> PathBuf {
+    if let Some(p) = std::env::var_os("HF_HUB_CACHE") {
+        return PathBuf::from(p);
+    }
+    if let Some(p) = std::env::var_os("HF_HOME") {
+        return PathBuf::from(p).join("hub");
+    }
+    let home = std::env::var_os("HOME").unwrap_or_default();
+    PathBuf::from(home).join(".cache/huggingface/hub")
+}
+
+/// A LeRobot policy's directory: `path` itself, or the snapshot of hub id
+/// `path` that the cache's `refs/main` names.
+fn pretrained_dir(t: &PolicyTable) -> Option<PathBuf> {
+    let local = PathBuf::from(&t.path);
+    if local.is_dir() {
+        return Some(local);
+    }
+    let repo = hub_cache().join(format!("models--{}", t.path.replace('/', "--")));
+    let rev = std::fs::read_to_string(repo.join("refs/main")).ok()?;
+    let snap = repo.join("snapshots").join(rev.trim());
+    snap.is_dir().then_some(snap)
+}
