@@ -55,6 +55,9 @@ if [[ ! -x "$venv/bin/python" ]]; then
 fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check uv==0.13.15
 "$venv/bin/uv" pip install --quiet --python "$venv/bin/python" -r "$req"
+# openpi's client package, for its msgpack_numpy in the openpi client's test server. Without its
+# dependencies: it pins numpy < 2, which it does not need (it uses only ndarray and dtype).
+"$venv/bin/uv" pip install --quiet --python "$venv/bin/python" --no-deps openpi-client==0.1.2
 echo "$want" > "$stamp"
 echo "setup-python: installed python/requirements-dev.txt into $venv:"
 "$venv/bin/uv" pip list --python "$venv/bin/python" 2>/dev/null \

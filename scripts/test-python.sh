@@ -31,5 +31,7 @@ rm -rf "$fresh"
 echo "test-python: installed it into a fresh $fresh"
 # From outside the source tree, so that `import aegis_reflex` is the installed wheel.
 cd "$fresh"
+# LIBERO's verified assets and init states are those setup-libero.sh put into .venv.
+AEGIS_LIBERO_HOME="$venv/share/aegis/libero" HF_HUB_OFFLINE=1 \
 AEGIS_BIN="$root/target/release/aegis" "$fresh/bin/python" -m pytest -p no:cacheprovider \
     "$root/python/tests" "$@"

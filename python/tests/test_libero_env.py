@@ -131,7 +131,7 @@ def test_step_validates_the_action(env: LiberoEnv) -> None:
         env.step(np.zeros(6, dtype=np.float32))
     with pytest.raises(ValueError, match=r"shape \(7,\)"):
         env.step(np.zeros((1, 7), dtype=np.float32))
-    for i, bad in [(3, math.nan), (5, math.inf), (0, -math.inf), (6, 1.5), (2, -1.01)]:
+    for i, bad in [(3, math.nan), (5, math.inf), (0, -math.inf)]:
         a = ok.copy()
         a[i] = bad
         with pytest.raises(ValueError, match=rf"action\[{i}\]"):

@@ -116,9 +116,15 @@ impl WorkerEnv {
                     .collect::<Vec<_>>()
             )));
         }
+        // Images come only on the steps the worker renders (every chunk
+        // boundary): an observation has every camera or none.
+        let given = match wire::get(v, "images") {
+            None | Some(Value::Nil) => None,
+            Some(Value::Map(m)) if m.is_empty() => None,
+            Some(m) => Some(m),
+        };
         let mut images = Vec::with_capacity(self.info.cameras.len());
-        let given = wire::get(v, "images");
-        for name in &self.info.cameras {
+        for name in given.iter().flat_map(|_| &self.info.cameras) {
             let a = given
                 .and_then(|m| wire::get(m, name))
                 .ok_or_else(|| bad(format!("an observation without camera `{name}`")))?;

@@ -8,9 +8,11 @@
 //! [`aegis_world::Environment`] (LIBERO in MuJoCo), [`WorkerPolicy`] an
 //! [`aegis_policy::Policy`] (a LeRobot policy, its sampling noise drawn here
 //! from the keyed streams and its tapped layer's captures sent back whole, so
-//! that pooling happens in Rust with the gate's pooler).
+//! that pooling happens in Rust with the gate's pooler). [`OpenpiPolicy`] is
+//! a client of an openpi policy server the user started (websocket, msgpack).
 
 mod env;
+mod openpi;
 mod policy;
 mod process;
 pub mod wire;
@@ -19,6 +21,7 @@ use std::path::Path;
 use std::sync::{Arc, Mutex};
 
 pub use env::{EnvInfo, WorkerEnv, WorkerSnapshot};
+pub use openpi::OpenpiPolicy;
 pub use policy::{PolicyInfo, WorkerPolicy};
 pub use process::{Worker, WorkerSpec};
 

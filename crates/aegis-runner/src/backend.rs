@@ -19,6 +19,9 @@ use crate::episode::Actors;
 use crate::error::{Result, RunnerError};
 use crate::protocol::RunDir;
 
+/// LIBERO's action length (OSC_POSE deltas and the gripper).
+const LIBERO_ACTION_DIM: usize = 7;
+
 /// The environment of one runner thread.
 pub enum World {
     /// The embedded tabletop.
@@ -277,9 +280,21 @@ impl RunDir {
                 }
                 Ok(Box::new(policy))
             }
-            PolicyBackend::Openpi => Err(RunnerError::Order(format!(
-                "policies.{role}: the openpi client is not built yet"
-            ))),
+            PolicyBackend::Openpi => {
+                let chunk = if t.n_action_steps > 0 {
+                    t.n_action_steps
+                } else {
+                    self.config.gate.chunk
+                };
+                let policy = aegis_bridge::OpenpiPolicy::connect(
+                    role,
+                    &t.url,
+                    chunk,
+                    LIBERO_ACTION_DIM,
+                    Duration::from_secs_f64(self.config.workers.timeout_s),
+                )?;
+                Ok(Box::new(policy))
+            }
             PolicyBackend::Embedded => unreachable!("handled above"),
         }
     }

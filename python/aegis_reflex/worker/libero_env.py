@@ -485,8 +485,9 @@ def _check_action(action: Any) -> np.ndarray:
     for i, v in enumerate(a.tolist()):
         if not math.isfinite(v):
             raise ValueError(f"action[{i}] is {v}: actions must be finite")
-        if not -1.0 <= v <= 1.0:
-            raise ValueError(f"action[{i}] = {v} is outside [-1, 1]")
+    # Out-of-range entries go to robosuite as they are: its OSC controller clips its input to
+    # [-1, 1] (Controller.scale_action) and the gripper reads only the sign, exactly as in
+    # LeRobot's LIBERO evaluation, which does not clip either.
     return a
 
 

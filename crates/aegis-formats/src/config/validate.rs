@@ -330,10 +330,10 @@ impl RunConfig {
                                     "is \"openpi\", whose server returns actions but no activations; the weak policy needs its tapped layer (use backend = \"lerobot\")".into(),
                                 ));
                             }
-                            if !(t.url.starts_with("ws://") || t.url.starts_with("wss://")) {
+                            if !t.url.starts_with("ws://") {
                                 return Err(bad(
                                     &format!("{field}.url"),
-                                    format!("is {:?}; it must be ws://host:port or wss://host:port, a policy server you started", t.url),
+                                    format!("is {:?}; it must be ws://host:port, a policy server you started (for a remote host, tunnel it over ssh)", t.url),
                                 ));
                             }
                             if !t.path.is_empty() || !t.device.is_empty() || t.random_weights {
