@@ -568,3 +568,63 @@ fn a_bad_output_path_is_refused_before_any_work() {
     );
     assert_one_line_error(&out, &["nowhere/d.json", "does not exist"]);
 }
+
+#[test]
+fn world_list_of_the_libero_configurations_shows_the_official_tasks_and_the_episode_cap() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for (config, cap) in [
+        ("examples/libero/smoke.toml", 40),
+        ("examples/libero/paper.toml", 280),
+    ] {
+        let path = root.join(config);
+        let out = aegis(
+            &[
+                "world",
+                "list",
+                "--config",
+                path.to_str().unwrap(),
+                "--json",
+            ],
+            dir.path(),
+        );
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let tasks: Value = serde_json::from_slice(&out.stdout).unwrap();
+        let tasks = tasks.as_array().unwrap();
+        assert_eq!(tasks.len(), 10, "{config}");
+        assert_eq!(
+            tasks[3]["name"],
+            "pick_up_the_black_bowl_on_the_cookie_box_and_place_it_on_the_plate"
+        );
+        assert_eq!(
+            tasks[4]["instruction"],
+            "pick up the black bowl in the top drawer of the wooden cabinet and place it on the plate"
+        );
+        for t in tasks {
+            assert_eq!(t["horizon"], 280, "{config}: the benchmark's horizon");
+            assert_eq!(t["episode_steps"], cap, "{config}: the run's episode cap");
+            assert!(t.get("relation").is_none());
+        }
+    }
+    // A bad backend table is an error naming the field and the file.
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(
+        &bad,
+        "[world]\nbackend = \"libero\"\n[policies.weak]\nbackend = \"lerobot\"\n",
+    )
+    .unwrap();
+    let out = aegis(
+        &["world", "list", "--config", bad.to_str().unwrap()],
+        dir.path(),
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("bad.toml") && err.contains("policies.weak.path"),
+        "{err}"
+    );
+}

@@ -67,7 +67,8 @@ def _unpack_hook(obj: dict[Any, Any]) -> Any:
             raise ValueError(
                 f"an array of shape {shape} and dtype {dtype} needs {want} bytes, got {len(data)}"
             )
-        return np.frombuffer(data, dtype=dtype).reshape(shape)
+        # A writable copy: numpy, torch and MuJoCo calls may write into what they are given.
+        return np.frombuffer(data, dtype=dtype).reshape(shape).copy()
     return obj
 
 
@@ -77,7 +78,7 @@ def pack(value: Any) -> bytes:
 
 
 def unpack(data: bytes) -> Any:
-    """The value ``pack`` wrote; arrays come back read-only, without a copy."""
+    """The value ``pack`` wrote; arrays come back as writable copies."""
     return msgpack.unpackb(data, object_hook=_unpack_hook, raw=False, strict_map_key=False)
 
 

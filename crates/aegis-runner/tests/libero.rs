@@ -1,0 +1,242 @@
+//! The runner on the real benchmark, on a CPU: LIBERO-Spatial in MuJoCo in a
+//! Python worker, a tiny random-weight SmolVLA built offline by LeRobot in
+//! every policy role (python/tests/fixtures/tiny_smolvla.py), driven through
+//! `RunDir::backends` and `episode::run` exactly as the protocol drives them.
+//! Needs the Python environment with LIBERO's verified assets
+//! (scripts/setup-python.sh) and the package installed in it
+//! (scripts/install-package.sh); `scripts/test.sh` runs these with
+//! `--include-ignored`.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use aegis_gate::{
+    CostUnits, FaultPolicy, Gate, GateConfig, PoolingMode, Probe, ProbeMeta, ProbeParams,
+    ThresholdTable,
+};
+use aegis_runner::backend::Backends;
+use aegis_runner::episode::{self, Control, Job};
+use aegis_runner::{ArmKind, RunConfig, RunDir};
+use aegis_world::Environment;
+
+const LAYER: &str = "model.vlm_with_expert.lm_expert.layers.3.self_attn.o_proj";
+const HORIZON: usize = 40;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn python() -> PathBuf {
+    match std::env::var_os("AEGIS_WORKER_PYTHON") {
+        Some(p) => p.into(),
+        None => root().join(".venv/bin/python"),
+    }
+}
+
+/// The tiny SmolVLA, built once per test process.
+fn model() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("aegis-libero-test-{}", std::process::id()));
+        let out = std::process::Command::new(python())
+            .arg(root().join("python/tests/fixtures/tiny_smolvla.py"))
+            .arg(&dir)
+            .env("HF_HUB_OFFLINE", "1")
+            .output()
+            .expect("the Python environment (scripts/setup-python.sh)");
+        assert!(
+            out.status.success(),
+            "building the tiny SmolVLA failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        dir.join("policy")
+    })
+}
+
+/// examples/libero/smoke.toml with the model built here and this Python.
+fn config() -> RunConfig {
+    let text = std::fs::read_to_string(root().join("examples/libero/smoke.toml"))
+        .unwrap()
+        .replace("target/libero-smoke/tiny/policy", model().to_str().unwrap());
+    let mut c = RunConfig::parse_for(&text, "smoke.toml", aegis_runner::config::limits).unwrap();
+    c.workers.python = python().display().to_string();
+    c
+}
+
+fn backends(dir: &Path) -> (RunDir, Backends) {
+    let run = RunDir::open(dir, Some(config())).unwrap();
+    let b = run.backends(0).unwrap();
+    (run, b)
+}
+
+/// A gate on a fixed table: `upper` everywhere (−∞ fires at the first
+/// eligible boundary, +∞ never).
+fn gate(upper: f32) -> Gate {
+    let cfg = GateConfig {
+        horizon: HORIZON,
+        chunk: 10,
+        hold: 3,
+        t_min_fraction: 0.2,
+        k_max_fraction: 0.05,
+        fault_policy: FaultPolicy::TreatAsInfinite,
+        costs: CostUnits::default(),
+    };
+    let table =
+        ThresholdTable::new(vec![upper; 10], vec![upper.min(0.0); 10], vec![10; 10]).unwrap();
+    Gate::new(cfg, table).unwrap()
+}
+
+fn probe() -> Probe {
+    let d = 96;
+    let weight: Vec<f32> = (0..d)
+        .map(|i| ((i * 37 % 17) as f32 - 8.0) * 0.05)
+        .collect();
+    let meta = ProbeMeta {
+        tap: LAYER.into(),
+        pooling: PoolingMode::default(),
+        extra: Default::default(),
+    };
+    Probe::new(d, ProbeParams::Linear { weight, bias: 0.0 }, None, meta).unwrap()
+}
+
+fn job<'a>(
+    arm: ArmKind,
+    gate: &'a Gate,
+    probe: &'a Probe,
+    costs: &'a aegis_runner::config::CostSettings,
+) -> Job<'a> {
+    Job {
+        phase: "main",
+        task: 0,
+        seed: 300_000,
+        draw: 0,
+        arm,
+        alpha: 0.3,
+        sweep: false,
+        stratum: "",
+        gate,
+        probe: Some(probe),
+        layer: LAYER,
+        pooling: PoolingMode::default(),
+        record_features: true,
+        mad_samples: 0,
+        stac_m: 3,
+        costs,
+        control: Control::None,
+    }
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+#[test]
+#[ignore = "needs LIBERO and LeRobot in the Python environment; scripts/test.sh runs it"]
+fn a_and_b_are_bit_identical_up_to_bs_first_fire_on_libero() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (run, mut b) = backends(tmp.path());
+    let (never, always, probe) = (gate(f32::INFINITY), gate(f32::NEG_INFINITY), probe());
+    let costs = &run.config.costs;
+    let a = episode::run(
+        &mut b.world,
+        &mut b.actors,
+        &job(ArmKind::A, &never, &probe, costs),
+    )
+    .unwrap();
+    let bl = episode::run(
+        &mut b.world,
+        &mut b.actors,
+        &job(ArmKind::B, &always, &probe, costs),
+    )
+    .unwrap();
+    assert_eq!(a.steps, HORIZON, "a random policy runs to the cap");
+    assert_eq!(a.fires, 0);
+    assert_eq!(a.feature_dim, 96);
+    // B fires at its first eligible boundary, t = 10 (t_min = 8).
+    assert_eq!(bl.handoff_steps, vec![10]);
+    let until = 10;
+    assert_eq!(
+        bits(&a.signal_trace[..until]),
+        bits(&bl.signal_trace[..until])
+    );
+    assert_eq!(
+        bits(&a.probe[..2]),
+        bits(&bl.probe[..2]),
+        "the weak passes at c = 0, 1"
+    );
+    assert_eq!(bits(&a.features[..2 * 96]), bits(&bl.features[..2 * 96]));
+    assert!(bl.source_is_strong[until] && !bl.source_is_strong[..until].iter().any(|s| *s));
+    // The same episode again gives the same bits: the worker's LIBERO resets
+    // and the policies' keyed noise are reproducible.
+    let again = episode::run(
+        &mut b.world,
+        &mut b.actors,
+        &job(ArmKind::A, &never, &probe, costs),
+    )
+    .unwrap();
+    assert_eq!(bits(&again.probe), bits(&a.probe));
+    assert_eq!(bits(&again.features), bits(&a.features));
+    // Snapshots are the worker's whole state: restore, the same actions, the same states.
+    let w = &mut b.world;
+    w.reset(1, 7).unwrap();
+    for _ in 0..3 {
+        w.step(&[0.2, 0.0, -0.1, 0.0, 0.0, 0.0, -1.0]).unwrap();
+    }
+    let snap = w.snapshot().unwrap();
+    let actions: Vec<[f32; 7]> = (0..5)
+        .map(|i| [0.1 * i as f32, -0.2, 0.3, 0.0, 0.05, 0.0, 1.0])
+        .collect();
+    let first: Vec<Vec<u32>> = actions
+        .iter()
+        .map(|a| bits(&w.step(a).unwrap().observation.state))
+        .collect();
+    w.restore(&snap).unwrap();
+    let second: Vec<Vec<u32>> = actions
+        .iter()
+        .map(|a| bits(&w.step(a).unwrap().observation.state))
+        .collect();
+    assert_eq!(
+        first, second,
+        "restore → the same actions → the same states"
+    );
+}
+
+#[test]
+#[ignore = "needs LIBERO and LeRobot in the Python environment; scripts/test.sh runs it"]
+fn a_worker_killed_mid_episode_is_restarted_and_the_episode_rerun_gives_the_same_log() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (run, mut b) = backends(tmp.path());
+    let (never, probe) = (gate(f32::INFINITY), probe());
+    let costs = &run.config.costs;
+    let j = job(ArmKind::A, &never, &probe, costs);
+    let clean = episode::run(&mut b.world, &mut b.actors, &j).unwrap();
+    // Mid-episode: a few steps in, SIGKILL the worker as an OOM killer would.
+    b.world.reset(0, 300_000).unwrap();
+    b.world.step(&[0.0; 7]).unwrap();
+    let pid = b.worker.as_ref().unwrap().lock().unwrap().pid();
+    unsafe {
+        libc::kill(pid as i32, libc::SIGKILL);
+    }
+    let e = b.world.step(&[0.0; 7]).unwrap_err().to_string();
+    assert!(
+        e.contains("worker 0 died during `env.step`") && e.contains("SIGKILL"),
+        "{e}"
+    );
+    assert!(
+        std::fs::read_to_string(tmp.path().join("workers/worker-0.log"))
+            .unwrap()
+            .contains("aegis worker")
+    );
+    // The runner's recovery: a fresh worker with the environment and the
+    // policies loaded again, and the episode re-run from its start.
+    assert!(b.restart().unwrap());
+    let rerun = episode::run(&mut b.world, &mut b.actors, &j).unwrap();
+    // The logs as written (their NaN signals compare by bits in the file).
+    let (p1, p2) = (tmp.path().join("clean.npz"), tmp.path().join("rerun.npz"));
+    clean.write(&p1).unwrap();
+    rerun.write(&p2).unwrap();
+    assert!(
+        std::fs::read(&p1).unwrap() == std::fs::read(&p2).unwrap(),
+        "the re-run episode's log differs from the uninterrupted one's"
+    );
+}
