@@ -110,6 +110,14 @@ pub struct Backends {
 }
 
 impl Backends {
+    /// Whether the thread's worker process failed (died, hung or answered
+    /// garbage) and must be restarted; an exception it reported is not a failure.
+    pub fn worker_failed(&self) -> bool {
+        self.worker
+            .as_ref()
+            .is_some_and(|w| lock_worker(w).failed().is_some())
+    }
+
     /// Restarts the thread's worker (a fresh process; the environment and
     /// the policies are opened and loaded again). `false` when there is none.
     pub fn restart(&self) -> Result<bool> {

@@ -227,6 +227,10 @@ fn a_worker_killed_mid_episode_is_restarted_and_the_episode_rerun_gives_the_same
             .unwrap()
             .contains("aegis worker")
     );
+    assert!(
+        b.worker_failed(),
+        "a dead worker counts as failed, so the runner restarts it"
+    );
     // The runner's recovery: a fresh worker with the environment and the
     // policies loaded again, and the episode re-run from its start.
     assert!(b.restart().unwrap());

@@ -209,15 +209,14 @@ pub(super) fn run_owed(
                 control,
             };
             let t0 = std::time::Instant::now();
-            // A failed worker is restarted and the episode re-run from its start,
-            // so no partial episode is ever logged.
+            // A worker that died, hung or garbled its answer is restarted and the
+            // episode re-run from its start, so no partial episode is ever logged.
+            // An exception the worker raised and reported is the episode's error.
             let mut attempt = 0;
             let log = loop {
                 match episode::run(&mut backends.world, &mut backends.actors, &job) {
                     Ok(log) => break log,
-                    Err(e)
-                        if backends.worker.is_some() && attempt < run.config.workers.restarts =>
-                    {
+                    Err(e) if backends.worker_failed() && attempt < run.config.workers.restarts => {
                         attempt += 1;
                         progress.note(&format!(
                             "{} on {} seed {}: {e}\nrestarting the worker and re-running the episode from its start (attempt {} of {})",
