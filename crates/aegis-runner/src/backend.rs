@@ -12,12 +12,11 @@ use aegis_policy::recipes::Recipe;
 use aegis_policy::Policy;
 use aegis_world::{Environment, Observation, Step, Tabletop, WorldError};
 use rmpv::Value;
-use sha2::{Digest, Sha256};
 
-use crate::config::{hex, PolicyBackend, PolicySpec, PolicyTable, WorldBackend};
+use crate::config::{PolicyBackend, PolicySpec, PolicyTable, WorldBackend};
 use crate::episode::Actors;
 use crate::error::{Result, RunnerError};
-use crate::protocol::RunDir;
+use crate::protocol::{sha256_file, RunDir};
 
 /// LIBERO's action length (OSC_POSE deltas and the gripper).
 const LIBERO_ACTION_DIM: usize = 7;
@@ -340,13 +339,9 @@ pub(crate) fn worker_weights_hash(run: &RunDir, role: &str) -> Result<String> {
                 ))
             })?;
             if t.random_weights {
-                let config = dir.join("config.json");
-                let bytes = std::fs::read(&config).map_err(|e| RunnerError::io(&config, e))?;
-                Ok(format!("random:{}", hex(&Sha256::digest(bytes))))
+                Ok(format!("random:{}", sha256_file(&dir.join("config.json"))?))
             } else {
-                let weights = dir.join("model.safetensors");
-                let bytes = std::fs::read(&weights).map_err(|e| RunnerError::io(&weights, e))?;
-                Ok(hex(&Sha256::digest(bytes)))
+                sha256_file(&dir.join("model.safetensors"))
             }
         }
     }

@@ -22,9 +22,12 @@ pub(super) fn write_json(path: &Path, v: &Value) -> Result<()> {
     )
 }
 
-pub(super) fn sha256_file(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path).map_err(|e| RunnerError::io(path, e))?;
-    Ok(hex(&Sha256::digest(&bytes)))
+/// SHA-256 of a file, read in pieces (weights files run to gigabytes).
+pub(crate) fn sha256_file(path: &Path) -> Result<String> {
+    let mut file = std::fs::File::open(path).map_err(|e| RunnerError::io(path, e))?;
+    let mut hasher = Sha256::new();
+    std::io::copy(&mut file, &mut hasher).map_err(|e| RunnerError::io(path, e))?;
+    Ok(hex(&hasher.finalize()))
 }
 
 /// The host name, for the run record.
