@@ -332,13 +332,34 @@ pub fn collect(args: RunArgs) -> Result<()> {
 
 fn print_probe(report: &Value) {
     let t = &report["test"];
+    let (what, counts) = match report["source"]["pretrained"].as_str() {
+        Some(src) => (
+            format!("pretrained probe {src}: collect"),
+            format!(
+                "{} failing / {} successful collect trajectories, all held out",
+                t["positives"], t["negatives"]
+            ),
+        ),
+        None => (
+            "test-split".to_string(),
+            format!(
+                "{} failing / {} successful trajectories",
+                t["positives"], t["negatives"]
+            ),
+        ),
+    };
+    let auc = match (
+        t["early_auroc"].as_f64(),
+        t["delong_ci"][0].as_f64(),
+        t["delong_ci"][1].as_f64(),
+    ) {
+        (Some(a), Some(lo), Some(hi)) => {
+            format!("{a:.3} (DeLong 95% CI {lo:.3}–{hi:.3}, {counts})")
+        }
+        _ => format!("undefined ({counts})"),
+    };
     eprintln!(
-        "probe: test-split early-window AUROC {:.3} (DeLong 95% CI {:.3}–{:.3}, {} failing / {} successful trajectories); {}",
-        t["early_auroc"].as_f64().unwrap_or(f64::NAN),
-        t["delong_ci"][0].as_f64().unwrap_or(f64::NAN),
-        t["delong_ci"][1].as_f64().unwrap_or(f64::NAN),
-        t["positives"],
-        t["negatives"],
+        "probe: {what} early-window AUROC {auc}; {}",
         report["precondition"]["verdict"].as_str().unwrap_or("")
     );
 }
@@ -363,9 +384,12 @@ pub fn calibrate_phase(dir: &Path) -> Result<()> {
 fn print_calibration(report: &Value, run: &RunDir) {
     let alpha = format!("{}", run.config.gate.alpha);
     let a = &report["alphas"][&alpha];
+    let source = match report["source"]["pretrained"].as_str() {
+        Some(src) => format!("pretrained thresholds {src}"),
+        None => format!("{} scores", report["calibration_scores"]),
+    };
     eprintln!(
-        "calibrate: {} scores; strata {}; realised false-trigger rate at α = {alpha}: {}",
-        report["calibration_scores"],
+        "calibrate: {source}; strata {}; realised false-trigger rate at α = {alpha}: {}",
         a["stratum_source"],
         a["false_trigger_rate"]["rate"]
             .as_f64()

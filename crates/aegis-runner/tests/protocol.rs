@@ -754,3 +754,140 @@ fn a_configuration_built_in_code_is_checked_when_the_run_directory_opens() {
     // Nothing was written for the refused configuration.
     assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
 }
+
+fn sha256_hex(path: &Path) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(std::fs::read(path).unwrap())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// A run that deploys a gate built elsewhere (`probe.pretrained`,
+/// `gate.thresholds`): here the fixture's own probe and thresholds, copied
+/// out as a researcher would ship them.
+fn pretrained_run(dir: &Path, edit: impl FnOnce(&mut RunConfig, &Path)) -> RunDir {
+    let f = fixture();
+    let gate = dir.join("gate");
+    std::fs::create_dir_all(&gate).unwrap();
+    for name in ["probe.safetensors", "probe.json"] {
+        std::fs::copy(f.frozen.join("probe").join(name), gate.join(name)).unwrap();
+    }
+    std::fs::copy(
+        f.frozen.join("calibrate/thresholds.json"),
+        gate.join("thresholds.json"),
+    )
+    .unwrap();
+    let mut c = config();
+    c.arms.alpha_sweep.clear();
+    c.probe.pretrained = Some(gate.join("probe.safetensors").display().to_string());
+    c.probe.pretrained_sha256 = Some(sha256_hex(&gate.join("probe.safetensors")));
+    c.gate.thresholds = Some(gate.join("thresholds.json").display().to_string());
+    c.gate.thresholds_sha256 = Some(sha256_hex(&gate.join("thresholds.json")));
+    edit(&mut c, &gate);
+    let run_dir = dir.join("run");
+    // The fixture's pilot and collect episodes: the same seeds on the same world.
+    for phase in ["pilot", "collect"] {
+        copy_dir(&f.frozen.join(phase), &run_dir.join(phase));
+    }
+    RunDir::open(&run_dir, Some(c)).unwrap()
+}
+
+#[test]
+fn a_pretrained_probe_and_thresholds_are_checked_deployed_and_recorded_in_the_plan() {
+    let f = fixture();
+    let dir = tempfile::tempdir().unwrap();
+    let run = pretrained_run(dir.path(), |_, _| {});
+    let source = run.config.probe.pretrained.clone().unwrap();
+    let report = protocol::probe_train(&run, &Silent).unwrap();
+    // The deployed copy scores exactly as the source probe.
+    let original = aegis_gate::Probe::load(&source).unwrap();
+    let deployed =
+        aegis_gate::Probe::load(run.phase_dir("probe").join("probe.safetensors")).unwrap();
+    let collect = protocol::collect_logs(&run).unwrap();
+    for l in &collect {
+        assert_eq!(
+            bits(&original.score_batch(&l.features).unwrap()),
+            bits(&deployed.score_batch(&l.features).unwrap())
+        );
+    }
+    assert_eq!(
+        report["source"]["sha256"].as_str(),
+        run.config.probe.pretrained_sha256.as_deref()
+    );
+    assert_eq!(report["training"], serde_json::Value::Null);
+    // Every collect trajectory is the pretrained probe's test set.
+    assert_eq!(report["split"]["test"].as_u64(), Some(collect.len() as u64));
+    let (pos, neg) = (
+        report["test"]["positives"].as_u64().unwrap(),
+        report["test"]["negatives"].as_u64().unwrap(),
+    );
+    assert_eq!(pos + neg, collect.len() as u64);
+    assert_eq!(pos, collect.iter().filter(|l| !l.success).count() as u64);
+    let auc = report["test"]["early_auroc"].as_f64().unwrap();
+    let [lo, hi] = [0, 1].map(|i| report["test"]["delong_ci"][i].as_f64().unwrap());
+    assert!(lo <= auc && auc <= hi, "{auc} [{lo}, {hi}]");
+
+    // The thresholds are deployed unchanged; their false-trigger rate is measured.
+    let cal = protocol::calibrate(&run).unwrap();
+    let read = |p: PathBuf| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    let given = read(f.frozen.join("calibrate/thresholds.json"));
+    let deployed = read(run.phase_dir("calibrate").join("thresholds.json"));
+    assert_eq!(given["tables"], deployed["tables"]);
+    assert_eq!(given["alpha"], deployed["alpha"]);
+    assert!(deployed["false_trigger_rate"]["steps"].as_u64().unwrap() > 0);
+    assert_eq!(
+        cal["source"]["sha256"].as_str(),
+        run.config.gate.thresholds_sha256.as_deref()
+    );
+
+    // The plan names both sources and the hashes they were imported with.
+    protocol::prereg_freeze(&run, None).unwrap();
+    let plan = std::fs::read_to_string(run.root.join(protocol::PREREG_FILE)).unwrap();
+    for line in [
+        format!("probe_source = \"pretrained: {source}\""),
+        format!(
+            "probe_source_sha256 = \"{}\"",
+            run.config.probe.pretrained_sha256.as_deref().unwrap()
+        ),
+        format!(
+            "thresholds_source_sha256 = \"{}\"",
+            run.config.gate.thresholds_sha256.as_deref().unwrap()
+        ),
+    ] {
+        assert!(plan.contains(&line), "{line} not in the plan:\n{plan}");
+    }
+    protocol::check_prereg(&run).unwrap();
+}
+
+#[test]
+fn a_pretrained_gate_that_does_not_fit_the_run_is_refused_naming_the_field() {
+    let cases: [(&str, fn(&mut RunConfig, &Path)); 4] = [
+        ("probe.pretrained_sha256", |c, _| {
+            c.probe.pretrained_sha256 = Some("0".repeat(64));
+        }),
+        ("probe.layer", |c, _| {
+            c.probe.layer = "another.layer".into();
+        }),
+        ("gate.alpha", |c, _| {
+            c.gate.alpha = 0.25;
+        }),
+        ("gate.thresholds_sha256", |c, _| {
+            c.gate.thresholds_sha256 = Some("f".repeat(64));
+        }),
+    ];
+    for (field, edit) in cases {
+        let dir = tempfile::tempdir().unwrap();
+        let run = pretrained_run(dir.path(), edit);
+        let err = protocol::probe_train(&run, &Silent)
+            .and_then(|_| protocol::calibrate(&run))
+            .expect_err(field)
+            .to_string();
+        assert!(err.contains(field), "{field} not in: {err}");
+        if field.starts_with("probe") {
+            assert!(!run.phase_dir("probe").join("probe.safetensors").exists());
+        }
+    }
+}

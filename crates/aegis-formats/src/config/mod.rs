@@ -119,6 +119,15 @@ pub struct GateSettings {
     pub n_min: usize,
     /// What a non-finite score does.
     pub fault_policy: FaultSetting,
+    /// A threshold file calibrated elsewhere (`aegis calibrate`,
+    /// `aegis_reflex.calibrate`, or by hand; docs/formats.md §2) to use instead
+    /// of calibrating on this run's collect episodes. Needs `probe.pretrained`:
+    /// thresholds belong to the probe whose scores they were calibrated on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub thresholds: Option<String>,
+    /// The SHA-256 the threshold file must have (checked when given).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub thresholds_sha256: Option<String>,
 }
 
 impl Default for GateSettings {
@@ -136,6 +145,8 @@ impl Default for GateSettings {
             chunk: g.chunk,
             n_min: 0,
             fault_policy: FaultSetting::Infinite,
+            thresholds: None,
+            thresholds_sha256: None,
         }
     }
 }
@@ -177,6 +188,16 @@ pub struct ProbeSettings {
     pub live_floor: f64,
     /// The pre-registered precondition band for the test-split AUROC (K1 otherwise).
     pub auroc_band: f64,
+    /// A probe built elsewhere (its `.safetensors` file, with the `.json`
+    /// sidecar beside it; docs/formats.md §1) to deploy instead of training
+    /// one on this run's collect episodes. Its `d` and tap must match the
+    /// collect features; every collect trajectory then serves as its test set.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pretrained: Option<String>,
+    /// The SHA-256 the pretrained probe's `.safetensors` file must have
+    /// (checked when given).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pretrained_sha256: Option<String>,
 }
 
 impl Default for ProbeSettings {
@@ -193,6 +214,8 @@ impl Default for ProbeSettings {
             weight_decay: 1e-4,
             live_floor: 1e-3,
             auroc_band: 0.75,
+            pretrained: None,
+            pretrained_sha256: None,
         }
     }
 }

@@ -204,3 +204,48 @@ fn backend_errors_name_the_field() {
     let e = err(&format!("{LIBERO}[workers]\ntimeout_s = 0\n"));
     assert!(e.contains("workers.timeout_s"), "{e}");
 }
+
+#[test]
+fn a_pretrained_gate_is_validated_naming_the_field() {
+    let err = |text: &str| {
+        RunConfig::parse(text, "g.toml", &BACKEND)
+            .unwrap_err()
+            .to_string()
+    };
+    let probe = "[probe]\npretrained = \"gate/probe.safetensors\"\n";
+    let ok =
+        format!("[arms]\nalpha_sweep = []\n{probe}[gate]\nthresholds = \"gate/thresholds.json\"\n");
+    let c = RunConfig::parse(&ok, "g.toml", &BACKEND).unwrap();
+    assert_eq!(c.gate.thresholds.as_deref(), Some("gate/thresholds.json"));
+    // A pretrained gate moves the configuration's hash; the default keeps its own.
+    assert_ne!(c.hash(), RunConfig::default().hash());
+    // Thresholds belong to one probe's scores: not to a probe trained on this run.
+    let e = err("[arms]\nalpha_sweep = []\n[gate]\nthresholds = \"t.json\"\n");
+    assert!(
+        e.contains("g.toml") && e.contains("gate.thresholds") && e.contains("probe.pretrained"),
+        "{e}"
+    );
+    // One threshold file holds one α: no sweep beside it.
+    let e = err(&format!(
+        "{probe}[gate]\nthresholds = \"t.json\"\n[arms]\nalpha_sweep = [0.05]\n"
+    ));
+    assert!(e.contains("arms.alpha_sweep") && e.contains("one α"), "{e}");
+    let e = err(&format!("{probe}pretrained_sha256 = \"abc\"\n"));
+    assert!(
+        e.contains("probe.pretrained_sha256") && e.contains("64 hexadecimal"),
+        "{e}"
+    );
+    let e = err(&format!(
+        "[gate]\nthresholds_sha256 = \"{}\"\n",
+        "a".repeat(64)
+    ));
+    assert!(
+        e.contains("gate.thresholds_sha256") && e.contains("gate.thresholds is not"),
+        "{e}"
+    );
+    let e = err("[probe]\npretrained = \" \"\n");
+    assert!(
+        e.contains("probe.pretrained") && e.contains("names no file"),
+        "{e}"
+    );
+}

@@ -161,6 +161,49 @@ impl RunConfig {
                 format!("is {}; it must lie in [0.5, 1]", p.auroc_band),
             ));
         }
+        let hex64 = |field: &str, v: &Option<String>| match v {
+            Some(h) if h.len() != 64 || !h.bytes().all(|b| b.is_ascii_hexdigit()) => Err(bad(
+                field,
+                format!("is {h:?}; a SHA-256 is 64 hexadecimal digits"),
+            )),
+            _ => Ok(()),
+        };
+        for (field, path, hash, hash_field) in [
+            (
+                "probe.pretrained",
+                &p.pretrained,
+                &p.pretrained_sha256,
+                "probe.pretrained_sha256",
+            ),
+            (
+                "gate.thresholds",
+                &gs.thresholds,
+                &gs.thresholds_sha256,
+                "gate.thresholds_sha256",
+            ),
+        ] {
+            if path.as_ref().is_some_and(|s| s.trim().is_empty()) {
+                return Err(bad(field, "names no file".into()));
+            }
+            if hash.is_some() && path.is_none() {
+                return Err(bad(hash_field, format!("is set but {field} is not")));
+            }
+            hex64(hash_field, hash)?;
+        }
+        if gs.thresholds.is_some() && p.pretrained.is_none() {
+            return Err(bad(
+                "gate.thresholds",
+                "needs probe.pretrained: thresholds are calibrated on one probe's scores, \
+                 and a probe trained on this run would score differently"
+                    .into(),
+            ));
+        }
+        if gs.thresholds.is_some() && !self.arms.alpha_sweep.is_empty() {
+            return Err(bad(
+                "arms.alpha_sweep",
+                "must be empty when gate.thresholds is set: a threshold file holds one α".into(),
+            ));
+        }
         let a = &self.arms;
         for required in [ArmKind::A, ArmKind::B] {
             if !a.run.contains(&required) {

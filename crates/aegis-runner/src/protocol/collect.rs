@@ -42,7 +42,9 @@ pub(super) fn early_rows(log: &EpisodeLog, window: f64) -> Vec<f32> {
     rows
 }
 
-pub(super) fn collect_logs(run: &RunDir) -> Result<Vec<EpisodeLog>> {
+/// Every collect episode, in the order the phase owes them; an error names
+/// the first one missing.
+pub fn collect_logs(run: &RunDir) -> Result<Vec<EpisodeLog>> {
     let g = &run.config.grid;
     let owed = weak_only_owed(run, g.collect_seed_start, g.n_collect);
     all_present(read_owed(run, "collect", &owed, 0)?, "collect")

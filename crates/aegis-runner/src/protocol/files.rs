@@ -30,6 +30,41 @@ pub(crate) fn sha256_file(path: &Path) -> Result<String> {
     Ok(hex(&hasher.finalize()))
 }
 
+/// A gate file built elsewhere (`probe.pretrained`, `gate.thresholds`): it must
+/// exist and, when the configuration pins one, have that SHA-256. Returns its
+/// SHA-256; errors name the run's configuration and the field.
+pub(super) fn pretrained_file(
+    run: &RunDir,
+    field: &str,
+    source: &str,
+    pinned: Option<&str>,
+    hint: &str,
+) -> Result<String> {
+    let bad = |field: String, message: String| RunnerError::Config {
+        file: run
+            .root
+            .join(super::run_dir::CONFIG_FILE)
+            .display()
+            .to_string(),
+        field,
+        message,
+    };
+    let path = Path::new(source);
+    if !path.is_file() {
+        return Err(bad(field.into(), format!("{source} is not a file{hint}")));
+    }
+    let sha256 = sha256_file(path)?;
+    if let Some(want) = pinned {
+        if !want.eq_ignore_ascii_case(&sha256) {
+            return Err(bad(
+                format!("{field}_sha256"),
+                format!("{source} has SHA-256 {sha256}, not {want}: refusing a file that is not the pinned one"),
+            ));
+        }
+    }
+    Ok(sha256)
+}
+
 /// The host name, for the run record.
 pub fn host_name() -> String {
     std::env::var("HOSTNAME")

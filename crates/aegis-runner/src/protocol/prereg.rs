@@ -35,6 +35,21 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
     }
     s.push_str(&format!("config_sha256 = {:?}\n", c.hash()));
     s.push_str(&format!("probe_sha256 = {probe_hash:?}\nthresholds_sha256 = {thresholds_hash:?}\nstrata_sha256 = {strata_hash:?}\n"));
+    // A gate built elsewhere is part of the plan: where it came from and the
+    // hash of the file as it was imported (the run's copy is hashed above).
+    for (key, src, phase) in [
+        ("probe", &c.probe.pretrained, "probe"),
+        ("thresholds", &c.gate.thresholds, "calibrate"),
+    ] {
+        if let Some(src) = src {
+            let report = read_json(&run.phase_dir(phase).join("report.json"))?;
+            s.push_str(&format!(
+                "{key}_source = {}\n{key}_source_sha256 = {}\n",
+                toml_string(&format!("pretrained: {src}")),
+                toml_string(report["source"]["sha256"].as_str().unwrap_or_default())
+            ));
+        }
+    }
     s.push_str(&format!(
         "tasks = {:?}\nmain_seeds = [{}, {}]\narms = [{}]\nalpha_sweep = {:?}\n",
         c.tasks(&crate::config::limits(c)),

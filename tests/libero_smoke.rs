@@ -1,0 +1,202 @@
+//! The whole protocol on the real benchmark, on a CPU: `aegis run --config
+//! examples/libero/smoke.toml` (LIBERO-Spatial in MuJoCo, 2 tasks × 2 seeds,
+//! episodes capped at 40 steps, a tiny random-weight SmolVLA in every role,
+//! the smoke's fixed gate), once uninterrupted and once with its Python
+//! worker killed with SIGKILL in the middle of the collect phase and again in
+//! the middle of the main factorial. Both runs must end in the same cells.
+//!
+//! Needs the Python environment with LIBERO's verified assets
+//! (scripts/setup-python.sh) and the package installed in it
+//! (scripts/install-package.sh); `scripts/test.sh` runs it with
+//! `--include-ignored`. About four minutes per run with two threads.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn python() -> PathBuf {
+    match std::env::var_os("AEGIS_WORKER_PYTHON") {
+        Some(p) => p.into(),
+        None => root().join(".venv/bin/python"),
+    }
+}
+
+fn fixture(script: &str, out: &Path) {
+    let status = Command::new(python())
+        .arg(root().join("python/tests/fixtures").join(script))
+        .arg(out)
+        .env("HF_HUB_OFFLINE", "1")
+        .stdout(Stdio::null())
+        .status()
+        .expect("the Python environment (scripts/setup-python.sh)");
+    assert!(status.success(), "{script} failed");
+}
+
+/// examples/libero/smoke.toml with the model and the gate built under `base`.
+/// The gate's pinned SHA-256s are kept: the fixture must write the same bytes.
+fn smoke_config(base: &Path) -> PathBuf {
+    fixture("tiny_smolvla.py", &base.join("tiny"));
+    fixture("smoke_gate.py", &base.join("gate"));
+    let text = std::fs::read_to_string(root().join("examples/libero/smoke.toml"))
+        .unwrap()
+        .replace("target/libero-smoke/", &format!("{}/", base.display()));
+    let path = base.join("smoke.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn aegis_run(config: &Path, run: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_aegis"));
+    c.args(["run", "--threads", "2", "--config"])
+        .arg(config)
+        .arg("--run")
+        .arg(run)
+        .env("AEGIS_WORKER_PYTHON", python())
+        .env("HF_HUB_OFFLINE", "1");
+    c
+}
+
+fn count(dir: &Path) -> usize {
+    std::fs::read_dir(dir).map_or(0, |d| d.flatten().count())
+}
+
+/// The live worker processes of `parent` (`python -m aegis_reflex.worker`).
+fn workers(parent: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
+            continue;
+        };
+        // pid (comm) state ppid ...: the comm may hold spaces, so read after ')'.
+        let ppid = stat
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().nth(1))
+            .and_then(|p| p.parse::<u32>().ok());
+        let cmdline = std::fs::read(e.path().join("cmdline")).unwrap_or_default();
+        if ppid == Some(parent) && String::from_utf8_lossy(&cmdline).contains("aegis_reflex.worker")
+        {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+/// Every file under `dir` by relative path.
+fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        out.insert(
+            e.file_name().to_string_lossy().into_owned(),
+            std::fs::read(e.path()).unwrap(),
+        );
+    }
+    out
+}
+
+#[test]
+#[ignore = "needs the LIBERO Python environment (scripts/setup-python.sh); scripts/test.sh runs it"]
+fn the_smoke_run_ends_in_the_report_and_a_killed_worker_changes_no_cell() {
+    let base = tempfile::tempdir().unwrap();
+    let config = smoke_config(base.path());
+
+    // Uninterrupted. Each run has its own parent directory, so its own seed ledger.
+    let a = base.path().join("a/run");
+    let out = aegis_run(&config, &a).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "aegis run failed:\n{stderr}");
+    for f in [
+        "main/cells.csv",
+        "main/scores.csv",
+        "report/summary.json",
+        "report/report.html",
+        "report/confirm-rtr.md",
+    ] {
+        assert!(a.join(f).is_file(), "{f} is missing:\n{stderr}");
+    }
+    // 2 tasks × 2 seeds, all eight arms.
+    let cells = std::fs::read_to_string(a.join("main/cells.csv")).unwrap();
+    assert_eq!(cells.lines().count(), 1 + 4 * 8, "{cells}");
+    for arm in [
+        "A",
+        "B",
+        "C",
+        "D",
+        "always_strong",
+        "helm",
+        "safe",
+        "second_strong",
+    ] {
+        assert!(
+            cells.contains(&format!(",{arm},")),
+            "no {arm} row:\n{cells}"
+        );
+    }
+    let plan = std::fs::read_to_string(a.join("prereg.toml")).unwrap();
+    assert!(plan.contains("probe_source = \"pretrained: "), "{plan}");
+    assert!(plan.contains("world = \"libero\""), "{plan}");
+
+    // Killed twice: once mid-collect, once mid-main.
+    let b = base.path().join("b/run");
+    let mut child = aegis_run(&config, &b)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr_pipe = child.stderr.take().unwrap();
+    let reader = std::thread::spawn(move || std::io::read_to_string(stderr_pipe).unwrap());
+    let start = Instant::now();
+    let mut kills = Vec::new();
+    for (phase, after) in [("collect", 2), ("main", 6)] {
+        let episodes = b.join(phase).join("episodes");
+        loop {
+            assert!(
+                start.elapsed() < Duration::from_secs(1500),
+                "no kill point in {phase}"
+            );
+            assert!(child.try_wait().unwrap().is_none(), "the run ended early");
+            if count(&episodes) >= after {
+                if let Some(pid) = workers(child.id()).first() {
+                    let killed = Command::new("kill")
+                        .args(["-KILL", &pid.to_string()])
+                        .status()
+                        .unwrap();
+                    assert!(killed.success());
+                    kills.push((phase, *pid));
+                    break;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+    let status = child.wait().unwrap();
+    let stderr = reader.join().unwrap();
+    assert!(status.success(), "the killed run failed:\n{stderr}");
+    assert!(
+        stderr.matches("restarting the worker").count() >= kills.len(),
+        "killed {kills:?}, but the run did not say it restarted:\n{stderr}"
+    );
+    for f in ["main/cells.csv", "main/scores.csv", "main/traces.csv"] {
+        assert!(
+            std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(),
+            "{f} differs after the kills {kills:?}"
+        );
+    }
+    for phase in ["collect", "main"] {
+        let (fa, fb) = (
+            files(&a.join(phase).join("episodes")),
+            files(&b.join(phase).join("episodes")),
+        );
+        assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
+        for (name, bytes) in &fa {
+            assert!(bytes == &fb[name], "{phase}/episodes/{name} differs");
+        }
+    }
+}
