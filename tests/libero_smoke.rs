@@ -139,6 +139,14 @@ fn the_smoke_run_ends_in_the_report_and_a_killed_worker_changes_no_cell() {
             "no {arm} row:\n{cells}"
         );
     }
+    // Each role's loaded parameter count beside its [costs] units (0.00125 B).
+    let params: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("workers/parameters.json")).unwrap())
+            .unwrap();
+    for role in ["weak", "strong", "second_strong"] {
+        assert_eq!(params[role]["parameters"], 1_251_552, "{params}");
+        assert_eq!(params[role]["within_5_percent"], true, "{params}");
+    }
     let plan = std::fs::read_to_string(a.join("prereg.toml")).unwrap();
     assert!(plan.contains("probe_source = \"pretrained: "), "{plan}");
     assert!(plan.contains("world = \"libero\""), "{plan}");

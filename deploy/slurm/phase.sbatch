@@ -6,6 +6,8 @@
 #   sbatch --array=0-15 --export=ALL,RUN=/scratch/aegis-run,PHASE=pilot,AEGIS_DEPLOY=$PWD/deploy deploy/slurm/phase.sbatch
 #
 # PHASE is one of: pilot, collect, "main --stage 1", "main --stage 2".
+# Runner threads: AEGIS_THREADS, else the task's CPUs (each thread of a LIBERO
+# run starts its own worker with its own copy of the policies: one per GPU).
 #SBATCH --job-name=aegis-phase
 #SBATCH --cpus-per-task=2
 #SBATCH --mem=4G
@@ -22,4 +24,4 @@ with_main=""
 case "$PHASE" in *"--stage 2"*) with_main=yes;; esac
 "$deploy/prepare-shard.sh" "$RUN" "$shard_dir" $with_main
 # shellcheck disable=SC2086
-"$AEGIS" $PHASE --run "$shard_dir" --threads "${SLURM_CPUS_PER_TASK:-2}" --quiet
+"$AEGIS" $PHASE --run "$shard_dir" --threads "${AEGIS_THREADS:-${SLURM_CPUS_PER_TASK:-2}}" --quiet

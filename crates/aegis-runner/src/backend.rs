@@ -106,6 +106,9 @@ pub struct Backends {
     pub actors: Actors,
     /// The thread's worker, when a backend lives in Python.
     pub worker: Option<SharedWorker>,
+    /// What loading found worth saying: a loaded model whose parameter count
+    /// disagrees with its role's `[costs]` units by more than 5%.
+    pub notes: Vec<String>,
 }
 
 impl Backends {
@@ -225,21 +228,78 @@ impl RunDir {
             }
         };
         let p = &self.config.policies;
+        let mut loaded = Vec::new();
         let actors = Actors {
-            weak: self.policy("weak", &p.weak, Recipe::Weak, worker.as_ref())?,
-            strong: self.policy("strong", &p.strong, Recipe::Strong, worker.as_ref())?,
+            weak: self.policy("weak", &p.weak, Recipe::Weak, worker.as_ref(), &mut loaded)?,
+            strong: self.policy(
+                "strong",
+                &p.strong,
+                Recipe::Strong,
+                worker.as_ref(),
+                &mut loaded,
+            )?,
             second: self.policy(
                 "second_strong",
                 &p.second_strong,
                 Recipe::SecondStrong,
                 worker.as_ref(),
+                &mut loaded,
             )?,
+        };
+        let notes = if loaded.is_empty() {
+            Vec::new()
+        } else {
+            self.record_parameters(index, &loaded)?
         };
         Ok(Backends {
             world,
             actors,
             worker,
+            notes,
         })
+    }
+
+    /// The compute units of a role as `[costs]` gives them (billions of parameters).
+    fn cost_units(&self, role: &str) -> f64 {
+        let c = &self.config.costs;
+        match role {
+            "weak" => c.units.weak,
+            "strong" => c.units.strong,
+            _ => c.second_strong,
+        }
+    }
+
+    /// Compares each loaded model's parameter count with its role's `[costs]`
+    /// units and, on thread 0, records both in `workers/parameters.json`. The
+    /// units stay `[costs]`'s: they are pre-registered before any model loads.
+    fn record_parameters(&self, index: usize, loaded: &[(String, u64)]) -> Result<Vec<String>> {
+        let mut notes = Vec::new();
+        let mut record = serde_json::Map::new();
+        for (role, parameters) in loaded {
+            let billions = *parameters as f64 / 1e9;
+            let units = self.cost_units(role);
+            let agrees = units > 0.0 && (billions / units - 1.0).abs() <= 0.05;
+            if !agrees {
+                notes.push(format!(
+                    "policies.{role}: the loaded model has {parameters} parameters ({billions:.4} B), \
+                     but costs.{role} is {units}; compute units are billions of parameters, \
+                     and the analysis uses costs.{role} as pre-registered"
+                ));
+            }
+            record.insert(
+                role.clone(),
+                serde_json::json!({"parameters": parameters, "billions": billions,
+                                   "costs_units": units, "within_5_percent": agrees}),
+            );
+        }
+        if index == 0 {
+            let path = self.root.join("workers").join("parameters.json");
+            let text = serde_json::to_string_pretty(&serde_json::Value::Object(record))
+                .expect("JSON serialises")
+                + "\n";
+            aegis_fs::write_atomic(&path, text.as_bytes())?;
+        }
+        Ok(notes)
     }
 
     fn policy(
@@ -248,6 +308,7 @@ impl RunDir {
         spec: &PolicySpec,
         recipe: Recipe,
         worker: Option<&SharedWorker>,
+        loaded: &mut Vec<(String, u64)>,
     ) -> Result<Box<dyn Policy + Send>> {
         if let Some(path) = spec.embedded_path() {
             return Ok(if path == "shipped" {
@@ -278,6 +339,7 @@ impl RunDir {
                     settings.push(("n_action_steps", Value::from(t.n_action_steps as u64)));
                 }
                 let policy = WorkerPolicy::load(worker, role, map(settings))?;
+                loaded.push((role.to_string(), policy.info().parameters));
                 let p = policy.info().chunk_len;
                 if p < self.config.gate.chunk {
                     return Err(RunnerError::Order(format!(

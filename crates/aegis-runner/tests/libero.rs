@@ -64,7 +64,13 @@ fn config() -> RunConfig {
 }
 
 fn backends(dir: &Path) -> (RunDir, Backends) {
-    let run = RunDir::open(dir, Some(config())).unwrap();
+    backends_with(dir, |_| {})
+}
+
+fn backends_with(dir: &Path, edit: impl FnOnce(&mut RunConfig)) -> (RunDir, Backends) {
+    let mut c = config();
+    edit(&mut c);
+    let run = RunDir::open(dir, Some(c)).unwrap();
     let b = run.backends(0).unwrap();
     (run, b)
 }
@@ -205,7 +211,25 @@ fn a_and_b_are_bit_identical_up_to_bs_first_fire_on_libero() {
 #[ignore = "needs LIBERO and LeRobot in the Python environment; scripts/test.sh runs it"]
 fn a_worker_killed_mid_episode_is_restarted_and_the_episode_rerun_gives_the_same_log() {
     let tmp = tempfile::tempdir().unwrap();
-    let (run, mut b) = backends(tmp.path());
+    // The strong role's compute units disagree with the loaded model's
+    // parameter count (1.25 M, the smoke's units are 0.00125 B): the runner says so.
+    let (run, mut b) = backends_with(tmp.path(), |c| c.costs.units.strong = 4.14);
+    assert_eq!(b.notes.len(), 1, "{:?}", b.notes);
+    assert!(
+        b.notes[0].contains("policies.strong") && b.notes[0].contains("costs.strong is 4.14"),
+        "{}",
+        b.notes[0]
+    );
+    let record: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(run.root.join("workers/parameters.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(record["weak"]["within_5_percent"], true);
+    assert_eq!(record["strong"]["within_5_percent"], false);
+    assert_eq!(
+        record["weak"]["parameters"], record["strong"]["parameters"],
+        "every role is the same tiny model"
+    );
     let (never, probe) = (gate(f32::INFINITY), probe());
     let costs = &run.config.costs;
     let j = job(ArmKind::A, &never, &probe, costs);

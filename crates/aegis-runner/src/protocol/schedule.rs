@@ -128,7 +128,13 @@ pub(super) fn run_owed(
     let started = std::sync::atomic::AtomicUsize::new(0);
     let init = || -> Result<Worker> {
         let index = started.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-        Ok((run.backends(index)?, BTreeMap::new()))
+        let backends = run.backends(index)?;
+        if index == 0 {
+            for note in &backends.notes {
+                progress.note(note);
+            }
+        }
+        Ok((backends, BTreeMap::new()))
     };
     // Seconds per arm on a worker thread; kept out of the logs, which stay bit-identical.
     let timed = aegis_jobs::run(
