@@ -2,7 +2,9 @@
 //! `aegis analyze --cells examples/analyze/cells.csv --scores examples/analyze/scores.csv --out analysis`.
 //!
 //! `-- --seeds N --score-seeds M --draws K --out DIR` writes a larger set
-//! elsewhere (the paper-size benchmark uses 70 seeds, 280 score seeds, 2 draws).
+//! elsewhere (the paper-size benchmark uses 70 seeds, 280 score seeds, 2 draws);
+//! `--all-traces` gives every arm of every cell its per-step trace, as the
+//! runner writes them (benches/analysis_memory.sh).
 
 #[path = "analyze/generate.rs"]
 mod generate;
@@ -22,10 +24,11 @@ fn main() -> std::io::Result<()> {
     );
     std::fs::create_dir_all(&dir)?;
     let seeds = number("--seeds", 20);
-    let t = generate::tables_sized(
+    let t = generate::tables_with_traces(
         seeds,
         number("--score-seeds", seeds),
         number("--draws", 1) as u32,
+        args.iter().any(|a| a == "--all-traces"),
     );
     std::fs::write(dir.join("cells.csv"), t.cells)?;
     std::fs::write(dir.join("scores.csv"), t.scores)?;

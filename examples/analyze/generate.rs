@@ -121,6 +121,22 @@ const SWEEP: [f64; 4] = [0.01, 0.05, 0.15, 0.20];
 /// (episodes of the weak-only collection run) and `draws` replicate draws of
 /// every cell (draw 0 is the primary one; the others re-roll the outcome).
 pub fn tables_sized(seeds: usize, score_seeds: usize, draws: u32) -> Tables {
+    tables_with_traces(seeds, score_seeds, draws, false)
+}
+
+/// [`tables_sized`], with `all_traces` giving every arm of every cell its
+/// per-step trace, as the runner's `traces.csv` does (for measuring how the
+/// analysis scales), instead of A and B on a few cells.
+pub fn tables_with_traces(
+    seeds: usize,
+    score_seeds: usize,
+    draws: u32,
+    all_traces: bool,
+) -> Tables {
+    assert!(
+        !all_traces || score_seeds >= seeds,
+        "every trace reads its cell's A scores: score_seeds must cover the seeds"
+    );
     let with_draws = draws > 1;
     let mut cells = String::from(if with_draws {
         "task,seed,arm,draw,success,steps,horizon,strong_steps,fires,halted,alpha\n"
@@ -200,9 +216,15 @@ pub fn tables_sized(seeds: usize, score_seeds: usize, draws: u32) -> Tables {
                     ));
                     probes.push(probe);
                 }
-                // Per-step traces of A and B on a few cells (B fires at step 60).
-                if task >= TASKS - 3 && seed < 4 && seed < seeds {
-                    for (arm, _, n, _, _, _) in r.rows.iter().take(2) {
+                // Per-step traces of A and B on a few cells (B fires at step 60),
+                // or of every arm of every cell.
+                let traced = if all_traces {
+                    seed < seeds
+                } else {
+                    task >= TASKS - 3 && seed < 4 && seed < seeds
+                };
+                if traced {
+                    for (arm, _, n, _, _, _) in r.rows.iter().take(if all_traces { 8 } else { 2 }) {
                         for t in 0..*n {
                             let is_b = *arm == "B" && r.b_fires;
                             let strong = is_b && (60..60 + r.b_strong).contains(&t);

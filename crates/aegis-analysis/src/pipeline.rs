@@ -14,7 +14,7 @@ use crate::summary::{
     Auroc, Deviation, DeviationSource, Inputs, KillCriterion, Plan as PlanRecord, PlanStatus,
     RunParts, Verdict,
 };
-use crate::tables::{read_cells, read_scores, read_traces, Source};
+use crate::tables::{read_cells, read_scores, Source};
 use crate::Summary;
 
 /// The analysis settings a caller gives (the command line's flags); a plan's
@@ -226,7 +226,7 @@ pub fn run(
         Some(crate::sweep::alpha_sweep(&table, headline_alpha, &sweep)?)
     };
     let trajectory_strip = match tables.traces {
-        Some(source) => Some(crate::traces::strip(&table, &read_traces(source)?, 12)),
+        Some(source) => Some(crate::traces::strip_streamed(&table, source, 12)?),
         None => None,
     };
     let mut deviations: Vec<Deviation> = plan

@@ -5,7 +5,9 @@
 use std::collections::BTreeMap;
 
 use crate::cells::{Arm, CellTable};
+use crate::error::Result;
 use crate::summary::{StripEpisode, TrajectoryStrip};
+use crate::tables::{stream_traces, Source};
 
 /// One executed step of one episode.
 #[derive(Clone, Debug, PartialEq)]
@@ -26,38 +28,81 @@ pub struct TraceStep {
     pub fire: bool,
 }
 
+/// An episode: task, seed, arm.
+type Key = (String, i64, Arm);
+
 /// Chooses up to `rows` episodes for the strip: pairs of A and B on cells
 /// where A failed and B recovered (what the controller does), then B episodes
 /// that fired and still failed (misses), then B successes that never fired.
 pub fn strip(table: &CellTable, traces: &[TraceStep], rows: usize) -> TrajectoryStrip {
-    let mut by_episode: BTreeMap<(String, i64, Arm), Vec<&TraceStep>> = BTreeMap::new();
+    let mut fired: BTreeMap<Key, bool> = BTreeMap::new();
     for t in traces {
-        by_episode
-            .entry((t.task.clone(), t.seed, t.arm))
-            .or_default()
-            .push(t);
+        *fired.entry((t.task.clone(), t.seed, t.arm)).or_default() |= t.fire;
     }
-    let success = |task: &str, seed: i64, arm: Arm| {
-        table
-            .by_key
-            .get(&(task.to_string(), seed))
-            .and_then(|m| m.get(&arm))
-            .and_then(|d| d.values().next())
-            .map(|c| c.success)
-    };
+    let chosen = choose(table, &fired, rows);
+    let mut steps: BTreeMap<Key, Vec<TraceStep>> =
+        chosen.iter().map(|k| (k.clone(), Vec::new())).collect();
+    for t in traces {
+        if let Some(v) = steps.get_mut(&(t.task.clone(), t.seed, t.arm)) {
+            v.push(t.clone());
+        }
+    }
+    build(table, &chosen, steps, fired.len())
+}
+
+/// [`strip`] on a traces table read twice, row by row, never held whole: the
+/// first pass learns which episodes exist and whether B fired in each, the
+/// second keeps the rows of the chosen episodes only. Memory grows with the
+/// number of episodes, not of steps.
+pub fn strip_streamed(
+    table: &CellTable,
+    source: Source<'_>,
+    rows: usize,
+) -> Result<TrajectoryStrip> {
+    let mut fired: BTreeMap<Key, bool> = BTreeMap::new();
+    stream_traces(source, |t| {
+        let fire = t.fire;
+        *fired.entry((t.task, t.seed, t.arm)).or_default() |= fire;
+        Ok(())
+    })?;
+    let chosen = choose(table, &fired, rows);
+    let mut steps: BTreeMap<Key, Vec<TraceStep>> =
+        chosen.iter().map(|k| (k.clone(), Vec::new())).collect();
+    stream_traces(source, |t| {
+        if let Some(v) = steps.get_mut(&(t.task.clone(), t.seed, t.arm)) {
+            v.push(t);
+        }
+        Ok(())
+    })?;
+    Ok(build(table, &chosen, steps, fired.len()))
+}
+
+fn success(table: &CellTable, task: &str, seed: i64, arm: Arm) -> Option<bool> {
+    table
+        .by_key
+        .get(&(task.to_string(), seed))
+        .and_then(|m| m.get(&arm))
+        .and_then(|d| d.values().next())
+        .map(|c| c.success)
+}
+
+/// The strip's episodes, from each traced episode and whether it fired.
+fn choose(table: &CellTable, fired_in: &BTreeMap<Key, bool>, rows: usize) -> Vec<Key> {
+    let success = |task: &str, seed: i64, arm: Arm| success(table, task, seed, arm);
     let has =
-        |task: &str, seed: i64, arm: Arm| by_episode.contains_key(&(task.to_string(), seed, arm));
+        |task: &str, seed: i64, arm: Arm| fired_in.contains_key(&(task.to_string(), seed, arm));
     let fired = |task: &str, seed: i64| {
-        by_episode
+        fired_in
             .get(&(task.to_string(), seed, Arm::B))
-            .is_some_and(|v| v.iter().any(|s| s.fire))
+            .copied()
+            .unwrap_or(false)
     };
-    let keys: Vec<(String, i64)> = by_episode
+    let keys: Vec<(String, i64)> = fired_in
         .keys()
         .filter(|k| k.2 == Arm::B)
         .map(|k| (k.0.clone(), k.1))
         .collect();
-    let mut chosen: Vec<(String, i64, Arm)> = Vec::new();
+    let mut chosen: Vec<Key> = Vec::new();
     let recovered: Vec<&(String, i64)> = keys
         .iter()
         .filter(|(t, s)| {
@@ -83,10 +128,22 @@ pub fn strip(table: &CellTable, traces: &[TraceStep], rows: usize) -> Trajectory
         chosen.push((t.clone(), *s, Arm::B));
     }
     chosen.truncate(rows);
+    chosen
+}
+
+fn build(
+    table: &CellTable,
+    chosen: &[Key],
+    steps: BTreeMap<Key, Vec<TraceStep>>,
+    episodes_with_traces: usize,
+) -> TrajectoryStrip {
     let episodes: Vec<StripEpisode> = chosen
         .iter()
-        .map(|(task, seed, arm)| {
-            let mut steps = by_episode[&(task.clone(), *seed, *arm)].clone();
+        .map(|key| {
+            let (task, seed, arm) = key;
+            // An episode may be chosen twice (a recovered cell whose B never fired
+            // is also a clean success), so its steps are copied, not moved.
+            let mut steps = steps.get(key).cloned().unwrap_or_default();
             steps.sort_by_key(|s| s.step);
             StripEpisode {
                 arm: arm.as_str().into(),
@@ -98,13 +155,13 @@ pub fn strip(table: &CellTable, traces: &[TraceStep], rows: usize) -> Trajectory
                 seed: *seed,
                 step: steps.iter().map(|s| s.step).collect(),
                 strong: steps.iter().map(|s| s.strong as u8).collect(),
-                success: success(task, *seed, *arm),
+                success: success(table, task, *seed, *arm),
                 task: task.clone(),
             }
         })
         .collect();
     TrajectoryStrip {
         episodes,
-        episodes_with_traces: by_episode.len() as u64,
+        episodes_with_traces: episodes_with_traces as u64,
     }
 }

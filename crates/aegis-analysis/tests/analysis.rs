@@ -751,3 +751,32 @@ fn the_parity_tolerance_is_validated_naming_the_value() {
         );
     }
 }
+
+#[test]
+fn the_streamed_trajectory_strip_equals_the_one_read_whole() {
+    use aegis_analysis::tables::{read_cells, read_traces, Source};
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples/analyze");
+    let (cells, _) = read_cells(&dir.join("cells.csv"), 0.1).unwrap();
+    let table = CellTable::new(cells).unwrap();
+    let path = dir.join("traces.csv");
+    let whole = aegis_analysis::traces::strip(&table, &read_traces(&path).unwrap(), 12);
+    let streamed = aegis_analysis::traces::strip_streamed(&table, Source::File(&path), 12).unwrap();
+    assert_eq!(whole, streamed);
+    assert!(!streamed.episodes.is_empty());
+    assert!(streamed.episodes.iter().all(|e| !e.step.is_empty()));
+    // A bad row is an error naming the file, as when the table is read whole.
+    let mut text = std::fs::read_to_string(&path).unwrap();
+    text.push_str("spatial_07,0,A,x,0.1,0,0\n");
+    let name = std::path::Path::new("bad-traces.csv");
+    let err = aegis_analysis::traces::strip_streamed(
+        &table,
+        Source::Bytes {
+            name,
+            bytes: text.as_bytes(),
+        },
+        12,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("bad-traces.csv"), "{err}");
+}

@@ -864,7 +864,8 @@ fn a_pretrained_probe_and_thresholds_are_checked_deployed_and_recorded_in_the_pl
 
 #[test]
 fn a_pretrained_gate_that_does_not_fit_the_run_is_refused_naming_the_field() {
-    let cases: [(&str, fn(&mut RunConfig, &Path)); 4] = [
+    type Edit = fn(&mut RunConfig, &Path);
+    let cases: [(&str, Edit); 4] = [
         ("probe.pretrained_sha256", |c, _| {
             c.probe.pretrained_sha256 = Some("0".repeat(64));
         }),

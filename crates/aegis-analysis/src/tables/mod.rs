@@ -185,29 +185,44 @@ fn cell_of(c: &CellColumns, row: &Row<'_>) -> Result<Cell> {
 }
 
 pub fn read_traces<'a>(source: impl Into<Source<'a>>) -> Result<Vec<TraceStep>> {
-    let t = CsvTable::read(source)?;
-    let (task, seed, arm, step, score, strong, fire) = (
-        t.require("task")?,
-        t.require("seed")?,
-        t.require("arm")?,
-        t.require("step")?,
-        t.require("score")?,
-        t.require("strong")?,
-        t.require("fire")?,
-    );
-    let mut out = Vec::with_capacity(t.len());
-    for row in t.rows() {
-        out.push(TraceStep {
-            task: row.text(task).to_string(),
-            seed: row.integer(seed)?,
-            arm: Arm::parse(row.text(arm)).map_err(|e| row.error(arm, &e.to_string()))?,
-            step: row.count(step)? as u64,
-            score: row.float(score)?,
-            strong: row.flag(strong)?,
-            fire: row.flag(fire)?,
-        });
-    }
+    let mut out = Vec::new();
+    stream_traces(source.into(), |t| {
+        out.push(t);
+        Ok(())
+    })?;
     Ok(out)
+}
+
+/// The traces table row by row, each row checked and parsed, none kept.
+pub fn stream_traces(
+    source: Source<'_>,
+    mut each: impl FnMut(TraceStep) -> Result<()>,
+) -> Result<()> {
+    CsvTable::stream(
+        source,
+        |t| {
+            Ok((
+                t.require("task")?,
+                t.require("seed")?,
+                t.require("arm")?,
+                t.require("step")?,
+                t.require("score")?,
+                t.require("strong")?,
+                t.require("fire")?,
+            ))
+        },
+        |&(task, seed, arm, step, score, strong, fire), row| {
+            each(TraceStep {
+                task: row.text(task).to_string(),
+                seed: row.integer(seed)?,
+                arm: Arm::parse(row.text(arm)).map_err(|e| row.error(arm, &e.to_string()))?,
+                step: row.count(step)? as u64,
+                score: row.float(score)?,
+                strong: row.flag(strong)?,
+                fire: row.flag(fire)?,
+            })
+        },
+    )
 }
 
 pub fn read_scores<'a>(source: impl Into<Source<'a>>) -> Result<ScoreTable> {
