@@ -8,8 +8,14 @@ the instruction) through LeRobot's preprocessor, ``predict_action_chunk`` with e
 the postprocessor, and the tap hook on the action expert's last ``o_proj``. The worker's
 framing is not included (BENCHMARKS.md measures the bridge separately).
 
-    PYTHONPATH=python .venv/bin/python python/bench/bench_smolvla_chunk.py \\
-        [--sizes tiny full] [--threads 1 2] [--repeats 5]
+    .venv/bin/python python/bench/bench_smolvla_chunk.py \\
+        [--sizes tiny full] [--threads 1 2] [--repeats 5] [--batch 1 8]
+
+``--batch`` also times one forward over B observations at once (LeRobot's preprocessor on a
+stacked batch, ``predict_action_chunk`` with B noise tensors), as a lockstep runner would call
+it, and reports how far row 0's actions drift from the same observation and noise at batch 1
+(CPU kernels may pick other algorithms per batch size). That path reaches into
+``LeRobotPolicy``'s helpers; the worker itself predicts at batch 1.
 
 It prints a JSON line per measurement; BENCHMARKS.md records the numbers with the machine.
 """
@@ -76,6 +82,9 @@ def main() -> None:
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--camera", type=int, default=256, help="camera resolution (pixels)")
+    parser.add_argument(
+        "--batch", nargs="+", type=int, default=[], help="also time batched forwards of B"
+    )
     args = parser.parse_args()
 
     import torch
@@ -137,7 +146,53 @@ def main() -> None:
                     ),
                     flush=True,
                 )
+                for b in args.batch:
+                    print(json.dumps(_batched(policy, b, args, shape, size, threads)), flush=True)
             del policy
+
+
+def _batched(
+    policy: Any, b: int, args: argparse.Namespace, shape: tuple[int, ...], size: str, threads: int
+) -> dict[str, Any]:
+    """One forward over ``b`` observations; row 0 against the same inputs at batch 1."""
+    import torch
+    from lerobot.envs.utils import prepare_canonical_observation
+
+    rng = np.random.default_rng(1)
+    obs = [_observation(rng, args.camera) for _ in range(b)]
+    noise = rng.standard_normal((b, *shape)).astype(np.float32)
+
+    def forward(rows: list[dict[str, Any]], z: np.ndarray) -> np.ndarray:
+        images = [policy._images(o) for o in rows]
+        canonical = {k: np.stack([im[k] for im in images]) for k in images[0]}
+        canonical[policy._state_key] = np.stack([policy._state(o) for o in rows])
+        batch = prepare_canonical_observation(canonical)
+        batch["task"] = [o["instruction"] for o in rows]
+        batch = policy.preprocessor(batch)
+        with torch.inference_mode():
+            chunk = policy.policy.predict_action_chunk(
+                batch, noise=torch.from_numpy(z.copy()).to(policy.device)
+            )
+            actions = policy.postprocessor(chunk)
+        return actions.detach().to("cpu", torch.float32).numpy()
+
+    forward(obs, noise)  # warm-up
+    times = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        batched = forward(obs, noise)
+        times.append(time.perf_counter() - t0)
+    single = forward(obs[:1], noise[:1])
+    median = statistics.median(times)
+    return {
+        "size": size,
+        "torch_threads": threads,
+        "batch": b,
+        "repeats": args.repeats,
+        "forward_median_s": round(median, 4),
+        "per_episode_chunk_s": round(median / b, 4),
+        "row0_vs_batch1_max_abs_diff": float(np.max(np.abs(batched[0] - single[0]))),
+    }
 
 
 if __name__ == "__main__":
