@@ -259,9 +259,8 @@ pub fn fit(
     let mut labels = Vec::with_capacity(test.len());
     let mut scores = Vec::with_capacity(test.len());
     for e in test {
-        let s = probe.score_batch(&e.features)?;
         labels.push(e.failed);
-        scores.push(s.iter().map(|x| *x as f64).sum::<f64>() / s.len().max(1) as f64);
+        scores.push(episode_score(&probe, &e.features)?);
     }
     let delong = aegis_analysis::stats::delong(&labels, &scores)
         .map_err(|e| RunnerError::Order(format!("the test split: {e}")))?;
@@ -271,6 +270,13 @@ pub fn fit(
         test: delong,
         sizes: [train_set.len(), val.len(), test.len()],
     })
+}
+
+/// An episode's score (design §6): the mean of its early-window step scores
+/// (`features` holds those steps' rows).
+pub fn episode_score(probe: &Probe, features: &[f32]) -> Result<f64> {
+    let s = probe.score_batch(features)?;
+    Ok(s.iter().map(|x| *x as f64).sum::<f64>() / s.len().max(1) as f64)
 }
 
 /// Trains the probe; `d` is the feature width.

@@ -117,15 +117,7 @@ fn pretrained_thresholds(
     )?;
     let path = Path::new(source);
     let cal = Calibration::load(path)?;
-    let bad = |field: &str, message: String| RunnerError::Config {
-        file: run
-            .root
-            .join(super::run_dir::CONFIG_FILE)
-            .display()
-            .to_string(),
-        field: field.into(),
-        message,
-    };
+    let bad = |field: &str, message: String| config_error(run, field, message);
     for (field, file_value, config_value) in [
         ("gate.alpha", cal.alpha(), g.alpha),
         ("gate.q_low", cal.q_low(), g.q_low),

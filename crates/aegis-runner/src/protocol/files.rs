@@ -30,6 +30,19 @@ pub(crate) fn sha256_file(path: &Path) -> Result<String> {
     Ok(hex(&hasher.finalize()))
 }
 
+/// An error in field `field` of the run's configuration file.
+pub(super) fn config_error(run: &RunDir, field: &str, message: String) -> RunnerError {
+    RunnerError::Config {
+        file: run
+            .root
+            .join(super::run_dir::CONFIG_FILE)
+            .display()
+            .to_string(),
+        field: field.into(),
+        message,
+    }
+}
+
 /// A gate file built elsewhere (`probe.pretrained`, `gate.thresholds`): it must
 /// exist and, when the configuration pins one, have that SHA-256. Returns its
 /// SHA-256; errors name the run's configuration and the field.
@@ -40,15 +53,7 @@ pub(super) fn pretrained_file(
     pinned: Option<&str>,
     hint: &str,
 ) -> Result<String> {
-    let bad = |field: String, message: String| RunnerError::Config {
-        file: run
-            .root
-            .join(super::run_dir::CONFIG_FILE)
-            .display()
-            .to_string(),
-        field,
-        message,
-    };
+    let bad = |field: String, message: String| config_error(run, &field, message);
     let path = Path::new(source);
     if !path.is_file() {
         return Err(bad(field.into(), format!("{source} is not a file{hint}")));

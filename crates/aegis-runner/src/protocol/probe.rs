@@ -116,9 +116,11 @@ fn pretrained_probe(
     let mut labels = Vec::with_capacity(logs.len());
     let mut scores = Vec::with_capacity(logs.len());
     for l in logs {
-        let s = probe.score_batch(&early_rows(l, p.early_window))?;
         labels.push(!l.success);
-        scores.push(s.iter().map(|x| *x as f64).sum::<f64>() / s.len().max(1) as f64);
+        scores.push(probe_train::episode_score(
+            &probe,
+            &early_rows(l, p.early_window),
+        )?);
     }
     let (positives, negatives) = (
         labels.iter().filter(|f| **f).count(),
