@@ -34,6 +34,10 @@ pub struct RunArgs {
     /// Stop after this many new episodes (to test resuming).
     #[arg(long = "stop-after", hide = true)]
     stop_after: Option<usize>,
+    /// Run every episode on its own: no policy pass shared between the arms
+    /// of a cell. Logs do not depend on it (for benchmarks and checks).
+    #[arg(long = "no-share")]
+    no_share: bool,
 }
 
 /// The main factorial's options.
@@ -278,6 +282,7 @@ fn options(args: &RunArgs) -> Result<RunOptions> {
     let mut o = RunOptions {
         shard,
         stop_after: args.stop_after,
+        share_prefixes: !args.no_share,
         ..RunOptions::default()
     };
     if let Some(t) = args.threads {

@@ -146,8 +146,17 @@ fn the_smoke_run_ends_in_the_report_and_a_killed_worker_changes_no_cell() {
     for role in ["weak", "strong", "second_strong"] {
         assert_eq!(params[role]["parameters"], 1_251_552, "{params}");
         assert_eq!(params[role]["within_5_percent"], true, "{params}");
+        assert_eq!(params[role]["units_from"], "parameters", "{params}");
     }
+    // costs.from_parameters: the plan freezes the counted units, which the analysis reads.
     let plan = std::fs::read_to_string(a.join("prereg.toml")).unwrap();
+    for line in [
+        "cost_weak = 0.001251552",
+        "cost_strong = 0.001251552",
+        "compute_units = 0.001251552",
+    ] {
+        assert!(plan.contains(line), "{line} not in the plan:\n{plan}");
+    }
     assert!(plan.contains("probe_source = \"pretrained: "), "{plan}");
     assert!(plan.contains("world = \"libero\""), "{plan}");
 

@@ -170,6 +170,10 @@ impl Policy for WorkerPolicy {
         self.info.layers.clone()
     }
 
+    fn parameters(&self) -> Option<u64> {
+        Some(self.info.parameters)
+    }
+
     fn reset(&mut self) {
         // A failed reset surfaces at the next infer, which reports the worker's state.
         let _ = lock(&self.worker).call(

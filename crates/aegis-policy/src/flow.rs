@@ -131,6 +131,7 @@ pub struct FlowModel {
     layers: Vec<Layer>,
     ln_f: candle_nn::LayerNorm,
     head: Linear,
+    parameters: u64,
 }
 
 impl FlowModel {
@@ -186,7 +187,13 @@ impl FlowModel {
             layers,
             ln_f,
             head,
+            parameters: store.count() as u64,
         })
+    }
+
+    /// Number of scalar parameters (the compute units' measure).
+    pub fn parameters(&self) -> u64 {
+        self.parameters
     }
 
     /// The configuration.
@@ -323,6 +330,10 @@ impl Policy for FlowPolicy {
 
     fn layers(&self) -> Vec<String> {
         self.model.layer_names()
+    }
+
+    fn parameters(&self) -> Option<u64> {
+        Some(self.model.parameters)
     }
 
     fn reset(&mut self) {}

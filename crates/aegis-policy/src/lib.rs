@@ -88,6 +88,11 @@ pub trait Policy {
     fn chunk_len(&self) -> usize;
     /// The names of the layers a [`Tap`] may ask for.
     fn layers(&self) -> Vec<String>;
+    /// The loaded model's number of scalar parameters, where the policy can
+    /// count them (a remote server cannot): compute units are billions of them.
+    fn parameters(&self) -> Option<u64> {
+        None
+    }
     /// Forgets per-episode state.
     fn reset(&mut self);
     /// Predicts a chunk. `noise` is the policy's keyed stream for this chunk;

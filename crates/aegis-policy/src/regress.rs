@@ -65,6 +65,7 @@ pub struct RegressModel {
     config: RegressConfig,
     layers: Vec<(String, Linear)>,
     out: Linear,
+    parameters: u64,
 }
 
 impl RegressModel {
@@ -91,6 +92,7 @@ impl RegressModel {
             config,
             layers,
             out,
+            parameters: store.count() as u64,
         })
     }
 
@@ -162,6 +164,10 @@ impl Policy for RegressPolicy {
 
     fn layers(&self) -> Vec<String> {
         self.model.layers.iter().map(|(n, _)| n.clone()).collect()
+    }
+
+    fn parameters(&self) -> Option<u64> {
+        Some(self.model.parameters)
     }
 
     fn reset(&mut self) {}

@@ -13,7 +13,7 @@ use aegis_policy::Policy;
 use aegis_world::{Environment, Observation, Step, Tabletop, WorldError};
 use rmpv::Value;
 
-use crate::config::{PolicyBackend, PolicySpec, PolicyTable, WorldBackend};
+use crate::config::{CostSettings, PolicyBackend, PolicySpec, PolicyTable, WorldBackend};
 use crate::episode::Actors;
 use crate::error::{Result, RunnerError};
 use crate::protocol::{sha256_file, RunDir};
@@ -97,6 +97,9 @@ impl Environment for World {
     }
 }
 
+/// The file under `RUN/workers/` recording each loaded model's parameter count.
+pub const PARAMETERS_FILE: &str = "parameters.json";
+
 /// What one runner thread drives: its world, its three policies, and the
 /// Python worker behind any of them (restarted when it fails).
 pub struct Backends {
@@ -106,8 +109,12 @@ pub struct Backends {
     pub actors: Actors,
     /// The thread's worker, when a backend lives in Python.
     pub worker: Option<SharedWorker>,
-    /// What loading found worth saying: a loaded model whose parameter count
-    /// disagrees with its role's `[costs]` units by more than 5%.
+    /// The compute units this thread's episodes are charged: `[costs]`, or
+    /// the loaded models' parameter counts under `costs.from_parameters`.
+    pub costs: CostSettings,
+    /// What loading found worth saying: the units taken from parameter
+    /// counts, or a loaded model whose count disagrees with its role's
+    /// `[costs]` units by more than 5%.
     pub notes: Vec<String>,
 }
 
@@ -228,78 +235,171 @@ impl RunDir {
             }
         };
         let p = &self.config.policies;
-        let mut loaded = Vec::new();
         let actors = Actors {
-            weak: self.policy("weak", &p.weak, Recipe::Weak, worker.as_ref(), &mut loaded)?,
-            strong: self.policy(
-                "strong",
-                &p.strong,
-                Recipe::Strong,
-                worker.as_ref(),
-                &mut loaded,
-            )?,
+            weak: self.policy("weak", &p.weak, Recipe::Weak, worker.as_ref())?,
+            strong: self.policy("strong", &p.strong, Recipe::Strong, worker.as_ref())?,
             second: self.policy(
                 "second_strong",
                 &p.second_strong,
                 Recipe::SecondStrong,
                 worker.as_ref(),
-                &mut loaded,
             )?,
         };
-        let notes = if loaded.is_empty() {
-            Vec::new()
-        } else {
-            self.record_parameters(index, &loaded)?
-        };
+        let counts = [
+            ("weak", actors.weak.parameters()),
+            ("strong", actors.strong.parameters()),
+            ("second_strong", actors.second.parameters()),
+        ];
+        let (costs, notes) = self.resolve_costs(index, &counts)?;
         Ok(Backends {
             world,
             actors,
             worker,
+            costs,
             notes,
         })
     }
 
-    /// The compute units of a role as `[costs]` gives them (billions of parameters).
-    fn cost_units(&self, role: &str) -> f64 {
-        let c = &self.config.costs;
-        match role {
-            "weak" => c.units.weak,
-            "strong" => c.units.strong,
-            _ => c.second_strong,
+    /// `[costs]` with each openpi role's `compute_units` where given: the
+    /// compute units when they do not come from parameter counts.
+    fn configured_costs(&self) -> CostSettings {
+        let mut costs = self.config.costs.clone();
+        for (role, spec) in self.config.policies.roles() {
+            if let PolicySpec::Table(t) = spec {
+                if t.backend == PolicyBackend::Openpi && t.compute_units > 0.0 {
+                    costs.set_role(role, t.compute_units);
+                }
+            }
         }
+        costs
     }
 
-    /// Compares each loaded model's parameter count with its role's `[costs]`
-    /// units and, on thread 0, records both in `workers/parameters.json`. The
-    /// units stay `[costs]`'s: they are pre-registered before any model loads.
-    fn record_parameters(&self, index: usize, loaded: &[(String, u64)]) -> Result<Vec<String>> {
+    /// The compute units of this run: [`Self::configured_costs`], or under
+    /// `costs.from_parameters` the units the loaded models' parameter counts
+    /// gave, as recorded in `workers/parameters.json`.
+    pub fn costs(&self) -> Result<CostSettings> {
+        let mut costs = self.configured_costs();
+        if !costs.from_parameters {
+            return Ok(costs);
+        }
+        let path = self.root.join("workers").join(PARAMETERS_FILE);
+        if !path.exists() {
+            // The pilot records the counts when it loads the models; a run
+            // whose episodes were all present loaded none, so load them now.
+            self.backends(0)?;
+        }
+        let text = std::fs::read_to_string(&path).map_err(|e| RunnerError::io(&path, e))?;
+        let record: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| RunnerError::corrupt(&path, e.to_string()))?;
+        for role in ["weak", "strong", "second_strong"] {
+            let units = record[role]["units"].as_f64().ok_or_else(|| {
+                RunnerError::corrupt(&path, format!("{role}.units is missing or not a number"))
+            })?;
+            if !(units.is_finite() && units >= 0.0) {
+                return Err(RunnerError::corrupt(
+                    &path,
+                    format!("{role}.units is {units}; compute units are finite and >= 0"),
+                ));
+            }
+            costs.set_role(role, units);
+        }
+        Ok(costs)
+    }
+
+    /// The compute units of one thread from its loaded models' parameter
+    /// counts (`None`: an openpi server, which cannot count them). On thread
+    /// 0 it records every count beside its role's `[costs]` units in
+    /// `workers/parameters.json`: for every role under `costs.from_parameters`,
+    /// else for the models a worker loaded.
+    fn resolve_costs(
+        &self,
+        index: usize,
+        counts: &[(&str, Option<u64>)],
+    ) -> Result<(CostSettings, Vec<String>)> {
+        let mut costs = self.configured_costs();
+        let from_parameters = costs.from_parameters;
         let mut notes = Vec::new();
         let mut record = serde_json::Map::new();
-        for (role, parameters) in loaded {
-            let billions = *parameters as f64 / 1e9;
-            let units = self.cost_units(role);
-            let agrees = units > 0.0 && (billions / units - 1.0).abs() <= 0.05;
-            if !agrees {
+        let mut used = Vec::new();
+        for &(role, parameters) in counts {
+            let written = self.config.costs.role(role);
+            let Some(parameters) = parameters else {
+                if from_parameters {
+                    let units = costs.role(role);
+                    used.push(format!("{role} {units} (policies.{role}.compute_units)"));
+                    record.insert(
+                        role.into(),
+                        serde_json::json!({"parameters": null, "costs_units": written,
+                                           "units": units, "units_from": format!("policies.{role}.compute_units")}),
+                    );
+                }
+                continue;
+            };
+            let billions = parameters as f64 / 1e9;
+            let from_worker = self.role_backend(role) == PolicyBackend::Lerobot;
+            if !from_parameters && !from_worker {
+                continue;
+            }
+            let agrees = written > 0.0 && (billions / written - 1.0).abs() <= 0.05;
+            if from_parameters {
+                costs.set_role(role, billions);
+                used.push(format!("{role} {billions} ({parameters} parameters)"));
+            } else if !agrees {
                 notes.push(format!(
                     "policies.{role}: the loaded model has {parameters} parameters ({billions:.4} B), \
-                     but costs.{role} is {units}; compute units are billions of parameters, \
-                     and the analysis uses costs.{role} as pre-registered"
+                     but costs.{role} is {written}; compute units are billions of parameters, \
+                     and the analysis uses costs.{role} as pre-registered (costs.from_parameters = true \
+                     takes them from the models)"
                 ));
             }
             record.insert(
-                role.clone(),
+                role.into(),
                 serde_json::json!({"parameters": parameters, "billions": billions,
-                                   "costs_units": units, "within_5_percent": agrees}),
+                                   "costs_units": written, "within_5_percent": agrees,
+                                   "units": costs.role(role),
+                                   "units_from": if from_parameters { "parameters" } else { "costs" }}),
             );
         }
-        if index == 0 {
-            let path = self.root.join("workers").join("parameters.json");
-            let text = serde_json::to_string_pretty(&serde_json::Value::Object(record))
-                .expect("JSON serialises")
-                + "\n";
+        if from_parameters {
+            notes.push(format!(
+                "compute units from the loaded models' parameter counts (costs.from_parameters), in billions: {}",
+                used.join(", ")
+            ));
+        }
+        let record = serde_json::Value::Object(record);
+        let path = self.root.join("workers").join(PARAMETERS_FILE);
+        if from_parameters && path.exists() {
+            // The units are frozen with the first count: a model that changed
+            // since would charge other units than the plan's.
+            let text = std::fs::read_to_string(&path).map_err(|e| RunnerError::io(&path, e))?;
+            let before: serde_json::Value = serde_json::from_str(&text)
+                .map_err(|e| RunnerError::corrupt(&path, e.to_string()))?;
+            if before != record {
+                return Err(RunnerError::Mismatch(format!(
+                    "{}: the loaded models' parameter counts ({}) differ from those recorded \
+                     when the run began; under costs.from_parameters they are the run's compute \
+                     units. A changed model needs a new run directory (before the plan is frozen, \
+                     deleting the file re-counts)",
+                    path.display(),
+                    used.join(", ")
+                )));
+            }
+        } else if index == 0 && record.as_object().is_some_and(|r| !r.is_empty()) {
+            let text = serde_json::to_string_pretty(&record).expect("JSON serialises") + "\n";
+            let dir = self.root.join("workers");
+            std::fs::create_dir_all(&dir).map_err(|e| RunnerError::io(&dir, e))?;
             aegis_fs::write_atomic(&path, text.as_bytes())?;
         }
-        Ok(notes)
+        Ok((costs, notes))
+    }
+
+    fn role_backend(&self, role: &str) -> PolicyBackend {
+        self.config
+            .policies
+            .roles()
+            .into_iter()
+            .find(|(r, _)| *r == role)
+            .map_or(PolicyBackend::Embedded, |(_, spec)| spec.backend())
     }
 
     fn policy(
@@ -308,7 +408,6 @@ impl RunDir {
         spec: &PolicySpec,
         recipe: Recipe,
         worker: Option<&SharedWorker>,
-        loaded: &mut Vec<(String, u64)>,
     ) -> Result<Box<dyn Policy + Send>> {
         if let Some(path) = spec.embedded_path() {
             return Ok(if path == "shipped" {
@@ -339,7 +438,6 @@ impl RunDir {
                     settings.push(("n_action_steps", Value::from(t.n_action_steps as u64)));
                 }
                 let policy = WorkerPolicy::load(worker, role, map(settings))?;
-                loaded.push((role.to_string(), policy.info().parameters));
                 let p = policy.info().chunk_len;
                 if p < self.config.gate.chunk {
                     return Err(RunnerError::Order(format!(

@@ -108,10 +108,94 @@ fn flat(chunk: &Chunk) -> Vec<f32> {
 }
 
 /// The weak policy's pass at a boundary.
+#[derive(Clone)]
 struct WeakPass {
     chunk: Chunk,
     feature: Vec<f32>,
     score: f32,
+}
+
+/// The policy passes of one cell, shared by its arms.
+///
+/// The arms of a cell run the same weak trajectory until their decisions
+/// first differ. A pass is a pure function of its observation and its keyed
+/// noise stream (the cell, the policy, the chunk, the replan generation and
+/// the sample; SPEC §4.1), so an arm that reaches chunk `c` with an
+/// observation bit-identical to one already passed takes that pass's result
+/// instead of running the policy again. The check is on the observation's
+/// bits, not on the arms' decisions: an arm is never handed a pass of another
+/// state, and the logs are bit-identical to unshared execution.
+///
+/// One memo serves one phase of one runner thread: the probe, the tapped
+/// layer and the pooling it was filled under are the phase's. It holds one
+/// cell at a time and forgets it when an episode of another cell begins.
+#[derive(Default)]
+pub struct PassMemo {
+    cell: Option<(usize, u64, u64)>,
+    weak: std::collections::HashMap<(usize, u64, u64), Vec<(aegis_world::Observation, WeakPass)>>,
+    strong: std::collections::HashMap<(String, usize), Vec<(aegis_world::Observation, Chunk)>>,
+    /// Policy passes answered from the memo.
+    pub hits: u64,
+    /// Policy passes run.
+    pub misses: u64,
+}
+
+impl PassMemo {
+    /// An empty memo.
+    pub fn new() -> PassMemo {
+        PassMemo::default()
+    }
+
+    /// Forgets everything (a restarted worker, a new phase).
+    pub fn clear(&mut self) {
+        self.cell = None;
+        self.weak.clear();
+        self.strong.clear();
+    }
+
+    fn enter(&mut self, cell: (usize, u64, u64)) {
+        if self.cell != Some(cell) {
+            self.clear();
+            self.cell = Some(cell);
+        }
+    }
+
+    fn weak(&mut self, key: (usize, u64, u64), obs: &aegis_world::Observation) -> Option<WeakPass> {
+        let found = self
+            .weak
+            .get(&key)?
+            .iter()
+            .find(|(o, _)| same_bits(o, obs))
+            .map(|(_, p)| p.clone());
+        self.hits += found.is_some() as u64;
+        found
+    }
+
+    fn strong(&mut self, key: &(String, usize), obs: &aegis_world::Observation) -> Option<Chunk> {
+        let found = self
+            .strong
+            .get(key)?
+            .iter()
+            .find(|(o, _)| same_bits(o, obs))
+            .map(|(_, c)| c.clone());
+        self.hits += found.is_some() as u64;
+        found
+    }
+}
+
+/// Whether two observations are the same bits (`==` on floats would take
+/// `-0.0` for `0.0`, which a policy need not map to the same output).
+fn same_bits(a: &aegis_world::Observation, b: &aegis_world::Observation) -> bool {
+    let bits = |x: &[f32], y: &[f32]| {
+        x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
+    };
+    a.step == b.step
+        && a.instruction == b.instruction
+        && bits(&a.state, &b.state)
+        && bits(&a.instruction_embedding, &b.instruction_embedding)
+        && a.instruction_text == b.instruction_text
+        && a.state_fields == b.state_fields
+        && a.images == b.images
 }
 
 /// Per-episode recording shared by the arm loops.
@@ -183,6 +267,22 @@ type WeakPassFn<'f> =
 
 /// Runs one episode and returns its log.
 pub fn run<E: Environment>(env: &mut E, actors: &mut Actors, job: &Job<'_>) -> Result<EpisodeLog> {
+    run_shared(env, actors, job, None)
+}
+
+/// Runs one episode, taking the policy passes its cell's other arms already
+/// ran on the same observations from `memo` (see [`PassMemo`]); the log is
+/// bit-identical to [`run`]'s.
+pub fn run_shared<E: Environment>(
+    env: &mut E,
+    actors: &mut Actors,
+    job: &Job<'_>,
+    mut memo: Option<&mut PassMemo>,
+) -> Result<EpisodeLog> {
+    if let Some(m) = memo.as_deref_mut() {
+        m.enter((job.task, job.seed, job.draw));
+    }
+    let memo = std::cell::RefCell::new(memo);
     let gate = job.gate;
     let cfg = gate.config();
     let h = cfg.chunk;
@@ -238,6 +338,12 @@ pub fn run<E: Environment>(env: &mut E, actors: &mut Actors, job: &Job<'_>) -> R
                      generation: u64,
                      sample: u64|
      -> Result<WeakPass> {
+        let memo_key = (c, generation, sample);
+        if let Some(m) = memo.borrow_mut().as_deref_mut() {
+            if let Some(pass) = m.weak(memo_key, obs) {
+                return Ok(pass);
+            }
+        }
         let mut key = StreamKey::policy(&task_name, job.seed, actors.weak.id(), c as u64, sample);
         if generation > 0 {
             key = key.with_str("replan").with_u64(generation);
@@ -258,11 +364,19 @@ pub fn run<E: Environment>(env: &mut E, actors: &mut Actors, job: &Job<'_>) -> R
             Some(p) => p.score(&feature)?,
             None => f32::NAN,
         };
-        Ok(WeakPass {
+        let pass = WeakPass {
             chunk,
             feature,
             score,
-        })
+        };
+        if let Some(m) = memo.borrow_mut().as_deref_mut() {
+            m.misses += 1;
+            m.weak
+                .entry(memo_key)
+                .or_default()
+                .push((obs.clone(), pass.clone()));
+        }
+        Ok(pass)
     };
     let mad = |actors: &mut Actors,
                obs: &aegis_world::Observation,
@@ -366,11 +480,29 @@ pub fn run<E: Environment>(env: &mut E, actors: &mut Actors, job: &Job<'_>) -> R
             } else {
                 &mut *actors.strong
             };
-            let mut noise = keyed(
-                StreamKey::policy(&task_name, job.seed, policy.id(), c as u64, 0),
-                job.draw,
-            );
-            policy.infer(&obs, &mut noise, None)?
+            let memo_key = (policy.id().to_string(), c);
+            let shared = memo
+                .borrow_mut()
+                .as_deref_mut()
+                .and_then(|m| m.strong(&memo_key, &obs));
+            match shared {
+                Some(chunk) => chunk,
+                None => {
+                    let mut noise = keyed(
+                        StreamKey::policy(&task_name, job.seed, policy.id(), c as u64, 0),
+                        job.draw,
+                    );
+                    let chunk = policy.infer(&obs, &mut noise, None)?;
+                    if let Some(m) = memo.borrow_mut().as_deref_mut() {
+                        m.misses += 1;
+                        m.strong
+                            .entry(memo_key)
+                            .or_default()
+                            .push((obs.clone(), chunk.clone()));
+                    }
+                    chunk
+                }
+            }
         } else {
             pass.expect("the weak policy ran at this boundary").chunk
         };

@@ -141,8 +141,23 @@ fn bits(v: &[f32]) -> Vec<u32> {
 fn a_and_b_are_bit_identical_up_to_bs_first_fire_on_libero() {
     let tmp = tempfile::tempdir().unwrap();
     let (run, mut b) = backends(tmp.path());
+    // smoke.toml takes compute units from the loaded models' parameter counts.
+    assert!(run.config.costs.from_parameters);
+    assert_eq!(
+        (
+            b.costs.units.weak,
+            b.costs.units.strong,
+            b.costs.second_strong
+        ),
+        (0.001251552, 0.001251552, 0.001251552)
+    );
+    assert!(
+        b.notes.iter().any(|n| n.contains("costs.from_parameters")),
+        "{:?}",
+        b.notes
+    );
     let (never, always, probe) = (gate(f32::INFINITY), gate(f32::NEG_INFINITY), probe());
-    let costs = &run.config.costs;
+    let costs = &b.costs;
     let a = episode::run(
         &mut b.world,
         &mut b.actors,
@@ -211,9 +226,13 @@ fn a_and_b_are_bit_identical_up_to_bs_first_fire_on_libero() {
 #[ignore = "needs LIBERO and LeRobot in the Python environment; scripts/test.sh runs it"]
 fn a_worker_killed_mid_episode_is_restarted_and_the_episode_rerun_gives_the_same_log() {
     let tmp = tempfile::tempdir().unwrap();
-    // The strong role's compute units disagree with the loaded model's
-    // parameter count (1.25 M, the smoke's units are 0.00125 B): the runner says so.
-    let (run, mut b) = backends_with(tmp.path(), |c| c.costs.units.strong = 4.14);
+    // With units as written in [costs], the strong role's disagree with the loaded
+    // model's parameter count (1.25 M, the smoke's units are 0.00125 B): the runner says so.
+    let (run, mut b) = backends_with(tmp.path(), |c| {
+        c.costs.from_parameters = false;
+        c.costs.units.strong = 4.14;
+    });
+    assert_eq!(b.costs.units.strong, 4.14);
     assert_eq!(b.notes.len(), 1, "{:?}", b.notes);
     assert!(
         b.notes[0].contains("policies.strong") && b.notes[0].contains("costs.strong is 4.14"),

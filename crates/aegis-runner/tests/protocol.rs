@@ -655,6 +655,42 @@ fn one_and_two_threads_write_identical_logs() {
     assert!(files(&d.join("main/episodes")) == files(&f.full.join("main/episodes")));
 }
 
+#[test]
+fn sharing_the_arms_common_prefix_changes_no_byte_of_the_logs() {
+    let f = fixture();
+    // The fixture ran with the arms of each cell sharing their policy passes.
+    let timing: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(f.full.join("main/timing.json")).unwrap())
+            .unwrap();
+    let (shared, ran) = (
+        timing["passes"]["shared"].as_u64().unwrap(),
+        timing["passes"]["run"].as_u64().unwrap(),
+    );
+    assert!(shared > 0 && ran > 0, "{timing}");
+    // Every episode on its own: the same bytes.
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("r");
+    copy_dir(&f.frozen, &d);
+    let run = RunDir::open(&d, None).unwrap();
+    let o = RunOptions {
+        share_prefixes: false,
+        ..options(2)
+    };
+    protocol::main_phase(&run, Stage::Both, &o, &Silent).unwrap();
+    assert!(files(&d.join("main/episodes")) == files(&f.full.join("main/episodes")));
+    for table in ["cells.csv", "scores.csv", "traces.csv"] {
+        assert_eq!(
+            std::fs::read(f.full.join("main").join(table)).unwrap(),
+            std::fs::read(d.join("main").join(table)).unwrap(),
+            "{table}"
+        );
+    }
+    let unshared: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("main/timing.json")).unwrap())
+            .unwrap();
+    assert!(unshared.get("passes").is_none(), "{unshared}");
+}
+
 /// Each α's tables use that α's own `n_min = ⌈1/α⌉·2`, not the headline's.
 #[test]
 fn every_alpha_of_the_sweep_calibrates_with_its_own_n_min() {
@@ -891,4 +927,97 @@ fn a_pretrained_gate_that_does_not_fit_the_run_is_refused_naming_the_field() {
             assert!(!run.phase_dir("probe").join("probe.safetensors").exists());
         }
     }
+}
+
+#[test]
+fn compute_units_from_parameter_counts_are_recorded_frozen_and_charged() {
+    use aegis_policy::recipes::Recipe;
+    let dir = tempfile::tempdir().unwrap();
+    let run = pretrained_run(dir.path(), |c, _| {
+        c.costs.from_parameters = true;
+        c.grid.seeds = 2;
+    });
+    protocol::probe_train(&run, &Silent).unwrap();
+    protocol::calibrate(&run).unwrap();
+    // The pilot and collect episodes were all present, so no phase has
+    // loaded the models yet: freezing the plan loads them to count.
+    assert!(!run.root.join("workers/parameters.json").exists());
+    protocol::prereg_freeze(&run, None).unwrap();
+    let recorded: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(run.root.join("workers/parameters.json")).unwrap(),
+    )
+    .unwrap();
+    let mut units = BTreeMap::new();
+    for (role, recipe) in [
+        ("weak", Recipe::Weak),
+        ("strong", Recipe::Strong),
+        ("second_strong", Recipe::SecondStrong),
+    ] {
+        let count = aegis_policy::shipped::load(recipe)
+            .unwrap()
+            .parameters()
+            .unwrap();
+        assert!(count > 1000, "{role}: {count} parameters");
+        let r = &recorded[role];
+        assert_eq!(r["parameters"].as_u64(), Some(count), "{recorded}");
+        assert_eq!(r["units"].as_f64(), Some(count as f64 / 1e9), "{recorded}");
+        assert_eq!(r["units_from"], "parameters");
+        assert_eq!(r["costs_units"].as_f64(), Some(run.config.costs.role(role)));
+        units.insert(role, count as f64 / 1e9);
+    }
+    assert_ne!(units["weak"], units["strong"]);
+    // The plan freezes the counted units, which the analysis reads.
+    let plan = std::fs::read_to_string(run.root.join(protocol::PREREG_FILE)).unwrap();
+    for line in [
+        format!("cost_weak = {:?}", units["weak"]),
+        format!("cost_strong = {:?}", units["strong"]),
+        format!("compute_units = {:?}", units["second_strong"]),
+    ] {
+        assert!(plan.contains(&line), "{line} not in the plan:\n{plan}");
+    }
+    let parsed = aegis_analysis::plan::Plan::from_toml_str(&plan).unwrap();
+    assert_eq!(parsed.analysis.cost_weak, Some(units["weak"]));
+    assert_eq!(parsed.analysis.cost_strong, Some(units["strong"]));
+    protocol::check_prereg(&run).unwrap();
+
+    // Every main episode is charged the counted units (the probe is free here).
+    assert_eq!(run.config.costs.units.probe, 0.0);
+    let out = protocol::main_phase(&run, Stage::Both, &options(2), &Silent).unwrap();
+    assert!(out.complete);
+    let mut strong_chunks = 0;
+    for l in protocol::main_logs(&run).unwrap() {
+        let s = if l.arm == "second_strong" {
+            units["second_strong"]
+        } else {
+            units["strong"]
+        };
+        let expected = units["weak"] * l.weak_chunks as f64 + s * l.strong_chunks as f64;
+        assert_eq!(
+            l.compute.to_bits(),
+            expected.to_bits(),
+            "{} {} {}",
+            l.task,
+            l.seed,
+            l.arm
+        );
+        strong_chunks += l.strong_chunks;
+    }
+    assert!(strong_chunks > 0);
+
+    // A model that changed after the plan was frozen changes its units: refused.
+    let path = run.root.join("workers/parameters.json");
+    let mut changed = recorded.clone();
+    changed["strong"]["units"] = serde_json::json!(9.5);
+    std::fs::write(&path, changed.to_string()).unwrap();
+    let e = protocol::check_prereg(&run).unwrap_err().to_string();
+    assert!(e.contains("prereg") && e.contains("compute units"), "{e}");
+    // Loading the models again counts them again, and refuses the changed record.
+    let Err(e) = run.backends(0) else {
+        panic!("a changed parameter record is refused")
+    };
+    let e = e.to_string();
+    assert!(
+        e.contains("parameters.json") && e.contains("new run directory"),
+        "{e}"
+    );
 }

@@ -138,7 +138,8 @@ pub struct PolicyTable {
     /// openpi: the server's address, `ws://host:port` (a server the user started).
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub url: String,
-    /// openpi: compute units per chunk, which a remote policy cannot report (0: the `[costs]` value).
+    /// openpi: compute units per chunk (billions of parameters), which a remote
+    /// policy cannot report (0: the `[costs]` value; required under `costs.from_parameters`).
     #[serde(default, skip_serializing_if = "is_zero_f64")]
     pub compute_units: f64,
 }

@@ -275,6 +275,13 @@ pub struct CostSettings {
     pub units: aegis_gate::CostUnits,
     /// The second strong policy's C_s.
     pub second_strong: f64,
+    /// Take each policy's compute units from its loaded model's parameter
+    /// count (billions) instead of the values above: the pilot records the
+    /// counts (`workers/parameters.json`) and the pre-registration freezes
+    /// them. An openpi server cannot count its model's parameters, so its
+    /// role's units come from its `compute_units`. `probe` stays as written.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub from_parameters: bool,
 }
 
 impl Default for CostSettings {
@@ -284,6 +291,27 @@ impl Default for CostSettings {
         CostSettings {
             second_strong: units.strong,
             units,
+            from_parameters: false,
+        }
+    }
+}
+
+impl CostSettings {
+    /// The compute units of `role` (`weak`, `strong` or `second_strong`).
+    pub fn role(&self, role: &str) -> f64 {
+        match role {
+            "weak" => self.units.weak,
+            "strong" => self.units.strong,
+            _ => self.second_strong,
+        }
+    }
+
+    /// Sets the compute units of `role` (`weak`, `strong` or `second_strong`).
+    pub fn set_role(&mut self, role: &str, units: f64) {
+        match role {
+            "weak" => self.units.weak = units,
+            "strong" => self.units.strong = units,
+            _ => self.second_strong = units,
         }
     }
 }

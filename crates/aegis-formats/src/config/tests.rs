@@ -249,3 +249,51 @@ fn a_pretrained_gate_is_validated_naming_the_field() {
         "{e}"
     );
 }
+
+#[test]
+fn compute_units_from_parameter_counts_keep_the_default_hash_and_need_an_openpi_count() {
+    // Off by default, and not written: configurations without it keep their hash.
+    assert!(!RunConfig::default().costs.from_parameters);
+    assert!(!RunConfig::default().to_toml().contains("from_parameters"));
+    let on = RunConfig::parse("[costs]\nfrom_parameters = true\n", "c.toml", &BACKEND).unwrap();
+    assert!(on.costs.from_parameters);
+    assert_ne!(on.hash(), RunConfig::default().hash());
+    assert!(on.to_toml().contains("from_parameters = true"));
+    // An openpi server cannot count its model's parameters: its role needs compute_units.
+    let e = RunConfig::parse(
+        &format!("{LIBERO}[costs]\nfrom_parameters = true\n"),
+        "c.toml",
+        &BACKEND,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("c.toml") && e.contains("policies.strong.compute_units") && e.contains("openpi"),
+        "{e}"
+    );
+    let ok = LIBERO.replace(
+        "url = \"ws://gpu-host:8000\"\n",
+        "url = \"ws://gpu-host:8000\"\ncompute_units = 4.14\n",
+    );
+    let c = RunConfig::parse(
+        &format!("{ok}[costs]\nfrom_parameters = true\n"),
+        "c.toml",
+        &BACKEND,
+    )
+    .unwrap();
+    let PolicySpec::Table(t) = &c.policies.strong else {
+        panic!("an openpi table")
+    };
+    assert_eq!(t.compute_units, 4.14);
+    // The role accessors read and write the three policies' units.
+    let mut costs = c.costs.clone();
+    costs.set_role("second_strong", 1.5);
+    assert_eq!(
+        (
+            costs.role("weak"),
+            costs.role("strong"),
+            costs.role("second_strong")
+        ),
+        (0.45, 4.14, 1.5)
+    );
+}

@@ -391,6 +391,12 @@ impl RunConfig {
                                     format!("is {}; it must be >= 0", t.compute_units),
                                 ));
                             }
+                            if self.costs.from_parameters && t.compute_units == 0.0 {
+                                return Err(bad(
+                                    &format!("{field}.compute_units"),
+                                    "is missing: costs.from_parameters takes compute units from each loaded model's parameter count, which an openpi server cannot report; give the served model's count in billions (pi0.5: 4.14)".into(),
+                                ));
+                            }
                         }
                         PolicyBackend::Embedded => unreachable!("matched above"),
                     }

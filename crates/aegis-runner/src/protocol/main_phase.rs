@@ -128,10 +128,11 @@ pub fn main_phase(
         let suite = &run.catalog;
         let dir = run.episodes_dir("main");
         let mut reduction = BReduction::empty(c.arms.length_buckets);
+        let strong_units = run.costs()?.units.strong;
         for o in &b_owed {
             let path = owed_path(&dir, suite, o, opts.draw);
             reduction
-                .add(&EpisodeLog::read(&path)?, c.costs.units.strong)
+                .add(&EpisodeLog::read(&path)?, strong_units)
                 .map_err(|e| RunnerError::corrupt(&path, e))?;
         }
         reduction.finish();

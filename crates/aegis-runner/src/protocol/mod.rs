@@ -31,7 +31,7 @@ use serde_json::{json, Value};
 use sha2::{Digest, Sha256};
 
 use crate::arms::{ArmKind, BReduction};
-use crate::config::{hex, FaultSetting, RunConfig};
+use crate::config::{hex, CostSettings, FaultSetting, RunConfig};
 use crate::episode::{self, Control, Job};
 use crate::error::{Result, RunnerError};
 use crate::log::{episode_file_name, EpisodeLog};

@@ -10,6 +10,7 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
     let probe_hash = sha256_file(&run.phase_dir("probe").join("probe.safetensors"))?;
     let thresholds_hash = sha256_file(&thresholds_file(run, c.gate.alpha, true))?;
     let strata_hash = sha256_file(&run.phase_dir("pilot").join("strata.json"))?;
+    let costs = run.costs()?;
     let mut s = String::new();
     s.push_str("# AEGIS pre-registration, frozen before the main factorial (SPEC §5.1).\n");
     s.push_str("# `aegis analyze --plan` re-checks its SHA-256 against main/plan.sha256.\n\n");
@@ -25,13 +26,19 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
     s.push_str(&format!(
         "boot = {}\nseed = {}\nfwer = {:?}\nfdr = {:?}\nfloor_discordant = {}\nfloor_a_fail = {}\nfloor_episodes = {}\nredraws = {}\npower_effect = {:?}\ncluster_boot = {}\nearly_window = {:?}\nalpha = {:?}\ncost_weak = {:?}\ncost_probe = {:?}\ncost_strong = {:?}\nparity_tolerance = [{:?}, {:?}]\n\n",
         a.boot, a.seed, a.fwer, a.fdr, a.floor_discordant, a.floor_a_fail, a.floor_episodes, a.redraws,
-        a.power_effect, a.cluster_boot, c.probe.early_window, c.gate.alpha, c.costs.units.weak, c.costs.units.probe, c.costs.units.strong,
+        a.power_effect, a.cluster_boot, c.probe.early_window, c.gate.alpha, costs.units.weak, costs.units.probe, costs.units.strong,
         a.parity_tolerance.0, a.parity_tolerance.1
     ));
     s.push_str("[runner]\n");
     s.push_str(&format!("world = {}\n", toml_string(world_name(c))));
     if let Some(note) = crn_note(c) {
         s.push_str(&format!("common_random_numbers = {}\n", toml_string(&note)));
+    }
+    if costs.from_parameters {
+        s.push_str(&format!(
+            "compute_units = {}\n",
+            toml_string("billions of parameters of the loaded models (costs.from_parameters; workers/parameters.json)")
+        ));
     }
     s.push_str(&format!("config_sha256 = {:?}\n", c.hash()));
     s.push_str(&format!("probe_sha256 = {probe_hash:?}\nthresholds_sha256 = {thresholds_hash:?}\nstrata_sha256 = {strata_hash:?}\n"));
@@ -70,6 +77,9 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
             toml_string(p["source"].as_str().unwrap_or_default()),
             toml_string(p["weights_sha256"].as_str().unwrap_or_default())
         ));
+        if costs.from_parameters {
+            s.push_str(&format!("compute_units = {:?}\n", costs.role(role)));
+        }
     }
     Ok(s)
 }
@@ -259,7 +269,7 @@ pub fn check_prereg(run: &RunDir) -> Result<String> {
     let text = std::fs::read_to_string(&path).map_err(|e| RunnerError::io(&path, e))?;
     if prereg_text(run)? != frozen_base(&text) {
         return Err(RunnerError::Mismatch(format!(
-            "{}: the probe, thresholds, strata or configuration changed after the plan was frozen",
+            "{}: the probe, thresholds, strata, compute units or configuration changed after the plan was frozen",
             path.display()
         )));
     }

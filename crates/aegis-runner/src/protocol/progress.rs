@@ -35,6 +35,9 @@ pub struct RunOptions {
     pub draw: u64,
     /// Stop after this many new episodes (for tests of interrupted runs); `None`: all.
     pub stop_after: Option<usize>,
+    /// Run the arms of a cell on one thread and share their policy passes on
+    /// bit-identical observations (logs do not depend on it).
+    pub share_prefixes: bool,
 }
 
 impl Default for RunOptions {
@@ -44,6 +47,7 @@ impl Default for RunOptions {
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
             draw: 0,
             stop_after: None,
+            share_prefixes: true,
         }
     }
 }

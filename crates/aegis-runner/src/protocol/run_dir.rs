@@ -112,7 +112,7 @@ impl RunDir {
         self.root.join(phase).join("episodes")
     }
 
-    pub(super) fn gate_config(&self, horizon: usize) -> GateConfig {
+    pub(super) fn gate_config(&self, horizon: usize, costs: &CostSettings) -> GateConfig {
         let g = &self.config.gate;
         GateConfig {
             horizon,
@@ -124,7 +124,7 @@ impl RunDir {
                 FaultSetting::Infinite => FaultPolicy::TreatAsInfinite,
                 FaultSetting::Halt => FaultPolicy::Halt,
             },
-            costs: self.config.costs.units,
+            costs: costs.units,
         }
     }
 

@@ -124,7 +124,24 @@ pub(super) fn run_owed(
         per_cell(&plan.owed),
     );
     let threads = opts.threads.clamp(1, todo.len().max(1));
-    type Worker = (Backends, BTreeMap<(u64, String, usize), Gate>);
+    type Worker = (
+        Backends,
+        BTreeMap<(u64, String, usize), Gate>,
+        Option<episode::PassMemo>,
+    );
+    // The arms of one cell run on one thread, one after the other, so that
+    // they share the policy passes of their common prefix (episode::PassMemo).
+    let mut groups: Vec<Vec<&Owed>> = Vec::new();
+    for o in todo.iter().copied() {
+        match groups.last_mut() {
+            Some(g) if opts.share_prefixes && (g[0].task, g[0].seed) == (o.task, o.seed) => {
+                g.push(o)
+            }
+            _ => groups.push(vec![o]),
+        }
+    }
+    let shared = std::sync::atomic::AtomicU64::new(0);
+    let passes = std::sync::atomic::AtomicU64::new(0);
     let started = std::sync::atomic::AtomicUsize::new(0);
     let init = || -> Result<Worker> {
         let index = started.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
@@ -134,97 +151,119 @@ pub(super) fn run_owed(
                 progress.note(note);
             }
         }
-        Ok((backends, BTreeMap::new()))
+        let memo = opts.share_prefixes.then(episode::PassMemo::new);
+        Ok((backends, BTreeMap::new(), memo))
     };
     // Seconds per arm on a worker thread; kept out of the logs, which stay bit-identical.
     let timed = aegis_jobs::run(
-        &todo,
+        &groups,
         threads,
         init,
-        |(backends, gates): &mut Worker, _, o: &&Owed| -> Result<(String, f64)> {
-            let o: &Owed = o;
-            let spec: &TaskEntry = &suite.tasks()[o.task];
-            let horizon = crate::config::horizon(&run.config, spec);
-            let stratum = plan.strata.get(&spec.name).cloned().unwrap_or_default();
-            let key = (o.alpha.to_bits(), stratum.clone(), horizon);
-            if !gates.contains_key(&key) {
-                let table = match plan.calibrations.get(&o.alpha.to_bits()) {
-                    // A stratum with no calibration scores at all uses the shared table.
-                    Some(c) => c
-                        .strata()
-                        .get(&stratum)
-                        .map_or(c.shared(), |s| &s.table)
-                        .clone(),
-                    None => never_fire(run.config.gate.bins)?,
-                };
-                gates.insert(key.clone(), Gate::new(run.gate_config(horizon), table)?);
-            }
-            let gate = &gates[&key];
-            let b_cell = plan
-                .reduction
-                .and_then(|r| r.cells.get(&crate::arms::cell_key(&spec.name, o.seed)));
-            let control = match (o.arm, plan.reduction, b_cell) {
-                (ArmKind::C, Some(r), Some(cell)) => {
-                    let mut s = arm_stream(&spec.name, o.seed, "C", opts.draw);
-                    let line = crate::arms::Timeline::new(
-                        horizon,
-                        run.config.gate.chunk,
-                        gate.t_min(),
-                        run.config.gate.hold,
+        |(backends, gates, memo): &mut Worker,
+         _,
+         group: &Vec<&Owed>|
+         -> Result<Vec<(String, f64)>> {
+            let mut times = Vec::with_capacity(group.len());
+            for &o in group {
+                let spec: &TaskEntry = &suite.tasks()[o.task];
+                let horizon = crate::config::horizon(&run.config, spec);
+                let stratum = plan.strata.get(&spec.name).cloned().unwrap_or_default();
+                let key = (o.alpha.to_bits(), stratum.clone(), horizon);
+                if !gates.contains_key(&key) {
+                    let table = match plan.calibrations.get(&o.alpha.to_bits()) {
+                        // A stratum with no calibration scores at all uses the shared table.
+                        Some(c) => c
+                            .strata()
+                            .get(&stratum)
+                            .map_or(c.shared(), |s| &s.table)
+                            .clone(),
+                        None => never_fire(run.config.gate.bins)?,
+                    };
+                    gates.insert(
+                        key.clone(),
+                        Gate::new(run.gate_config(horizon, &backends.costs), table)?,
                     );
-                    Control::Schedule(r.c_schedule(cell, &line, &mut s).map_err(|e| {
-                        RunnerError::Order(format!("arm C on {} seed {}: {e}", spec.name, o.seed))
-                    })?)
                 }
-                (ArmKind::D, Some(r), Some(cell)) => Control::Random { reduction: r, cell },
-                (ArmKind::Helm, Some(_), Some(cell)) => Control::Helm {
-                    cap: cell.extra_compute,
-                    r_max: run.config.arms.r_max,
-                },
-                (ArmKind::C | ArmKind::D | ArmKind::Helm, _, _) => {
-                    return Err(RunnerError::Order(format!(
-                        "arm {} on {} seed {} needs B's episode on that cell",
-                        o.arm.as_str(),
-                        spec.name,
-                        o.seed
-                    )))
-                }
-                _ => Control::None,
-            };
-            let job = Job {
-                phase: plan.phase,
-                task: o.task,
-                seed: o.seed,
-                draw: opts.draw,
-                arm: o.arm,
-                alpha: o.alpha,
-                sweep: o.sweep,
-                stratum: &stratum,
-                gate,
-                probe: plan.probe,
-                layer: &run.config.probe.layer,
-                pooling: plan.pooling,
-                record_features: plan.record_features,
-                mad_samples: if plan.phase == "main" {
-                    run.config.signals.mad_samples
-                } else {
-                    0
-                },
-                stac_m: run.config.signals.stac_m,
-                costs: &run.config.costs,
-                control,
-            };
-            let t0 = std::time::Instant::now();
-            // A worker that died, hung or garbled its answer is restarted and the
-            // episode re-run from its start, so no partial episode is ever logged.
-            // An exception the worker raised and reported is the episode's error.
-            let mut attempt = 0;
-            let log = loop {
-                match episode::run(&mut backends.world, &mut backends.actors, &job) {
-                    Ok(log) => break log,
-                    Err(e) if backends.worker_failed() && attempt < run.config.workers.restarts => {
-                        attempt += 1;
-                        progress.note(&format!(
+                let gate = &gates[&key];
+                let b_cell = plan
+                    .reduction
+                    .and_then(|r| r.cells.get(&crate::arms::cell_key(&spec.name, o.seed)));
+                let control = match (o.arm, plan.reduction, b_cell) {
+                    (ArmKind::C, Some(r), Some(cell)) => {
+                        let mut s = arm_stream(&spec.name, o.seed, "C", opts.draw);
+                        let line = crate::arms::Timeline::new(
+                            horizon,
+                            run.config.gate.chunk,
+                            gate.t_min(),
+                            run.config.gate.hold,
+                        );
+                        Control::Schedule(r.c_schedule(cell, &line, &mut s).map_err(|e| {
+                            RunnerError::Order(format!(
+                                "arm C on {} seed {}: {e}",
+                                spec.name, o.seed
+                            ))
+                        })?)
+                    }
+                    (ArmKind::D, Some(r), Some(cell)) => Control::Random { reduction: r, cell },
+                    (ArmKind::Helm, Some(_), Some(cell)) => Control::Helm {
+                        cap: cell.extra_compute,
+                        r_max: run.config.arms.r_max,
+                    },
+                    (ArmKind::C | ArmKind::D | ArmKind::Helm, _, _) => {
+                        return Err(RunnerError::Order(format!(
+                            "arm {} on {} seed {} needs B's episode on that cell",
+                            o.arm.as_str(),
+                            spec.name,
+                            o.seed
+                        )))
+                    }
+                    _ => Control::None,
+                };
+                let job = Job {
+                    phase: plan.phase,
+                    task: o.task,
+                    seed: o.seed,
+                    draw: opts.draw,
+                    arm: o.arm,
+                    alpha: o.alpha,
+                    sweep: o.sweep,
+                    stratum: &stratum,
+                    gate,
+                    probe: plan.probe,
+                    layer: &run.config.probe.layer,
+                    pooling: plan.pooling,
+                    record_features: plan.record_features,
+                    mad_samples: if plan.phase == "main" {
+                        run.config.signals.mad_samples
+                    } else {
+                        0
+                    },
+                    stac_m: run.config.signals.stac_m,
+                    costs: &backends.costs,
+                    control,
+                };
+                let t0 = std::time::Instant::now();
+                // A worker that died, hung or garbled its answer is restarted and the
+                // episode re-run from its start, so no partial episode is ever logged.
+                // An exception the worker raised and reported is the episode's error.
+                let mut attempt = 0;
+                let log = loop {
+                    match episode::run_shared(
+                        &mut backends.world,
+                        &mut backends.actors,
+                        &job,
+                        memo.as_mut(),
+                    ) {
+                        Ok(log) => break log,
+                        Err(e)
+                            if backends.worker_failed()
+                                && attempt < run.config.workers.restarts =>
+                        {
+                            if let Some(m) = memo.as_mut() {
+                                m.clear();
+                            }
+                            attempt += 1;
+                            progress.note(&format!(
                             "{} on {} seed {}: {e}\nrestarting the worker and re-running the episode from its start (attempt {} of {})",
                             o.arm.as_str(),
                             spec.name,
@@ -232,31 +271,68 @@ pub(super) fn run_owed(
                             attempt + 1,
                             run.config.workers.restarts + 1
                         ));
-                        backends.restart()?;
+                            backends.restart()?;
+                        }
+                        Err(e) => return Err(e),
                     }
-                    Err(e) => return Err(e),
-                }
-            };
-            let took = t0.elapsed().as_secs_f64();
-            log.write(&owed_path(&dir, suite, o, opts.draw))?;
-            let arm_key = if o.sweep {
-                "B (alpha sweep)".to_string()
-            } else {
-                o.arm.as_str().to_string()
-            };
-            Ok((arm_key, took))
+                };
+                let took = t0.elapsed().as_secs_f64();
+                log.write(&owed_path(&dir, suite, o, opts.draw))?;
+                let arm_key = if o.sweep {
+                    "B (alpha sweep)".to_string()
+                } else {
+                    o.arm.as_str().to_string()
+                };
+                times.push((arm_key, took));
+                progress.episode();
+            }
+            if let Some(m) = memo.as_mut() {
+                shared.fetch_add(
+                    std::mem::take(&mut m.hits),
+                    std::sync::atomic::Ordering::SeqCst,
+                );
+                passes.fetch_add(
+                    std::mem::take(&mut m.misses),
+                    std::sync::atomic::Ordering::SeqCst,
+                );
+            }
+            Ok(times)
         },
-        || progress.episode(),
+        || {},
     );
     progress.finish(plan.phase);
     let mut timing: BTreeMap<String, (u64, f64)> = BTreeMap::new();
-    for (arm, took) in timed? {
+    for (arm, took) in timed?.into_iter().flatten() {
         let e = timing.entry(arm).or_insert((0, 0.0));
         e.0 += 1;
         e.1 += took;
     }
     record_timing(run, plan.phase, &timing, threads)?;
+    if opts.share_prefixes {
+        record_sharing(
+            run,
+            plan.phase,
+            shared.load(std::sync::atomic::Ordering::SeqCst),
+            passes.load(std::sync::atomic::Ordering::SeqCst),
+        )?;
+    }
     Ok(todo.len())
+}
+
+/// Adds this invocation's count of policy passes shared across the arms of a
+/// cell and of passes run to `<phase>/timing.json`.
+fn record_sharing(run: &RunDir, phase: &str, shared: u64, ran: u64) -> Result<()> {
+    let path = run.phase_dir(phase).join("timing.json");
+    let mut v = if path.is_file() {
+        read_json(&path).unwrap_or(json!({}))
+    } else {
+        json!({})
+    };
+    let s = v["passes"]["shared"].as_u64().unwrap_or(0) + shared;
+    let r = v["passes"]["run"].as_u64().unwrap_or(0) + ran;
+    v["passes"] = json!({"shared": s, "run": r,
+        "note": "policy passes taken from another arm of the same cell on bit-identical observations, and passes run"});
+    write_json(&path, &v)
 }
 
 /// Adds this invocation's per-arm episode times to `<phase>/timing.json`.
