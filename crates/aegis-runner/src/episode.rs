@@ -134,10 +134,23 @@ pub struct PassMemo {
     cell: Option<(usize, u64, u64)>,
     weak: std::collections::HashMap<(usize, u64, u64), Vec<(aegis_world::Observation, WeakPass)>>,
     strong: std::collections::HashMap<(String, usize), Vec<(aegis_world::Observation, Chunk)>>,
-    /// Policy passes answered from the memo.
-    pub hits: u64,
-    /// Policy passes run.
-    pub misses: u64,
+    /// The passes answered from the memo and run, since the counts were last taken.
+    pub counts: PassCounts,
+}
+
+/// Policy passes of the episodes a [`PassMemo`] served: taken from another
+/// arm of the cell, and run (the weak policy's extra `mad_k` samples of arm A
+/// count as weak passes run; they are never shared).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PassCounts {
+    /// Weak passes taken from another arm.
+    pub weak_shared: u64,
+    /// Weak passes run.
+    pub weak_run: u64,
+    /// Strong passes (first or second strong policy) taken from another arm.
+    pub strong_shared: u64,
+    /// Strong passes run.
+    pub strong_run: u64,
 }
 
 impl PassMemo {
@@ -167,7 +180,7 @@ impl PassMemo {
             .iter()
             .find(|(o, _)| same_bits(o, obs))
             .map(|(_, p)| p.clone());
-        self.hits += found.is_some() as u64;
+        self.counts.weak_shared += found.is_some() as u64;
         found
     }
 
@@ -178,7 +191,7 @@ impl PassMemo {
             .iter()
             .find(|(o, _)| same_bits(o, obs))
             .map(|(_, c)| c.clone());
-        self.hits += found.is_some() as u64;
+        self.counts.strong_shared += found.is_some() as u64;
         found
     }
 }
@@ -370,7 +383,7 @@ pub fn run_shared<E: Environment>(
             score,
         };
         if let Some(m) = memo.borrow_mut().as_deref_mut() {
-            m.misses += 1;
+            m.counts.weak_run += 1;
             m.weak
                 .entry(memo_key)
                 .or_default()
@@ -393,6 +406,9 @@ pub fn run_shared<E: Environment>(
                 job.draw,
             );
             samples.push(flat(&actors.weak.infer(obs, &mut noise, None)?));
+            if let Some(m) = memo.borrow_mut().as_deref_mut() {
+                m.counts.weak_run += 1;
+            }
         }
         let refs: Vec<&[f32]> = samples.iter().map(|v| v.as_slice()).collect();
         Ok(mad_k(shape, &refs)?)
@@ -494,7 +510,7 @@ pub fn run_shared<E: Environment>(
                     );
                     let chunk = policy.infer(&obs, &mut noise, None)?;
                     if let Some(m) = memo.borrow_mut().as_deref_mut() {
-                        m.misses += 1;
+                        m.counts.strong_run += 1;
                         m.strong
                             .entry(memo_key)
                             .or_default()

@@ -662,11 +662,24 @@ fn sharing_the_arms_common_prefix_changes_no_byte_of_the_logs() {
     let timing: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(f.full.join("main/timing.json")).unwrap())
             .unwrap();
-    let (shared, ran) = (
-        timing["passes"]["shared"].as_u64().unwrap(),
-        timing["passes"]["run"].as_u64().unwrap(),
+    let count = |policy: &str, key: &str| timing["passes"][policy][key].as_u64().unwrap();
+    for policy in ["weak", "strong"] {
+        assert!(
+            count(policy, "shared") > 0 && count(policy, "run") > 0,
+            "{timing}"
+        );
+    }
+    // Every weak pass the arms asked for, shared or run: one per logged
+    // boundary, plus arm A's extra mad_k samples and the passes HELM rolled back.
+    let logs = protocol::main_logs(&RunDir::open(&f.full, None).unwrap()).unwrap();
+    let boundaries: u64 = logs.iter().map(|l| l.weak_chunks as u64).sum();
+    assert!(count("weak", "shared") + count("weak", "run") >= boundaries);
+    let strong: u64 = logs.iter().map(|l| l.strong_chunks as u64).sum();
+    assert_eq!(
+        count("strong", "shared") + count("strong", "run"),
+        strong,
+        "{timing}"
     );
-    assert!(shared > 0 && ran > 0, "{timing}");
     // Every episode on its own: the same bytes.
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path().join("r");

@@ -140,8 +140,7 @@ pub(super) fn run_owed(
             _ => groups.push(vec![o]),
         }
     }
-    let shared = std::sync::atomic::AtomicU64::new(0);
-    let passes = std::sync::atomic::AtomicU64::new(0);
+    let counted = std::sync::Mutex::new(episode::PassCounts::default());
     let started = std::sync::atomic::AtomicUsize::new(0);
     let init = || -> Result<Worker> {
         let index = started.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
@@ -287,14 +286,12 @@ pub(super) fn run_owed(
                 progress.episode();
             }
             if let Some(m) = memo.as_mut() {
-                shared.fetch_add(
-                    std::mem::take(&mut m.hits),
-                    std::sync::atomic::Ordering::SeqCst,
-                );
-                passes.fetch_add(
-                    std::mem::take(&mut m.misses),
-                    std::sync::atomic::Ordering::SeqCst,
-                );
+                let c = std::mem::take(&mut m.counts);
+                let mut all = counted.lock().unwrap_or_else(|p| p.into_inner());
+                all.weak_shared += c.weak_shared;
+                all.weak_run += c.weak_run;
+                all.strong_shared += c.strong_shared;
+                all.strong_run += c.strong_run;
             }
             Ok(times)
         },
@@ -309,29 +306,30 @@ pub(super) fn run_owed(
     }
     record_timing(run, plan.phase, &timing, threads)?;
     if opts.share_prefixes {
-        record_sharing(
-            run,
-            plan.phase,
-            shared.load(std::sync::atomic::Ordering::SeqCst),
-            passes.load(std::sync::atomic::Ordering::SeqCst),
-        )?;
+        let c = counted.into_inner().unwrap_or_else(|p| p.into_inner());
+        record_sharing(run, plan.phase, &c)?;
     }
     Ok(todo.len())
 }
 
-/// Adds this invocation's count of policy passes shared across the arms of a
-/// cell and of passes run to `<phase>/timing.json`.
-fn record_sharing(run: &RunDir, phase: &str, shared: u64, ran: u64) -> Result<()> {
+/// Adds this invocation's counts of policy passes shared across the arms of
+/// a cell and of passes run to `<phase>/timing.json`.
+fn record_sharing(run: &RunDir, phase: &str, c: &episode::PassCounts) -> Result<()> {
     let path = run.phase_dir(phase).join("timing.json");
     let mut v = if path.is_file() {
         read_json(&path).unwrap_or(json!({}))
     } else {
         json!({})
     };
-    let s = v["passes"]["shared"].as_u64().unwrap_or(0) + shared;
-    let r = v["passes"]["run"].as_u64().unwrap_or(0) + ran;
-    v["passes"] = json!({"shared": s, "run": r,
-        "note": "policy passes taken from another arm of the same cell on bit-identical observations, and passes run"});
+    let add = |v: &Value, policy: &str, key: &str, n: u64| {
+        v["passes"][policy][key].as_u64().unwrap_or(0) + n
+    };
+    let passes = json!({
+        "weak": {"shared": add(&v, "weak", "shared", c.weak_shared), "run": add(&v, "weak", "run", c.weak_run)},
+        "strong": {"shared": add(&v, "strong", "shared", c.strong_shared), "run": add(&v, "strong", "run", c.strong_run)},
+        "note": "policy passes taken from another arm of the same cell on bit-identical observations, and passes run (weak: with arm A's extra mad_k samples; strong: both strong policies)",
+    });
+    v["passes"] = passes;
     write_json(&path, &v)
 }
 
