@@ -9,7 +9,7 @@ the postprocessor, and the tap hook on the action expert's last ``o_proj``. The 
 framing is not included (BENCHMARKS.md measures the bridge separately).
 
     .venv/bin/python python/bench/bench_smolvla_chunk.py \\
-        [--sizes tiny full] [--threads 1 2] [--repeats 5] [--batch 1 8]
+        [--sizes tiny full] [--threads 1 2] [--repeats 5] [--batch 1 8] [--device cuda]
 
 ``--batch`` also times one forward over B observations at once (LeRobot's preprocessor on a
 stacked batch, ``predict_action_chunk`` with B noise tensors), as a lockstep runner would call
@@ -85,6 +85,9 @@ def main() -> None:
     parser.add_argument(
         "--batch", nargs="+", type=int, default=[], help="also time batched forwards of B"
     )
+    parser.add_argument(
+        "--device", default="cpu", help="torch device of the policy (cpu, cuda, cuda:1, ...)"
+    )
     args = parser.parse_args()
 
     import torch
@@ -99,6 +102,7 @@ def main() -> None:
                 "cpus": os.cpu_count(),
                 "python": platform.python_version(),
                 "torch": torch.__version__,
+                "device": args.device,
             }
         ),
         file=sys.stderr,
@@ -111,7 +115,9 @@ def main() -> None:
             else:
                 tiny.make_smolvla(out, image_size=512, sizes=tiny.FULL_SIZES, write_weights=False)
             t0 = time.perf_counter()
-            policy = LeRobotPolicy("weak", str(out / "policy"), random_weights=True)
+            policy = LeRobotPolicy(
+                "weak", str(out / "policy"), device=args.device, random_weights=True
+            )
             build_s = time.perf_counter() - t0
             info = policy.info()
             tap = _last_expert_o_proj(info["layers"])
