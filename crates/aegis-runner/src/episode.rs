@@ -132,8 +132,8 @@ struct WeakPass {
 #[derive(Default)]
 pub struct PassMemo {
     cell: Option<(usize, u64, u64)>,
-    weak: std::collections::HashMap<(usize, u64, u64), Vec<(aegis_world::Observation, WeakPass)>>,
-    strong: std::collections::HashMap<(String, usize), Vec<(aegis_world::Observation, Chunk)>>,
+    weak: Kept<(usize, u64, u64), WeakPass>,
+    strong: Kept<(String, usize), Chunk>,
     /// The passes answered from the memo and run, since the counts were last taken.
     pub counts: PassCounts,
 }
@@ -174,26 +174,52 @@ impl PassMemo {
     }
 
     fn weak(&mut self, key: (usize, u64, u64), obs: &aegis_world::Observation) -> Option<WeakPass> {
-        let found = self
-            .weak
-            .get(&key)?
-            .iter()
-            .find(|(o, _)| same_bits(o, obs))
-            .map(|(_, p)| p.clone());
+        let found = find(&self.weak, &key, obs);
         self.counts.weak_shared += found.is_some() as u64;
         found
     }
 
     fn strong(&mut self, key: &(String, usize), obs: &aegis_world::Observation) -> Option<Chunk> {
-        let found = self
-            .strong
-            .get(key)?
-            .iter()
-            .find(|(o, _)| same_bits(o, obs))
-            .map(|(_, c)| c.clone());
+        let found = find(&self.strong, key, obs);
         self.counts.strong_shared += found.is_some() as u64;
         found
     }
+
+    fn keep_weak(
+        &mut self,
+        key: (usize, u64, u64),
+        obs: &aegis_world::Observation,
+        pass: &WeakPass,
+    ) {
+        self.counts.weak_run += 1;
+        self.weak
+            .entry(key)
+            .or_default()
+            .push((obs.clone(), pass.clone()));
+    }
+
+    fn keep_strong(&mut self, key: (String, usize), obs: &aegis_world::Observation, chunk: &Chunk) {
+        self.counts.strong_run += 1;
+        self.strong
+            .entry(key)
+            .or_default()
+            .push((obs.clone(), chunk.clone()));
+    }
+}
+
+/// Passes kept per key, each with the observation it was run on.
+type Kept<K, T> = std::collections::HashMap<K, Vec<(aegis_world::Observation, T)>>;
+
+/// The pass kept under `key` for an observation with the bits of `obs`.
+fn find<K: std::hash::Hash + Eq, T: Clone>(
+    kept: &Kept<K, T>,
+    key: &K,
+    obs: &aegis_world::Observation,
+) -> Option<T> {
+    kept.get(key)?
+        .iter()
+        .find(|(o, _)| same_bits(o, obs))
+        .map(|(_, p)| p.clone())
 }
 
 /// Whether two observations are the same bits (`==` on floats would take
@@ -383,11 +409,7 @@ pub fn run_shared<E: Environment>(
             score,
         };
         if let Some(m) = memo.borrow_mut().as_deref_mut() {
-            m.counts.weak_run += 1;
-            m.weak
-                .entry(memo_key)
-                .or_default()
-                .push((obs.clone(), pass.clone()));
+            m.keep_weak(memo_key, obs, &pass);
         }
         Ok(pass)
     };
@@ -510,11 +532,7 @@ pub fn run_shared<E: Environment>(
                     );
                     let chunk = policy.infer(&obs, &mut noise, None)?;
                     if let Some(m) = memo.borrow_mut().as_deref_mut() {
-                        m.counts.strong_run += 1;
-                        m.strong
-                            .entry(memo_key)
-                            .or_default()
-                            .push((obs.clone(), chunk.clone()));
+                        m.keep_strong(memo_key, &obs, &chunk);
                     }
                     chunk
                 }
