@@ -4,8 +4,10 @@
 # analysis and report), timed side by side on one machine:
 #
 #   - an earlier build (default: commit 690f757), built here from git;
-#   - this build, with the arms of a cell sharing their policy passes;
-#   - this build with --no-share (every episode on its own).
+#   - this build as it runs by default: lockstep lanes batching the policy
+#     passes of several episodes, and the arms of a cell sharing their passes;
+#   - this build with --no-share --batch 1 (every episode on its own, one at
+#     a time: batching and sharing off).
 #
 #   benches/paper_factorial.sh [SEEDS] [BASE_COMMIT]   # SEEDS defaults to 70
 #
@@ -81,11 +83,16 @@ PY
 config "$base" "$work/base.toml"
 config HEAD "$work/this.toml"
 run "$base" "$work/aegis-$base" "$work/base.toml"
-run shared "$work/aegis-this" "$work/this.toml"
-run no-share "$work/aegis-this" "$work/this.toml" --no-share
-if cmp -s "$work/shared/run/main/cells.csv" "$work/no-share/run/main/cells.csv"; then
-  echo "main/cells.csv: byte-identical with and without sharing"
+run this "$work/aegis-this" "$work/this.toml"
+run off "$work/aegis-this" "$work/this.toml" --no-share --batch 1
+python3 - "$work/this/run/main/timing.json" <<'PY'
+import json, sys
+l = json.load(open(sys.argv[1]))["lockstep"]
+print(f"this: {l['lanes_per_thread']} lanes per thread, {l['batched_calls']} batched calls, mean batch {l['mean_batch']:.2f}")
+PY
+if cmp -s "$work/this/run/main/cells.csv" "$work/off/run/main/cells.csv"; then
+  echo "main/cells.csv: byte-identical with batching and sharing on and off"
 else
-  echo "main/cells.csv DIFFERS with and without sharing" >&2
+  echo "main/cells.csv DIFFERS with batching and sharing on and off" >&2
   exit 1
 fi

@@ -38,6 +38,12 @@ pub struct RunArgs {
     /// of a cell. Logs do not depend on it (for benchmarks and checks).
     #[arg(long = "no-share")]
     no_share: bool,
+    /// Episodes in flight per worker thread, their policy passes batched
+    /// into one forward per policy (default: the weak policy's preferred
+    /// batch, 16 for the embedded policies; 1: one episode at a time). Logs
+    /// do not depend on it. Needs the embedded world and in-process policies.
+    #[arg(long, value_name = "N")]
+    batch: Option<usize>,
 }
 
 /// The main factorial's options.
@@ -283,8 +289,12 @@ fn options(args: &RunArgs) -> Result<RunOptions> {
         shard,
         stop_after: args.stop_after,
         share_prefixes: !args.no_share,
+        batch: args.batch,
         ..RunOptions::default()
     };
+    if args.batch == Some(0) {
+        bail!("--batch must be at least 1 (1: one episode at a time)");
+    }
     if let Some(t) = args.threads {
         if t == 0 {
             bail!("--threads must be at least 1");

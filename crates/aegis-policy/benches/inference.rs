@@ -5,10 +5,10 @@
 //! in BENCHMARKS.md.
 
 use aegis_policy::recipes::Recipe;
-use aegis_policy::{shipped, Recorder};
+use aegis_policy::{shipped, Recorder, Request, Tap};
 use aegis_streams::StreamKey;
 use aegis_world::{Environment, Tabletop};
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use std::hint::black_box;
 
 fn inference(c: &mut Criterion) {
@@ -37,5 +37,45 @@ fn inference(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, inference);
+/// Lockstep batches: one `infer_batch` call of `b` requests on `b` different
+/// observations (each tapped, as the weak policy's are in a run), reported
+/// per request, so the batch's gain reads off as a ratio.
+fn batched(c: &mut Criterion) {
+    let mut env = Tabletop::new();
+    let obs: Vec<_> = (0..64)
+        .map(|i| env.reset(i % 10, i as u64).unwrap())
+        .collect();
+    let mut g = c.benchmark_group("chunk_inference_batched");
+    g.sample_size(10);
+    for recipe in [Recipe::Weak, Recipe::Strong, Recipe::SecondStrong] {
+        let mut policy = shipped::load(recipe).unwrap();
+        let layer = policy.layers().last().cloned().unwrap();
+        for b in [1usize, 4, 16, 64] {
+            g.throughput(Throughput::Elements(b as u64));
+            g.bench_function(format!("{}/batch_{b}", recipe.id()), |bench| {
+                bench.iter(|| {
+                    let mut noises: Vec<_> = (0..b)
+                        .map(|i| StreamKey::policy("spatial", i as u64, "bench", 0, 0).stream())
+                        .collect();
+                    let mut taps: Vec<Recorder> =
+                        (0..b).map(|_| Recorder::new(layer.clone())).collect();
+                    let mut requests: Vec<Request<'_>> = obs[..b]
+                        .iter()
+                        .zip(noises.iter_mut())
+                        .zip(taps.iter_mut())
+                        .map(|((o, noise), tap)| Request {
+                            observation: o,
+                            noise,
+                            tap: Some(tap as &mut dyn Tap),
+                        })
+                        .collect();
+                    black_box(policy.infer_batch(&mut requests).unwrap())
+                })
+            });
+        }
+    }
+    g.finish();
+}
+
+criterion_group!(benches, inference, batched);
 criterion_main!(benches);

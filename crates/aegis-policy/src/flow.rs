@@ -18,8 +18,8 @@ use candle_core::{Device, Tensor};
 use candle_nn::{Linear, Module};
 use serde::{Deserialize, Serialize};
 
-use crate::params::{layer_norm, linear, Init, Store};
-use crate::{input_vector, Chunk, Policy, PolicyError, Tap};
+use crate::params::{apply, layer_norm, linear, Init, Products, Store};
+use crate::{input_vector, Chunk, Policy, PolicyError, Request, Route, Tap, BATCH_HINT};
 
 fn one() -> usize {
     1
@@ -229,38 +229,68 @@ impl FlowModel {
         )?)
     }
 
+    /// The observation's encoding at inputs `obs` (`B × input_dim`,
+    /// normalised). It does not change along a chunk's integration, so
+    /// inference computes it once per chunk.
+    pub fn encode(&self, obs: &Tensor, products: Products) -> Result<Encoded, PolicyError> {
+        let c = &self.config;
+        let (b, d, k) = (obs.dim(0)?, c.d_model, c.obs_tokens);
+        let mut encoded = apply(&self.obs_hidden, obs, products)?.gelu()?;
+        for l in &self.obs_deeper {
+            encoded = apply(l, &encoded, products)?.gelu()?;
+        }
+        Ok(Encoded {
+            tokens: apply(&self.obs_proj, &encoded, products)?.reshape((b, k, d))?,
+            global: apply(&self.obs_to_action, &encoded, products)?,
+        })
+    }
+
+    /// The embedding (`B × d`) of time features `time` (`B × 2·TIME_FREQS`).
+    pub fn time_embedding(&self, time: &Tensor, products: Products) -> Result<Tensor, PolicyError> {
+        let t1 = apply(&self.t1, time, products)?.silu()?;
+        Ok(apply(&self.t2, &t1, products)?)
+    }
+
     /// The predicted endpoint `â` (`B × P × A`) of the path through `x` at
     /// inputs `obs` (`B × input_dim`, normalised) and time features `time`
-    /// (`B × 2·TIME_FREQS`).
+    /// (`B × 2·TIME_FREQS`), with candle's folded products (training).
     pub fn forward(
         &self,
         obs: &Tensor,
         x: &Tensor,
         time: &Tensor,
+        tap: Option<&mut (dyn Tap + '_)>,
+    ) -> Result<Tensor, PolicyError> {
+        let f = Products::Folded;
+        let t = self.time_embedding(time, f)?;
+        self.field(&self.encode(obs, f)?, x, &t, f, tap)
+    }
+
+    /// The predicted endpoint `â` (`B × P × A`) of the path through `x` for
+    /// the encoded observations `enc` at time embedding `t` (`B × d`, or
+    /// `1 × d` for one τ shared by the batch). A tap receives the `B`
+    /// samples of each capture in batch order.
+    pub fn field(
+        &self,
+        enc: &Encoded,
+        x: &Tensor,
+        t: &Tensor,
+        products: Products,
         mut tap: Option<&mut (dyn Tap + '_)>,
     ) -> Result<Tensor, PolicyError> {
         let c = &self.config;
-        let (b, d, k, p) = (obs.dim(0)?, c.d_model, c.obs_tokens, c.chunk);
-        let mut encoded = self.obs_hidden.forward(obs)?.gelu()?;
-        for l in &self.obs_deeper {
-            encoded = l.forward(&encoded)?.gelu()?;
-        }
-        let obs_tok = self.obs_proj.forward(&encoded)?.reshape((b, k, d))?;
-        let global = self.obs_to_action.forward(&encoded)?;
-        let t = self.t2.forward(&self.t1.forward(time)?.silu()?)?;
-        let act = self
-            .act_in
-            .forward(x)?
+        let (b, d, k, p) = (x.dim(0)?, c.d_model, c.obs_tokens, c.chunk);
+        let act = apply(&self.act_in, x, products)?
             .broadcast_add(&self.pos)?
-            .broadcast_add(&(t + global)?.unsqueeze(1)?)?;
-        let mut h = Tensor::cat(&[&obs_tok, &act], 1)?;
+            .broadcast_add(&t.broadcast_add(&enc.global)?.unsqueeze(1)?)?;
+        let mut h = Tensor::cat(&[&enc.tokens, &act], 1)?;
         let (heads, dh) = (c.heads, d / c.heads);
         let scale = 1.0 / (dh as f64).sqrt();
         let tokens = k + p;
         for layer in &self.layers {
             let a = layer.ln1.forward(&h)?;
             let split = |l: &Linear| -> candle_core::Result<Tensor> {
-                l.forward(&a)?
+                apply(l, &a, products)?
                     .reshape((b, tokens, heads, dh))?
                     .transpose(1, 2)?
                     .contiguous()
@@ -269,7 +299,7 @@ impl FlowModel {
             let att = (q.matmul(&kk.t()?)? * scale)?;
             let att = candle_nn::ops::softmax_last_dim(&att)?;
             let mixed = att.matmul(&v)?.transpose(1, 2)?.reshape((b, tokens, d))?;
-            let o = layer.o.forward(&mixed)?;
+            let o = apply(&layer.o, &mixed, products)?;
             if let Some(tap) = tap.as_deref_mut() {
                 if tap.layer() == layer.name {
                     let rows = o.narrow(1, k, p)?.flatten_all()?.to_vec1::<f32>()?;
@@ -279,14 +309,28 @@ impl FlowModel {
                 }
             }
             h = (h + o)?;
-            let m = layer
-                .fc2
-                .forward(&layer.fc1.forward(&layer.ln2.forward(&h)?)?.gelu()?)?;
-            h = (h + m)?;
+            let up = apply(&layer.fc1, &layer.ln2.forward(&h)?, products)?.gelu()?;
+            h = (h + apply(&layer.fc2, &up, products)?)?;
         }
-        let out = self.ln_f.forward(&h.narrow(1, k, p)?)?;
-        Ok(self.head.forward(&out)?)
+        // At batch 1 the action tokens' slice counts as contiguous and takes
+        // candle's fused layer norm; at a larger batch it would take the
+        // unfused one, with other bits, unless copied out first.
+        let tail = h.narrow(1, k, p)?;
+        let tail = match products {
+            Products::PerItem => tail.contiguous()?,
+            Products::Folded => tail,
+        };
+        let out = self.ln_f.forward(&tail)?;
+        Ok(apply(&self.head, &out, products)?)
     }
+}
+
+/// An observation batch encoded by [`FlowModel::encode`].
+pub struct Encoded {
+    /// Observation tokens, `B × obs_tokens × d`.
+    tokens: Tensor,
+    /// Global conditioning added to every action token, `B × d`.
+    global: Tensor,
 }
 
 /// A flow-matching policy ready to act.
@@ -342,25 +386,84 @@ impl Policy for FlowPolicy {
         &mut self,
         observation: &aegis_world::Observation,
         noise: &mut Stream,
-        mut tap: Option<&mut (dyn Tap + '_)>,
+        tap: Option<&mut (dyn Tap + '_)>,
     ) -> Result<Chunk, PolicyError> {
-        let c = self.model.config.clone();
-        let input = checked_input(observation, c.input_dim)?;
-        let obs = self.model.inputs(&input, 1)?;
+        let mut one = [Request {
+            observation,
+            noise,
+            tap: tap.map(|t| t as &mut dyn Tap),
+        }];
+        let mut chunks = self.infer_batch(&mut one)?;
+        Ok(chunks.remove(0))
+    }
+
+    fn batch_hint(&self) -> usize {
+        BATCH_HINT
+    }
+
+    fn infer_batch(&mut self, requests: &mut [Request<'_>]) -> Result<Vec<Chunk>, PolicyError> {
+        let layer = requests
+            .iter()
+            .find_map(|r| r.tap.as_ref().map(|t| t.layer().to_string()));
+        let mixed = requests.iter().any(|r| {
+            r.tap
+                .as_ref()
+                .is_some_and(|t| Some(t.layer()) != layer.as_deref())
+        });
+        if mixed {
+            // Taps on different layers: one forward each.
+            let mut chunks = Vec::with_capacity(requests.len());
+            for r in requests.iter_mut() {
+                chunks.extend(self.infer_batch(std::slice::from_mut(r))?);
+            }
+            return Ok(chunks);
+        }
+        let c = &self.model.config;
+        let b = requests.len();
         let n = c.chunk * c.action_dim;
-        let eps: Vec<f32> = (0..n).map(|_| noise.next_normal() as f32).collect();
-        let mut x = Tensor::from_vec(eps, (1, c.chunk, c.action_dim), &Device::Cpu)?;
+        let mut inputs = Vec::with_capacity(b * c.input_dim);
+        let mut eps = Vec::with_capacity(b * n);
+        for r in requests.iter_mut() {
+            inputs.extend(checked_input(r.observation, c.input_dim)?);
+            eps.extend((0..n).map(|_| r.noise.next_normal() as f32));
+        }
+        let mut route = Route::new(layer.clone().unwrap_or_default(), requests);
+        let tap = layer.is_some().then_some(&mut route as &mut dyn Tap);
+        self.integrate(&inputs, eps, b, tap)
+    }
+}
+
+impl FlowPolicy {
+    /// Integrates `b` chunks from noise `eps` (`b·P·A`) at raw inputs
+    /// (`b·input_dim`), with per-item products so every chunk has the bits it
+    /// has alone.
+    fn integrate(
+        &self,
+        inputs: &[f32],
+        eps: Vec<f32>,
+        b: usize,
+        mut tap: Option<&mut (dyn Tap + '_)>,
+    ) -> Result<Vec<Chunk>, PolicyError> {
+        let c = &self.model.config;
+        let per = Products::PerItem;
+        let enc = self.model.encode(&self.model.inputs(inputs, b)?, per)?;
+        let mut x = Tensor::from_vec(eps, (b, c.chunk, c.action_dim), &Device::Cpu)?;
         let dt = 1.0 / c.integration_steps as f64;
         for s in 0..c.integration_steps {
             let tau = s as f64 * dt;
-            let time = FlowModel::time_features(&[tau as f32])?;
-            let end = self.model.forward(&obs, &x, &time, tap.as_deref_mut())?;
+            // One τ for the whole batch: its embedding is computed once.
+            let t = self
+                .model
+                .time_embedding(&FlowModel::time_features(&[tau as f32])?, per)?;
+            let end = self.model.field(&enc, &x, &t, per, tap.as_deref_mut())?;
             // v = (â − x) / (1 − τ); τ ≤ 1 − dt here, so the division is safe.
             let v = ((end - &x)? / (1.0 - tau))?;
             x = (x + (v * dt)?)?;
         }
-        let rows = x.squeeze(0)?.to_vec2::<f32>()?;
-        Ok(Chunk { actions: rows })
+        Ok(x.to_vec3::<f32>()?
+            .into_iter()
+            .map(|actions| Chunk { actions })
+            .collect())
     }
 }
 

@@ -103,6 +103,72 @@ pub trait Policy {
         noise: &mut Stream,
         tap: Option<&mut (dyn Tap + '_)>,
     ) -> Result<Chunk, PolicyError>;
+    /// Predicts one chunk per request, each exactly as [`Policy::infer`]
+    /// would alone: a chunk's bits may not depend on which requests share
+    /// the call (batch invariance). Lockstep runners gather the episodes
+    /// that need this policy at a boundary into one call. The default runs
+    /// the requests one by one.
+    fn infer_batch(&mut self, requests: &mut [Request<'_>]) -> Result<Vec<Chunk>, PolicyError> {
+        requests
+            .iter_mut()
+            .map(|r| self.infer(r.observation, r.noise, r.tap.as_deref_mut()))
+            .collect()
+    }
+    /// Requests per [`Policy::infer_batch`] call worth gathering: a lockstep
+    /// runner's default batch (1: the policy gains nothing from batches).
+    fn batch_hint(&self) -> usize {
+        1
+    }
+}
+
+/// One episode's call in a batched [`Policy::infer_batch`].
+pub struct Request<'a> {
+    /// The observation.
+    pub observation: &'a Observation,
+    /// The policy's keyed noise stream for this chunk.
+    pub noise: &'a mut Stream,
+    /// Receives the captures of its layer, for this request alone.
+    pub tap: Option<&'a mut (dyn Tap + 'a)>,
+}
+
+/// Requests per batched forward of the embedded policies: past it the
+/// per-request cost falls little on a CPU (BENCHMARKS.md, "Lockstep batches").
+pub(crate) const BATCH_HINT: usize = 16;
+
+/// Hands sample `i` of every capture of a batched forward (the samples come
+/// in batch order) to request `i`'s tap.
+pub(crate) struct Route<'r> {
+    layer: String,
+    taps: Vec<Option<&'r mut dyn Tap>>,
+    next: usize,
+}
+
+impl<'r> Route<'r> {
+    /// Routes to the requests' taps (all on `layer`).
+    pub(crate) fn new(layer: String, requests: &'r mut [Request<'_>]) -> Route<'r> {
+        Route {
+            layer,
+            taps: requests
+                .iter_mut()
+                .map(|r| r.tap.as_deref_mut().map(|t| t as &mut dyn Tap))
+                .collect(),
+            next: 0,
+        }
+    }
+}
+
+impl Tap for Route<'_> {
+    fn layer(&self) -> &str {
+        &self.layer
+    }
+
+    fn capture(&mut self, rows: usize, cols: usize, values: &[f32]) {
+        let i = self.next % self.taps.len();
+        self.next += 1;
+        if let Some(tap) = self.taps[i].as_deref_mut() {
+            tap.capture(rows, cols, values);
+        }
+    }
 }
 
 /// Checks a policy's input statistics against its input length; the message

@@ -143,3 +143,48 @@ pub fn layer_norm(
     let b = store.get(&format!("{name}.bias"), &[width], Init::Const(0.0))?;
     Ok(candle_nn::LayerNorm::new(w, b, 1e-5))
 }
+
+/// How a forward pass forms the matrix products of its linear layers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Products {
+    /// candle's own: a batch folds into the rows of one product. Fast for
+    /// training, but the product's shape picks gemm's kernel (a single row
+    /// takes a matrix-vector kernel, up to 256 outputs a horizontal one, more
+    /// the tiled one), so a row's bits depend on how many rows share it.
+    Folded,
+    /// One product per batch item, each of the shape that item has at batch
+    /// 1, so an item's output bits never depend on its batch: lockstep
+    /// batching of episodes stays bit-identical to running them one by one.
+    PerItem,
+}
+
+/// `y = x Wᵀ + b` over the last dimension of `x` (`B × k` or `B × m × k`),
+/// with its products formed as `products` says.
+pub fn apply(
+    layer: &candle_nn::Linear,
+    x: &Tensor,
+    products: Products,
+) -> Result<Tensor, candle_core::Error> {
+    use candle_nn::Module;
+    if products == Products::Folded {
+        return layer.forward(x);
+    }
+    let dims = x.dims().to_vec();
+    let (b, k) = (dims[0], dims[dims.len() - 1]);
+    let m = x.elem_count() / (b * k).max(1);
+    // candle runs a broadcast weight against a batch of items laid out back to
+    // back as one product of `B·m` rows. One spare row per item breaks that
+    // layout (an item's stride is no longer `m·k`), and candle then runs one
+    // product of `m` rows per item: the product batch 1 runs.
+    let spare = Tensor::zeros((b, 1, k), x.dtype(), x.device())?;
+    let spaced = Tensor::cat(&[&x.reshape((b, m, k))?, &spare], 1)?.narrow(1, 0, m)?;
+    let y = spaced.matmul(&layer.weight().broadcast_left(b)?.t()?)?;
+    let y = match layer.bias() {
+        Some(bias) => y.broadcast_add(bias)?,
+        None => y,
+    };
+    let mut out = dims;
+    let last = out.len() - 1;
+    out[last] = layer.weight().dim(0)?;
+    y.reshape(out)
+}

@@ -5,12 +5,12 @@
 
 use aegis_streams::Stream;
 use candle_core::Tensor;
-use candle_nn::{Linear, Module};
+use candle_nn::Linear;
 use serde::{Deserialize, Serialize};
 
 use crate::flow::checked_input;
-use crate::params::{linear, Store};
-use crate::{Chunk, Policy, PolicyError, Tap};
+use crate::params::{apply, linear, Products, Store};
+use crate::{Chunk, Policy, PolicyError, Request, Route, Tap, BATCH_HINT};
 
 /// Shape and normalisation of a regression policy.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -107,15 +107,28 @@ impl RegressModel {
         crate::standardise(rows, batch, &c.input_mean, &c.input_std)
     }
 
-    /// The chunk (`B × P × A`) for normalised inputs `B × input_dim`.
+    /// The chunk (`B × P × A`) for normalised inputs `B × input_dim`, with
+    /// candle's folded products (training).
     pub fn forward(
         &self,
         obs: &Tensor,
+        tap: Option<&mut (dyn Tap + '_)>,
+    ) -> Result<Tensor, PolicyError> {
+        self.forward_with(obs, Products::Folded, tap)
+    }
+
+    /// The chunk (`B × P × A`) for normalised inputs `B × input_dim`, with
+    /// its products formed as `products` says. A tap receives each layer's
+    /// rows in batch order.
+    pub fn forward_with(
+        &self,
+        obs: &Tensor,
+        products: Products,
         mut tap: Option<&mut (dyn Tap + '_)>,
     ) -> Result<Tensor, PolicyError> {
         let mut h = obs.clone();
         for (name, l) in &self.layers {
-            h = l.forward(&h)?.gelu()?;
+            h = apply(l, &h, products)?.gelu()?;
             if let Some(tap) = tap.as_deref_mut() {
                 if tap.layer() == name {
                     let width = h.dim(1)?;
@@ -126,10 +139,11 @@ impl RegressModel {
             }
         }
         let b = obs.dim(0)?;
-        Ok(self
-            .out
-            .forward(&h)?
-            .reshape((b, self.config.chunk, self.config.action_dim))?)
+        Ok(apply(&self.out, &h, products)?.reshape((
+            b,
+            self.config.chunk,
+            self.config.action_dim,
+        ))?)
     }
 }
 
@@ -175,16 +189,52 @@ impl Policy for RegressPolicy {
     fn infer(
         &mut self,
         observation: &aegis_world::Observation,
-        _noise: &mut Stream,
+        noise: &mut Stream,
         tap: Option<&mut (dyn Tap + '_)>,
     ) -> Result<Chunk, PolicyError> {
-        let input = checked_input(observation, self.model.config.input_dim)?;
-        let obs = self.model.inputs(&input, 1)?;
-        let rows = self
+        let mut one = [Request {
+            observation,
+            noise,
+            tap: tap.map(|t| t as &mut dyn Tap),
+        }];
+        let mut chunks = self.infer_batch(&mut one)?;
+        Ok(chunks.remove(0))
+    }
+
+    fn batch_hint(&self) -> usize {
+        BATCH_HINT
+    }
+
+    fn infer_batch(&mut self, requests: &mut [Request<'_>]) -> Result<Vec<Chunk>, PolicyError> {
+        let layer = requests
+            .iter()
+            .find_map(|r| r.tap.as_ref().map(|t| t.layer().to_string()));
+        if requests.iter().any(|r| {
+            r.tap
+                .as_ref()
+                .is_some_and(|t| Some(t.layer()) != layer.as_deref())
+        }) {
+            // Taps on different layers: one forward each.
+            let mut chunks = Vec::with_capacity(requests.len());
+            for r in requests.iter_mut() {
+                chunks.extend(self.infer_batch(std::slice::from_mut(r))?);
+            }
+            return Ok(chunks);
+        }
+        let dim = self.model.config.input_dim;
+        let mut inputs = Vec::with_capacity(requests.len() * dim);
+        for r in requests.iter() {
+            inputs.extend(checked_input(r.observation, dim)?);
+        }
+        let obs = self.model.inputs(&inputs, requests.len())?;
+        let mut route = Route::new(layer.clone().unwrap_or_default(), requests);
+        let tap = layer.is_some().then_some(&mut route as &mut dyn Tap);
+        Ok(self
             .model
-            .forward(&obs, tap)?
-            .squeeze(0)?
-            .to_vec2::<f32>()?;
-        Ok(Chunk { actions: rows })
+            .forward_with(&obs, Products::PerItem, tap)?
+            .to_vec3::<f32>()?
+            .into_iter()
+            .map(|actions| Chunk { actions })
+            .collect())
     }
 }

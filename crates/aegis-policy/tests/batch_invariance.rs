@@ -81,3 +81,104 @@ fn a_row_moves_by_float_rounding_only_when_it_shares_its_batch() {
         }
     }
 }
+
+/// Observations of the embedded world along a weak-policy episode of each of
+/// a few cells, so the batch holds varied real inputs.
+fn observations(n: usize) -> Vec<aegis_world::Observation> {
+    use aegis_world::{Environment, Tabletop};
+    let mut env = Tabletop::new();
+    let mut weak = aegis_policy::shipped::load(Recipe::Weak).unwrap();
+    let mut out = Vec::new();
+    let mut cell = 0u64;
+    while out.len() < n {
+        let mut obs = env.reset((cell % 10) as usize, cell).unwrap();
+        for c in 0..4u64 {
+            out.push(obs.clone());
+            let key = StreamKey::policy("batch", cell, "weak", c, 0);
+            let chunk = weak.infer(&obs, &mut key.stream(), None).unwrap();
+            for a in chunk.actions.iter().take(8) {
+                obs = env.step(a).unwrap().observation;
+            }
+        }
+        cell += 1;
+    }
+    out.truncate(n);
+    out
+}
+
+#[test]
+fn a_batched_call_gives_every_request_the_bits_it_gets_alone() {
+    use aegis_policy::{Recorder, Request, Tap};
+    let obs = observations(64);
+    for recipe in [Recipe::Weak, Recipe::Strong, Recipe::SecondStrong] {
+        let mut policy = aegis_policy::shipped::load(recipe).unwrap();
+        let layer = policy.layers().last().cloned().unwrap();
+        let key = |i: usize| StreamKey::policy("batch", i as u64, recipe.id(), 3, 0);
+        // Alone: one `infer` per observation, the noise stream advanced as it would be.
+        let mut alone = Vec::new();
+        for (i, o) in obs.iter().enumerate() {
+            let mut noise = key(i).stream();
+            let mut tap = Recorder::new(layer.clone());
+            let chunk = policy
+                .infer(o, &mut noise, Some(&mut tap as &mut dyn Tap))
+                .unwrap();
+            alone.push((chunk, tap.captures, noise.next_word()));
+        }
+        for b in [1usize, 2, 3, 5, 8, 13, 16, 64] {
+            let mut at = 0;
+            while at < obs.len() {
+                let end = (at + b).min(obs.len());
+                let mut noises: Vec<_> = (at..end).map(|i| key(i).stream()).collect();
+                // Every other request without a tap: a batch may mix them.
+                let mut taps: Vec<Recorder> =
+                    (at..end).map(|_| Recorder::new(layer.clone())).collect();
+                let mut requests: Vec<Request<'_>> = obs[at..end]
+                    .iter()
+                    .zip(noises.iter_mut())
+                    .zip(taps.iter_mut())
+                    .enumerate()
+                    .map(|(j, ((o, noise), tap))| Request {
+                        observation: o,
+                        noise,
+                        tap: ((at + j) % 2 == 0).then_some(tap as &mut dyn Tap),
+                    })
+                    .collect();
+                let chunks = policy.infer_batch(&mut requests).unwrap();
+                drop(requests);
+                assert_eq!(chunks.len(), end - at);
+                for (j, i) in (at..end).enumerate() {
+                    let bits = |c: &aegis_policy::Chunk| -> Vec<u32> {
+                        c.actions.iter().flatten().map(|v| v.to_bits()).collect()
+                    };
+                    assert_eq!(
+                        bits(&chunks[j]),
+                        bits(&alone[i].0),
+                        "{recipe:?}: request {i} in a batch of {b} moved"
+                    );
+                    if i % 2 == 0 {
+                        assert_eq!(taps[j].captures.len(), alone[i].1.len());
+                        for (p, q) in taps[j].captures.iter().zip(&alone[i].1) {
+                            let (pv, qv): (Vec<u32>, Vec<u32>) = (
+                                p.2.iter().map(|v| v.to_bits()).collect(),
+                                q.2.iter().map(|v| v.to_bits()).collect(),
+                            );
+                            assert_eq!((p.0, p.1), (q.0, q.1));
+                            assert_eq!(
+                                pv, qv,
+                                "{recipe:?}: request {i}'s capture in a batch of {b}"
+                            );
+                        }
+                    } else {
+                        assert!(taps[j].captures.is_empty());
+                    }
+                    assert_eq!(
+                        noises[j].next_word(),
+                        alone[i].2,
+                        "{recipe:?}: request {i}'s noise stream was left elsewhere"
+                    );
+                }
+                at = end;
+            }
+        }
+    }
+}

@@ -29,6 +29,19 @@ pub enum World {
     Worker(Box<WorkerEnv>),
 }
 
+impl World {
+    /// Whether lockstep lanes can run this world: each lane needs a world of
+    /// its own, which only the embedded tabletop makes for free.
+    pub fn has_lanes(&self) -> bool {
+        matches!(self, World::Embedded(_))
+    }
+
+    /// A fresh embedded world for a lockstep lane.
+    pub fn lane() -> World {
+        World::Embedded(Box::new(Tabletop::new()))
+    }
+}
+
 /// A snapshot of a [`World`].
 #[derive(Clone)]
 pub enum WorldSnapshot {

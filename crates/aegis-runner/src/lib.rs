@@ -14,6 +14,7 @@ mod controller;
 pub mod episode;
 mod error;
 pub mod eval;
+pub mod lockstep;
 pub mod parquet;
 pub mod probe_train;
 pub mod protocol;

@@ -656,7 +656,7 @@ fn one_and_two_threads_write_identical_logs() {
 }
 
 #[test]
-fn sharing_the_arms_common_prefix_changes_no_byte_of_the_logs() {
+fn shared_prefixes_and_lockstep_batches_change_no_byte_of_the_logs() {
     let f = fixture();
     // The fixture ran with the arms of each cell sharing their policy passes.
     let timing: serde_json::Value =
@@ -680,13 +680,21 @@ fn sharing_the_arms_common_prefix_changes_no_byte_of_the_logs() {
         strong,
         "{timing}"
     );
-    // Every episode on its own: the same bytes.
+    // It ran in lockstep lanes, its passes batched.
+    let lockstep = &timing["lockstep"];
+    assert!(
+        lockstep["lanes_per_thread"].as_u64().unwrap() > 1,
+        "{timing}"
+    );
+    assert!(lockstep["mean_batch"].as_f64().unwrap() > 1.5, "{timing}");
+    // Every episode on its own, one at a time: the same bytes.
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path().join("r");
     copy_dir(&f.frozen, &d);
     let run = RunDir::open(&d, None).unwrap();
     let o = RunOptions {
         share_prefixes: false,
+        batch: Some(1),
         ..options(2)
     };
     protocol::main_phase(&run, Stage::Both, &o, &Silent).unwrap();
@@ -702,6 +710,8 @@ fn sharing_the_arms_common_prefix_changes_no_byte_of_the_logs() {
         serde_json::from_str(&std::fs::read_to_string(d.join("main/timing.json")).unwrap())
             .unwrap();
     assert!(unshared.get("passes").is_none(), "{unshared}");
+    assert_eq!(unshared["lockstep"]["lanes_per_thread"], 1, "{unshared}");
+    assert_eq!(unshared["lockstep"]["batched_calls"], 0, "{unshared}");
 }
 
 /// Each α's tables use that α's own `n_min = ⌈1/α⌉·2`, not the headline's.

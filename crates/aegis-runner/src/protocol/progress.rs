@@ -38,6 +38,10 @@ pub struct RunOptions {
     /// Run the arms of a cell on one thread and share their policy passes on
     /// bit-identical observations (logs do not depend on it).
     pub share_prefixes: bool,
+    /// Lockstep lanes per worker thread: episodes in flight together, their
+    /// policy passes batched (logs do not depend on it). `None`: the weak
+    /// policy's preferred batch; `Some(1)`: one episode at a time.
+    pub batch: Option<usize>,
 }
 
 impl Default for RunOptions {
@@ -48,6 +52,7 @@ impl Default for RunOptions {
             draw: 0,
             stop_after: None,
             share_prefixes: true,
+            batch: None,
         }
     }
 }

@@ -2,7 +2,10 @@
 //! and the work pool that runs them.
 
 use super::*;
-use crate::backend::Backends;
+use std::sync::Arc;
+
+use crate::backend::{Backends, World};
+use crate::lockstep::{Batcher, Lane};
 
 /// One episode a phase owes.
 #[derive(Clone, Debug)]
@@ -124,13 +127,9 @@ pub(super) fn run_owed(
         per_cell(&plan.owed),
     );
     let threads = opts.threads.clamp(1, todo.len().max(1));
-    type Worker = (
-        Backends,
-        BTreeMap<(u64, String, usize), Gate>,
-        Option<episode::PassMemo>,
-    );
-    // The arms of one cell run on one thread, one after the other, so that
-    // they share the policy passes of their common prefix (episode::PassMemo).
+    // The arms of one cell run on one thread (one lane), one after the other,
+    // so that they share the policy passes of their common prefix
+    // (episode::PassMemo).
     let mut groups: Vec<Vec<&Owed>> = Vec::new();
     for o in todo.iter().copied() {
         match groups.last_mut() {
@@ -140,25 +139,79 @@ pub(super) fn run_owed(
             _ => groups.push(vec![o]),
         }
     }
+    // Runner thread 0's backends, loaded first: they size the lockstep lanes.
+    let first = if groups.is_empty() {
+        None
+    } else {
+        Some(run.backends(0)?)
+    };
+    let lanes = match &first {
+        Some(b) => lockstep_lanes(b, opts, progress),
+        None => 1,
+    };
+    let lanes = lanes.clamp(1, (groups.len() / threads).max(1));
+    let first = std::sync::Mutex::new(first);
+    // Per runner thread, with lockstep lanes: its batcher and its costs.
+    let batchers: std::sync::Mutex<Vec<Option<ThreadBatcher>>> =
+        std::sync::Mutex::new(vec![None; threads]);
+    type Worker = (
+        Backends,
+        BTreeMap<(u64, String, usize), Gate>,
+        Option<episode::PassMemo>,
+        Option<Lane>,
+    );
     let counted = std::sync::Mutex::new(episode::PassCounts::default());
     let started = std::sync::atomic::AtomicUsize::new(0);
-    let init = || -> Result<Worker> {
-        let index = started.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-        let backends = run.backends(index)?;
+    let load = |index: usize| -> Result<Backends> {
+        let taken = if index == 0 {
+            first.lock().unwrap_or_else(|p| p.into_inner()).take()
+        } else {
+            None
+        };
+        let backends = match taken {
+            Some(b) => b,
+            None => run.backends(index)?,
+        };
         if index == 0 {
             for note in &backends.notes {
                 progress.note(note);
             }
         }
+        Ok(backends)
+    };
+    let init = || -> Result<Worker> {
+        let index = started.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
         let memo = opts.share_prefixes.then(episode::PassMemo::new);
-        Ok((backends, BTreeMap::new(), memo))
+        if lanes == 1 {
+            return Ok((load(index)?, BTreeMap::new(), memo, None));
+        }
+        // Lanes go round the runner threads, so the first ones started
+        // spread over every batcher.
+        let thread = index % threads;
+        let (batcher, costs) = {
+            let mut all = batchers.lock().unwrap_or_else(|p| p.into_inner());
+            if all[thread].is_none() {
+                let backends = load(thread)?;
+                all[thread] = Some((Batcher::new(backends.actors), backends.costs));
+            }
+            all[thread].clone().expect("just built")
+        };
+        let (actors, lane) = batcher.lane();
+        let backends = Backends {
+            world: World::lane(),
+            actors,
+            worker: None,
+            costs,
+            notes: Vec::new(),
+        };
+        Ok((backends, BTreeMap::new(), memo, Some(lane)))
     };
     // Seconds per arm on a worker thread; kept out of the logs, which stay bit-identical.
     let timed = aegis_jobs::run(
         &groups,
-        threads,
+        threads * lanes,
         init,
-        |(backends, gates, memo): &mut Worker,
+        |(backends, gates, memo, _lane): &mut Worker,
          _,
          group: &Vec<&Owed>|
          -> Result<Vec<(String, f64)>> {
@@ -305,11 +358,62 @@ pub(super) fn run_owed(
         e.1 += took;
     }
     record_timing(run, plan.phase, &timing, threads)?;
+    let batchers = batchers.into_inner().unwrap_or_else(|p| p.into_inner());
+    record_lockstep(run, plan.phase, lanes, &batchers)?;
     if opts.share_prefixes {
         let c = counted.into_inner().unwrap_or_else(|p| p.into_inner());
         record_sharing(run, plan.phase, &c)?;
     }
     Ok(todo.len())
+}
+
+/// A runner thread's batcher, with the costs its backends charge.
+type ThreadBatcher = (Arc<Batcher>, crate::config::CostSettings);
+
+/// The lockstep lanes per runner thread: `--batch`, or by default the weak
+/// policy's preferred batch; one where the world or a policy lives in a
+/// Python worker (a lane needs a world of its own and in-process policies).
+fn lockstep_lanes(first: &Backends, opts: &RunOptions, progress: &dyn Progress) -> usize {
+    let able = first.worker.is_none() && first.world.has_lanes();
+    match (opts.batch, able) {
+        (Some(n), false) if n > 1 => {
+            progress.note(&format!(
+                "--batch {n}: lockstep batches need the embedded world and in-process policies; running one episode at a time per thread"
+            ));
+            1
+        }
+        (_, false) => 1,
+        (Some(n), true) => n.max(1),
+        (None, true) => first.actors.weak.batch_hint().max(1),
+    }
+}
+
+/// Adds this invocation's lockstep record (lanes per runner thread, batched
+/// calls and the passes they served) to `<phase>/timing.json`.
+fn record_lockstep(
+    run: &RunDir,
+    phase: &str,
+    lanes: usize,
+    batchers: &[Option<ThreadBatcher>],
+) -> Result<()> {
+    let path = run.phase_dir(phase).join("timing.json");
+    if !path.is_file() {
+        return Ok(());
+    }
+    let mut v = read_json(&path).unwrap_or(json!({}));
+    let (calls, passes) = batchers
+        .iter()
+        .flatten()
+        .map(|(b, _)| b.calls())
+        .fold((0, 0), |(c, p), (c2, p2)| (c + c2, p + p2));
+    v["lockstep"] = json!({
+        "lanes_per_thread": lanes,
+        "batched_calls": calls,
+        "passes": passes,
+        "mean_batch": if calls > 0 { passes as f64 / calls as f64 } else { 0.0 },
+        "note": "lanes: episodes in flight per runner thread; with one lane nothing is batched. Batch sizes depend on thread timing; the logs do not",
+    });
+    write_json(&path, &v)
 }
 
 /// Adds this invocation's counts of policy passes shared across the arms of
