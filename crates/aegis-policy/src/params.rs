@@ -172,6 +172,13 @@ pub fn apply(
     let dims = x.dims().to_vec();
     let (b, k) = (dims[0], dims[dims.len() - 1]);
     let m = x.elem_count() / (b * k).max(1);
+    let n = layer.weight().dim(0)?;
+    if tiled_alone(m, n, k) {
+        // Already gemm's tiled kernel with one pass over k for one item:
+        // every output is the same chain of multiply-adds over k wherever its
+        // row sits, so the batch may share one product.
+        return layer.forward(x);
+    }
     // candle runs a broadcast weight against a batch of items laid out back to
     // back as one product of `B·m` rows. One spare row per item breaks that
     // layout (an item's stride is no longer `m·k`), and candle then runs one
@@ -185,6 +192,18 @@ pub fn apply(
     };
     let mut out = dims;
     let last = out.len() - 1;
-    out[last] = layer.weight().dim(0)?;
+    out[last] = n;
     y.reshape(out)
+}
+
+/// Whether gemm (0.19, candle's CPU matrix product) runs an `m × k` by
+/// `k × n` product of a linear layer with its tiled kernel and a single
+/// block over `k`, whatever rows are added. Its dispatch, by shape: a
+/// horizontal kernel while `m·n ≤ 256`, a vector kernel for `k ≤ 2` or a
+/// single row or column, otherwise the tiled kernel, whose depth block is
+/// all of `k` up to 512. Only the tiled kernel with one depth block computes
+/// a row's outputs the same way at any row count; every other shape runs
+/// once per item. tests/batch_invariance.rs checks the outcome bit for bit.
+fn tiled_alone(m: usize, n: usize, k: usize) -> bool {
+    m >= 2 && n >= 2 && k > 2 && m * n > 256 && k <= 512
 }

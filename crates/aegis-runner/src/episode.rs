@@ -14,7 +14,7 @@ use std::collections::VecDeque;
 use aegis_gate::signals::{chunk_delta, mad_k, stac_var, ChunkShape};
 use aegis_gate::{Gate, Mode, PoolingMode, Probe};
 use aegis_policy::episode::PoolingTap;
-use aegis_policy::{Chunk, Policy, Tap};
+use aegis_policy::{Chunk, Policy, Request, Tap};
 use aegis_streams::{Stream, StreamKey};
 use aegis_world::Environment;
 
@@ -421,17 +421,29 @@ pub fn run_shared<E: Environment>(
         if job.mad_samples < 2 {
             return Ok(f32::NAN);
         }
-        let mut samples = vec![flat(first)];
-        for s in 1..job.mad_samples as u64 {
-            let mut noise = keyed(
-                StreamKey::policy(&task_name, job.seed, actors.weak.id(), c as u64, s),
-                job.draw,
-            );
-            samples.push(flat(&actors.weak.infer(obs, &mut noise, None)?));
-            if let Some(m) = memo.borrow_mut().as_deref_mut() {
-                m.counts.weak_run += 1;
-            }
+        // The extra samples in one call, so a batching policy runs them together.
+        let mut noises: Vec<Stream> = (1..job.mad_samples as u64)
+            .map(|s| {
+                keyed(
+                    StreamKey::policy(&task_name, job.seed, actors.weak.id(), c as u64, s),
+                    job.draw,
+                )
+            })
+            .collect();
+        let mut requests: Vec<Request<'_>> = noises
+            .iter_mut()
+            .map(|noise| Request {
+                observation: obs,
+                noise,
+                tap: None,
+            })
+            .collect();
+        let extra = actors.weak.infer_batch(&mut requests)?;
+        if let Some(m) = memo.borrow_mut().as_deref_mut() {
+            m.counts.weak_run += extra.len() as u64;
         }
+        let mut samples = vec![flat(first)];
+        samples.extend(extra.iter().map(flat));
         let refs: Vec<&[f32]> = samples.iter().map(|v| v.as_slice()).collect();
         Ok(mad_k(shape, &refs)?)
     };

@@ -55,6 +55,8 @@ struct State {
     live: usize,
     /// Live lanes not waiting on a pass.
     running: usize,
+    /// Lanes waiting on the queued passes.
+    waiting: usize,
     next_ticket: u64,
     pending: Vec<Pending>,
     served: Vec<(u64, Result<Answer, String>)>,
@@ -91,6 +93,7 @@ impl Batcher {
                 actors,
                 live: 0,
                 running: 0,
+                waiting: 0,
                 next_ticket: 0,
                 pending: Vec::new(),
                 served: Vec::new(),
@@ -148,7 +151,6 @@ impl Batcher {
             return;
         }
         let mut pending = std::mem::take(&mut s.pending);
-        let waiting = pending.len();
         for role in [Role::Weak, Role::Strong, Role::Second] {
             let mut batch: Vec<Pending>;
             (batch, pending) = pending.into_iter().partition(|p| p.role == role);
@@ -206,7 +208,7 @@ impl Batcher {
                 }
             }
         }
-        s.running += waiting;
+        s.running += std::mem::take(&mut s.waiting);
         self.wake.notify_all();
     }
 }
@@ -258,33 +260,60 @@ impl Policy for LanePolicy {
         noise: &mut Stream,
         tap: Option<&mut (dyn Tap + '_)>,
     ) -> Result<Chunk, PolicyError> {
+        let mut one = [Request {
+            observation,
+            noise,
+            tap: tap.map(|t| t as &mut dyn Tap),
+        }];
+        let mut chunks = self.infer_batch(&mut one)?;
+        Ok(chunks.remove(0))
+    }
+
+    /// Queues every request (one lane's passes, such as arm A's `mad_k`
+    /// samples, join the batch together) and waits for their answers.
+    fn infer_batch(&mut self, requests: &mut [Request<'_>]) -> Result<Vec<Chunk>, PolicyError> {
+        if requests.is_empty() {
+            return Ok(Vec::new());
+        }
         let b = &self.batcher;
         let mut s = b.lock();
-        let ticket = s.next_ticket;
-        s.next_ticket += 1;
-        s.pending.push(Pending {
-            ticket,
-            role: self.role,
-            observation: observation.clone(),
-            noise: noise.clone(),
-            layer: tap.as_ref().map(|t| t.layer().to_string()),
-        });
-        s.running -= 1;
-        b.serve_if_idle(&mut s);
-        let answer = loop {
-            if let Some(i) = s.served.iter().position(|(t, _)| *t == ticket) {
-                break s.served.swap_remove(i).1;
-            }
-            s = b.wake.wait(s).unwrap_or_else(|p| p.into_inner());
-        };
-        drop(s);
-        let answer = answer.map_err(PolicyError::Backend)?;
-        if let Some(tap) = tap {
-            for (rows, cols, values) in &answer.captures {
-                tap.capture(*rows, *cols, values);
-            }
+        let first = s.next_ticket;
+        for r in requests.iter() {
+            let ticket = s.next_ticket;
+            s.next_ticket += 1;
+            s.pending.push(Pending {
+                ticket,
+                role: self.role,
+                observation: r.observation.clone(),
+                noise: r.noise.clone(),
+                layer: r.tap.as_ref().map(|t| t.layer().to_string()),
+            });
         }
-        *noise = answer.noise;
-        Ok(answer.chunk)
+        s.running -= 1;
+        s.waiting += 1;
+        b.serve_if_idle(&mut s);
+        let mut answers = Vec::with_capacity(requests.len());
+        for ticket in first..first + requests.len() as u64 {
+            let answer = loop {
+                if let Some(i) = s.served.iter().position(|(t, _)| *t == ticket) {
+                    break s.served.swap_remove(i).1;
+                }
+                s = b.wake.wait(s).unwrap_or_else(|p| p.into_inner());
+            };
+            answers.push(answer);
+        }
+        drop(s);
+        let mut chunks = Vec::with_capacity(requests.len());
+        for (r, answer) in requests.iter_mut().zip(answers) {
+            let answer = answer.map_err(PolicyError::Backend)?;
+            if let Some(tap) = r.tap.as_deref_mut() {
+                for (rows, cols, values) in &answer.captures {
+                    tap.capture(*rows, *cols, values);
+                }
+            }
+            *r.noise = answer.noise;
+            chunks.push(answer.chunk);
+        }
+        Ok(chunks)
     }
 }
