@@ -134,8 +134,25 @@ pub struct PassMemo {
     cell: Option<(usize, u64, u64)>,
     weak: Kept<(usize, u64, u64), WeakPass>,
     strong: Kept<(String, usize), Chunk>,
+    /// The cell's executed paths, for forking the physics: node 0 is the
+    /// scene after the reset, and each child the scene after one chunk's
+    /// actions from its parent.
+    nodes: Vec<Node>,
     /// The passes answered from the memo and run, since the counts were last taken.
     pub counts: PassCounts,
+}
+
+/// A scene on one of the cell's executed paths.
+struct Node {
+    /// The environment's snapshot (its `Environment::Snapshot`).
+    snapshot: Box<dyn std::any::Any>,
+    observation: aegis_world::Observation,
+    /// Control steps the chunk into this node took.
+    steps: usize,
+    /// How the episode ended on those steps, if it did: success and failure mode.
+    end: Option<(bool, String)>,
+    /// The bits of the actions a chunk asked for from here, and the node they led to.
+    children: Vec<(Vec<u32>, usize)>,
 }
 
 /// Policy passes of the episodes a [`PassMemo`] served: taken from another
@@ -151,6 +168,10 @@ pub struct PassCounts {
     pub strong_shared: u64,
     /// Strong passes run.
     pub strong_run: u64,
+    /// Control steps taken from another arm's path (restored, not stepped).
+    pub steps_shared: u64,
+    /// Control steps stepped.
+    pub steps_run: u64,
 }
 
 impl PassMemo {
@@ -164,6 +185,64 @@ impl PassMemo {
         self.cell = None;
         self.weak.clear();
         self.strong.clear();
+        self.nodes.clear();
+    }
+
+    /// The node of the scene right after the reset, made from `env` when the
+    /// cell has none yet (or its root holds another observation).
+    fn root<E: Environment>(&mut self, env: &E, obs: &aegis_world::Observation) -> Result<usize>
+    where
+        E::Snapshot: 'static,
+    {
+        if !self
+            .nodes
+            .first()
+            .is_some_and(|n| same_bits(&n.observation, obs))
+        {
+            self.nodes.clear();
+            self.nodes.push(Node {
+                snapshot: Box::new(env.snapshot()?),
+                observation: obs.clone(),
+                steps: 0,
+                end: None,
+                children: Vec::new(),
+            });
+        }
+        Ok(0)
+    }
+
+    /// The node that `actions` lead to from `node`, when an arm took them before.
+    fn child(&self, node: usize, actions: &[u32]) -> Option<usize> {
+        self.nodes[node]
+            .children
+            .iter()
+            .find(|(a, _)| a.as_slice() == actions)
+            .map(|(_, c)| *c)
+    }
+
+    /// Records the scene `env` is in after `actions` from `node`.
+    fn grow<E: Environment>(
+        &mut self,
+        env: &E,
+        node: usize,
+        actions: Vec<u32>,
+        observation: &aegis_world::Observation,
+        steps: usize,
+        end: Option<(bool, String)>,
+    ) -> Result<usize>
+    where
+        E::Snapshot: 'static,
+    {
+        let child = self.nodes.len();
+        self.nodes.push(Node {
+            snapshot: Box::new(env.snapshot()?),
+            observation: observation.clone(),
+            steps,
+            end,
+            children: Vec::new(),
+        });
+        self.nodes[node].children.push((actions, child));
+        Ok(child)
     }
 
     fn enter(&mut self, cell: (usize, u64, u64)) {
@@ -305,7 +384,10 @@ type WeakPassFn<'f> =
     dyn Fn(&mut Actors, &aegis_world::Observation, usize, u64, u64) -> Result<WeakPass> + 'f;
 
 /// Runs one episode and returns its log.
-pub fn run<E: Environment>(env: &mut E, actors: &mut Actors, job: &Job<'_>) -> Result<EpisodeLog> {
+pub fn run<E: Environment>(env: &mut E, actors: &mut Actors, job: &Job<'_>) -> Result<EpisodeLog>
+where
+    E::Snapshot: 'static,
+{
     run_shared(env, actors, job, None)
 }
 
@@ -317,7 +399,10 @@ pub fn run_shared<E: Environment>(
     actors: &mut Actors,
     job: &Job<'_>,
     mut memo: Option<&mut PassMemo>,
-) -> Result<EpisodeLog> {
+) -> Result<EpisodeLog>
+where
+    E::Snapshot: 'static,
+{
     if let Some(m) = memo.as_deref_mut() {
         m.enter((job.task, job.seed, job.draw));
     }
@@ -474,6 +559,14 @@ pub fn run_shared<E: Environment>(
             )))
         }
     };
+    // Forking: the arm follows the cell's executed paths while its actions
+    // match an earlier arm's, and the environment catches up (a restore of
+    // the node's snapshot) only when the arm first takes other actions.
+    let mut node = match memo.borrow_mut().as_deref_mut() {
+        Some(m) => Some(m.root(env, &obs)?),
+        None => None,
+    };
+    let mut behind = false;
     let mut mode = Mode::Weak;
     let mut seg_start = 0usize;
     let mut c = 0usize;
@@ -553,21 +646,53 @@ pub fn run_shared<E: Environment>(
             pass.expect("the weak policy ran at this boundary").chunk
         };
         let strong = mode == Mode::Strong;
-        for action in chunk.actions.iter().take(h.min(horizon - t)) {
-            let step = env.step(action)?;
+        let actions = &chunk.actions[..h.min(horizon - t).min(chunk.actions.len())];
+        let (steps, end) = {
+            let mut m = memo.borrow_mut();
+            match (m.as_deref_mut(), node) {
+                (Some(m), Some(at)) => {
+                    let bits: Vec<u32> = actions.iter().flatten().map(|v| v.to_bits()).collect();
+                    match m.child(at, &bits) {
+                        // Another arm of the cell took these actions from this scene.
+                        Some(next) => {
+                            let n = &m.nodes[next];
+                            obs = n.observation.clone();
+                            m.counts.steps_shared += n.steps as u64;
+                            node = Some(next);
+                            behind = true;
+                            (n.steps, n.end.clone())
+                        }
+                        None => {
+                            if behind {
+                                let snap = m.nodes[at]
+                                    .snapshot
+                                    .downcast_ref::<E::Snapshot>()
+                                    .expect("a cell's nodes hold its environment's snapshots");
+                                env.restore(snap)?;
+                                behind = false;
+                            }
+                            let (steps, end) = step_chunk(env, actions, &mut obs)?;
+                            m.counts.steps_run += steps as u64;
+                            node = Some(m.grow(env, at, bits, &obs, steps, end.clone())?);
+                            (steps, end)
+                        }
+                    }
+                }
+                _ => step_chunk(env, actions, &mut obs)?,
+            }
+        };
+        for _ in 0..steps {
             rec.log.steps += 1;
             rec.log.signal_trace.push(score);
             rec.log.source_is_strong.push(strong);
             if strong {
                 rec.log.strong_steps += 1;
             }
-            obs = step.observation;
-            if step.done {
-                rec.log.success = step.success;
-                rec.log.failure_mode = step.failure_mode.unwrap_or_default();
-                done = true;
-                break;
-            }
+        }
+        if let Some((success, failure_mode)) = end {
+            rec.log.success = success;
+            rec.log.failure_mode = failure_mode;
+            done = true;
         }
         c += 1;
     }
@@ -599,6 +724,27 @@ pub fn run_shared<E: Environment>(
         + strong_cost * rec.log.strong_chunks as f64;
     rec.log.check().map_err(RunnerError::Order)?;
     Ok(rec.log)
+}
+
+/// Steps `actions` until the episode ends; `obs` becomes the last
+/// observation. Returns the steps taken and, if the episode ended, its
+/// success and failure mode.
+fn step_chunk<E: Environment>(
+    env: &mut E,
+    actions: &[Vec<f32>],
+    obs: &mut aegis_world::Observation,
+) -> Result<(usize, Option<(bool, String)>)> {
+    for (i, action) in actions.iter().enumerate() {
+        let step = env.step(action)?;
+        *obs = step.observation;
+        if step.done {
+            return Ok((
+                i + 1,
+                Some((step.success, step.failure_mode.unwrap_or_default())),
+            ));
+        }
+    }
+    Ok((actions.len(), None))
 }
 
 /// Splits a control arm's unspent budget (planned strong steps it did not run)

@@ -197,6 +197,42 @@ fn a_and_b_are_bit_identical_up_to_bs_first_fire_on_libero() {
     .unwrap();
     assert_eq!(bits(&again.probe), bits(&a.probe));
     assert_eq!(bits(&again.features), bits(&a.features));
+    // The arms sharing their cell's passes and forking its physics (B first,
+    // then A follows B's path to its fire and restores from there): the same logs.
+    let mut memo = episode::PassMemo::new();
+    let shared_b = episode::run_shared(
+        &mut b.world,
+        &mut b.actors,
+        &job(ArmKind::B, &always, &probe, costs),
+        Some(&mut memo),
+    )
+    .unwrap();
+    let shared_a = episode::run_shared(
+        &mut b.world,
+        &mut b.actors,
+        &job(ArmKind::A, &never, &probe, costs),
+        Some(&mut memo),
+    )
+    .unwrap();
+    assert_eq!(
+        memo.counts.steps_shared, 10,
+        "A took B's first chunk from its path"
+    );
+    assert!(memo.counts.weak_shared >= 2, "{:?}", memo.counts);
+    // Logs hold NaNs (no chunk_delta at the first boundary), so they are compared as written.
+    let written = |log: &aegis_runner::EpisodeLog, name: &str| -> Vec<u8> {
+        let path = tmp.path().join(name);
+        log.write(&path).unwrap();
+        std::fs::read(&path).unwrap()
+    };
+    assert!(
+        written(&shared_b, "shared_b.npz") == written(&bl, "b.npz"),
+        "B with a memo"
+    );
+    assert!(
+        written(&shared_a, "shared_a.npz") == written(&a, "a.npz"),
+        "A forked from B's path"
+    );
     // Snapshots are the worker's whole state: restore, the same actions, the same states.
     let w = &mut b.world;
     w.reset(1, 7).unwrap();

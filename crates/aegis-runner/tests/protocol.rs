@@ -663,12 +663,24 @@ fn shared_prefixes_and_lockstep_batches_change_no_byte_of_the_logs() {
         serde_json::from_str(&std::fs::read_to_string(f.full.join("main/timing.json")).unwrap())
             .unwrap();
     let count = |policy: &str, key: &str| timing["passes"][policy][key].as_u64().unwrap();
-    for policy in ["weak", "strong"] {
+    for policy in ["weak", "strong", "physics"] {
         assert!(
             count(policy, "shared") > 0 && count(policy, "run") > 0,
             "{timing}"
         );
     }
+    // Every control step an arm took outside HELM was stepped or forked.
+    let logs_steps: u64 = protocol::main_logs(&RunDir::open(&f.full, None).unwrap())
+        .unwrap()
+        .iter()
+        .filter(|l| l.arm != "helm")
+        .map(|l| l.steps as u64)
+        .sum();
+    assert_eq!(
+        count("physics", "shared") + count("physics", "run"),
+        logs_steps,
+        "{timing}"
+    );
     // Every weak pass the arms asked for, shared or run: one per logged
     // boundary, plus arm A's extra mad_k samples and the passes HELM rolled back.
     let logs = protocol::main_logs(&RunDir::open(&f.full, None).unwrap()).unwrap();

@@ -345,6 +345,8 @@ pub(super) fn run_owed(
                 all.weak_run += c.weak_run;
                 all.strong_shared += c.strong_shared;
                 all.strong_run += c.strong_run;
+                all.steps_shared += c.steps_shared;
+                all.steps_run += c.steps_run;
             }
             Ok(times)
         },
@@ -431,7 +433,8 @@ fn record_sharing(run: &RunDir, phase: &str, c: &episode::PassCounts) -> Result<
     let passes = json!({
         "weak": {"shared": add(&v, "weak", "shared", c.weak_shared), "run": add(&v, "weak", "run", c.weak_run)},
         "strong": {"shared": add(&v, "strong", "shared", c.strong_shared), "run": add(&v, "strong", "run", c.strong_run)},
-        "note": "policy passes taken from another arm of the same cell on bit-identical observations, and passes run (weak: with arm A's extra mad_k samples; strong: both strong policies)",
+        "physics": {"shared": add(&v, "physics", "shared", c.steps_shared), "run": add(&v, "physics", "run", c.steps_run)},
+        "note": "policy passes taken from another arm of the same cell on bit-identical observations, and passes run (weak: with arm A's extra mad_k samples; strong: both strong policies); physics: control steps taken from another arm's path by a restore, and steps stepped (HELM's are not counted)",
     });
     v["passes"] = passes;
     write_json(&path, &v)
