@@ -71,6 +71,18 @@ fn main() {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    // candle allocates a fresh buffer for every tensor. glibc's default
+    // thresholds hand large freed buffers back to the kernel and fault fresh
+    // zeroed pages in for the next, which made system time the larger part of
+    // the probe build (BENCHMARKS.md, "Lockstep batches"). Keep freed memory in
+    // the process instead; results do not depend on it.
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: called before any other thread exists; mallopt only tunes
+    // glibc's allocator, with values inside its documented ranges.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 64 << 20);
+    }
     // Episodes run in parallel on our own worker threads; candle's thread pool
     // inside each small forward pass only adds contention (measured: the demo
     // takes 1.5x as long with it). Results are identical either way.
