@@ -403,11 +403,12 @@ fn record_lockstep(
         return Ok(());
     }
     let mut v = read_json(&path).unwrap_or(json!({}));
-    let (calls, passes) = batchers
-        .iter()
-        .flatten()
-        .map(|(b, _)| b.calls())
-        .fold((0, 0), |(c, p), (c2, p2)| (c + c2, p + p2));
+    // Added to what earlier calls of the phase (its stages, a resumed run) recorded.
+    let before = |key: &str| v["lockstep"][key].as_u64().unwrap_or(0);
+    let (calls, passes) = batchers.iter().flatten().map(|(b, _)| b.calls()).fold(
+        (before("batched_calls"), before("passes")),
+        |(c, p), (c2, p2)| (c + c2, p + p2),
+    );
     v["lockstep"] = json!({
         "lanes_per_thread": lanes,
         "batched_calls": calls,
