@@ -6,7 +6,7 @@
 #
 # One `aegis run` (default configuration with [grid] seeds = SEEDS) freezes a
 # run directory up to its pre-registration. Then, for each batch size B, a
-# copy of it without main/ runs `aegis main --batch B` under GNU time, and
+# copy of it without the main factorial's output runs `aegis main --batch B` under GNU time, and
 # the script checks that its main/cells.csv is byte-identical to the first
 # run's. Prints one line per B: main episodes, wall seconds, episodes per
 # second, peak resident set, and the batcher's mean batch (main/timing.json).
@@ -40,7 +40,8 @@ for b in "${batches[@]}"; do
   d="$work/b$b"
   mkdir -p "$d"
   cp -r "$work/full/run" "$d/run"
-  rm -rf "$d/run/main"
+  # Everything the main factorial wrote, except the frozen plan's hash.
+  find "$d/run/main" -mindepth 1 -maxdepth 1 ! -name plan.sha256 -exec rm -rf {} +
   t0=$(date +%s.%N)
   /usr/bin/time -f '%M' -o "$d/rss" "$bin" main --run "$d/run" --quiet --batch "$b" >"$d/log" 2>&1 || {
     tail -5 "$d/log" >&2
