@@ -1,13 +1,11 @@
-//! How far a shipped flow model's forward pass moves a row's output when the
-//! row shares its batch with others: measured, and bounded.
+//! Batch invariance of the shipped policies.
 //!
-//! candle's CPU matrix products pick their kernel by problem size, so a row's
-//! output bits depend on how many rows share the product (on an AMD EPYC with
-//! AVX2, batches of 1 to 4 items give other bits than batch 64, while every
-//! batch from 6 items up, 5 for the strong model, gives the bits of batch 64).
-//! Lockstep batching of the
-//! embedded policies would therefore move every log off today's batch-1 bits;
-//! this test bounds how far (docs/protocol.md, "Batched forwards").
+//! candle's CPU matrix products pick their kernel by problem size, so with
+//! the batch folded into the rows of each product (training's forward) a
+//! row's output bits depend on how many rows share the product: the first
+//! test measures and bounds how far. Inference (`infer_batch`) forms each
+//! product so that it does not (docs/protocol.md, "Lockstep batches"): the
+//! second test checks it bit for bit.
 
 use aegis_policy::flow::{FlowConfig, FlowModel};
 use aegis_policy::params::Store;
