@@ -19,7 +19,10 @@ use candle_nn::{Linear, Module};
 use serde::{Deserialize, Serialize};
 
 use crate::params::{apply, layer_norm, linear, Init, Products, Store};
-use crate::{input_vector, Chunk, Policy, PolicyError, Request, Route, Tap, BATCH_HINT};
+use crate::{
+    each_alone, infer_alone, input_vector, shared_layer, Chunk, Policy, PolicyError, Request,
+    Route, Tap, BATCH_HINT,
+};
 
 fn one() -> usize {
     1
@@ -388,13 +391,7 @@ impl Policy for FlowPolicy {
         noise: &mut Stream,
         tap: Option<&mut (dyn Tap + '_)>,
     ) -> Result<Chunk, PolicyError> {
-        let mut one = [Request {
-            observation,
-            noise,
-            tap: tap.map(|t| t as &mut dyn Tap),
-        }];
-        let mut chunks = self.infer_batch(&mut one)?;
-        Ok(chunks.remove(0))
+        infer_alone(self, observation, noise, tap)
     }
 
     fn batch_hint(&self) -> usize {
@@ -402,22 +399,9 @@ impl Policy for FlowPolicy {
     }
 
     fn infer_batch(&mut self, requests: &mut [Request<'_>]) -> Result<Vec<Chunk>, PolicyError> {
-        let layer = requests
-            .iter()
-            .find_map(|r| r.tap.as_ref().map(|t| t.layer().to_string()));
-        let mixed = requests.iter().any(|r| {
-            r.tap
-                .as_ref()
-                .is_some_and(|t| Some(t.layer()) != layer.as_deref())
-        });
-        if mixed {
-            // Taps on different layers: one forward each.
-            let mut chunks = Vec::with_capacity(requests.len());
-            for r in requests.iter_mut() {
-                chunks.extend(self.infer_batch(std::slice::from_mut(r))?);
-            }
-            return Ok(chunks);
-        }
+        let Some(layer) = shared_layer(requests) else {
+            return each_alone(self, requests);
+        };
         let c = &self.model.config;
         let b = requests.len();
         let n = c.chunk * c.action_dim;

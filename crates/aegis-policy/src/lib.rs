@@ -131,6 +131,49 @@ pub struct Request<'a> {
     pub tap: Option<&'a mut (dyn Tap + 'a)>,
 }
 
+/// [`Policy::infer`] for a policy whose batched call is its one path: the
+/// request alone, through [`Policy::infer_batch`].
+pub fn infer_alone<P: Policy + ?Sized>(
+    policy: &mut P,
+    observation: &Observation,
+    noise: &mut Stream,
+    tap: Option<&mut (dyn Tap + '_)>,
+) -> Result<Chunk, PolicyError> {
+    let mut one = [Request {
+        observation,
+        noise,
+        tap: tap.map(|t| t as &mut dyn Tap),
+    }];
+    let mut chunks = policy.infer_batch(&mut one)?;
+    Ok(chunks.remove(0))
+}
+
+/// The layer the requests' taps ask for (`Some(None)`: no request is
+/// tapped), or `None` when they ask for different layers.
+pub(crate) fn shared_layer(requests: &[Request<'_>]) -> Option<Option<String>> {
+    let layer = requests
+        .iter()
+        .find_map(|r| r.tap.as_ref().map(|t| t.layer().to_string()));
+    let mixed = requests.iter().any(|r| {
+        r.tap
+            .as_ref()
+            .is_some_and(|t| Some(t.layer()) != layer.as_deref())
+    });
+    (!mixed).then_some(layer)
+}
+
+/// Runs each request as a batch of its own (taps on different layers).
+pub(crate) fn each_alone<P: Policy + ?Sized>(
+    policy: &mut P,
+    requests: &mut [Request<'_>],
+) -> Result<Vec<Chunk>, PolicyError> {
+    let mut chunks = Vec::with_capacity(requests.len());
+    for r in requests.iter_mut() {
+        chunks.extend(policy.infer_batch(std::slice::from_mut(r))?);
+    }
+    Ok(chunks)
+}
+
 /// Requests per batched forward of the embedded policies: past it the
 /// per-request cost falls little on a CPU (BENCHMARKS.md, "Lockstep batches").
 pub(crate) const BATCH_HINT: usize = 16;

@@ -10,7 +10,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::flow::checked_input;
 use crate::params::{apply, linear, Products, Store};
-use crate::{Chunk, Policy, PolicyError, Request, Route, Tap, BATCH_HINT};
+use crate::{
+    each_alone, infer_alone, shared_layer, Chunk, Policy, PolicyError, Request, Route, Tap,
+    BATCH_HINT,
+};
 
 /// Shape and normalisation of a regression policy.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -192,13 +195,7 @@ impl Policy for RegressPolicy {
         noise: &mut Stream,
         tap: Option<&mut (dyn Tap + '_)>,
     ) -> Result<Chunk, PolicyError> {
-        let mut one = [Request {
-            observation,
-            noise,
-            tap: tap.map(|t| t as &mut dyn Tap),
-        }];
-        let mut chunks = self.infer_batch(&mut one)?;
-        Ok(chunks.remove(0))
+        infer_alone(self, observation, noise, tap)
     }
 
     fn batch_hint(&self) -> usize {
@@ -206,21 +203,9 @@ impl Policy for RegressPolicy {
     }
 
     fn infer_batch(&mut self, requests: &mut [Request<'_>]) -> Result<Vec<Chunk>, PolicyError> {
-        let layer = requests
-            .iter()
-            .find_map(|r| r.tap.as_ref().map(|t| t.layer().to_string()));
-        if requests.iter().any(|r| {
-            r.tap
-                .as_ref()
-                .is_some_and(|t| Some(t.layer()) != layer.as_deref())
-        }) {
-            // Taps on different layers: one forward each.
-            let mut chunks = Vec::with_capacity(requests.len());
-            for r in requests.iter_mut() {
-                chunks.extend(self.infer_batch(std::slice::from_mut(r))?);
-            }
-            return Ok(chunks);
-        }
+        let Some(layer) = shared_layer(requests) else {
+            return each_alone(self, requests);
+        };
         let dim = self.model.config.input_dim;
         let mut inputs = Vec::with_capacity(requests.len() * dim);
         for r in requests.iter() {

@@ -260,13 +260,7 @@ impl Policy for LanePolicy {
         noise: &mut Stream,
         tap: Option<&mut (dyn Tap + '_)>,
     ) -> Result<Chunk, PolicyError> {
-        let mut one = [Request {
-            observation,
-            noise,
-            tap: tap.map(|t| t as &mut dyn Tap),
-        }];
-        let mut chunks = self.infer_batch(&mut one)?;
-        Ok(chunks.remove(0))
+        aegis_policy::infer_alone(self, observation, noise, tap)
     }
 
     /// Queues every request (one lane's passes, such as arm A's `mad_k`
