@@ -90,7 +90,22 @@ fn main() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
     let cli = Cli::parse();
-    let result = match cli.command {
+    // The main thread's candle kernels (the probe build, training) run inline
+    // in a one-thread rayon pool, as each runner worker's do (aegis_jobs::run):
+    // from a plain thread every layer norm and softmax would be a round trip
+    // to rayon's global pool.
+    let result = match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
+        Ok(pool) => pool.install(|| dispatch(cli.command)),
+        Err(_) => dispatch(cli.command),
+    };
+    if let Err(e) = result {
+        eprintln!("aegis: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn dispatch(command: Command) -> anyhow::Result<()> {
+    match command {
         Command::Analyze(args) => analyze::run(args),
         Command::Audit(args) => match audit::run(args) {
             Ok(true) => Ok(()),
@@ -108,9 +123,5 @@ fn main() {
         Command::Demo(args) => protocol_cli::demo(args),
         Command::Gate(GateCommand::Replay(args)) => replay::run(args),
         Command::World(command) => world::run(command),
-    };
-    if let Err(e) = result {
-        eprintln!("aegis: error: {e:#}");
-        std::process::exit(1);
     }
 }

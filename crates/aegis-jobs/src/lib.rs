@@ -50,25 +50,41 @@ where
     std::thread::scope(|scope| {
         for _ in 0..threads.clamp(1, jobs.len().max(1)) {
             scope.spawn(|| {
-                let mut state = None;
-                loop {
-                    if stop.load(Ordering::SeqCst) {
-                        return;
-                    }
-                    let i = next.fetch_add(1, Ordering::SeqCst);
-                    let Some(job) = jobs.get(i) else { return };
-                    let s = match &mut state {
-                        Some(s) => s,
-                        None => match init() {
-                            Ok(s) => state.insert(s),
+                let body = || {
+                    let mut state = None;
+                    loop {
+                        if stop.load(Ordering::SeqCst) {
+                            return;
+                        }
+                        let i = next.fetch_add(1, Ordering::SeqCst);
+                        let Some(job) = jobs.get(i) else { return };
+                        let s = match &mut state {
+                            Some(s) => s,
+                            None => match init() {
+                                Ok(s) => state.insert(s),
+                                Err(e) => return fail(i, e),
+                            },
+                        };
+                        match work(s, i, job) {
+                            Ok(r) => {
+                                results.lock().expect("the lock is never poisoned")[i] = Some(r)
+                            }
                             Err(e) => return fail(i, e),
-                        },
-                    };
-                    match work(s, i, job) {
-                        Ok(r) => results.lock().expect("the lock is never poisoned")[i] = Some(r),
-                        Err(e) => return fail(i, e),
+                        }
+                        done();
                     }
-                    done();
+                };
+                // candle's CPU kernels for layer norms and softmax split their
+                // rows with rayon. Called from a plain thread, each such call is
+                // queued on rayon's global pool and the caller sleeps until it is
+                // done, so every worker's kernels waited on that pool's one
+                // thread (the binary keeps it at one). Inside a one-thread pool
+                // of the worker's own, the same rows run inline, in the same
+                // order, with the same bits. Without a pool (the OS refused a
+                // thread) the worker still runs, only slower.
+                match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
+                    Ok(pool) => pool.install(body),
+                    Err(_) => body(),
                 }
             });
         }
@@ -192,6 +208,30 @@ mod tests {
         )
         .unwrap_err();
         assert_eq!(err, "no policy");
+    }
+
+    #[test]
+    fn each_worker_runs_its_jobs_inside_a_one_thread_rayon_pool_of_its_own() {
+        // Outside any pool a thread has no rayon index; inside its worker's pool
+        // it is that pool's only thread, so rayon calls in a job run inline.
+        assert_eq!(rayon::current_thread_index(), None);
+        let jobs: Vec<usize> = (0..64).collect();
+        let seen = run(
+            &jobs,
+            4,
+            || Ok::<_, ()>(()),
+            |_, _, _| {
+                let inner: Vec<usize> = {
+                    use rayon::prelude::*;
+                    (0..100usize).into_par_iter().map(|i| i * 2).collect()
+                };
+                assert_eq!(inner, (0..100).map(|i| i * 2).collect::<Vec<_>>());
+                Ok((rayon::current_thread_index(), rayon::current_num_threads()))
+            },
+            || {},
+        )
+        .unwrap();
+        assert!(seen.iter().all(|&s| s == (Some(0), 1)), "{seen:?}");
     }
 
     #[test]
