@@ -8,7 +8,7 @@ use aegis_policy::recipes::Recipe;
 use aegis_policy::{shipped, Recorder, Request, Tap};
 use aegis_streams::StreamKey;
 use aegis_world::{Environment, Tabletop};
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{criterion_group, Criterion, Throughput};
 use std::hint::black_box;
 
 fn inference(c: &mut Criterion) {
@@ -77,5 +77,20 @@ fn batched(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, inference, batched);
-criterion_main!(benches);
+criterion_group!(single, inference);
+criterion_group!(lockstep, batched);
+
+/// The single-chunk group runs from the bench's own thread. The batched group
+/// runs inside a one-thread rayon pool, as every runner thread does
+/// (`aegis_jobs::run`): candle's layer norm and softmax split their rows with
+/// rayon, and from a plain thread each call would be a round trip to rayon's
+/// global pool, which the runner never pays.
+fn main() {
+    single();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a one-thread rayon pool");
+    pool.install(lockstep);
+    Criterion::default().configure_from_args().final_summary();
+}
