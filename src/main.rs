@@ -91,13 +91,8 @@ fn main() {
     }
     let cli = Cli::parse();
     // The main thread's candle kernels (the probe build, training) run inline
-    // in a one-thread rayon pool, as each runner worker's do (aegis_jobs::run):
-    // from a plain thread every layer norm and softmax would be a round trip
-    // to rayon's global pool.
-    let result = match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
-        Ok(pool) => pool.install(|| dispatch(cli.command)),
-        Err(_) => dispatch(cli.command),
-    };
+    // in a one-thread rayon pool, as each runner worker's do.
+    let result = aegis_jobs::in_own_pool(|| dispatch(cli.command));
     if let Err(e) = result {
         eprintln!("aegis: error: {e:#}");
         std::process::exit(1);

@@ -20,6 +20,23 @@
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 
+/// Runs `f` inside a one-thread rayon pool of its own.
+///
+/// candle's CPU kernels for layer norms and softmax split their rows with
+/// rayon. Called from a plain thread, each such call is queued on rayon's
+/// global pool and the caller sleeps until it is done, so every thread's
+/// kernels waited on that pool's one thread (the binary keeps it at one).
+/// Inside a one-thread pool of the caller's own, the same rows run inline, in
+/// the same order, with the same bits. Every worker of [`run`] runs in one,
+/// and so does the binary's main thread. Without a pool (the OS refused a
+/// thread) `f` still runs, only slower.
+pub fn in_own_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
+        Ok(pool) => pool.install(f),
+        Err(_) => f(),
+    }
+}
+
 /// Runs `work(state, index, job)` for every job on up to `threads` threads
 /// (at least one, at most one per job). `init` builds each worker's state;
 /// `done` is called after every finished job (for progress bars).
@@ -74,18 +91,7 @@ where
                         done();
                     }
                 };
-                // candle's CPU kernels for layer norms and softmax split their
-                // rows with rayon. Called from a plain thread, each such call is
-                // queued on rayon's global pool and the caller sleeps until it is
-                // done, so every worker's kernels waited on that pool's one
-                // thread (the binary keeps it at one). Inside a one-thread pool
-                // of the worker's own, the same rows run inline, in the same
-                // order, with the same bits. Without a pool (the OS refused a
-                // thread) the worker still runs, only slower.
-                match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
-                    Ok(pool) => pool.install(body),
-                    Err(_) => body(),
-                }
+                in_own_pool(body)
             });
         }
     });

@@ -82,15 +82,10 @@ criterion_group!(lockstep, batched);
 
 /// The single-chunk group runs from the bench's own thread. The batched group
 /// runs inside a one-thread rayon pool, as every runner thread does
-/// (`aegis_jobs::run`): candle's layer norm and softmax split their rows with
-/// rayon, and from a plain thread each call would be a round trip to rayon's
-/// global pool, which the runner never pays.
+/// (`aegis_jobs::in_own_pool`), so its calls pay no round trip to rayon's
+/// global pool, which the runner never pays either.
 fn main() {
     single();
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .expect("a one-thread rayon pool");
-    pool.install(lockstep);
+    aegis_jobs::in_own_pool(lockstep);
     Criterion::default().configure_from_args().final_summary();
 }
