@@ -30,32 +30,93 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
         path: path.to_path_buf(),
         io,
     };
-    let name = path.file_name().ok_or_else(|| {
-        fail(std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            "not a file name",
-        ))
+    let (name, dir) = split(path)?;
+    let mut tmp = temporary_for(dir, name).map_err(fail)?;
+    tmp.write_all(bytes).map_err(fail)?;
+    commit(tmp, path, dir).map_err(fail)
+}
+
+/// Whether `file_name` is a temporary file a writer of this crate left behind
+/// when it was killed before its rename (`.NAME.RANDOM.tmp`). Also matches the
+/// `.NAME.tmp-PID` names that earlier releases used for streamed tables, so a
+/// run directory written by one of those is still swept clean.
+pub fn is_temporary(file_name: &str) -> bool {
+    file_name.starts_with('.') && (file_name.ends_with(".tmp") || file_name.contains(".tmp-"))
+}
+
+/// The temporary file for target `name` in `dir`. `tempfile` creates it with
+/// O_EXCL under a random name, so two writers (threads or processes) never
+/// share one; dropping it on an error path removes it. Its name always
+/// satisfies [`is_temporary`].
+fn temporary_for(dir: &Path, name: &std::ffi::OsStr) -> std::io::Result<tempfile::NamedTempFile> {
+    tempfile::Builder::new()
+        .prefix(&format!(".{}.", name.to_string_lossy()))
+        .suffix(".tmp")
+        .tempfile_in(dir)
+}
+
+/// Flushes `tmp` to disk, renames it over `path`, and (on Unix) flushes `dir`.
+fn commit(tmp: tempfile::NamedTempFile, path: &Path, dir: &Path) -> std::io::Result<()> {
+    tmp.as_file().sync_all()?;
+    tmp.persist(path).map_err(|e| e.error)?;
+    #[cfg(unix)]
+    std::fs::File::open(dir).and_then(|d| d.sync_all())?;
+    Ok(())
+}
+
+fn split(path: &Path) -> Result<(&std::ffi::OsStr, &Path), WriteError> {
+    let name = path.file_name().ok_or_else(|| WriteError {
+        path: path.to_path_buf(),
+        io: std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file name"),
     })?;
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
-    // `tempfile` creates the file with O_EXCL under a random name, so two
-    // writers (threads or processes) never share a temporary file; dropping it
-    // on an error path removes it.
-    let mut tmp = tempfile::Builder::new()
-        .prefix(&format!(".{}.", name.to_string_lossy()))
-        .suffix(".tmp")
-        .tempfile_in(dir)
-        .map_err(fail)?;
-    tmp.write_all(bytes).map_err(fail)?;
-    tmp.as_file().sync_all().map_err(fail)?;
-    tmp.persist(path).map_err(|e| fail(e.error))?;
-    #[cfg(unix)]
-    std::fs::File::open(dir)
-        .and_then(|d| d.sync_all())
-        .map_err(fail)?;
-    Ok(())
+    Ok((name, dir))
+}
+
+/// A file written in pieces (a table streamed row by row), then committed
+/// with the same guarantees as [`write_atomic`]: until [`AtomicWriter::commit`]
+/// the target is untouched, and dropping the writer removes its temporary.
+pub struct AtomicWriter {
+    path: PathBuf,
+    out: std::io::BufWriter<tempfile::NamedTempFile>,
+}
+
+impl AtomicWriter {
+    /// Starts writing `path`; its parent directory must exist.
+    pub fn create(path: &Path) -> Result<AtomicWriter, WriteError> {
+        let (name, dir) = split(path)?;
+        let tmp = temporary_for(dir, name).map_err(|io| WriteError {
+            path: path.to_path_buf(),
+            io,
+        })?;
+        Ok(AtomicWriter {
+            path: path.to_path_buf(),
+            out: std::io::BufWriter::new(tmp),
+        })
+    }
+
+    /// Writes one line (`text` and a newline).
+    pub fn line(&mut self, text: &str) -> Result<(), WriteError> {
+        writeln!(self.out, "{text}").map_err(|io| WriteError {
+            path: self.path.clone(),
+            io,
+        })
+    }
+
+    /// Flushes everything and renames the file into place.
+    pub fn commit(self) -> Result<(), WriteError> {
+        let AtomicWriter { path, out } = self;
+        let fail = |io| WriteError {
+            path: path.clone(),
+            io,
+        };
+        let tmp = out.into_inner().map_err(|e| fail(e.into_error()))?;
+        let (_, dir) = split(&path)?;
+        commit(tmp, &path, dir).map_err(fail)
+    }
 }
 
 #[cfg(test)]
@@ -98,6 +159,48 @@ mod tests {
         assert_eq!(std::fs::read(target.join("keep")).unwrap(), b"x");
         let missing = dir.path().join("no-such-dir").join("f");
         assert!(write_atomic(&missing, b"x").is_err());
+    }
+
+    #[test]
+    fn a_killed_writers_temporary_is_recognised_and_nothing_else_is() {
+        let dir = tempfile::tempdir().unwrap();
+        // A kill before the rename leaves the temporary on disk: keep it as a
+        // kill would (no destructor runs).
+        let tmp = temporary_for(dir.path(), std::ffi::OsStr::new("a__0__B__d0.npz")).unwrap();
+        let (_, kept) = tmp.keep().unwrap();
+        let name = kept.file_name().unwrap().to_string_lossy().into_owned();
+        assert!(is_temporary(&name), "{name}");
+        assert!(is_temporary(".cells.csv.tmp-4242"));
+        for other in ["a__0__B__d0.npz", "cells.csv", "tmp", ".hidden", "x.tmp"] {
+            assert!(!is_temporary(other), "{other}");
+        }
+    }
+
+    #[test]
+    fn a_streamed_file_appears_only_when_committed() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("traces.csv");
+        write_atomic(&path, b"old\n").unwrap();
+        let mut w = AtomicWriter::create(&path).unwrap();
+        w.line("task,seed").unwrap();
+        w.line("t,1").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"old\n");
+        let during = names(dir.path());
+        assert_eq!(during.len(), 2, "{during:?}");
+        assert!(during.iter().any(|n| is_temporary(n)), "{during:?}");
+        w.commit().unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"task,seed\nt,1\n");
+        assert_eq!(names(dir.path()), vec!["traces.csv".to_string()]);
+        // Dropped uncommitted: the target stays, the temporary goes.
+        let mut w = AtomicWriter::create(&path).unwrap();
+        w.line("partial").unwrap();
+        drop(w);
+        assert_eq!(std::fs::read(&path).unwrap(), b"task,seed\nt,1\n");
+        assert_eq!(names(dir.path()), vec!["traces.csv".to_string()]);
+        let err = AtomicWriter::create(&dir.path().join("no-such-dir/f"))
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("no-such-dir"), "{err}");
     }
 
     #[test]

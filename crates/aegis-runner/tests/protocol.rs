@@ -612,8 +612,11 @@ fn a_truncated_or_corrupt_episode_is_detected_and_rerun_identically() {
     std::fs::write(&flipped, &b2).unwrap();
     let removed = names[20].clone();
     std::fs::remove_file(&removed).unwrap();
-    // A stray temporary file from a killed writer.
-    std::fs::write(episodes.join(".x.npz.tmp-999"), b"partial").unwrap();
+    // Stray temporary files from killed writers, named as aegis-fs names
+    // them (an episode log, a table) and as earlier releases named tables.
+    std::fs::write(episodes.join(".x.npz.Ab3dE9.tmp"), b"partial").unwrap();
+    std::fs::write(d.join("main/.cells.csv.Zq81pX.tmp"), b"partial").unwrap();
+    std::fs::write(d.join("main/.traces.csv.tmp-999"), b"partial").unwrap();
     std::fs::write(
         d.join("main/cells.csv"),
         b"task,seed,arm,success\nspatial_00,0,A",
@@ -642,6 +645,13 @@ fn a_truncated_or_corrupt_episode_is_detected_and_rerun_identically() {
         std::fs::read(d.join("main/cells.csv")).unwrap(),
         std::fs::read(f.full.join("main/cells.csv")).unwrap()
     );
+    let left: Vec<String> = std::fs::read_dir(d.join("main"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(left.is_empty(), "temporaries survived: {left:?}");
 }
 
 #[test]

@@ -16,7 +16,6 @@
 //! `collect`, `probe`, `calibrate`, `prereg`, `main_phase`), `tables` and `merge`.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use aegis_analysis::Stratum;

@@ -65,14 +65,15 @@ pub(super) fn complete(
     }
 }
 
-/// Removes temporary files a killed writer left behind.
+/// Removes temporary files a killed writer left behind (the names
+/// `aegis_fs` gives them; no log or table matches).
 pub(super) fn sweep_temporaries(dir: &Path) -> Result<()> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return Ok(());
     };
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().to_string();
-        if name.starts_with('.') && name.contains(".tmp-") {
+        if aegis_fs::is_temporary(&name) {
             std::fs::remove_file(e.path()).map_err(|err| RunnerError::io(e.path(), err))?;
         }
     }

@@ -2,43 +2,11 @@
 
 use super::*;
 
-/// A text file written in pieces, then renamed into place.
-pub(super) struct AtomicText {
-    pub(super) path: PathBuf,
-    pub(super) tmp: PathBuf,
-    pub(super) out: std::io::BufWriter<std::fs::File>,
-}
-
-impl AtomicText {
-    pub(super) fn create(path: PathBuf, header: &str) -> Result<AtomicText> {
-        let tmp = path.with_file_name(format!(
-            ".{}.tmp-{}",
-            path.file_name()
-                .map_or("table".into(), |n| n.to_string_lossy()),
-            std::process::id()
-        ));
-        let file = std::fs::File::create(&tmp).map_err(|e| RunnerError::io(&tmp, e))?;
-        let mut t = AtomicText {
-            path,
-            tmp,
-            out: std::io::BufWriter::new(file),
-        };
-        t.line(header)?;
-        Ok(t)
-    }
-
-    pub(super) fn line(&mut self, text: &str) -> Result<()> {
-        writeln!(self.out, "{text}").map_err(|e| RunnerError::io(&self.tmp, e))
-    }
-
-    pub(super) fn finish(self) -> Result<()> {
-        let AtomicText { path, tmp, out } = self;
-        out.into_inner()
-            .map_err(|e| RunnerError::io(&tmp, e.into_error()))?
-            .sync_all()
-            .map_err(|e| RunnerError::io(&tmp, e))?;
-        std::fs::rename(&tmp, &path).map_err(|e| RunnerError::io(&path, e))
-    }
+/// A streamed table: created with its header line, committed at the end.
+fn table(path: PathBuf, header: &str) -> Result<aegis_fs::AtomicWriter> {
+    let mut t = aegis_fs::AtomicWriter::create(&path)?;
+    t.line(header)?;
+    Ok(t)
 }
 
 /// Writes `main/cells.csv`, `main/cells.parquet`, `main/scores.csv` and
@@ -54,14 +22,16 @@ pub fn write_tables(run: &RunDir) -> Result<Option<Vec<crate::parquet::CellRow>>
         return Ok(None);
     }
     let dir = run.phase_dir("main");
-    let mut cells = AtomicText::create(dir.join("cells.csv"), &crate::parquet::COLUMNS.join(","))?;
+    // Tables a killed earlier attempt left half-written.
+    sweep_temporaries(&dir)?;
+    let mut cells = table(dir.join("cells.csv"), &crate::parquet::COLUMNS.join(","))?;
     // The step-score table (design §10.2): arm A's boundaries, every signal.
-    let mut scores = AtomicText::create(
+    let mut scores = table(
         dir.join("scores.csv"),
         "task,episode,label,fraction,score,signal",
     )?;
     // Per-step traces of A and B (the report's trajectory strip).
-    let mut traces = AtomicText::create(
+    let mut traces = table(
         dir.join("traces.csv"),
         "task,seed,arm,step,score,strong,fire",
     )?;
@@ -110,9 +80,9 @@ pub fn write_tables(run: &RunDir) -> Result<Option<Vec<crate::parquet::CellRow>>
             }
         }
     }
-    cells.finish()?;
-    scores.finish()?;
-    traces.finish()?;
+    cells.commit()?;
+    scores.commit()?;
+    traces.commit()?;
     crate::parquet::write_cells(&dir.join("cells.parquet"), &rows)?;
     Ok(Some(rows))
 }
