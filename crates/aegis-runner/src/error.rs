@@ -34,6 +34,13 @@ pub enum RunnerError {
     /// A phase was started before the phase it needs finished.
     #[error("{0}")]
     Order(String),
+    /// Another process holds the run directory's lock.
+    #[error(
+        "{}: another aegis process holds this run directory's lock (a phase or a merge is running \
+         in it); wait for it to end or stop it, then run again",
+        .0.display()
+    )]
+    Busy(PathBuf),
     /// The run directory holds a different configuration or plan.
     #[error("{0}")]
     Mismatch(String),

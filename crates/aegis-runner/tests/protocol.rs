@@ -655,6 +655,44 @@ fn a_truncated_or_corrupt_episode_is_detected_and_rerun_identically() {
 }
 
 #[test]
+fn a_second_process_on_one_run_directory_is_refused_until_the_first_ends() {
+    let f = fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("r");
+    copy_dir(&f.frozen, &d);
+    // Another process's lock, as a running `aegis main` holds it (flock locks
+    // belong to an open file, so one taken here conflicts within the process).
+    let held = std::fs::File::create(d.join(protocol::LOCK_FILE)).unwrap();
+    held.lock().unwrap();
+    let run = RunDir::open(&d, None).unwrap();
+    let Err(err) = protocol::main_phase(&run, Stage::Both, &options(1), &Silent) else {
+        panic!("a locked run directory ran its main phase");
+    };
+    let msg = err.to_string();
+    assert!(
+        msg.contains(".aegis-lock") && msg.contains("another aegis process"),
+        "{msg}"
+    );
+    assert!(
+        npz_count(&d.join("main/episodes")) == 0,
+        "a refused phase ran episodes"
+    );
+    let busy = protocol::collect(&run, &options(1), &Silent).err().unwrap();
+    assert!(busy.to_string().contains("another aegis process"), "{busy}");
+    drop(held);
+    // Its holder gone, the same call goes ahead (collect is already complete).
+    protocol::collect(&run, &options(1), &Silent).unwrap();
+}
+
+fn npz_count(dir: &Path) -> usize {
+    std::fs::read_dir(dir).map_or(0, |d| {
+        d.flatten()
+            .filter(|e| e.file_name().to_string_lossy().ends_with(".npz"))
+            .count()
+    })
+}
+
+#[test]
 fn one_and_two_threads_write_identical_logs() {
     let f = fixture();
     let tmp = tempfile::tempdir().unwrap();

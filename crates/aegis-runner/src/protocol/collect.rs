@@ -4,6 +4,7 @@ use super::*;
 
 /// Phase 2: weak-only episodes with the tap logged.
 pub fn collect(run: &RunDir, opts: &RunOptions, progress: &dyn Progress) -> Result<usize> {
+    let _lock = run.lock(progress)?;
     let g = &run.config.grid;
     let owed = shard_filter(
         weak_only_owed(run, g.collect_seed_start, g.n_collect),

@@ -70,6 +70,7 @@ pub fn main_phase(
     opts: &RunOptions,
     progress: &dyn Progress,
 ) -> Result<MainOutcome> {
+    let _lock = run.lock(progress)?;
     check_prereg(run)?;
     let probe = load_probe(run)?;
     let strata = load_strata(run)?;

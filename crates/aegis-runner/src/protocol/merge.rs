@@ -33,6 +33,7 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
     let first = &shards[0];
     let cfg = crate::config::load(&first.join(CONFIG_FILE))?;
     let run = RunDir::open(out, Some(cfg))?;
+    let _lock = run.lock(progress)?;
     // Whole-run products: identical wherever present.
     let products = [
         "pilot/strata.json",

@@ -4,6 +4,7 @@ use super::*;
 
 /// Phase 1: weak-only pilot; when complete, fixes the strata (`pilot/strata.json`).
 pub fn pilot(run: &RunDir, opts: &RunOptions, progress: &dyn Progress) -> Result<Option<Value>> {
+    let _lock = run.lock(progress)?;
     let g = &run.config.grid;
     let owed = weak_only_owed(run, g.pilot_seed_start, g.n_pilot);
     let mine = shard_filter(owed.clone(), 1, opts.shard);

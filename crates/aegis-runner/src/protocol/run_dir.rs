@@ -13,6 +13,15 @@ pub struct RunDir {
 }
 
 pub(super) const CONFIG_FILE: &str = "aegis.toml";
+/// The file whose lock a phase or a merge holds while it writes the run.
+pub const LOCK_FILE: &str = ".aegis-lock";
+
+/// The run directory's lock, held until dropped. The operating system
+/// releases it when the holder exits, killed or not, so a killed run never
+/// leaves a stale lock behind.
+pub struct RunLock {
+    _file: std::fs::File,
+}
 /// The pre-registration file.
 pub const PREREG_FILE: &str = "prereg.toml";
 
@@ -78,6 +87,30 @@ impl RunDir {
             )?;
         }
         Ok(run)
+    }
+
+    /// Takes the run directory's lock for a phase that runs episodes or writes
+    /// tables, so that a second process started on the same directory is
+    /// refused instead of running the same episodes and sweeping the first
+    /// one's temporary files. Where the file system cannot lock (some network
+    /// file systems), it says so and goes on unlocked.
+    pub fn lock(&self, progress: &dyn Progress) -> Result<RunLock> {
+        let path = self.root.join(LOCK_FILE);
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|e| RunnerError::io(&path, e))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => return Err(RunnerError::Busy(path)),
+            Err(std::fs::TryLockError::Error(e)) => progress.note(&format!(
+                "{}: cannot lock ({e}); going on unlocked, so start only one aegis process on this run directory",
+                path.display()
+            )),
+        }
+        Ok(RunLock { _file: file })
     }
 
     /// SHA-256 of each policy's weights, shipped or from a directory; for a
