@@ -26,14 +26,9 @@ pub struct WriteError {
 /// parent directory must exist. On error the target is unchanged and no
 /// temporary file is left behind.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
-    let fail = |io| WriteError {
-        path: path.to_path_buf(),
-        io,
-    };
-    let (name, dir) = split(path)?;
-    let mut tmp = temporary_for(dir, name).map_err(fail)?;
-    tmp.write_all(bytes).map_err(fail)?;
-    commit(tmp, path, dir).map_err(fail)
+    let mut w = AtomicWriter::create(path)?;
+    w.write(bytes)?;
+    w.commit()
 }
 
 /// Whether `file_name` is a temporary file a writer of this crate left behind
@@ -55,15 +50,6 @@ fn temporary_for(dir: &Path, name: &std::ffi::OsStr) -> std::io::Result<tempfile
         .tempfile_in(dir)
 }
 
-/// Flushes `tmp` to disk, renames it over `path`, and (on Unix) flushes `dir`.
-fn commit(tmp: tempfile::NamedTempFile, path: &Path, dir: &Path) -> std::io::Result<()> {
-    tmp.as_file().sync_all()?;
-    tmp.persist(path).map_err(|e| e.error)?;
-    #[cfg(unix)]
-    std::fs::File::open(dir).and_then(|d| d.sync_all())?;
-    Ok(())
-}
-
 fn split(path: &Path) -> Result<(&std::ffi::OsStr, &Path), WriteError> {
     let name = path.file_name().ok_or_else(|| WriteError {
         path: path.to_path_buf(),
@@ -81,6 +67,7 @@ fn split(path: &Path) -> Result<(&std::ffi::OsStr, &Path), WriteError> {
 /// the target is untouched, and dropping the writer removes its temporary.
 pub struct AtomicWriter {
     path: PathBuf,
+    dir: PathBuf,
     out: std::io::BufWriter<tempfile::NamedTempFile>,
 }
 
@@ -94,28 +81,44 @@ impl AtomicWriter {
         })?;
         Ok(AtomicWriter {
             path: path.to_path_buf(),
+            dir: dir.to_path_buf(),
             out: std::io::BufWriter::new(tmp),
         })
     }
 
     /// Writes one line (`text` and a newline).
     pub fn line(&mut self, text: &str) -> Result<(), WriteError> {
-        writeln!(self.out, "{text}").map_err(|io| WriteError {
-            path: self.path.clone(),
-            io,
-        })
+        writeln!(self.out, "{text}").map_err(|io| self.fail(io))
     }
 
-    /// Flushes everything and renames the file into place.
+    /// Writes `bytes` as they are.
+    pub fn write(&mut self, bytes: &[u8]) -> Result<(), WriteError> {
+        self.out.write_all(bytes).map_err(|io| self.fail(io))
+    }
+
+    fn fail(&self, io: std::io::Error) -> WriteError {
+        WriteError {
+            path: self.path.clone(),
+            io,
+        }
+    }
+
+    /// Flushes everything to disk, renames the file over the target and (on
+    /// Unix) flushes the directory, so the rename survives a power loss.
     pub fn commit(self) -> Result<(), WriteError> {
-        let AtomicWriter { path, out } = self;
+        let AtomicWriter { path, dir, out } = self;
         let fail = |io| WriteError {
             path: path.clone(),
             io,
         };
         let tmp = out.into_inner().map_err(|e| fail(e.into_error()))?;
-        let (_, dir) = split(&path)?;
-        commit(tmp, &path, dir).map_err(fail)
+        tmp.as_file().sync_all().map_err(fail)?;
+        tmp.persist(&path).map_err(|e| fail(e.error))?;
+        #[cfg(unix)]
+        std::fs::File::open(&dir)
+            .and_then(|d| d.sync_all())
+            .map_err(fail)?;
+        Ok(())
     }
 }
 
