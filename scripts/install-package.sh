@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
-# Builds the Python package's wheel (maturin, release) into target/wheels and
+# Builds the Python package's wheel (maturin, Cargo.toml's `wheel` profile) into target/wheels and
 # installs it into the project's environment (.venv), where the runner's
 # Python workers (`python -m aegis_reflex.worker`) import it.
 #
 #   scripts/install-package.sh        # prints the wheel it installed
 #
-# Needs scripts/setup-python.sh first. The wheel build reuses the workspace's
-# release build, so after `cargo build --release` it takes seconds.
+# Needs scripts/setup-python.sh first. The wheel has its own profile and links
+# only the gate, the formats, the probe fit, the analysis and the report, so its
+# first build compiles those and their dependencies (minutes, docs/ci.md); later
+# builds reuse them.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 venv="$root/.venv"
@@ -16,7 +18,7 @@ if [[ ! -x "$venv/bin/maturin" ]]; then
 fi
 wheels="$root/target/wheels"
 rm -rf "$wheels"
-(cd "$root/python" && "$venv/bin/maturin" build --release --quiet -o "$wheels")
+(cd "$root/python" && "$venv/bin/maturin" build --profile wheel --quiet -o "$wheels")
 wheel="$(ls "$wheels"/aegis_reflex-*.whl)"
 "$venv/bin/uv" pip install --quiet --python "$venv/bin/python" --reinstall-package aegis-reflex "$wheel"
 echo "install-package: installed $(basename "$wheel") into $venv"

@@ -6,20 +6,24 @@
 #
 #   scripts/test-python.sh [PYTEST ARGS...]
 #
-# Needs scripts/setup-python.sh (run first if .venv is missing) and
-# target/release/aegis (cargo build --release).
+# Needs scripts/setup-python.sh (run here unless AEGIS_PYTHON_READY=1 says it
+# just ran) and the release `aegis` (cargo build --release; under
+# $CARGO_TARGET_DIR when that is set).
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 venv="$root/.venv"
-"$root/scripts/setup-python.sh"
-if [[ ! -x "$root/target/release/aegis" ]]; then
-    echo "test-python: building target/release/aegis"
+if [[ "${AEGIS_PYTHON_READY:-0}" != 1 ]]; then
+    "$root/scripts/setup-python.sh"
+fi
+cargo_target="${CARGO_TARGET_DIR:-$root/target}"
+if [[ ! -x "$cargo_target/release/aegis" ]]; then
+    echo "test-python: building $cargo_target/release/aegis"
     cargo build --release --manifest-path "$root/Cargo.toml" --bin aegis
 fi
 wheels="$root/target/wheels"
 if [[ "${AEGIS_REUSE_WHEEL:-0}" != 1 || -z "$(ls "$wheels"/aegis_reflex-*.whl 2>/dev/null)" ]]; then
     rm -rf "$wheels"
-    (cd "$root/python" && "$venv/bin/maturin" build --release --quiet -o "$wheels")
+    (cd "$root/python" && "$venv/bin/maturin" build --profile wheel --quiet -o "$wheels")
 fi
 wheel="$(ls "$wheels"/aegis_reflex-*.whl)"
 echo "test-python: testing $(basename "$wheel")"
@@ -33,5 +37,5 @@ echo "test-python: installed it into a fresh $fresh"
 cd "$fresh"
 # LIBERO's verified assets and init states are those setup-libero.sh put into .venv.
 AEGIS_LIBERO_HOME="$venv/share/aegis/libero" HF_HUB_OFFLINE=1 \
-AEGIS_BIN="$root/target/release/aegis" "$fresh/bin/python" -m pytest -p no:cacheprovider \
+AEGIS_BIN="$cargo_target/release/aegis" "$fresh/bin/python" -m pytest -p no:cacheprovider \
     "$root/python/tests" "$@"

@@ -7,11 +7,18 @@
 # #[ignore] so that a plain `cargo test` needs no Python; this script makes the
 # environment (scripts/setup-python.sh), installs the package into it
 # (scripts/install-package.sh) and runs them too.
+#
+# Cargo's outputs go where cargo puts them: target/, or $CARGO_TARGET_DIR when
+# set (.ci/run keeps them in a cache outside the clone). AEGIS_PYTHON_READY=1
+# says .venv was just made (.ci/run does it first) and skips scripts/setup-python.sh.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 echo "== the Python environment and the package the workers import"
-scripts/setup-python.sh
+if [[ "${AEGIS_PYTHON_READY:-0}" != 1 ]]; then
+    scripts/setup-python.sh
+    export AEGIS_PYTHON_READY=1
+fi
 cargo build --release --bin aegis
 scripts/install-package.sh
 echo "== cargo test --workspace --release (with the Python-worker tests)"

@@ -116,3 +116,43 @@ fn the_gate_links_no_simulator_runner_or_report() {
     let runner = dependencies("crates/aegis-runner");
     assert!(!runner.contains("aegis-report"), "{runner:?}");
 }
+
+/// The workspace crates `dir`'s crate links, directly or through another, with
+/// every external crate they name.
+fn closure(dir: &str) -> BTreeSet<String> {
+    let rows = table();
+    let path_of = |name: &str| rows.iter().find(|r| r.name == name).map(|r| r.path.clone());
+    let mut seen = BTreeSet::new();
+    let mut todo = vec![dir.to_string()];
+    while let Some(d) = todo.pop() {
+        for dep in dependencies(&d) {
+            if seen.insert(dep.clone()) {
+                if let Some(p) = path_of(&dep) {
+                    todo.push(p);
+                }
+            }
+        }
+    }
+    seen
+}
+
+#[test]
+fn the_python_extension_links_no_runner_simulator_policy_bridge_or_parquet() {
+    // What the wheel compiles decides how long `pip install ./python` takes.
+    let linked = closure("python");
+    for heavy in [
+        "aegis-runner",
+        "aegis-world",
+        "aegis-policy",
+        "aegis-bridge",
+        "rapier3d",
+        "parquet",
+        "tungstenite",
+    ] {
+        assert!(
+            !linked.contains(heavy),
+            "the Python extension links {heavy}: {linked:?}"
+        );
+    }
+    assert!(linked.contains("aegis-probe"), "{linked:?}");
+}

@@ -1,14 +1,23 @@
 //! The whole protocol on the real benchmark, on a CPU: `aegis run --config
 //! examples/libero/smoke.toml` (LIBERO-Spatial in MuJoCo, 2 tasks × 2 seeds,
 //! episodes capped at 40 steps, a tiny random-weight SmolVLA in every role,
-//! the smoke's fixed gate), once uninterrupted and once with its Python
-//! worker killed with SIGKILL in the middle of the collect phase and again in
-//! the middle of the main factorial. Both runs must end in the same cells.
+//! the smoke's fixed gate), with its Python worker killed with SIGKILL in the
+//! middle of the collect phase and again in the middle of the main factorial:
+//! the run restarts the worker each time and ends in the full report.
+//!
+//! That a restarted worker reruns its episode to the same log is tested on
+//! LIBERO in `crates/aegis-runner/tests/libero.rs` (a worker killed
+//! mid-episode) and `crates/aegis-bridge/tests/python_worker.rs` (killed
+//! mid-call); that a killed and resumed run ends in the same logs and tables
+//! as an uninterrupted one is tested on the embedded world in
+//! `tests/protocol_cli.rs`. A second, uninterrupted LIBERO run to compare with
+//! would double this test's time (about four minutes per run) and test
+//! nothing those do not.
 //!
 //! Needs the Python environment with LIBERO's verified assets
 //! (scripts/setup-python.sh) and the package installed in it
 //! (scripts/install-package.sh); `scripts/test.sh` runs it with
-//! `--include-ignored`. About four minutes per run with two threads.
+//! `--include-ignored`. About four minutes with two threads.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -103,62 +112,9 @@ fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
 
 #[test]
 #[ignore = "needs the LIBERO Python environment (scripts/setup-python.sh); scripts/test.sh runs it"]
-fn the_smoke_run_ends_in_the_report_and_a_killed_worker_changes_no_cell() {
+fn the_smoke_run_with_its_worker_killed_twice_ends_in_the_report() {
     let base = tempfile::tempdir().unwrap();
     let config = smoke_config(base.path());
-
-    // Uninterrupted. Each run has its own parent directory, so its own seed ledger.
-    let a = base.path().join("a/run");
-    let out = aegis_run(&config, &a).output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "aegis run failed:\n{stderr}");
-    for f in [
-        "main/cells.csv",
-        "main/scores.csv",
-        "report/summary.json",
-        "report/report.html",
-        "report/confirm-rtr.md",
-    ] {
-        assert!(a.join(f).is_file(), "{f} is missing:\n{stderr}");
-    }
-    // 2 tasks × 2 seeds, all eight arms.
-    let cells = std::fs::read_to_string(a.join("main/cells.csv")).unwrap();
-    assert_eq!(cells.lines().count(), 1 + 4 * 8, "{cells}");
-    for arm in [
-        "A",
-        "B",
-        "C",
-        "D",
-        "always_strong",
-        "helm",
-        "safe",
-        "second_strong",
-    ] {
-        assert!(
-            cells.contains(&format!(",{arm},")),
-            "no {arm} row:\n{cells}"
-        );
-    }
-    // Each role's loaded parameter count beside its [costs] units (0.00125 B).
-    let params: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(a.join("workers/parameters.json")).unwrap())
-            .unwrap();
-    for role in ["weak", "strong", "second_strong"] {
-        assert_eq!(params[role]["parameters"], 1_251_552, "{params}");
-        assert_eq!(params[role]["within_5_percent"], true, "{params}");
-        assert_eq!(params[role]["units_from"], "parameters", "{params}");
-    }
-    // costs.from_parameters: the plan freezes the counted units, which the analysis reads.
-    let plan = std::fs::read_to_string(a.join("prereg.toml")).unwrap();
-    for line in [
-        "cost_weak = 0.001251552",
-        "cost_strong = 0.001251552",
-        "compute_units = 0.001251552",
-    ] {
-        assert!(plan.contains(line), "{line} not in the plan:\n{plan}");
-    }
-    assert!(plan.contains("probe_source = \"pretrained: "), "{plan}");
-    assert!(plan.contains("world = \"libero\""), "{plan}");
 
     // Killed twice: once mid-collect, once mid-main.
     let b = base.path().join("b/run");
@@ -200,20 +156,61 @@ fn the_smoke_run_ends_in_the_report_and_a_killed_worker_changes_no_cell() {
         stderr.matches("restarting the worker").count() >= kills.len(),
         "killed {kills:?}, but the run did not say it restarted:\n{stderr}"
     );
-    for f in ["main/cells.csv", "main/scores.csv", "main/traces.csv"] {
+    for f in [
+        "main/cells.csv",
+        "main/scores.csv",
+        "main/traces.csv",
+        "report/summary.json",
+        "report/report.html",
+        "report/confirm-rtr.md",
+    ] {
+        assert!(b.join(f).is_file(), "{f} is missing:\n{stderr}");
+    }
+    // 2 tasks × 2 seeds, all eight arms, each once: a killed episode is neither lost nor doubled.
+    let cells = std::fs::read_to_string(b.join("main/cells.csv")).unwrap();
+    assert_eq!(cells.lines().count(), 1 + 4 * 8, "{cells}");
+    for arm in [
+        "A",
+        "B",
+        "C",
+        "D",
+        "always_strong",
+        "helm",
+        "safe",
+        "second_strong",
+    ] {
+        assert_eq!(
+            cells.matches(&format!(",{arm},")).count(),
+            4,
+            "not one {arm} row per cell:\n{cells}"
+        );
+    }
+    for (phase, episodes) in [("collect", 2 * 4), ("main", 4 * 8)] {
+        let names: Vec<String> = files(&b.join(phase).join("episodes")).into_keys().collect();
         assert!(
-            std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(),
-            "{f} differs after the kills {kills:?}"
+            names.iter().all(|n| !n.starts_with('.')),
+            "{phase}: a temporary file survived: {names:?}"
         );
+        assert_eq!(names.len(), episodes, "{phase}/episodes: {names:?}");
     }
-    for phase in ["collect", "main"] {
-        let (fa, fb) = (
-            files(&a.join(phase).join("episodes")),
-            files(&b.join(phase).join("episodes")),
-        );
-        assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
-        for (name, bytes) in &fa {
-            assert!(bytes == &fb[name], "{phase}/episodes/{name} differs");
-        }
+    // Each role's loaded parameter count beside its [costs] units (0.00125 B).
+    let params: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(b.join("workers/parameters.json")).unwrap())
+            .unwrap();
+    for role in ["weak", "strong", "second_strong"] {
+        assert_eq!(params[role]["parameters"], 1_251_552, "{params}");
+        assert_eq!(params[role]["within_5_percent"], true, "{params}");
+        assert_eq!(params[role]["units_from"], "parameters", "{params}");
     }
+    // costs.from_parameters: the plan freezes the counted units, which the analysis reads.
+    let plan = std::fs::read_to_string(b.join("prereg.toml")).unwrap();
+    for line in [
+        "cost_weak = 0.001251552",
+        "cost_strong = 0.001251552",
+        "compute_units = 0.001251552",
+    ] {
+        assert!(plan.contains(line), "{line} not in the plan:\n{plan}");
+    }
+    assert!(plan.contains("probe_source = \"pretrained: "), "{plan}");
+    assert!(plan.contains("world = \"libero\""), "{plan}");
 }

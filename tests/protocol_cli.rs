@@ -5,25 +5,10 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-const CONFIG: &str = r#"
-[grid]
-tasks = [0, 6]
-seeds = 3
-n_pilot = 2
-n_collect = 12
-[gate]
-alpha = 0.3
-[arms]
-alpha_sweep = []
-[signals]
-mad_samples = 2
-[probe]
-epochs = 100
-[analysis]
-boot = 100
-redraws = 20
-cluster_boot = 20
-"#;
+/// The small grid the real-Slurm check runs too (two tasks, three seeds, few
+/// resamples): `.ci/run` keeps this test's uninterrupted run
+/// (`AEGIS_KEEP_PROTOCOL_RUN`) and compares the Slurm chain with it.
+const CONFIG: &str = include_str!("../deploy/slurm/check/small.toml");
 
 fn aegis(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_aegis"))
@@ -245,6 +230,20 @@ fn a_run_killed_mid_phase_resumes_to_the_same_logs_as_an_uninterrupted_one() {
         );
     }
     assert!(slurm.join("report/summary.json").is_file());
+
+    // Kept for the real-Slurm check of .ci/run (deploy/slurm/check/run.sh's reference).
+    if let Some(keep) = std::env::var_os("AEGIS_KEEP_PROTOCOL_RUN") {
+        let keep = Path::new(&keep);
+        let _ = std::fs::remove_dir_all(keep);
+        std::fs::create_dir_all(keep.parent().unwrap()).unwrap();
+        let copied = Command::new("cp")
+            .arg("-a")
+            .arg(&full)
+            .arg(keep)
+            .status()
+            .unwrap();
+        assert!(copied.success(), "copying the run to {}", keep.display());
+    }
 }
 
 #[test]

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use aegis_formats::config::{ProbeKind, ProbeSettings};
-use aegis_runner::probe_train::{fit, split_by_outcome, ProbeEpisode};
+use aegis_probe::{fit, split_by_outcome, ProbeEpisode};
 use numpy::{PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 

@@ -53,7 +53,7 @@ impl ErrorKind for aegis_analysis::AnalysisError {
     }
 }
 
-impl ErrorKind for aegis_runner::RunnerError {
+impl ErrorKind for aegis_probe::ProbeError {
     fn not_found(&self) -> bool {
         false
     }

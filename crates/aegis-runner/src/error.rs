@@ -62,9 +62,9 @@ pub enum RunnerError {
     /// A Python worker failed.
     #[error(transparent)]
     Bridge(Box<aegis_bridge::BridgeError>),
-    /// The NN library failed while training the probe.
-    #[error("probe training: {0}")]
-    Candle(#[from] candle_core::Error),
+    /// The probe build failed.
+    #[error(transparent)]
+    Probe(#[from] aegis_probe::ProbeError),
     /// A statistic could not be computed.
     #[error(transparent)]
     Analysis(#[from] aegis_analysis::AnalysisError),

@@ -16,7 +16,8 @@ mod error;
 pub mod eval;
 pub mod lockstep;
 pub mod parquet;
-pub mod probe_train;
+/// The probe build, which lives in `aegis-probe` so that the Python package links it alone.
+pub use aegis_probe as probe_train;
 pub mod protocol;
 pub mod study;
 

@@ -5,10 +5,16 @@
 # whole chain, and checks that the merged logs and tables are byte-identical
 # to `aegis run` on the same configuration. `.ci/run` runs it.
 #
-#   deploy/slurm/check/run.sh AEGIS_BINARY [WORK_DIR]
+#   deploy/slurm/check/run.sh AEGIS_BINARY [WORK_DIR [REFERENCE_RUN]]
+#
+# REFERENCE_RUN, when given, is a finished `aegis run --config small.toml` to
+# compare with (.ci/run passes the one tests/protocol_cli.rs made and kept);
+# its configuration (run.json's config_sha256) must be the chain's. Without it
+# the check runs its own.
 set -euo pipefail
 aegis=$(readlink -f "$1")
 work=${2:-$(mktemp -d)}
+reference=${3:-}
 here=$(dirname "$(readlink -f "$0")")
 deploy=$(readlink -f "$here/../..")
 mkdir -p "$work"
@@ -104,8 +110,17 @@ if [ "$failed" != "0" ]; then
 fi
 echo "== the chain completed; comparing with aegis run"
 
-ref="$work/reference"
-RAYON_NUM_THREADS=1 "$aegis" run --run "$ref" --config "$here/small.toml" --quiet
+if [ -n "$reference" ]; then
+  ref=$(readlink -f "$reference")
+  [ -s "$ref/main/cells.csv" ] || { echo "$ref: not a finished run (no main/cells.csv)" >&2; exit 1; }
+  config_of() { sed -n 's/.*"config_sha256": *"\([0-9a-f]*\)".*/\1/p' "$1/run.json"; }
+  [ "$(config_of "$ref")" = "$(config_of "$run")" ] && [ -n "$(config_of "$run")" ] \
+    || { echo "$ref ran another configuration than $here/small.toml (run.json's config_sha256)" >&2; exit 1; }
+  echo "== comparing with the finished run $ref (same configuration)"
+else
+  ref="$work/reference"
+  RAYON_NUM_THREADS=1 "$aegis" run --run "$ref" --config "$here/small.toml" --quiet
+fi
 for f in main/cells.csv main/cells.parquet main/scores.csv main/traces.csv prereg.toml; do
   cmp "$run/$f" "$ref/$f" || { echo "$f differs between the Slurm chain and aegis run" >&2; exit 1; }
 done

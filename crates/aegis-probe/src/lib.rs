@@ -13,8 +13,24 @@ use aegis_streams::StreamKey;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 
-use crate::config::{ProbeKind, ProbeSettings};
-use crate::error::{Result, RunnerError};
+use aegis_formats::config::{ProbeKind, ProbeSettings};
+
+/// What can go wrong while fitting a probe.
+#[derive(Debug, thiserror::Error)]
+pub enum ProbeError {
+    /// The episodes cannot train or score a probe (a split with one outcome, say).
+    #[error("{0}")]
+    Data(String),
+    /// The gate refused the probe that was built.
+    #[error(transparent)]
+    Gate(#[from] aegis_gate::GateError),
+    /// The NN library failed while training the probe.
+    #[error("probe training: {0}")]
+    Candle(#[from] candle_core::Error),
+}
+
+/// This crate's result type.
+pub type Result<T> = std::result::Result<T, ProbeError>;
 
 /// One episode's early-window features and its label.
 #[derive(Clone, Debug)]
@@ -193,7 +209,7 @@ pub fn split_by_outcome(success: &[bool], shares: [f64; 3]) -> [Vec<usize>; 3] {
 
 /// AUROC of episode scores, or an error naming the split when one class is missing.
 pub fn split_auroc(split: &str, labels: &[bool], scores: &[f64]) -> Result<f64> {
-    auroc(labels, scores).map_err(|e| RunnerError::Order(format!("the {split} split: {e}")))
+    auroc(labels, scores).map_err(|e| ProbeError::Data(format!("the {split} split: {e}")))
 }
 
 /// A probe trained, built with its provenance and scored on the test split:
@@ -263,7 +279,7 @@ pub fn fit(
         scores.push(episode_score(&probe, &e.features)?);
     }
     let delong = aegis_analysis::stats::delong(&labels, &scores)
-        .map_err(|e| RunnerError::Order(format!("the test split: {e}")))?;
+        .map_err(|e| ProbeError::Data(format!("the test split: {e}")))?;
     Ok(Fitted {
         probe,
         report,
@@ -299,14 +315,14 @@ pub fn train(
     let n = labels.len();
     let pos = labels.iter().filter(|y| **y > 0.5).count();
     if pos == 0 || pos == n {
-        return Err(RunnerError::Order(format!(
+        return Err(ProbeError::Data(format!(
             "the training split has {pos} failing of {n} early-window steps; the probe needs both outcomes \
              (collect more episodes: grid.n_collect)"
         )));
     }
     let val_labels: Vec<bool> = val.iter().map(|e| e.failed).collect();
     if val_labels.iter().all(|l| *l) || val_labels.iter().all(|l| !*l) {
-        return Err(RunnerError::Order(
+        return Err(ProbeError::Data(
             "the validation split holds only one outcome, so early stopping has no AUROC to read \
              (collect more episodes: grid.n_collect)"
                 .into(),
