@@ -21,7 +21,12 @@ if [[ "${AEGIS_PYTHON_READY:-0}" != 1 ]]; then
 fi
 cargo build --release --bin aegis
 scripts/install-package.sh
-echo "== cargo test --workspace --release (with the Python-worker tests)"
-AEGIS_WORKER_PYTHON="$root/.venv/bin/python" cargo test --workspace --release -- --include-ignored
+# The Python extension's crate has no Rust tests (pytest tests it, below). Left out,
+# the tests resolve every shared dependency with the same features as the release
+# build above, so they reuse its compiled crates instead of building most of them
+# again (docs/ci.md).
+echo "== cargo test --workspace --exclude aegis-reflex-py --release (with the Python-worker tests)"
+AEGIS_WORKER_PYTHON="$root/.venv/bin/python" \
+    cargo test --workspace --exclude aegis-reflex-py --release -- --include-ignored
 echo "== Python package tests"
 AEGIS_REUSE_WHEEL=1 scripts/test-python.sh -q
