@@ -169,16 +169,7 @@ fn the_smoke_run_with_its_worker_killed_twice_ends_in_the_report() {
     // 2 tasks × 2 seeds, all eight arms, each once: a killed episode is neither lost nor doubled.
     let cells = std::fs::read_to_string(b.join("main/cells.csv")).unwrap();
     assert_eq!(cells.lines().count(), 1 + 4 * 8, "{cells}");
-    for arm in [
-        "A",
-        "B",
-        "C",
-        "D",
-        "always_strong",
-        "helm",
-        "safe",
-        "second_strong",
-    ] {
+    for arm in aegis_formats::arm::ArmKind::ALL.map(aegis_formats::arm::ArmKind::as_str) {
         assert_eq!(
             cells.matches(&format!(",{arm},")).count(),
             4,
