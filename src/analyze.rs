@@ -30,6 +30,7 @@ use crate::output::write_json;
 /// step-score table of §10.2 (`task,episode,label,fraction,score[,signal]`)
 /// for the probe precondition (early-window AUROC, K1).
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct AnalyzeArgs {
     /// Cell table (one row per episode).
     #[arg(long, value_name = "cells.csv")]

@@ -19,6 +19,7 @@ use aegis_formats::scores::{read_calibration_scores, CalibrationRows};
 /// scores must be finite. The output JSON holds, per table, `upper`, `lower` and
 /// `n` for each of the B fraction bins, with +∞ written as "inf".
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct CalibrateArgs {
     /// CSV of calibration scores (episode,fraction,score[,stratum][,label][,signal]).
     #[arg(

@@ -16,8 +16,20 @@ use clap::{Parser, Subcommand};
 ///
 /// A probe reads a weak policy's own activations; when it predicts failure, a
 /// gate hands control to a stronger policy for the chunks that need it. These
-/// commands calibrate the gate's conformal thresholds from logged scores,
-/// replay its decisions on logged traces, and analyse rollout sets.
+/// commands run the experiment that tests whether this helps, and the gate's
+/// parts on their own:
+///
+/// - the protocol on a run directory: `run` (every phase, then the report), or
+///   its phases `pilot`, `collect`, `probe train`, `calibrate --run`,
+///   `prereg freeze`, `main`, and `merge` for shards; `demo` runs it all on the
+///   embedded world in minutes;
+/// - the analysis of any rollout set: `analyze` (the pre-registered statistics
+///   and the report) and `audit` (a published table checked against itself);
+/// - the gate offline: `calibrate` (conformal thresholds from logged scores)
+///   and `gate replay` (its decisions on a logged trace);
+/// - the embedded world: `world list`, `rollout`, `eval`, `study`, `train`.
+///
+/// `aegis COMMAND --help` explains each; docs/protocol.md explains the run.
 #[derive(Parser, Debug)]
 #[command(name = "aegis", version, propagate_version = true)]
 struct Cli {

@@ -590,11 +590,31 @@ fn run_protocol(
     let started = Instant::now();
     protocol::pilot(run, opts, &bars)?;
     protocol::collect(run, opts, &bars)?;
-    let probe = protocol::probe_train(run, &bars)?;
+    // Once the plan is frozen, the probe and the thresholds it names are fixed:
+    // their reports are read back, not rebuilt (same bits, but new files).
+    let frozen = run.root.join(protocol::PREREG_FILE).is_file();
+    let kept = |phase: &str| -> Result<Option<Value>> {
+        let path = run.phase_dir(phase).join("report.json");
+        if !(frozen && path.is_file()) {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        Ok(Some(serde_json::from_str(&text).with_context(|| {
+            format!("{}: not a JSON report", path.display())
+        })?))
+    };
+    let probe = match kept("probe")? {
+        Some(v) => v,
+        None => protocol::probe_train(run, &bars)?,
+    };
     if !quiet {
         print_probe(&probe);
     }
-    let cal = protocol::calibrate(run)?;
+    let cal = match kept("calibrate")? {
+        Some(v) => v,
+        None => protocol::calibrate(run)?,
+    };
     if !quiet {
         print_calibration(&cal, run);
     }

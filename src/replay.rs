@@ -26,6 +26,7 @@ pub enum FaultArg {
 /// anything else that is not a number is an error. The trace may end before
 /// the horizon (an episode that finished early).
 #[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
 pub struct ReplayArgs {
     /// Threshold JSON written by `aegis calibrate` (or by hand, same keys).
     #[arg(long, value_name = "T.json")]

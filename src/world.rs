@@ -28,6 +28,7 @@ pub enum WorldCommand {
     ///
     /// A failed episode also reports the step from which the noiseless expert,
     /// taking over from a snapshot, could no longer recover (see docs/world.md).
+    #[command(allow_negative_numbers = true)]
     Rollout {
         /// Task index (see `aegis world list`).
         #[arg(long)]
@@ -58,6 +59,7 @@ pub enum WorldCommand {
     },
     /// Run many episodes: success per task and pooled (Wilson 95% intervals),
     /// failure modes, and when each failure became unrecoverable.
+    #[command(allow_negative_numbers = true)]
     Eval {
         /// Who acts.
         #[arg(long, value_enum, default_value_t = Policy::Expert)]
@@ -165,6 +167,10 @@ pub fn run(command: WorldCommand) -> Result<()> {
             render,
             json,
         } => {
+            check_actor(policy, weights.as_deref(), noise, perturb)?;
+            if let Some(path) = &render {
+                check_gif(path)?;
+            }
             let mut env = Tabletop::new();
             let (rollout, frames) = match policy.recipe() {
                 None => {
@@ -176,9 +182,6 @@ pub fn run(command: WorldCommand) -> Result<()> {
                     expert_episode(&mut env, task, seed, config, record)?
                 }
                 Some(recipe) => {
-                    if noise != 0.0 || perturb != 0.0 {
-                        bail!("--noise and --perturb apply to the expert only");
-                    }
                     let mut learned = LearnedFiles::read(recipe, weights.as_deref())?.policy()?;
                     aegis_runner::eval::learned_rollout(
                         &mut env,
@@ -222,6 +225,7 @@ pub fn run(command: WorldCommand) -> Result<()> {
             out,
             weights,
         } => {
+            check_actor(policy, weights.as_deref(), noise, perturb)?;
             let seeds = parse_seeds(&seeds)?;
             let suite = Suite::libero_spatial();
             let tasks = match tasks {
@@ -240,12 +244,7 @@ pub fn run(command: WorldCommand) -> Result<()> {
                     aegis_world::Expert::new(config)?;
                     Actor::Expert(config)
                 }
-                Some(recipe) => {
-                    if noise != 0.0 || perturb != 0.0 {
-                        bail!("--noise and --perturb apply to the expert only");
-                    }
-                    Actor::Learned(LearnedFiles::read(recipe, weights.as_deref())?)
-                }
+                Some(recipe) => Actor::Learned(LearnedFiles::read(recipe, weights.as_deref())?),
             };
             let jobs: Vec<(usize, u64)> = tasks
                 .iter()
@@ -317,7 +316,11 @@ fn list(json: bool, config: Option<&std::path::Path>) -> Result<()> {
     Ok(())
 }
 
-/// Parses `A..B` (A up to B−1).
+/// The most seeds one `--seeds` range may hold: a million seeds on ten tasks
+/// is ten million episodes, days of work on any machine.
+pub const MAX_SEEDS: u64 = 1_000_000;
+
+/// Parses `A..B` (A up to B−1), at most [`MAX_SEEDS`] seeds.
 pub fn parse_seeds(text: &str) -> Result<std::ops::Range<u64>> {
     let bad =
         || anyhow::anyhow!("--seeds {text:?}: expected A..B with whole numbers A < B, e.g. 0..50");
@@ -327,7 +330,61 @@ pub fn parse_seeds(text: &str) -> Result<std::ops::Range<u64>> {
     if a >= b {
         return Err(bad());
     }
+    if b - a > MAX_SEEDS {
+        bail!(
+            "--seeds {text:?}: {} seeds; at most {MAX_SEEDS} per run (split a longer range into several runs)",
+            b - a
+        );
+    }
     Ok(a..b)
+}
+
+/// The largest action-noise standard deviation: actions lie in [-1, 1], so
+/// anything wider is noise alone.
+const MAX_NOISE: f64 = 10.0;
+
+/// The options that apply to one kind of actor only, refused on the other.
+fn check_actor(
+    policy: Policy,
+    weights: Option<&std::path::Path>,
+    noise: f64,
+    perturb: f64,
+) -> Result<()> {
+    match (policy.recipe(), weights) {
+        (None, Some(dir)) => bail!(
+            "--weights {}: the expert is scripted and has no weights; --weights applies to \
+             --policy weak, strong or second-strong",
+            dir.display()
+        ),
+        (Some(_), _) if noise != 0.0 || perturb != 0.0 => {
+            bail!("--noise and --perturb apply to the expert only")
+        }
+        _ => {}
+    }
+    if !(noise.is_finite() && (0.0..=MAX_NOISE).contains(&noise)) {
+        bail!(
+            "--noise {noise:?}: the standard deviation of the action noise lies in [0, {MAX_NOISE}] \
+             (actions are in [-1, 1])"
+        );
+    }
+    if !(0.0..=1.0).contains(&perturb) {
+        bail!("--perturb {perturb:?}: a per-step probability lies in [0, 1]");
+    }
+    Ok(())
+}
+
+/// `--render` writes an animated GIF: refuse a path that names another format.
+fn check_gif(path: &std::path::Path) -> Result<()> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase());
+    if ext.as_deref() != Some("gif") {
+        bail!(
+            "--render {}: writes an animated GIF; give a path ending in .gif",
+            path.display()
+        );
+    }
+    Ok(())
 }
 
 pub(crate) fn thread_count(threads: Option<usize>) -> Result<usize> {
@@ -527,14 +584,11 @@ fn parallel<T: Send, W>(
     f: &(dyn Fn(&mut Tabletop, &mut W, usize, u64) -> Result<T> + Sync),
     make: &(dyn Fn() -> Result<W> + Sync),
 ) -> Result<Vec<T>> {
+    use aegis_runner::Progress;
     let make = || Ok((Tabletop::new(), make()?));
-    let bar = indicatif::ProgressBar::new(jobs.len() as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(&format!(
-            "{label} {{bar:30}} {{pos}}/{{len}} episodes  {{per_sec}}  ETA {{eta}}"
-        ))
-        .expect("a valid template"),
-    );
+    // The protocol's progress: a bar on a terminal, a plain line every 30 s elsewhere.
+    let progress = crate::protocol_cli::Bars::new(false);
+    progress.start(label, jobs.len(), 0, 1);
     let results = aegis_jobs::run(
         jobs,
         threads,
@@ -543,8 +597,8 @@ fn parallel<T: Send, W>(
             f(&mut worker.0, &mut worker.1, task, seed)
                 .with_context(|| format!("task {task}, seed {seed}"))
         },
-        || bar.inc(1),
+        || progress.episode(),
     );
-    bar.finish_and_clear();
+    progress.finish(label);
     results
 }

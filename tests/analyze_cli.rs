@@ -711,3 +711,37 @@ fn a_headline_alpha_that_collides_with_blank_alpha_rows_is_named() {
         &["duplicate row", "blank alpha", "alpha 0.05", "--alpha"],
     );
 }
+
+#[test]
+fn negative_and_huge_resample_counts_are_refused_naming_the_flag() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cells = example("cells.csv");
+    // `--boot -5` as two words reaches --boot's own check, not "unexpected argument".
+    let out = aegis(
+        &["analyze", "--cells", &cells, "--boot", "-5", "--out", "o"],
+        tmp.path(),
+    );
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("-5") && stderr.contains("--boot") && !stderr.contains("unexpected"),
+        "{stderr}"
+    );
+    // A count that would allocate gigabytes is refused before any work.
+    for flag in ["--boot", "--cluster-boot", "--redraws"] {
+        let out = aegis(
+            &[
+                "analyze",
+                "--cells",
+                &cells,
+                flag,
+                "4000000000",
+                "--out",
+                "o",
+            ],
+            tmp.path(),
+        );
+        assert_one_line_error(&out, &[flag, "4000000000", "at most 1000000 resamples"]);
+    }
+    assert!(!tmp.path().join("o").exists(), "nothing is written");
+}

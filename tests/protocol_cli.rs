@@ -42,6 +42,24 @@ fn npz_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     v
 }
 
+/// Every file under `dir` with its modification time.
+fn modified_times(dir: &Path) -> Vec<(std::path::PathBuf, std::time::SystemTime)> {
+    let mut out = Vec::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let meta = e.metadata().unwrap();
+            if meta.is_dir() {
+                todo.push(e.path());
+            } else {
+                out.push((e.path(), meta.modified().unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
 #[test]
 fn a_run_killed_mid_phase_resumes_to_the_same_logs_as_an_uninterrupted_one() {
     let tmp = tempfile::tempdir().unwrap();
@@ -86,8 +104,27 @@ fn a_run_killed_mid_phase_resumes_to_the_same_logs_as_an_uninterrupted_one() {
         .unwrap()
         .modified()
         .unwrap();
+    let files_before = modified_times(&full);
+    let rerun = Instant::now();
     let again = aegis(&["run", "--run", full_s]);
+    let rerun = rerun.elapsed();
     assert!(again.status.success());
+    // A finished run does no work: no file is written (the probe is not
+    // rebuilt, the thresholds are not recalibrated), and it returns at once.
+    let files_after = modified_times(&full);
+    let changed: Vec<_> = files_after
+        .iter()
+        .filter(|f| !files_before.contains(f))
+        .map(|(p, _)| p.strip_prefix(&full).unwrap().display().to_string())
+        .collect();
+    assert!(
+        changed.is_empty() && files_after.len() == files_before.len(),
+        "a finished run rewrote or added files: {changed:?}"
+    );
+    assert!(
+        rerun < Duration::from_secs(5),
+        "a finished run took {rerun:?}"
+    );
     let log = String::from_utf8_lossy(&again.stderr);
     assert_eq!(log.matches("probe: test-split").count(), 1, "{log}");
     // It says the run is complete and leaves the report alone; the summary

@@ -181,6 +181,55 @@ fn unknown_tasks_and_bad_seed_ranges_are_one_line_errors() {
 }
 
 #[test]
+fn options_that_cannot_apply_and_huge_numbers_are_one_line_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    // A seed range past the limit is refused before anything is allocated.
+    let out = aegis(
+        &[
+            "world",
+            "eval",
+            "--seeds",
+            "0..18446744073709551615",
+            "--tasks",
+            "0",
+        ],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["18446744073709551615 seeds", "at most 1000000"]);
+    // --render writes a GIF, and says so rather than writing one under another name.
+    let out = aegis(
+        &["world", "rollout", "--task", "0", "--render", "out.png"],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["--render out.png", "animated GIF", ".gif"]);
+    assert!(!dir.path().join("out.png").exists());
+    // The expert has no weights.
+    let out = aegis(
+        &["world", "rollout", "--task", "0", "--weights", "some/dir"],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["--weights some/dir", "the expert is scripted"]);
+    let out = aegis(
+        &["world", "eval", "--seeds", "0..1", "--weights", "some/dir"],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["--weights some/dir", "the expert is scripted"]);
+    // A huge noise is refused in a short line, not printed in 300 digits.
+    let out = aegis(
+        &["world", "rollout", "--task", "0", "--noise", "1e308"],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["--noise", "[0, 10]"]);
+    assert!(String::from_utf8_lossy(&out.stderr).len() < 400);
+    // A negative number is a value, not an unknown flag.
+    let out = aegis(
+        &["world", "rollout", "--task", "0", "--perturb", "-0.5"],
+        dir.path(),
+    );
+    assert_one_line_error(&out, &["--perturb -0.5", "[0, 1]"]);
+}
+
+#[test]
 fn quick_training_writes_a_policy_that_eval_runs_identically_on_one_and_two_threads() {
     let dir = tempfile::tempdir().unwrap();
     let out = aegis(

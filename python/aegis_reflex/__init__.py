@@ -158,13 +158,19 @@ def analyze(
     cluster_boot: int = 2_000,
     redraws: int = 2_000,
     alpha: float = 0.10,
+    cost_weak: float = 0.45,
+    cost_probe: float = 0.0,
+    cost_strong: float = 4.14,
+    parity_tolerance: tuple[float, float] = (0.95, 1.05),
 ) -> dict[str, Any]:
     """The pre-registered analysis of design §6, as ``aegis analyze``: returns the
     ``summary.json`` document as a dict and, with ``out``, writes the whole
     report (tables, figures, ``report.html``, ``summary.json``) there.
 
     Each table is a path, a pandas DataFrame or a dict of columns, with the
-    command line's columns (``docs/protocol.md``)."""
+    command line's columns (``docs/protocol.md``). ``cost_weak``, ``cost_probe``
+    and ``cost_strong`` are the compute units per step (``--cost-weak`` …), and
+    ``parity_tolerance`` the budget-parity band (``--parity-tolerance``)."""
     text = _native.analyze_tables(
         table_arg(cells, "cells"),
         None if scores is None else table_arg(scores, "scores"),
@@ -175,6 +181,10 @@ def analyze(
         cluster_boot,
         redraws,
         alpha,
+        cost_weak,
+        cost_probe,
+        cost_strong,
+        (float(parity_tolerance[0]), float(parity_tolerance[1])),
     )
     return json.loads(text)
 

@@ -147,6 +147,10 @@ def analyze_tables(
     cluster_boot: int = 2000,
     redraws: int = 2000,
     alpha: float = 0.10,
+    cost_weak: float = 0.45,
+    cost_probe: float = 0.0,
+    cost_strong: float = 4.14,
+    parity_tolerance: tuple[float, float] = (0.95, 1.05),
 ) -> str: ...
 def pool_captures(
     captures: list[npt.NDArray[np.float32]],

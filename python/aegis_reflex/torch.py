@@ -11,6 +11,11 @@
 For SmolVLA the layer fires once per flow-matching step (ten per chunk), each
 time with ``[1 × 50 × 720]``; the gate pools the executed positions of every
 capture, as the probe's training features were pooled.
+
+A tap feeds one gate episode, so the policy runs at batch 1: an output of
+``[1 × positions × d]``, ``[positions × 1 × d]``, ``[1 × d]`` (one position per
+forward, as a Linear layer gives) or ``[d]``. Any other batch is refused, naming
+the layer and the shape, rather than read as positions of one episode.
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ class Tap:
         t = t.detach()
         if t.dtype.is_floating_point and t.dtype != _float32():
             t = t.float()
+        shape = tuple(t.shape)
         if t.dim() == 3:
             # [1 × positions × d] (batch first, as SmolVLA's expert) or
             # [positions × 1 × d] (sequence first, as torch.nn.Transformer and ACT).
@@ -54,16 +60,37 @@ class Tap:
                 t = t[:, 0]
             else:
                 raise ValueError(
-                    f"{self.layer_name}: the gate decides for one episode; the layer's output "
-                    f"{tuple(t.shape)} has no batch dimension of 1"
+                    f"{self.layer_name}: the layer's output {shape} has no batch dimension of 1 "
+                    "([1 × positions × d] or [positions × 1 × d]); a tap feeds one episode, so "
+                    "run the policy at batch 1, with one tap per episode"
+                )
+        elif t.dim() == 2:
+            # [batch × d], as a Linear layer outputs: one position per forward.
+            if t.shape[0] != 1:
+                raise ValueError(
+                    f"{self.layer_name}: the layer's output {shape} is [batch × d] with a batch "
+                    f"of {shape[0]}; a tap feeds one episode, so run the policy at batch 1, "
+                    "with one tap per episode"
                 )
         elif t.dim() == 1:
             t = t[None]
+        else:
+            raise ValueError(
+                f"{self.layer_name}: the layer's output {shape} has {t.dim()} dimensions; a tap "
+                "reads [1 × positions × d], [positions × 1 × d], [1 × d] or [d]"
+            )
         self.calls += 1
         if self.record:
             self.recorded.append(t.contiguous().cpu().numpy().copy())
         if self.episode is not None:
-            self.episode.push_capture(t.contiguous())
+            try:
+                self.episode.push_capture(t.contiguous())
+            except (ValueError, TypeError) as e:
+                raise type(e)(
+                    f"{self.layer_name}: the layer's output {shape}, read as a capture of "
+                    f"{t.shape[0]} positions × {t.shape[-1]} features for an episode of "
+                    f"d = {self.episode.d}: {e}"
+                ) from e
 
     def take(self) -> list[Any]:
         """The captures recorded since the last ``take`` (with ``record=True``),

@@ -39,7 +39,8 @@ impl TableArg {
 /// when `out` is given, writes the report and `summary.json` there.
 #[pyfunction]
 #[pyo3(signature = (cells, scores=None, traces=None, out=None, boot=10_000, seed=0,
-                    cluster_boot=2_000, redraws=2_000, alpha=0.10))]
+                    cluster_boot=2_000, redraws=2_000, alpha=0.10, cost_weak=0.45,
+                    cost_probe=0.0, cost_strong=4.14, parity_tolerance=(0.95, 1.05)))]
 #[allow(clippy::too_many_arguments)]
 fn analyze_tables(
     py: Python<'_>,
@@ -52,6 +53,10 @@ fn analyze_tables(
     cluster_boot: usize,
     redraws: usize,
     alpha: f64,
+    cost_weak: f64,
+    cost_probe: f64,
+    cost_strong: f64,
+    parity_tolerance: (f64, f64),
 ) -> PyResult<String> {
     let settings = Settings {
         boot,
@@ -59,7 +64,8 @@ fn analyze_tables(
         cluster_boot,
         redraws,
         alpha,
-        ..Settings::default()
+        costs: (cost_weak, cost_probe, cost_strong),
+        parity_tolerance,
     };
     // The analysis holds no Python object: let other Python threads run.
     py.detach(|| -> PyResult<String> {

@@ -39,13 +39,30 @@ pub(crate) struct PyProbe {
 
 #[pymethods]
 impl PyProbe {
-    /// Loads a probe from its safetensors file or its JSON sidecar.
+    /// Loads a probe from its safetensors file or its JSON sidecar. A
+    /// `report.json` beside it that describes this probe (as `aegis probe train`
+    /// writes one) becomes `report`.
     #[staticmethod]
     fn load(path: PathBuf) -> PyResult<PyProbe> {
+        if path.is_dir() {
+            return Err(crate::AegisError::new_err(format!(
+                "{}: is a directory; give the probe's .safetensors file (or its .json sidecar), \
+                 e.g. {}",
+                path.display(),
+                path.join("probe.safetensors").display()
+            )));
+        }
+        if !path.exists() {
+            return Err(pyo3::exceptions::PyFileNotFoundError::new_err(format!(
+                "{}: no such file (a probe is a .safetensors file with a .json sidecar beside it)",
+                path.display()
+            )));
+        }
         let inner = aegis_gate::Probe::load(&path).map_err(py_err)?;
+        let report = report_beside(&path, &inner);
         Ok(PyProbe {
             inner: Arc::new(inner),
-            report: None,
+            report,
         })
     }
 
@@ -239,6 +256,24 @@ impl PyThresholds {
     }
 }
 
+/// The `report.json` beside a probe file, when it describes that probe (same
+/// kind and feature dimension, as `aegis probe train` writes it); else `None`.
+fn report_beside(path: &std::path::Path, probe: &aegis_gate::Probe) -> Option<String> {
+    let text = std::fs::read_to_string(path.parent()?.join("report.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    let same = v.get("d").and_then(serde_json::Value::as_u64) == Some(probe.dim() as u64)
+        && v.get("kind").and_then(serde_json::Value::as_str) == Some(probe.params().kind());
+    same.then_some(text)
+}
+
+/// A count the user gave (a step, the horizon, the chunk or the hold), as an
+/// AegisError naming it when negative, not an OverflowError.
+fn count(name: &str, value: i64) -> PyResult<usize> {
+    usize::try_from(value).map_err(|_| {
+        crate::AegisError::new_err(format!("{name} = {value}: must be a whole number >= 0"))
+    })
+}
+
 fn fault_policy(name: &str) -> PyResult<FaultPolicy> {
     match name {
         "infinite" => Ok(FaultPolicy::TreatAsInfinite),
@@ -285,17 +320,18 @@ pub(crate) struct PyGate {
 #[pymethods]
 impl PyGate {
     #[new]
+    // The cost defaults are written out so that help(Gate) shows them; they are
+    // CostUnits::default(), which python/tests/test_gate.py checks.
     #[pyo3(signature = (probe, thresholds, horizon, chunk=10, hold=3, t_min_fraction=0.20,
                         k_max_fraction=0.05, fault_policy="infinite",
-                        cost_weak=CostUnits::default().weak, cost_probe=CostUnits::default().probe,
-                        cost_strong=CostUnits::default().strong))]
+                        cost_weak=0.45, cost_probe=0.0, cost_strong=4.14))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         probe: &PyProbe,
         thresholds: &PyThresholds,
-        horizon: usize,
-        chunk: usize,
-        hold: usize,
+        horizon: i64,
+        chunk: i64,
+        hold: i64,
         t_min_fraction: f64,
         k_max_fraction: f64,
         fault_policy: &str,
@@ -304,9 +340,9 @@ impl PyGate {
         cost_strong: f64,
     ) -> PyResult<PyGate> {
         let config = gate_config(
-            horizon,
-            chunk,
-            hold,
+            count("horizon", horizon)?,
+            count("chunk", chunk)?,
+            count("hold", hold)?,
             t_min_fraction,
             k_max_fraction,
             fault_policy,
@@ -317,6 +353,26 @@ impl PyGate {
         let reflex = Reflex::new((*probe.inner).clone(), (*thresholds.inner).clone(), config)
             .map_err(py_err)?;
         Ok(PyGate { reflex })
+    }
+
+    fn __repr__(&self) -> String {
+        let c = self.reflex.gate(None).expect("the shared gate").config();
+        format!(
+            "Gate(horizon={}, chunk={}, hold={}, t_min={}, k_max={}, probe={}, strata=[{}])",
+            c.horizon,
+            c.chunk,
+            c.hold,
+            self.t_min(),
+            self.k_max(),
+            self.reflex.probe().params().kind(),
+            self.reflex
+                .thresholds()
+                .strata()
+                .keys()
+                .map(|s| format!("'{s}'"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
     }
 
     /// A fresh episode under a stratum's table (`None`: the shared one).
@@ -465,16 +521,34 @@ impl PyEpisode {
     }
 
     /// Pools this chunk's captures, scores them and decides the boundary at `step`.
-    fn decide(&mut self, step: usize) -> PyResult<PyDecision> {
-        self.inner.at_boundary(step).map(Into::into).map_err(py_err)
+    fn decide(&mut self, step: i64) -> PyResult<PyDecision> {
+        self.inner
+            .at_boundary(count("step", step)?)
+            .map(Into::into)
+            .map_err(py_err)
     }
 
     /// Decides the boundary at `step` on a score computed elsewhere.
-    fn decide_score(&mut self, step: usize, score: f32) -> PyResult<PyDecision> {
+    fn decide_score(&mut self, step: i64, score: f32) -> PyResult<PyDecision> {
         self.inner
-            .decide_score(step, score)
+            .decide_score(count("step", step)?, score)
             .map(Into::into)
             .map_err(py_err)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Episode(d={}, next_step={}, mode='{}', captures={}, is_over={})",
+            self.d,
+            self.inner.next_step(),
+            self.inner.mode().as_str(),
+            self.inner.captures(),
+            if self.inner.is_over() {
+                "True"
+            } else {
+                "False"
+            }
+        )
     }
 
     /// The step of the next boundary.
@@ -570,9 +644,9 @@ fn replay(
     thresholds: &PyThresholds,
     steps: PyReadonlyArray1<'_, i64>,
     scores: PyReadonlyArray1<'_, f32>,
-    horizon: usize,
-    chunk: usize,
-    hold: usize,
+    horizon: i64,
+    chunk: i64,
+    hold: i64,
     stratum: Option<&str>,
     t_min_fraction: f64,
     k_max_fraction: f64,
@@ -591,9 +665,9 @@ fn replay(
     }
     let defaults = CostUnits::default();
     let config = gate_config(
-        horizon,
-        chunk,
-        hold,
+        count("horizon", horizon)?,
+        count("chunk", chunk)?,
+        count("hold", hold)?,
         t_min_fraction,
         k_max_fraction,
         fault_policy,

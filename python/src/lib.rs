@@ -13,8 +13,10 @@ mod analysis;
 mod fit;
 mod gate;
 
+// Raised from the package's functions, so it is named where users import it:
+// tracebacks say `aegis_reflex.AegisError`.
 pyo3::create_exception!(
-    _native,
+    aegis_reflex,
     AegisError,
     PyValueError,
     "An AEGIS input or setting is bad; the message names the file, field and value."

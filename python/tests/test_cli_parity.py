@@ -166,3 +166,24 @@ def test_audit_equals_the_cli_from_a_file_and_a_dict(cli, tmp_path: Path) -> Non
     with open(table, "rb") as f:
         assert ar.audit(tomllib.load(f)) == expected
     assert "CONTRADICTION" in done.stdout and expected["contradictions"]
+
+
+def test_analyze_takes_the_clis_cost_and_parity_options(cli, tmp_path: Path) -> None:
+    cells = EXAMPLES / "analyze" / "cells.csv"
+    flags = ["--cost-weak", 0.5, "--cost-probe", 0.01, "--cost-strong", 8.0]
+    flags += ["--parity-tolerance", "0.9,1.1"]
+    out = tmp_path / "cli"
+    cli("analyze", "--cells", cells, "--boot", 200, "--redraws", 50, *flags, "--out", out)
+    expected = json.loads((out / "summary.json").read_text())
+    ours = ar.analyze(
+        cells,
+        boot=200,
+        redraws=50,
+        cost_weak=0.5,
+        cost_probe=0.01,
+        cost_strong=8.0,
+        parity_tolerance=(0.9, 1.1),
+    )
+    assert ours["settings"]["costs"] == {"probe": 0.01, "strong": 8.0, "weak": 0.5}
+    assert ours["settings"] == expected["settings"]
+    assert normalised_summary(ours) == normalised_summary(expected)

@@ -73,7 +73,8 @@ def test_a_gate_that_does_not_fit_its_probe_is_refused() -> None:
 
 
 def test_missing_files_are_file_not_found(tmp_path: Path) -> None:
-    with pytest.raises(FileNotFoundError, match="nope.json"):
+    # The missing file the user named, not a sidecar derived from it.
+    with pytest.raises(FileNotFoundError, match="nope.safetensors"):
         ar.Probe.load(tmp_path / "nope.safetensors")
     with pytest.raises(FileNotFoundError, match="nope.json"):
         ar.Thresholds.load(tmp_path / "nope.json")

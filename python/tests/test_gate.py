@@ -109,3 +109,88 @@ def test_reprs_read_as_python(gate: ar.Gate) -> None:
         d
     )
     assert repr(ar.Probe.load(FIXTURES / "probe.safetensors")).startswith("Probe(kind='mlp', d=8")
+
+
+def test_help_shows_the_real_defaults_and_the_repr_says_what_a_gate_is(gate: ar.Gate) -> None:
+    import inspect
+
+    params = inspect.signature(ar.Gate).parameters
+    assert params["cost_weak"].default == 0.45
+    assert params["cost_probe"].default == 0.0
+    assert params["cost_strong"].default == 4.14
+    assert "Ellipsis" not in str(inspect.signature(ar.Gate))
+    # The written-out defaults are the gate's own: a gate given them explicitly
+    # accounts the same compute as one given none.
+    probe = ar.Probe.load(FIXTURES / "probe.safetensors")
+    thresholds = ar.Thresholds.load(FIXTURES / "thresholds.json")
+    explicit = ar.Gate(
+        probe, thresholds, horizon=280, cost_weak=0.45, cost_probe=0.0, cost_strong=4.14
+    )
+    a, b = gate.episode(), explicit.episode()
+    for t in range(0, 100, 10):
+        a.decide_score(t, 0.99)
+        b.decide_score(t, 0.99)
+    assert a.summary() == b.summary()
+    assert repr(gate).startswith("Gate(horizon=280, chunk=10, hold=3, t_min=")
+    ep = gate.episode()
+    assert repr(ep) == f"Episode(d={ep.d}, next_step=0, mode='weak', captures=0, is_over=False)"
+
+
+def test_the_error_is_named_where_users_import_it_and_negative_counts_are_refused(
+    gate: ar.Gate,
+) -> None:
+    assert ar.AegisError.__module__ == "aegis_reflex"
+    assert ar.AegisError.__qualname__ == "AegisError"
+    ep = gate.episode()
+    with pytest.raises(ar.AegisError, match=r"step = -1: must be a whole number >= 0"):
+        ep.decide(-1)
+    with pytest.raises(ar.AegisError, match=r"step = -10"):
+        ep.decide_score(-10, 0.5)
+    probe = ar.Probe.load(FIXTURES / "probe.safetensors")
+    thresholds = ar.Thresholds.load(FIXTURES / "thresholds.json")
+    with pytest.raises(ar.AegisError, match=r"horizon = -5"):
+        ar.Gate(probe, thresholds, horizon=-5)
+    with pytest.raises(ar.AegisError, match=r"horizon = -1"):
+        ar.replay(thresholds, [0], [0.1], -1)
+
+
+def test_probe_load_names_the_path_it_was_given(tmp_path) -> None:
+    with pytest.raises(FileNotFoundError, match=r"nope/probe\.safetensors: no such file"):
+        ar.Probe.load("nope/probe.safetensors")
+    with pytest.raises(ar.AegisError, match=r"is a directory; give the probe's \.safetensors"):
+        ar.Probe.load(tmp_path)
+
+
+def test_a_report_beside_the_probe_is_its_report(tmp_path) -> None:
+    import json
+    import shutil
+
+    for name in ("probe.safetensors", "probe.json"):
+        shutil.copy(FIXTURES / name, tmp_path / name)
+    probe = ar.Probe.load(tmp_path / "probe.safetensors")
+    assert probe.report is None  # nothing beside it
+    report = {"kind": probe.kind, "d": probe.d, "test": {"early_auroc": 0.8}}
+    (tmp_path / "report.json").write_text(json.dumps(report))
+    assert ar.Probe.load(tmp_path / "probe.safetensors").report == report
+    # A report of another probe is not taken for this one's.
+    (tmp_path / "report.json").write_text(json.dumps({**report, "d": probe.d + 1}))
+    assert ar.Probe.load(tmp_path / "probe.safetensors").report is None
+
+
+def test_a_stratum_that_fell_back_to_the_shared_table_can_be_deployed(tmp_path) -> None:
+    import json
+
+    doc = json.loads((FIXTURES / "thresholds.json").read_text())
+    doc.setdefault("stratum_source", {})["hard"] = "shared (no calibration scores in this stratum)"
+    doc["tables"].pop("hard", None)
+    path = tmp_path / "thresholds.json"
+    path.write_text(json.dumps(doc))
+    thresholds = ar.Thresholds.load(path)
+    assert "hard" in thresholds.strata
+    assert thresholds.table("hard") == thresholds.table()
+    gate = ar.Gate(ar.Probe.load(FIXTURES / "probe.safetensors"), thresholds, horizon=280)
+    hard, shared = gate.episode("hard"), gate.episode()
+    for t in range(0, 100, 10):
+        assert hard.decide_score(t, 0.6) == shared.decide_score(t, 0.6)
+    with pytest.raises(ar.AegisError, match=r'no threshold table for stratum "hrad"'):
+        gate.episode("hrad")

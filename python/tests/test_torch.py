@@ -144,3 +144,16 @@ def test_cpu_tensors_and_contiguous_arrays_are_read_without_a_copy() -> None:
     assert as_capture(grad).__array_interface__["data"][0] == grad.data_ptr()
     with pytest.raises(TypeError, match="float32, got float64"):
         as_capture(torch.zeros(12, 6, dtype=torch.float64))
+
+
+def test_a_batch_above_one_is_refused_and_a_short_capture_says_what_the_tap_read() -> None:
+    net = torch.nn.Sequential(torch.nn.Linear(16, 6))
+    ep = gate_episode(6)
+    batch = r"\(16, 6\) is \[batch × d\] with a batch of 16"
+    with tap(net, "0", ep), pytest.raises(ValueError, match=batch):
+        net(torch.randn(16, 16))
+    assert ep.captures == 0
+    # [1 × d]: one position per forward, fewer than the chunk's executed positions.
+    short = r"\(1, 6\), read as a capture of 1 positions"
+    with tap(net, "0", ep), pytest.raises(ValueError, match=short):
+        net(torch.randn(1, 16))

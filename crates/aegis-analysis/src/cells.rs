@@ -53,6 +53,37 @@ impl Arm {
         }
     }
 
+    /// What the arm does, in one sentence: the report's glossary and its
+    /// tables read this, so they cannot disagree.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Arm::A => "the weak policy alone (weak-only): the floor.",
+            Arm::B => {
+                "AEGIS: the weak policy, with the probe-driven gate handing chunks to the strong policy."
+            }
+            Arm::C => {
+                "blind control: the strong policy for the strong chunks B ran on the cell, on a \
+                 schedule that ignores the probe; whether its budget matched B's is measured in \
+                 the budget table."
+            }
+            Arm::D => {
+                "random-trigger control: the gate's hold and cap, fired at random boundaries at \
+                 B's fire rate; whether its budget matched B's is measured in the budget table."
+            }
+            Arm::AlwaysStrong => "the strong policy for the whole episode: the compute ceiling.",
+            Arm::Helm => {
+                "rollback and replan (HELM-style): the same gate, but a fire restores an earlier \
+                 snapshot and the weak policy replans from it; no strong steps."
+            }
+            Arm::Safe => {
+                "detect and halt (SAFE-style): the same gate, but a fire halts the episode."
+            }
+            Arm::SecondStrong => {
+                "the same gate, handing chunks to a second strong policy of another family."
+            }
+        }
+    }
+
     /// Parses a cell-table name; the error lists the valid ones.
     pub fn parse(name: &str) -> Result<Arm> {
         Arm::ALL

@@ -42,12 +42,19 @@ pub fn is_temporary(file_name: &str) -> bool {
 /// The temporary file for target `name` in `dir`. `tempfile` creates it with
 /// O_EXCL under a random name, so two writers (threads or processes) never
 /// share one; dropping it on an error path removes it. Its name always
-/// satisfies [`is_temporary`].
+/// satisfies [`is_temporary`]. It is created with mode 0666 less the process's
+/// umask, as `File::create` would make the target, not tempfile's private
+/// 0600: the committed file is an output for others to read.
 fn temporary_for(dir: &Path, name: &std::ffi::OsStr) -> std::io::Result<tempfile::NamedTempFile> {
-    tempfile::Builder::new()
-        .prefix(&format!(".{}.", name.to_string_lossy()))
-        .suffix(".tmp")
-        .tempfile_in(dir)
+    let prefix = format!(".{}.", name.to_string_lossy());
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(&prefix).suffix(".tmp");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o666));
+    }
+    builder.tempfile_in(dir)
 }
 
 fn split(path: &Path) -> Result<(&std::ffi::OsStr, &Path), WriteError> {
@@ -105,13 +112,21 @@ impl AtomicWriter {
 
     /// Flushes everything to disk, renames the file over the target and (on
     /// Unix) flushes the directory, so the rename survives a power loss.
+    ///
+    /// When the target already holds exactly these bytes it is left as it is,
+    /// modification time included, and the temporary is removed: re-deriving
+    /// an artefact that did not change (a finished run asked to run again)
+    /// changes nothing on disk.
     pub fn commit(self) -> Result<(), WriteError> {
         let AtomicWriter { path, dir, out } = self;
         let fail = |io| WriteError {
             path: path.clone(),
             io,
         };
-        let tmp = out.into_inner().map_err(|e| fail(e.into_error()))?;
+        let mut tmp = out.into_inner().map_err(|e| fail(e.into_error()))?;
+        if same_bytes(tmp.as_file_mut(), &path) {
+            return tmp.close().map_err(fail);
+        }
         tmp.as_file().sync_all().map_err(fail)?;
         tmp.persist(&path).map_err(|e| fail(e.error))?;
         #[cfg(unix)]
@@ -119,6 +134,37 @@ impl AtomicWriter {
             .and_then(|d| d.sync_all())
             .map_err(fail)?;
         Ok(())
+    }
+}
+
+/// Whether the file at `target` exists and holds the same bytes as `written`
+/// (read from its start; the cursor is left wherever the comparison stopped).
+/// Any error while comparing counts as a difference, so the write goes ahead.
+fn same_bytes(written: &mut std::fs::File, target: &Path) -> bool {
+    compare(written, target).unwrap_or(false)
+}
+
+fn compare(written: &mut std::fs::File, target: &Path) -> std::io::Result<bool> {
+    use std::io::{Read, Seek};
+    let Ok(meta) = std::fs::metadata(target) else {
+        return Ok(false);
+    };
+    if !meta.is_file() || meta.len() != written.metadata()?.len() {
+        return Ok(false);
+    }
+    let mut old = std::io::BufReader::new(std::fs::File::open(target)?);
+    written.seek(std::io::SeekFrom::Start(0))?;
+    let mut new = std::io::BufReader::new(written);
+    let (mut a, mut b) = ([0u8; 8192], [0u8; 8192]);
+    loop {
+        let n = new.read(&mut a)?;
+        if n == 0 {
+            return Ok(true);
+        }
+        old.read_exact(&mut b[..n])?;
+        if a[..n] != b[..n] {
+            return Ok(false);
+        }
     }
 }
 
@@ -135,6 +181,35 @@ mod tests {
         v
     }
 
+    /// The process's umask, read without changing it (Linux's /proc).
+    #[cfg(target_os = "linux")]
+    fn umask() -> u32 {
+        let status = std::fs::read_to_string("/proc/self/status").unwrap();
+        let line = status.lines().find(|l| l.starts_with("Umask:")).unwrap();
+        u32::from_str_radix(line["Umask:".len()..].trim(), 8).unwrap()
+    }
+
+    #[test]
+    #[cfg(target_os = "linux")]
+    fn a_written_file_has_the_mode_the_umask_gives_like_file_create() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let (atomic, streamed, plain) = (
+            dir.path().join("summary.json"),
+            dir.path().join("cells.csv"),
+            dir.path().join("plain"),
+        );
+        write_atomic(&atomic, b"{}").unwrap();
+        let mut w = AtomicWriter::create(&streamed).unwrap();
+        w.write(b"a,b\n").unwrap();
+        w.commit().unwrap();
+        std::fs::File::create(&plain).unwrap();
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode(&atomic), 0o666 & !umask());
+        assert_eq!(mode(&streamed), 0o666 & !umask());
+        assert_eq!(mode(&atomic), mode(&plain));
+    }
+
     #[test]
     fn writes_and_replaces_leaving_no_temporary_file() {
         let dir = tempfile::tempdir().unwrap();
@@ -143,6 +218,29 @@ mod tests {
         write_atomic(&path, b"new contents").unwrap();
         assert_eq!(std::fs::read(&path).unwrap(), b"new contents");
         assert_eq!(names(dir.path()), vec!["cells.csv".to_string()]);
+    }
+
+    #[test]
+    fn rewriting_the_same_bytes_leaves_the_file_and_its_time_alone() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("strata.json");
+        write_atomic(&path, b"{\"a\": 1}").unwrap();
+        let old = std::time::SystemTime::UNIX_EPOCH + std::time::Duration::from_secs(1_000_000);
+        std::fs::File::options()
+            .write(true)
+            .open(&path)
+            .unwrap()
+            .set_modified(old)
+            .unwrap();
+        let mtime = || std::fs::metadata(&path).unwrap().modified().unwrap();
+        write_atomic(&path, b"{\"a\": 1}").unwrap();
+        assert_eq!(mtime(), old);
+        assert_eq!(names(dir.path()), vec!["strata.json".to_string()]);
+        // Same length, other bytes: replaced.
+        write_atomic(&path, b"{\"a\": 2}").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"{\"a\": 2}");
+        assert_ne!(mtime(), old);
+        assert_eq!(names(dir.path()), vec!["strata.json".to_string()]);
     }
 
     #[test]

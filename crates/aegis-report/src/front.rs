@@ -2,7 +2,8 @@
 //! criteria one line each, a glossary, and one-sentence takeaways computed
 //! from the numbers.
 
-use aegis_analysis::summary::{PlanStatus, Setup};
+use aegis_analysis::cells::Arm;
+use aegis_analysis::summary::{PlanStatus, Setup, KILL_DEFINITIONS};
 use aegis_analysis::Summary;
 
 use crate::table::Table;
@@ -96,25 +97,29 @@ fn setup_sentences(setup: &Setup, s: &Summary) -> Vec<String> {
     out
 }
 
-/// The glossary: the arms and the terms the report uses.
-pub(crate) const GLOSSARY: &[(&str, &str)] = &[
-    ("A", "the weak policy alone (weak-only)."),
-    ("B", "AEGIS: the weak policy with the probe-driven gate handing chunks to the strong policy."),
-    ("C", "blind control: the strong policy for as many steps as B used, on a schedule that ignores the probe (budget-matched)."),
-    ("D", "random-trigger control: the gate's mechanics fired at random times with B's budget (budget-matched)."),
-    ("always_strong", "the strong policy for the whole episode (the compute ceiling)."),
-    ("helm", "rollback-and-retry: restore a snapshot and re-run with the strong policy."),
-    ("safe", "the gate with a conservative threshold."),
-    ("second_strong", "the gate handing over to a second strong policy of another family."),
-    ("RTR", "recovered-task rate: Pr[arm succeeds | A fails on that (task, seed)], on the A-failing pool."),
-    ("A-failing pool", "the cells (task, seed) where A failed; RTR and the primary family are computed on it."),
-    ("duty cycle", "the share of executed steps run by the strong policy."),
-    ("compute units", "per chunk, the policies' parameter counts in billions by default (weak 0.45, strong 4.14; a probe read is free)."),
-    ("K1", "kill criterion: the probe's early-window AUROC interval does not lie wholly above 0.5."),
-    ("K2", "kill criterion: the gain survives neither stratification nor the blind and random controls."),
-    ("K3", "kill criterion: B's duty cycle exceeds 50%."),
-    ("K4", "kill criterion: the replicate-robustness check fails."),
-];
+/// The glossary: the arms and the terms the report uses. The arms' and the
+/// kill criteria's entries are the analysis's own definitions
+/// ([`Arm::describe`], [`KILL_DEFINITIONS`]), so the glossary cannot say what
+/// the tables do not.
+pub(crate) fn glossary() -> Vec<(&'static str, String)> {
+    let mut out: Vec<(&'static str, String)> = Arm::ALL
+        .iter()
+        .map(|a| (a.as_str(), a.describe().to_string()))
+        .collect();
+    for (term, meaning) in [
+        ("RTR", "recovered-task rate: Pr[arm succeeds | A fails on that (task, seed)], on the A-failing pool."),
+        ("A-failing pool", "the cells (task, seed) where A failed; RTR and the primary family are computed on it."),
+        ("duty cycle", "the share of executed steps run by the strong policy."),
+        ("budget-matched", "a control whose strong steps over B's on the A-failing pool lie in the pre-registered parity tolerance; measured, not assumed (budget table)."),
+        ("compute units", "per chunk, the policies' parameter counts in billions by default (weak 0.45, strong 4.14; a probe read is free)."),
+    ] {
+        out.push((term, meaning.to_string()));
+    }
+    for (k, meaning) in KILL_DEFINITIONS {
+        out.push((k, format!("kill criterion: {meaning}")));
+    }
+    out
+}
 
 /// The verdict table: one row per primary contrast (and the net benefit):
 /// wins:losses, Holm p, RTR difference with its CI, verdict.
@@ -186,7 +191,8 @@ pub(crate) fn verdict_table(s: &Summary) -> Table {
     }
 }
 
-/// One line per kill criterion.
+/// One line per kill criterion. K2's says so when only a contrast that is not
+/// budget-matched keeps it from triggering.
 pub(crate) fn kill_lines(s: &Summary) -> Vec<String> {
     kill_criteria(&s.kill)
         .into_iter()
@@ -196,9 +202,95 @@ pub(crate) fn kill_lines(s: &Summary) -> Vec<String> {
                 Some(false) => "not triggered",
                 None => "not evaluated",
             };
-            format!("{k} {t}: {}", v.why)
+            let mut line = format!("{k} {t}: {}", v.why);
+            if k == "K2" && v.triggered == Some(false) {
+                if let Some(note) = k2_rests_on_unmatched(s, v) {
+                    line.push_str(&format!("; {note}"));
+                }
+            }
+            line
         })
         .collect()
+}
+
+/// When K2 is not triggered only because B>C or B>D was won, and every won one
+/// of them is not budget-matched: the sentence that says so.
+fn k2_rests_on_unmatched(
+    s: &Summary,
+    k2: &aegis_analysis::summary::KillCriterion,
+) -> Option<String> {
+    use aegis_analysis::summary::Stratification;
+    if k2.stratification == Some(Stratification::Survives) {
+        return None;
+    }
+    let won: Vec<&aegis_analysis::summary::PrimaryContrast> = s
+        .primary
+        .iter()
+        .filter(|c| (c.name == "B>C" || c.name == "B>D") && c.won)
+        .collect();
+    if won.is_empty() || won.iter().any(|c| c.budget.matched) {
+        return None;
+    }
+    let names: Vec<String> = won
+        .iter()
+        .map(|c| {
+            format!(
+                "{} (strong steps {} of B's on the A-failing pool)",
+                c.name,
+                c.budget
+                    .ratio_a_fail
+                    .map_or("an undefined fraction".into(), |r| format!("{r:.3}"))
+            )
+        })
+        .collect();
+    Some(format!(
+        "it is not triggered only because {} was won, and that contrast is not budget-matched",
+        names.join(" and ")
+    ))
+}
+
+/// Plain sentences under the verdict table for what a reader must not miss:
+/// a control B did not beat, said in words.
+pub(crate) fn verdict_notes(s: &Summary) -> Vec<String> {
+    let mut out = Vec::new();
+    for (name, what) in [
+        ("B>D", "a random trigger (D)"),
+        ("B>C", "a blind schedule (C)"),
+    ] {
+        let Some(c) = s.primary.iter().find(|c| c.name == name && c.tested) else {
+            continue;
+        };
+        if c.won {
+            continue;
+        }
+        let (Some(b), Some(o)) = (c.b_wins, c.other_wins) else {
+            continue;
+        };
+        let budget = if c.budget.matched {
+            "at the same budget".to_string()
+        } else {
+            format!(
+                "at a budget that is not matched (its strong steps are {} of B's)",
+                c.budget
+                    .ratio_a_fail
+                    .map_or("an undefined fraction".into(), |r| format!("{r:.3}"))
+            )
+        };
+        out.push(if b <= o {
+            format!(
+                "{name} is not won: on the A-failing cells where they differ, B won {b} and {what} \
+                 won {o}. The probe's timing did no better than {what} {budget}."
+            )
+        } else {
+            format!(
+                "{name} is not won: B won {b} to {o} on the A-failing cells where they differ, \
+                 which the pre-registered test (Holm p {:.3}) does not tell apart from chance; \
+                 the probe's timing is not shown to beat {what} {budget}.",
+                c.p_holm
+            )
+        });
+    }
+    out
 }
 
 /// A one-sentence takeaway for a figure, computed from the summary; `None`
@@ -384,5 +476,38 @@ mod tests {
         if s.trajectory_strip.is_some() {
             assert!(figure_takeaway(&s, "trajectory-strip").is_some());
         }
+    }
+
+    #[test]
+    fn the_glossary_says_what_the_protocol_does() {
+        let terms: std::collections::BTreeMap<&str, String> = glossary().into_iter().collect();
+        for arm in Arm::ALL {
+            assert_eq!(terms[arm.as_str()], arm.describe(), "{arm}");
+        }
+        // helm replans with the weak policy; safe halts; neither runs the strong policy.
+        assert!(
+            terms["helm"].contains("the weak policy replans"),
+            "{}",
+            terms["helm"]
+        );
+        assert!(!terms["helm"].contains("re-run with the strong"));
+        assert!(
+            terms["safe"].contains("halts the episode"),
+            "{}",
+            terms["safe"]
+        );
+        // C and D are not called budget-matched: that is measured, per contrast.
+        for arm in ["C", "D"] {
+            assert!(
+                terms[arm].contains("is measured in the budget table"),
+                "{arm}"
+            );
+            assert!(!terms[arm].contains("(budget-matched)"), "{arm}");
+        }
+        // The kill criteria are the kill table's.
+        for (k, meaning) in KILL_DEFINITIONS {
+            assert_eq!(terms[k], format!("kill criterion: {meaning}"));
+        }
+        assert!(terms["K4"].contains("prior-art"), "{}", terms["K4"]);
     }
 }

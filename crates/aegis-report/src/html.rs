@@ -39,6 +39,7 @@ pub fn write_report(s: &Summary, dir: &Path) -> Result<()> {
     let tables = build_tables(s);
     let verdict = front::verdict_table(s);
     let kill = front::kill_lines(s);
+    let notes = front::verdict_notes(s);
     let setup = front::setup_paragraph(s);
 
     let mut html = format!(
@@ -51,6 +52,12 @@ pub fn write_report(s: &Summary, dir: &Path) -> Result<()> {
     );
     html.push_str("<h2>Verdict</h2>\n<div class=\"verdict\">\n");
     html.push_str(&verdict.to_html());
+    for note in &notes {
+        html.push_str(&format!(
+            "<p class=\"verdict-note\">{}</p>\n",
+            html_escape(note)
+        ));
+    }
     html.push_str(&format!(
         "<ul class=\"kill\">\n{}</ul>\n</div>\n",
         kill.iter()
@@ -58,11 +65,11 @@ pub fn write_report(s: &Summary, dir: &Path) -> Result<()> {
             .collect::<String>()
     ));
     html.push_str("<h2>Terms</h2>\n<dl id=\"glossary\">\n");
-    for (term, meaning) in front::GLOSSARY {
+    for (term, meaning) in front::glossary() {
         html.push_str(&format!(
             "<dt>{}</dt><dd>{}</dd>\n",
             html_escape(term),
-            html_escape(meaning)
+            html_escape(&meaning)
         ));
     }
     html.push_str("</dl>\n");
@@ -129,11 +136,14 @@ pub fn write_report(s: &Summary, dir: &Path) -> Result<()> {
     md.push_str("\n\n## Verdict\n\n");
     md.push_str(&verdict.to_markdown());
     md.push('\n');
+    for note in &notes {
+        md.push_str(&format!("{note}\n\n"));
+    }
     for l in &kill {
         md.push_str(&format!("- {l}\n"));
     }
     md.push_str("\n## Terms\n\n");
-    for (term, meaning) in front::GLOSSARY {
+    for (term, meaning) in front::glossary() {
         md.push_str(&format!("- **{term}**: {meaning}\n"));
     }
     md.push_str("\n## Figures\n\n");
@@ -144,6 +154,16 @@ pub fn write_report(s: &Summary, dir: &Path) -> Result<()> {
     for t in &numbered {
         md.push_str(&t.to_markdown());
         md.push('\n');
+    }
+    // The same closing sections as report.html (Table 4's caption refers to the power note).
+    for (title, items) in [("Warnings", &s.warnings), ("Power note", &s.power_note)] {
+        if !items.is_empty() {
+            md.push_str(&format!("## {title}\n\n"));
+            for i in items {
+                md.push_str(&format!("- {i}\n"));
+            }
+            md.push('\n');
+        }
     }
     let path = dir.join("report.md");
     std::fs::write(&path, md).map_err(|io| ReportError::Io { path, io })

@@ -94,3 +94,34 @@ fn the_figures_and_tables_follow_the_summary() {
     let arms: Vec<&str> = tables[1].rows.iter().map(|r| r[0].as_str()).collect();
     assert_eq!(arms, s.arms.keys().map(String::as_str).collect::<Vec<_>>());
 }
+
+#[test]
+fn the_verdict_says_plainly_what_the_controls_showed_and_report_md_has_the_power_note() {
+    // The demo: B ties D 13:13 at a matched budget; B>C is won, not budget-matched
+    // (0.942), and it alone keeps K2 from triggering.
+    let s = demo();
+    let dir = tempfile::tempdir().unwrap();
+    aegis_report::write_report(&s, dir.path()).unwrap();
+    let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
+    let html = std::fs::read_to_string(dir.path().join("report.html")).unwrap();
+    for text in [&md, &html] {
+        assert!(
+            text.contains(
+                "B won 13 and a random trigger (D) won 13. The probe's timing did no better than \
+                 a random trigger (D) at the same budget."
+            ),
+            "no plain B>D sentence"
+        );
+    }
+    let k2 = "it is not triggered only because B>C (strong steps 0.942 of B's on the A-failing \
+              pool) was won, and that contrast is not budget-matched";
+    assert!(
+        md.contains(k2),
+        "the K2 line does not say what keeps it from triggering"
+    );
+    assert!(html.contains(&k2.replace('>', "&gt;")));
+    // report.md ends with the power note that Table 4's caption refers to, as report.html does.
+    assert!(!s.power_note.is_empty());
+    assert!(md.contains("## Power note"));
+    assert!(md.contains(&s.power_note[0]));
+}

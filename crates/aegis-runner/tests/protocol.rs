@@ -954,7 +954,24 @@ fn a_pretrained_probe_and_thresholds_are_checked_deployed_and_recorded_in_the_pl
     };
     let given = read(f.frozen.join("calibrate/thresholds.json"));
     let deployed = read(run.phase_dir("calibrate").join("thresholds.json"));
-    assert_eq!(given["tables"], deployed["tables"]);
+    // The same table for every stratum (a stratum that fell back to the shared
+    // table may be written out with a copy of it), and the same α.
+    let (g, d) = (
+        aegis_gate::Calibration::from_json(&given).unwrap(),
+        aegis_gate::Calibration::from_json(&deployed).unwrap(),
+    );
+    assert_eq!(g.shared(), d.shared());
+    assert_eq!(
+        g.strata().keys().collect::<Vec<_>>(),
+        d.strata().keys().collect::<Vec<_>>()
+    );
+    for name in g.strata().keys() {
+        assert_eq!(
+            g.table_for(Some(name)).unwrap(),
+            d.table_for(Some(name)).unwrap(),
+            "{name}"
+        );
+    }
     assert_eq!(given["alpha"], deployed["alpha"]);
     assert!(deployed["false_trigger_rate"]["steps"].as_u64().unwrap() > 0);
     assert_eq!(

@@ -94,6 +94,10 @@ impl Default for AnalysisConfig {
     }
 }
 
+/// The most resamples (`boot`, `cluster_boot`, `redraws`) an analysis takes:
+/// a hundred times the defaults, a few megabytes per statistic.
+pub const MAX_RESAMPLES: usize = 1_000_000;
+
 impl AnalysisConfig {
     /// Checks every setting; the error names the bad value. [`analyze`]
     /// calls it first.
@@ -104,6 +108,18 @@ impl AnalysisConfig {
         };
         if self.boot == 0 {
             return Err(bad("--boot must be at least 1"));
+        }
+        for (flag, n) in [
+            ("--boot", self.boot),
+            ("--cluster-boot", self.cluster_boot),
+            ("--redraws", self.redraws),
+        ] {
+            if n > MAX_RESAMPLES {
+                return Err(bad(&format!(
+                    "{flag} {n}: at most {MAX_RESAMPLES} resamples (each statistic keeps one value per \
+                     resample; the defaults are 10000, 2000 and 2000)"
+                )));
+            }
         }
         let open_unit = |v: f64| v > 0.0 && v < 1.0;
         if !open_unit(self.fwer) || !open_unit(self.fdr) {

@@ -66,3 +66,22 @@ pub struct KillCriterion {
     /// The evidence or the reason it was not evaluated, in words.
     pub why: String,
 }
+
+/// What each kill criterion kills on, in the order `summary.json` lists them:
+/// the report's glossary and its kill table read these.
+pub const KILL_DEFINITIONS: [(&str, &str); 4] = [
+    (
+        "K1",
+        "the probe's early-window AUROC interval (DeLong, 95%) does not lie wholly above 0.5.",
+    ),
+    (
+        "K2",
+        "the gain survives neither stratification nor the blind (C) and random-trigger (D) \
+         controls.",
+    ),
+    ("K3", "B's duty cycle exceeds 50%."),
+    (
+        "K4",
+        "a manual prior-art check, entered by hand: never computed from the logs.",
+    ),
+];

@@ -52,7 +52,7 @@ pub use budget::{ArmBudget, Budget, BudgetSums, ContrastBudget, Unspent};
 pub use contrasts::{
     ContrastTest, NetBenefit, PrimaryContrast, SecondaryContrast, StratumContrast, StratumSummary,
 };
-pub use kill::{Kill, KillCriterion, Stratification, Verdict};
+pub use kill::{Kill, KillCriterion, Stratification, Verdict, KILL_DEFINITIONS};
 pub use robustness::{
     Histogram, RobustContrast, Robustness, RobustnessNoReplicates, RobustnessRedrawn,
 };

@@ -191,6 +191,46 @@ impl Calibration {
                 },
             );
         }
+        // A stratum the calibration never saw a score of is recorded in
+        // `stratum_source` as falling back to the shared table, with no table of
+        // its own (`"shared (no calibration scores in this stratum)"`, as `aegis
+        // calibrate --run` writes it): it is a stratum, and it gets the shared table.
+        for (name, src) in source.into_iter().flatten() {
+            if strata.contains_key(name) || name == SHARED {
+                continue;
+            }
+            let text = src.as_str().unwrap_or_default();
+            let Some(rest) = text.strip_prefix("shared") else {
+                return Err(GateError::Calibration(format!(
+                    "stratum_source {name:?} = {src}, but \"tables\" has no {name:?} table \
+                     (only a stratum that falls back to the shared table may have none)"
+                )));
+            };
+            let recorded = reason
+                .and_then(|r| r.get(name))
+                .and_then(Value::as_str)
+                .map(str::to_string);
+            let said = rest
+                .trim()
+                .trim_start_matches('(')
+                .trim_end_matches(')')
+                .trim();
+            strata.insert(
+                name.clone(),
+                StratumCalibration {
+                    source: StratumSource::Shared,
+                    reason: recorded.unwrap_or_else(|| {
+                        if said.is_empty() {
+                            "no calibration scores in this stratum".to_string()
+                        } else {
+                            said.to_string()
+                        }
+                    }),
+                    own_n: vec![0; bins],
+                    table: shared.clone(),
+                },
+            );
+        }
         let count = |key: &str| v.get(key).and_then(Value::as_u64).map(|n| n as usize);
         Ok(Calibration {
             alpha,

@@ -384,3 +384,33 @@ fn thresholds_match_numpy_inverted_cdf_quantiles() {
         assert_eq!(c.shared.lower[0], want, "q_low={q_low}");
     }
 }
+
+#[test]
+fn a_stratum_that_fell_back_without_a_table_gets_the_shared_one() {
+    // As `aegis calibrate --run` writes a stratum with no calibration scores.
+    let v = serde_json::json!({"alpha": 0.1, "q_low": 0.5, "bins": 2,
+        "tables": {"shared": {"upper": [0.5, 0.6], "lower": [0.1, 0.2], "n": [3, 3]},
+                   "easy": {"upper": [0.4, 0.7], "lower": [0.1, 0.2], "n": [3, 3]}},
+        "stratum_source": {"easy": "own", "hard": "shared (no calibration scores in this stratum)"}});
+    let c = Calibration::from_json(&v).unwrap();
+    assert_eq!(c.table_for(Some("hard")).unwrap(), c.shared());
+    assert_eq!(c.table_for(Some("easy")).unwrap().upper(), &[0.4, 0.7]);
+    let hard = &c.strata()["hard"];
+    assert_eq!(hard.source, StratumSource::Shared);
+    assert_eq!(hard.reason, "no calibration scores in this stratum");
+    assert_eq!(hard.own_n, vec![0, 0]);
+    // Written back, it is an ordinary fallen-back stratum, and reads the same.
+    let back = Calibration::from_json(&c.to_json()).unwrap();
+    assert_eq!(back, c);
+    // A typo still fails, naming the strata there are.
+    let err = c.table_for(Some("hrad")).unwrap_err().to_string();
+    assert!(err.contains("known: shared, easy, hard"), "{err}");
+    // A stratum said to have its own table must have one.
+    let mut own = v.clone();
+    own["stratum_source"]["hard"] = serde_json::json!("own");
+    let err = Calibration::from_json(&own).unwrap_err().to_string();
+    assert!(
+        err.contains("\"hard\"") && err.contains("no \"hard\" table"),
+        "{err}"
+    );
+}

@@ -62,9 +62,10 @@ impl Plot for CostWedge<'_> {
             )))
             .map_err(e)?;
         let segments = [
-            (cw, BLUE, "weak C_w"),
-            (cp, ORANGE, "probe C_probe"),
-            (rho * cs, GREEN, "strong ρ·C_s"),
+            // Plain words: the legend's font draws no subscripts, so `C_w` would print literally.
+            (cw, BLUE, "weak policy, every chunk"),
+            (cp, ORANGE, "probe read, every chunk"),
+            (rho * cs, GREEN, "strong policy, share ρ of chunks"),
         ];
         let mut base = 0.0;
         // A band of zero cost (the probe, by default) is neither drawn nor listed.

@@ -127,6 +127,11 @@ pub(super) fn run_owed(
         plan.owed.len() - todo.len(),
         per_cell(&plan.owed),
     );
+    if todo.is_empty() {
+        // Nothing owed: no policy is loaded and no timing record is touched.
+        progress.finish(plan.phase);
+        return Ok(0);
+    }
     let threads = opts.threads.clamp(1, todo.len().max(1));
     // The arms of one cell run on one thread (one lane), one after the other,
     // so that they share the policy passes of their common prefix
