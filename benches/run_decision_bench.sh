@@ -16,20 +16,27 @@ fi
 pin=""
 command -v taskset >/dev/null && pin="taskset -c 0"
 
+mkdir -p target
 $pin cargo bench -p aegis-gate --bench decision 2>&1 | tee target/bench-rust.txt | grep -E '^gate|time:|ISA' || true
 $pin "$venv/bin/python" benches/numpy_decision.py > target/bench-numpy.json
 
-"$venv/bin/python" - <<'PY'
-import glob, json, os, platform
+# criterion writes under the cargo target directory, one folder per benchmark
+# id with "/" made "_" ("gate/probe_forward/Avx512" is gate/probe_forward_Avx512/).
+CRITERION="${CARGO_TARGET_DIR:-target}/criterion" "$venv/bin/python" - <<'PY'
+import json, os, platform, sys
 numpy = json.load(open("target/bench-numpy.json"))
-def median_ns(name):
-    path = f"target/criterion/gate/{name}/new/estimates.json"
-    return json.load(open(path))["median"]["point_estimate"] if os.path.exists(path) else None
+root = os.environ["CRITERION"]
+def median_ns(name, required=True):
+    path = os.path.join(root, "gate", name, "new", "estimates.json")
+    if not os.path.exists(path):
+        if required:
+            sys.exit(f"run_decision_bench: no criterion result {path} (did the bench run? see target/bench-rust.txt)")
+        return None
+    return json.load(open(path))["median"]["point_estimate"]
 # The ISA runtime detection picked (the bench prints it).
 isa = next(l.split(":")[1].strip() for l in open("target/bench-rust.txt") if l.startswith("probe kernel ISA"))
-rust_probe = median_ns(f"probe_forward_{isa}")
 rows = [
-    (f"probe_forward (720→256→1, {isa})", rust_probe, numpy["probe_forward"]["median_ns"]),
+    (f"probe_forward (720→256→1, {isa})", median_ns(f"probe_forward_{isa}"), numpy["probe_forward"]["median_ns"]),
     ("decision (pool 10×720 + probe + lookup + update)", median_ns("decision"), numpy["decision"]["median_ns"]),
 ]
 print(f"\nnumpy {numpy.get('numpy')} ({numpy.get('blas')}), python {platform.python_version()}; "
@@ -37,8 +44,9 @@ print(f"\nnumpy {numpy.get('numpy')} ({numpy.get('blas')}), python {platform.pyt
 print(f"{'what':<52} {'rust µs':>9} {'numpy µs':>9} {'numpy/rust':>10}")
 for name, r, n in rows:
     print(f"{name:<52} {r/1000:>9.2f} {n/1000:>9.2f} {n/r:>10.2f}")
-for extra in ("decision_10_captures", "probe_forward_Avx512", "probe_forward_Avx2Fma", "probe_forward_Portable"):
-    v = median_ns(extra)
-    if v:
+for extra in ("decision_10_captures", "push_capture", "decide_after_10_captures",
+              "probe_forward_Avx512", "probe_forward_Avx2Fma", "probe_forward_Portable"):
+    v = median_ns(extra, required=False)
+    if v is not None:
         print(f"rust {extra}: {v/1000:.2f} µs")
 PY

@@ -304,9 +304,33 @@ fn options(args: &RunArgs) -> Result<RunOptions> {
     Ok(o)
 }
 
+/// Every file the configuration's LeRobot policies load, named before any
+/// episode runs (`aegis world check`): the workers never download.
+fn require_files(config: &aegis_runner::RunConfig, file: &Path) -> Result<()> {
+    let check = crate::world::hub_check(config, file, false, true)?;
+    if !check.ok {
+        bail!(
+            "{}: the policies' files are not all on this machine (`aegis world check --config {}`; \
+             scripts/fetch-models.sh fetches them where the hub is reachable):\n  {}",
+            file.display(),
+            file.display(),
+            check.missing.join("\n  ")
+        );
+    }
+    Ok(())
+}
+
 fn open(args: &RunArgs) -> Result<RunDir> {
     let config = match &args.config {
-        Some(p) => Some(aegis_runner::config::load(p)?),
+        Some(p) => {
+            let config = aegis_runner::config::load(p)?;
+            // A new run: every missing file at once, before the run directory
+            // (whose record hashes the policies' weights) is made.
+            if !args.dir.join("run.json").is_file() {
+                require_files(&config, p)?;
+            }
+            Some(config)
+        }
         None => None,
     };
     let given = config.is_some();
@@ -588,6 +612,7 @@ fn run_protocol(
 ) -> Result<()> {
     let bars = Bars::new(quiet);
     let started = Instant::now();
+    require_files(&run.config, &run.root.join("aegis.toml"))?;
     protocol::pilot(run, opts, &bars)?;
     protocol::collect(run, opts, &bars)?;
     // Once the plan is frozen, the probe and the thresholds it names are fixed:

@@ -24,6 +24,23 @@ pub enum WorldCommand {
         #[arg(long, value_name = "aegis.toml")]
         config: Option<PathBuf>,
     },
+    /// Check that every file the configuration's LeRobot policies load is on
+    /// this machine, before any episode runs.
+    ///
+    /// The workers never download (they run with HF_HUB_OFFLINE=1). This names
+    /// each missing file: a policy's own weights and config, SmolVLA's VLM
+    /// backbone (`vlm_model_name`), a tokenizer its saved pre-processor names
+    /// (π0.5's PaliGemma tokenizer, which is gated), a local checkpoint
+    /// directory. `scripts/fetch-models.sh CONFIG` downloads them on a machine
+    /// with hub access. Exits 1 when anything is missing.
+    Check {
+        /// The run configuration (aegis.toml).
+        #[arg(long, value_name = "aegis.toml")]
+        config: PathBuf,
+        /// Print one JSON document (`{"ok", "sources": [{"role", "what", "source", "files"}]}`).
+        #[arg(long)]
+        json: bool,
+    },
     /// Run one episode and report how it ended.
     ///
     /// A failed episode also reports the step from which the noiseless expert,
@@ -157,6 +174,14 @@ pub enum Learned {
 pub fn run(command: WorldCommand) -> Result<()> {
     match command {
         WorldCommand::List { json, config } => list(json, config.as_deref()),
+        WorldCommand::Check { config, json } => {
+            let cfg = aegis_runner::config::load(&config)?;
+            let check = hub_check(&cfg, &config, json, false)?;
+            if !check.ok {
+                std::process::exit(1);
+            }
+            Ok(())
+        }
         WorldCommand::Rollout {
             task,
             seed,
@@ -601,4 +626,100 @@ fn parallel<T: Send, W>(
     );
     progress.finish(label);
     results
+}
+
+/// What `python -m aegis_reflex.hub check` found.
+pub struct HubCheck {
+    /// Every file present (or no LeRobot policy to check).
+    pub ok: bool,
+    /// The missing files, one line each (`role source: file`), when captured.
+    pub missing: Vec<String>,
+}
+
+/// Runs the package's hub check (`python -m aegis_reflex.hub check`) for a
+/// configuration with LeRobot policies, in the workers' Python. `capture`
+/// collects the missing files instead of printing the check's table.
+pub fn hub_check(
+    config: &aegis_runner::RunConfig,
+    file: &std::path::Path,
+    json: bool,
+    capture: bool,
+) -> Result<HubCheck> {
+    use aegis_formats::config::PolicyBackend;
+    let lerobot = config
+        .policies
+        .roles()
+        .iter()
+        .any(|(_, spec)| spec.backend() == PolicyBackend::Lerobot);
+    if !lerobot {
+        if !capture {
+            if json {
+                println!("{}", json!({"ok": true, "sources": []}));
+            } else {
+                eprintln!("{}: no LeRobot policy: nothing to check", file.display());
+            }
+        }
+        return Ok(HubCheck {
+            ok: true,
+            missing: Vec::new(),
+        });
+    }
+    let python = aegis_runner::backend::worker_python(&config.workers.python);
+    let mut cmd = std::process::Command::new(&python);
+    cmd.args(["-m", "aegis_reflex.hub", "check", "--config"])
+        .arg(file)
+        .env("HF_HUB_OFFLINE", "1");
+    if json || capture {
+        cmd.arg("--json");
+    }
+    let run = |cmd: &mut std::process::Command| {
+        if capture {
+            cmd.output()
+        } else {
+            cmd.status().map(|status| std::process::Output {
+                status,
+                stdout: Vec::new(),
+                stderr: Vec::new(),
+            })
+        }
+    };
+    let out = run(&mut cmd).with_context(|| {
+        format!(
+            "{}: cannot start the workers' Python to check the policies' files \
+             (scripts/setup-python.sh makes .venv; [workers] python names another)",
+            python.display()
+        )
+    })?;
+    let ok = out.status.success();
+    let mut missing = Vec::new();
+    if capture {
+        let doc: Value = serde_json::from_slice(&out.stdout).with_context(|| {
+            format!(
+                "{} -m aegis_reflex.hub check: no JSON answer ({}); is the package installed \
+                 (scripts/install-package.sh)?",
+                python.display(),
+                String::from_utf8_lossy(&out.stderr).trim()
+            )
+        })?;
+        for s in doc["sources"].as_array().into_iter().flatten() {
+            for (file, path) in s["files"].as_object().into_iter().flatten() {
+                if path.is_null() {
+                    missing.push(format!(
+                        "{} {} {}: {file}",
+                        s["role"].as_str().unwrap_or("?"),
+                        s["what"].as_str().unwrap_or("?"),
+                        s["source"].as_str().unwrap_or("?")
+                    ));
+                }
+            }
+        }
+    } else if !ok && out.status.code() != Some(1) {
+        bail!(
+            "{} -m aegis_reflex.hub check failed ({}); is the package installed \
+             (scripts/install-package.sh)?",
+            python.display(),
+            out.status
+        );
+    }
+    Ok(HubCheck { ok, missing })
 }

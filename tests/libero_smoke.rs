@@ -1,5 +1,5 @@
 //! The whole protocol on the real benchmark, on a CPU: `aegis run --config
-//! examples/libero/smoke.toml` (LIBERO-Spatial in MuJoCo, 2 tasks × 2 seeds,
+//! examples/libero/smoke.toml` on one seed (LIBERO-Spatial in MuJoCo, 2 tasks × 1 seed,
 //! episodes capped at 40 steps, a tiny random-weight SmolVLA in every role,
 //! the smoke's fixed gate), with its Python worker killed with SIGKILL in the
 //! middle of the collect phase and again in the middle of the main factorial:
@@ -11,13 +11,13 @@
 //! mid-call); that a killed and resumed run ends in the same logs and tables
 //! as an uninterrupted one is tested on the embedded world in
 //! `tests/protocol_cli.rs`. A second, uninterrupted LIBERO run to compare with
-//! would double this test's time (about four minutes per run) and test
+//! would add about nine minutes (571 s measured for the whole grid, two threads) and test
 //! nothing those do not.
 //!
 //! Needs the Python environment with LIBERO's verified assets
 //! (scripts/setup-python.sh) and the package installed in it
 //! (scripts/install-package.sh); `scripts/test.sh` runs it with
-//! `--include-ignored`. About four minutes with two threads.
+//! `--include-ignored`. About eight minutes on the 2-core development machine.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -53,7 +53,10 @@ fn smoke_config(base: &Path) -> PathBuf {
     fixture("smoke_gate.py", &base.join("gate"));
     let text = std::fs::read_to_string(root().join("examples/libero/smoke.toml"))
         .unwrap()
-        .replace("target/libero-smoke/", &format!("{}/", base.display()));
+        .replace("target/libero-smoke/", &format!("{}/", base.display()))
+        // One main seed: what the test checks needs one cell per task, and the
+        // phases' time goes mostly to starting workers and building envs.
+        .replace("seeds = 2", "seeds = 1");
     let path = base.join("smoke.toml");
     std::fs::write(&path, text).unwrap();
     path
@@ -61,7 +64,10 @@ fn smoke_config(base: &Path) -> PathBuf {
 
 fn aegis_run(config: &Path, run: &Path) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_aegis"));
-    c.args(["run", "--threads", "2", "--config"])
+    // One runner thread, one worker per phase (the whole smoke grid measured
+    // 603 s with one thread, 571 s with two, docs/libero.md; on one seed the
+    // phases are mostly worker starts and env builds: this test took 582 s).
+    c.args(["run", "--threads", "1", "--config"])
         .arg(config)
         .arg("--run")
         .arg(run)
@@ -166,17 +172,17 @@ fn the_smoke_run_with_its_worker_killed_twice_ends_in_the_report() {
     ] {
         assert!(b.join(f).is_file(), "{f} is missing:\n{stderr}");
     }
-    // 2 tasks × 2 seeds, all eight arms, each once: a killed episode is neither lost nor doubled.
+    // 2 tasks × 1 seed, all eight arms, each once: a killed episode is neither lost nor doubled.
     let cells = std::fs::read_to_string(b.join("main/cells.csv")).unwrap();
-    assert_eq!(cells.lines().count(), 1 + 4 * 8, "{cells}");
+    assert_eq!(cells.lines().count(), 1 + 2 * 8, "{cells}");
     for arm in aegis_formats::arm::ArmKind::ALL.map(aegis_formats::arm::ArmKind::as_str) {
         assert_eq!(
             cells.matches(&format!(",{arm},")).count(),
-            4,
+            2,
             "not one {arm} row per cell:\n{cells}"
         );
     }
-    for (phase, episodes) in [("collect", 2 * 4), ("main", 4 * 8)] {
+    for (phase, episodes) in [("collect", 2 * 4), ("main", 2 * 8)] {
         let names: Vec<String> = files(&b.join(phase).join("episodes")).into_keys().collect();
         assert!(
             names.iter().all(|n| !n.starts_with('.')),
@@ -204,4 +210,21 @@ fn the_smoke_run_with_its_worker_killed_twice_ends_in_the_report() {
     }
     assert!(plan.contains("probe_source = \"pretrained: "), "{plan}");
     assert!(plan.contains("world = \"libero\""), "{plan}");
+    // run.json names the stack every phase ran on: the simulator's versions
+    // and each policy's library, torch and device.
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(b.join("run.json")).unwrap()).unwrap();
+    for phase in ["pilot", "collect", "main"] {
+        let stack = &record["stack"][phase];
+        for key in ["hf_libero", "robosuite", "mujoco"] {
+            assert!(stack["world"][key].is_string(), "{phase}: {key}: {record}");
+        }
+        for role in ["weak", "strong", "second_strong"] {
+            let p = &stack["policies"][role];
+            for key in ["lerobot", "torch", "device", "device_name"] {
+                assert!(p[key].is_string(), "{phase}: {role}.{key}: {record}");
+            }
+        }
+    }
+    assert!(record.get("stack_superseded").is_none(), "{record}");
 }

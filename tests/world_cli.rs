@@ -384,3 +384,60 @@ fn rollout_runs_a_learned_policy_with_one_frame_per_step_and_matches_eval() {
     );
     assert!(String::from_utf8_lossy(&noisy.stderr).contains("expert only"));
 }
+
+#[test]
+#[ignore = "needs the Python environment (scripts/setup-python.sh, scripts/install-package.sh); scripts/test.sh runs it"]
+fn world_check_names_each_missing_policy_file_and_run_refuses_to_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    // The LIBERO smoke's configuration, its models and gate in a directory that is empty.
+    let missing = dir.path().join("nowhere");
+    let text = std::fs::read_to_string(root.join("examples/libero/smoke.toml"))
+        .unwrap()
+        .replace("target/libero-smoke/", &format!("{}/", missing.display()));
+    let config = dir.path().join("smoke.toml");
+    std::fs::write(&config, text).unwrap();
+    let python = root.join(".venv/bin/python");
+    let run = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_aegis"))
+            .current_dir(dir.path())
+            .args(args)
+            .env("AEGIS_WORKER_PYTHON", &python)
+            .output()
+            .unwrap()
+    };
+    let cfg = config.to_str().unwrap();
+    let out = run(&["world", "check", "--config", cfg]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    let policy = format!("{}/tiny/policy", missing.display());
+    for role in ["weak", "strong", "second_strong"] {
+        let line = format!("policy: {policy}: config.json");
+        assert!(
+            stdout
+                .lines()
+                .any(|l| l.starts_with("MISSING") && l.contains(role) && l.ends_with(&line)),
+            "{role}: {stdout}"
+        );
+    }
+    let out = run(&["world", "check", "--config", cfg, "--json"]);
+    let doc: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(doc["ok"], false, "{doc}");
+    // `aegis run` makes the same check before any episode and names the files.
+    let run_dir = dir.path().join("run");
+    let out = run(&["run", "--config", cfg, "--run", run_dir.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(stderr.contains("not all on this machine"), "{stderr}");
+    assert!(
+        stderr.contains(&format!("{policy}: config.json")),
+        "{stderr}"
+    );
+    assert!(!run_dir.join("pilot/episodes").exists(), "{stderr}");
+    // An embedded configuration has nothing to check.
+    let embedded = dir.path().join("embedded.toml");
+    std::fs::write(&embedded, "[grid]\nseeds = 2\n").unwrap();
+    let out = run(&["world", "check", "--config", embedded.to_str().unwrap()]);
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("nothing to check"));
+}

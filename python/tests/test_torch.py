@@ -157,3 +157,34 @@ def test_a_batch_above_one_is_refused_and_a_short_capture_says_what_the_tap_read
     short = r"\(1, 6\), read as a capture of 1 positions"
     with tap(net, "0", ep), pytest.raises(ValueError, match=short):
         net(torch.randn(1, 16))
+
+
+def test_every_kind_of_tensor_pools_as_its_numpy_copy_does() -> None:
+    # The in-place torch path must read exactly what numpy would: a view with a
+    # storage offset, a leading batch of 1, autograd on; the rest (transposed,
+    # float64, float16) goes the general way, converted or refused.
+    base = torch.arange(30 * 6, dtype=torch.float32).reshape(30, 6) / 100.0
+    tensors = {
+        "plain": torch.randn(12, 6),
+        "offset view": base[7:19],
+        "batch of 1": torch.randn(1, 12, 6),
+        "requires grad": torch.randn(12, 6, requires_grad=True),
+        "transposed": torch.randn(6, 12).t(),
+    }
+    for name, t in tensors.items():
+        by_torch, by_numpy = gate_episode(6), gate_episode(6)
+        by_torch.push_capture(t)
+        by_numpy.push_capture(np.ascontiguousarray(t.detach().numpy().reshape(12, 6)))
+        a, b = by_torch.decide(0), by_numpy.decide(0)
+        assert a.score == b.score, name
+        assert by_torch.captures == 0, name
+    ep = gate_episode(6)
+    with pytest.raises(TypeError, match="float32, got float64"):
+        ep.push_capture(torch.zeros(12, 6, dtype=torch.float64))
+    with pytest.raises(TypeError, match="float32, got float16"):
+        ep.push_capture(torch.zeros(12, 6, dtype=torch.float16))
+    with pytest.raises(ValueError, match="capture width d"):
+        ep.push_capture(torch.zeros(12, 5))
+    with pytest.raises(ValueError):
+        ep.push_capture(torch.zeros(2, 12, 6))
+    assert ep.captures == 0

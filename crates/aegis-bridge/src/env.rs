@@ -25,8 +25,9 @@ pub struct EnvInfo {
     pub state_fields: Arc<[StateField]>,
     /// Camera names, in observation order.
     pub cameras: Vec<String>,
-    /// What else the worker reported (versions, asset check), as text for the run's record.
-    pub about: String,
+    /// What else the worker reported (simulator versions, the asset
+    /// manifest's hash, the GL backend), for the run's record (`run.json`'s `stack`).
+    pub about: serde_json::Value,
 }
 
 /// A snapshot: the worker's state arrays and the step count.
@@ -210,9 +211,7 @@ fn parse_info(v: &Value) -> Result<EnvInfo, String> {
         action_dim,
         state_fields: state_fields.into(),
         cameras,
-        about: wire::get(v, "about")
-            .map(|a| a.to_string())
-            .unwrap_or_default(),
+        about: wire::get(v, "about").map_or(serde_json::Value::Null, wire::to_json),
     })
 }
 

@@ -32,6 +32,9 @@ pub struct PolicyInfo {
     pub parameters: u64,
     /// SHA-256 of the weights the worker loaded (or `random:` and its config's).
     pub weights_sha256: String,
+    /// What else the worker reported (library versions, policy type, device),
+    /// for the run's record (`run.json`'s `stack`).
+    pub about: serde_json::Value,
 }
 
 /// A policy in a worker.
@@ -120,6 +123,7 @@ fn parse_info(v: &Value) -> Result<PolicyInfo, String> {
             .and_then(|s| wire::text(s, "weights_sha256").ok())
             .unwrap_or_default()
             .to_string(),
+        about: wire::get(v, "about").map_or(serde_json::Value::Null, wire::to_json),
     })
 }
 

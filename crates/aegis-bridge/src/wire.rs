@@ -136,6 +136,46 @@ pub fn uint(v: &Value, what: &str) -> Result<u64, WireError> {
         .ok_or_else(|| WireError::Shape(format!("{what} is {v}, not a non-negative integer")))
 }
 
+/// A plain msgpack value (what a worker reports about itself: versions,
+/// devices) as JSON, for the run's record: maps with string keys, arrays,
+/// strings, numbers, booleans and nil. Binary values become text where they
+/// are UTF-8; a non-finite float or an extension value becomes its msgpack
+/// display text, so nothing is dropped.
+pub fn to_json(v: &Value) -> serde_json::Value {
+    use serde_json::Value as J;
+    match v {
+        Value::Nil => J::Null,
+        Value::Boolean(b) => J::Bool(*b),
+        Value::Integer(i) => match (i.as_u64(), i.as_i64()) {
+            (Some(u), _) => J::from(u),
+            (None, Some(s)) => J::from(s),
+            _ => J::String(i.to_string()),
+        },
+        Value::F32(x) => {
+            serde_json::Number::from_f64(f64::from(*x)).map_or(J::String(v.to_string()), J::Number)
+        }
+        Value::F64(x) => {
+            serde_json::Number::from_f64(*x).map_or(J::String(v.to_string()), J::Number)
+        }
+        Value::String(s) => J::String(s.as_str().map_or_else(|| v.to_string(), str::to_string)),
+        Value::Binary(b) => {
+            J::String(String::from_utf8(b.clone()).unwrap_or_else(|_| v.to_string()))
+        }
+        Value::Array(a) => J::Array(a.iter().map(to_json).collect()),
+        Value::Map(m) => J::Object(
+            m.iter()
+                .map(|(k, v)| {
+                    (
+                        key_text(k).map_or_else(|| k.to_string(), str::to_string),
+                        to_json(v),
+                    )
+                })
+                .collect(),
+        ),
+        Value::Ext(..) => J::String(v.to_string()),
+    }
+}
+
 /// A map from `(key, value)` pairs with string keys.
 pub fn map(entries: Vec<(&str, Value)>) -> Value {
     Value::Map(

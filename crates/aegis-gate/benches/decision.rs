@@ -103,6 +103,42 @@ fn bench(c: &mut Criterion) {
             episode.decide(s).expect("decides")
         })
     });
+
+    // The same, split as a deployment pays it: each capture is pooled as it
+    // arrives (a running sum over its executed positions, during the policy's
+    // forward pass, while the capture is in cache), and the decision at the
+    // boundary is one probe forward whatever the number of captures.
+    group.bench_function("push_capture", |b| {
+        let mut i = 0usize;
+        b.iter(|| {
+            pooler
+                .push_capture(black_box(&ten[i % ten.len()]), H)
+                .expect("pools");
+            i += 1;
+        })
+    });
+    pooler.finish().expect("pooled");
+    let mut episode = gate.episode();
+    group.bench_function("decide_after_10_captures", |b| {
+        b.iter_batched_ref(
+            || {
+                let mut p = pooler.clone();
+                for cap in &ten {
+                    p.push_capture(cap, H).expect("pools");
+                }
+                p
+            },
+            |p| {
+                if episode.is_over() {
+                    episode = gate.episode();
+                }
+                let h = p.finish().expect("pooled");
+                let s = best.score(h).expect("scores");
+                episode.decide(s).expect("decides")
+            },
+            criterion::BatchSize::SmallInput,
+        )
+    });
     group.finish();
 }
 

@@ -135,13 +135,7 @@ impl ChunkPooler {
             self.rows = 0;
         }
         let (sum, rows) = (&mut self.sum, &capture[..take * self.d]);
-        self.isa.run(|| {
-            for row in rows.chunks_exact(sum.len()) {
-                for (s, v) in sum.iter_mut().zip(row) {
-                    *s += *v;
-                }
-            }
-        });
+        self.isa.run(|| add_rows(sum, rows));
         self.rows += take;
         self.captures += 1;
         Ok(())
@@ -160,6 +154,38 @@ impl ChunkPooler {
         self.rows = 0;
         self.captures = 0;
         Ok(&self.pooled)
+    }
+}
+
+/// Columns summed per pass over the rows: 64 floats are four AVX-512 or
+/// eight AVX2 registers, so the running sums stay in registers while every
+/// row is read, instead of each row loading and storing all of `sum`.
+const BLOCK: usize = 64;
+
+/// `sum += Σ rows`, row by row in order for every column, so the result is
+/// bit-identical to adding one row after another.
+#[inline(always)]
+fn add_rows(sum: &mut [f32], rows: &[f32]) {
+    let d = sum.len();
+    let mut start = 0;
+    while start + BLOCK <= d {
+        let mut acc = [0f32; BLOCK];
+        acc.copy_from_slice(&sum[start..start + BLOCK]);
+        for row in rows.chunks_exact(d) {
+            let block: &[f32; BLOCK] = row[start..start + BLOCK].try_into().expect("a block");
+            for (a, v) in acc.iter_mut().zip(block) {
+                *a += *v;
+            }
+        }
+        sum[start..start + BLOCK].copy_from_slice(&acc);
+        start += BLOCK;
+    }
+    if start < d {
+        for row in rows.chunks_exact(d) {
+            for (s, v) in sum[start..].iter_mut().zip(&row[start..]) {
+                *s += *v;
+            }
+        }
     }
 }
 
@@ -221,6 +247,31 @@ mod tests {
             p.push_capture(&[1.0; 3], 1),
             Err(GateError::DimensionMismatch { .. })
         ));
+    }
+
+    #[test]
+    fn blocked_sums_are_bit_identical_to_adding_row_after_row() {
+        // d = 150: two full blocks of 64 and a remainder of 22.
+        let (d, positions) = (150, 7);
+        let mut s = aegis_streams::StreamKey::new("pooling-test").stream();
+        let capture: Vec<f32> = (0..d * positions)
+            .map(|_| (s.next_normal() * 1e3) as f32)
+            .collect();
+        let mut p = ChunkPooler::new(d, positions, PoolingMode::default()).unwrap();
+        p.push_capture(&capture, positions).unwrap();
+        p.push_capture(&capture, positions).unwrap();
+        let got = p.finish().unwrap().to_vec();
+        let mut sum = vec![0f32; d];
+        for _ in 0..2 {
+            for row in capture.chunks_exact(d) {
+                for (a, v) in sum.iter_mut().zip(row) {
+                    *a += *v;
+                }
+            }
+        }
+        let scale = 1.0 / (2 * positions) as f32;
+        let want: Vec<u32> = sum.iter().map(|v| (v * scale).to_bits()).collect();
+        assert_eq!(got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), want);
     }
 
     #[test]

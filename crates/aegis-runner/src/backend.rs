@@ -129,6 +129,11 @@ pub struct Backends {
     /// counts, or a loaded model whose count disagrees with its role's
     /// `[costs]` units by more than 5%.
     pub notes: Vec<String>,
+    /// What the worker's world and policies reported about themselves
+    /// (simulator and library versions, devices; an openpi server's
+    /// metadata): `{"world": …, "policies": {role: …}}`, empty with no worker
+    /// or server. Kept in `run.json`'s `stack`.
+    pub stack: serde_json::Map<String, serde_json::Value>,
 }
 
 impl Backends {
@@ -221,6 +226,8 @@ impl RunDir {
         } else {
             None
         };
+        let mut stack = serde_json::Map::new();
+        let mut policies = serde_json::Map::new();
         let world = match self.config.world.backend {
             WorldBackend::Embedded => World::Embedded(Box::new(Tabletop::new())),
             WorldBackend::Libero => {
@@ -244,20 +251,37 @@ impl RunDir {
                     .map(|t| (t.0.clone(), t.1.clone()))
                     .collect();
                 self.catalog.check(&live)?;
+                stack.insert("world".into(), env.info().about.clone());
                 World::Worker(Box::new(env))
             }
         };
         let p = &self.config.policies;
         let actors = Actors {
-            weak: self.policy("weak", &p.weak, Recipe::Weak, worker.as_ref())?,
-            strong: self.policy("strong", &p.strong, Recipe::Strong, worker.as_ref())?,
+            weak: self.policy(
+                "weak",
+                &p.weak,
+                Recipe::Weak,
+                worker.as_ref(),
+                &mut policies,
+            )?,
+            strong: self.policy(
+                "strong",
+                &p.strong,
+                Recipe::Strong,
+                worker.as_ref(),
+                &mut policies,
+            )?,
             second: self.policy(
                 "second_strong",
                 &p.second_strong,
                 Recipe::SecondStrong,
                 worker.as_ref(),
+                &mut policies,
             )?,
         };
+        if !policies.is_empty() {
+            stack.insert("policies".into(), serde_json::Value::Object(policies));
+        }
         let counts = [
             ("weak", actors.weak.parameters()),
             ("strong", actors.strong.parameters()),
@@ -270,6 +294,7 @@ impl RunDir {
             worker,
             costs,
             notes,
+            stack,
         })
     }
 
@@ -421,6 +446,7 @@ impl RunDir {
         spec: &PolicySpec,
         recipe: Recipe,
         worker: Option<&SharedWorker>,
+        about: &mut serde_json::Map<String, serde_json::Value>,
     ) -> Result<Box<dyn Policy + Send>> {
         if let Some(path) = spec.embedded_path() {
             return Ok(if path == "shipped" {
@@ -451,6 +477,7 @@ impl RunDir {
                     settings.push(("n_action_steps", Value::from(t.n_action_steps as u64)));
                 }
                 let policy = WorkerPolicy::load(worker, role, map(settings))?;
+                about.insert(role.into(), policy.info().about.clone());
                 let p = policy.info().chunk_len;
                 if p < self.config.gate.chunk {
                     return Err(RunnerError::Order(format!(
@@ -473,6 +500,13 @@ impl RunDir {
                     LIBERO_ACTION_DIM,
                     Duration::from_secs_f64(self.config.workers.timeout_s),
                 )?;
+                about.insert(
+                    role.into(),
+                    serde_json::json!({
+                        "openpi_server": t.url,
+                        "metadata": aegis_bridge::wire::to_json(policy.metadata()),
+                    }),
+                );
                 Ok(Box::new(policy))
             }
             PolicyBackend::Embedded => unreachable!("handled above"),

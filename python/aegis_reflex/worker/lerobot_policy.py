@@ -20,6 +20,7 @@ import hashlib
 import inspect
 import logging
 import os
+import platform
 import sys
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,22 @@ def _sha256_file(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def _torch_stack(torch: Any, device: str) -> dict[str, Any]:
+    """torch's version and, on a GPU, the CUDA version and the device's name and
+    memory: what a published number must be traceable to."""
+    out: dict[str, Any] = {"torch": str(torch.__version__)}
+    if device.startswith("cuda") and torch.cuda.is_available():
+        props = torch.cuda.get_device_properties(torch.device(device))
+        out.update(
+            cuda=str(torch.version.cuda),
+            device_name=str(props.name),
+            device_memory_gib=round(props.total_memory / 2**30, 1),
+        )
+    elif device == "cpu":
+        out["device_name"] = platform.processor() or platform.machine()
+    return out
 
 
 def _resolve_dir(path: str) -> Path:
@@ -104,6 +121,7 @@ class LeRobotPolicy:
         self.random_weights = random_weights
         self._dir = _resolve_dir(path)
         self._lerobot_version = str(getattr(lerobot, "__version__", "unknown"))
+        self._stack = _torch_stack(torch, device)
 
         config = PreTrainedConfig.from_pretrained(str(self._dir))
         config.device = device
@@ -216,6 +234,7 @@ class LeRobotPolicy:
                 "lerobot": self._lerobot_version,
                 "policy_type": str(self.config.type),
                 "device": self.device,
+                **self._stack,
             },
         }
 

@@ -150,27 +150,6 @@ impl Labeller {
         });
     }
 
-    /// Keeps labels off a straight line from `a` to `b`.
-    pub(super) fn line<DB: DrawingBackend>(
-        &mut self,
-        chart: &ChartContext<'_, DB, Cartesian>,
-        a: (f64, f64),
-        b: (f64, f64),
-    ) {
-        let (a, b) = (Self::px(chart, a), Self::px(chart, b));
-        let n = (a.0 - b.0).abs().max((a.1 - b.1).abs()) / 3 + 1;
-        for i in 0..=n {
-            let x = a.0 + (b.0 - a.0) * i / n;
-            let y = a.1 + (b.1 - a.1) * i / n;
-            self.taken.push(Rect {
-                l: x - 2,
-                t: y - 2,
-                r: x + 3,
-                b: y + 3,
-            });
-        }
-    }
-
     /// Draws `text` by the point `p` (a marker of radius `r` pixels, with
     /// `bar` its error bar when it has one) at the first of `sides` where it
     /// overlaps nothing reserved or placed and stays inside the plot, moving

@@ -151,6 +151,9 @@ pub(super) fn run_owed(
     } else {
         Some(run.backends(0)?)
     };
+    if let Some(b) = &first {
+        record_stack(run, plan.phase, &b.stack, progress)?;
+    }
     let lanes = match &first {
         Some(b) => lockstep_lanes(b, opts, progress),
         None => 1,
@@ -209,6 +212,7 @@ pub(super) fn run_owed(
             worker: None,
             costs,
             notes: Vec::new(),
+            stack: serde_json::Map::new(),
         };
         Ok((backends, BTreeMap::new(), memo, Some(lane)))
     };
@@ -394,6 +398,47 @@ fn lockstep_lanes(first: &Backends, opts: &RunOptions, progress: &dyn Progress) 
         (Some(n), true) => n.max(1),
         (None, true) => first.actors.weak.batch_hint().max(1),
     }
+}
+
+/// Keeps what the worker's world and policies reported about themselves
+/// (versions, devices) in `run.json`'s `stack`, per phase, so that a published
+/// number can be traced to the stack that produced it. A resumed phase whose
+/// stack differs from the one recorded (a library upgraded mid-run) is said
+/// out loud, and the earlier record is kept in `stack_superseded`.
+fn record_stack(
+    run: &RunDir,
+    phase: &str,
+    stack: &serde_json::Map<String, Value>,
+    progress: &dyn Progress,
+) -> Result<()> {
+    if stack.is_empty() {
+        return Ok(());
+    }
+    let path = run.root.join("run.json");
+    let mut v = read_json(&path)?;
+    let now = Value::Object(stack.clone());
+    let before = v["stack"][phase].clone();
+    if before == now {
+        return Ok(());
+    }
+    if !before.is_null() {
+        progress.note(&format!(
+            "{phase}: the workers report another stack than this phase's earlier episodes ran on \
+             ({}: `stack`); the earlier record is kept in `stack_superseded`",
+            path.display()
+        ));
+        let mut old = v["stack_superseded"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default();
+        old.push(json!({"phase": phase, "stack": before}));
+        v["stack_superseded"] = Value::Array(old);
+    }
+    if !v["stack"].is_object() {
+        v["stack"] = json!({});
+    }
+    v["stack"][phase] = now;
+    write_json(&path, &v)
 }
 
 /// Adds this invocation's lockstep record (lanes per runner thread, batched
