@@ -218,7 +218,8 @@ pub fn run(command: WorldCommand) -> Result<()> {
                 }
             };
             if let Some(path) = &render {
-                let bytes = render::gif(&frames, 5)?;
+                let keyed = render::with_key(&frames, aegis_report::figure_font())?;
+                let bytes = render::gif(&keyed, 5)?;
                 aegis_fs::write_atomic(path, &bytes)
                     .with_context(|| format!("writing {}", path.display()))?;
                 eprintln!("wrote {} ({} frames)", path.display(), frames.len());

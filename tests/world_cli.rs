@@ -37,7 +37,10 @@ fn rollout_renders_a_gif_with_one_frame_per_step_and_prints_json() {
     let (w, h) = (decoder.width(), decoder.height());
     assert_eq!(
         (w as u32, h as u32),
-        (aegis_world::render::WIDTH, aegis_world::render::HEIGHT)
+        (
+            aegis_world::render::WIDTH,
+            aegis_world::render::HEIGHT + aegis_world::render::KEY_HEIGHT
+        )
     );
     let mut frames = 0;
     let mut first = None;
@@ -54,6 +57,32 @@ fn rollout_renders_a_gif_with_one_frame_per_step_and_prints_json() {
     let px = first.unwrap();
     let at = |x: usize, y: usize| &px[4 * (y * w as usize + x)..4 * (y * w as usize + x) + 3];
     assert_eq!(at(20, 15), &[206, 172, 126]);
+    // The key below the scene: light labels on the floor's colour (anti-aliased
+    // text maps onto the palette's light colours), and the four swatches'
+    // colours (gold ring, blue and orange gripper, green bar).
+    let light = |p: &[u8]| p.iter().all(|&c| c >= 180);
+    let key_top = aegis_world::render::HEIGHT as usize;
+    let key: Vec<&[u8]> = (key_top..h as usize)
+        .flat_map(|y| (0..w as usize).map(move |x| (x, y)))
+        .map(|(x, y)| at(x, y))
+        .collect();
+    assert!(key.iter().any(|p| light(p)), "the key has no text");
+    for colour in [
+        [255u8, 210, 0],
+        [40, 112, 224],
+        [242, 140, 28],
+        [120, 200, 120],
+    ] {
+        assert!(
+            key.iter().any(|p| *p == colour),
+            "the key has no pixel of {colour:?}"
+        );
+    }
+    // Text fills most columns of the key's label area.
+    let inked = (30..w as usize)
+        .filter(|&x| (key_top..h as usize).any(|y| at(x, y) != [58, 58, 64]))
+        .count();
+    assert!(inked > 100, "only {inked} columns of the key carry text");
 }
 
 #[test]

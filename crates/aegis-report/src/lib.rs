@@ -24,7 +24,7 @@ mod html;
 mod table;
 mod tables;
 
-pub use figures::{write_figures, Figure, Skipped};
+pub use figures::{figure_font, write_figures, Figure, Skipped};
 pub use html::write_report;
 pub use table::Table;
 pub use tables::{build_tables, write_tables};

@@ -21,6 +21,9 @@ pub const WIDTH: u32 = (2.0 * TABLE_HALF[0] * SCALE) as u32 + 2 * MARGIN as u32;
 /// Frame height, pixels (including the progress bar).
 pub const HEIGHT: u32 = (2.0 * TABLE_HALF[1] * SCALE) as u32 + 2 * MARGIN as u32 + 6;
 
+/// Height of the key [`with_key`] adds below each frame, pixels.
+pub const KEY_HEIGHT: u32 = 52;
+
 /// Who controls the gripper in a frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Controller {
@@ -225,6 +228,81 @@ pub fn frame(
         height: HEIGHT,
         rgb,
     })
+}
+
+/// The frames with a key below each: what the gold ring, the two gripper
+/// colours and the green bar mean, so that a GIF explains itself. `font` is a
+/// TrueType font's bytes (the binary passes the report's figure font; this
+/// crate embeds none); it is registered with plotters as `aegis-key`.
+pub fn with_key(frames: &[Frame], font: &'static [u8]) -> Result<Vec<Frame>, WorldError> {
+    plotters::style::register_font("aegis-key", plotters::style::FontStyle::Normal, font)
+        .map_err(|_| err("the key's font does not load"))?;
+    let mut key = vec![0u8; (WIDTH * KEY_HEIGHT * 3) as usize];
+    {
+        let area = BitMapBackend::with_buffer(&mut key, (WIDTH, KEY_HEIGHT)).into_drawing_area();
+        area.fill(&FLOOR).map_err(err)?;
+        let text = ("aegis-key", 10).into_font().color(&WHITE);
+        let rows = [
+            "target bowl (drawn larger when lifted)",
+            "gripper under the primary (weak) policy",
+            "gripper under the backup (strong) policy",
+            "time elapsed in the episode",
+        ];
+        for (i, label) in rows.iter().enumerate() {
+            let y = 2 + 12 * i as i32;
+            let (cx, cy) = (MARGIN + 4, y + 6);
+            match i {
+                0 => {
+                    area.draw(&Circle::new((cx, cy), 5, BOWL.filled()))
+                        .map_err(err)?;
+                    area.draw(&Circle::new(
+                        (cx, cy),
+                        5,
+                        ShapeStyle::from(&TARGET_RING).stroke_width(2),
+                    ))
+                    .map_err(err)?;
+                }
+                1 | 2 => {
+                    let c = if i == 1 { PRIMARY } else { BACKUP };
+                    for dx in [-3, 3] {
+                        area.draw(&Rectangle::new(
+                            [(cx + dx - 1, cy - 4), (cx + dx + 1, cy + 4)],
+                            c.filled(),
+                        ))
+                        .map_err(err)?;
+                    }
+                }
+                _ => {
+                    area.draw(&Rectangle::new(
+                        [(cx - 5, cy - 2), (cx + 5, cy + 2)],
+                        PROGRESS.filled(),
+                    ))
+                    .map_err(err)?;
+                }
+            }
+            area.draw(&Text::new(*label, (MARGIN + 14, y), text.clone()))
+                .map_err(err)?;
+        }
+        area.present().map_err(err)?;
+    }
+    frames
+        .iter()
+        .map(|f| {
+            if f.width != WIDTH {
+                return Err(WorldError::Config(format!(
+                    "a key fits frames {WIDTH} px wide, not {}",
+                    f.width
+                )));
+            }
+            let mut rgb = f.rgb.clone();
+            rgb.extend_from_slice(&key);
+            Ok(Frame {
+                width: f.width,
+                height: f.height + KEY_HEIGHT,
+                rgb,
+            })
+        })
+        .collect()
 }
 
 fn nearest(rgb: [u8; 3]) -> u8 {

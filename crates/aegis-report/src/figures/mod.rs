@@ -18,6 +18,13 @@ mod alpha_sweep;
 mod auroc_fraction;
 mod cost_wedge;
 mod font;
+
+/// The font the figures draw with (the embedded DejaVu Sans, its glyph origins
+/// pinned for plotters' bitmap text), for other drawings that want the same
+/// letters, such as the rollout GIF's key.
+pub fn figure_font() -> &'static [u8] {
+    font::figure_font()
+}
 mod forest;
 mod labels;
 mod layout;
