@@ -296,24 +296,27 @@ fn print_headline(s: &Summary, out: &mut dyn std::io::Write) -> std::io::Result<
             match (budget.matched, &budget.note) {
                 (false, Some(note)) => format!("  (not budget-matched: {note})"),
                 (false, None) => format!(
-                    "  NOT BUDGET-MATCHED (strong-step ratio {} on the A-failing pool)",
+                    "  NOT BUDGET-MATCHED (strong-step ratio {} on the A-failing pool, {} over all cells)",
                     budget
                         .ratio_a_fail
+                        .map_or("undefined".into(), |r| format!("{r:.3}")),
+                    budget
+                        .ratio_all
                         .map_or("undefined".into(), |r| format!("{r:.3}"))
                 ),
                 _ => String::new(),
             }
         )?;
-        if c.name == "B>A" && s.net_benefit.tested {
-            let n = &s.net_benefit;
+        if c.name == "B>A" && s.paper_sign_test.tested {
+            let t = &s.paper_sign_test;
             writeln!(
-            out,
-                "       net benefit over all cells: recovered {} : disrupted {}  p = {:.3e}  BH p = {:.3e}  won = {}",
-                or_null(n.recovered),
-                or_null(n.disrupted),
-                n.p.unwrap_or(f64::NAN),
-                n.p_bh.unwrap_or(f64::NAN),
-                n.won
+                out,
+                "       (B>A is the net benefit over all {} cells; the paper's sign test on the {} A-failing cells, \
+                 which cannot fail, gives {} recoveries, p = {:.3e})",
+                c.n_pairs,
+                t.n_pairs,
+                or_null(t.recovered),
+                t.p.unwrap_or(f64::NAN)
             )?;
         }
     }

@@ -75,7 +75,7 @@ fn analyze_writes_the_documented_summary_and_tables() {
         "kill",
         "robustness",
         "budget",
-        "net_benefit",
+        "paper_sign_test",
     ] {
         assert!(s.get(key).is_some(), "summary.json lacks {key}");
     }
@@ -161,15 +161,23 @@ fn analyze_writes_the_documented_summary_and_tables() {
         // The example's cell table has no unspent columns: unknown, not zero.
         assert_eq!(a["all"]["unspent"]["success"], Value::Null, "{arm}");
     }
-    let net = &s["net_benefit"];
-    for key in ["recovered", "disrupted", "p", "mid_p", "p_bh", "won"] {
-        assert!(net.get(key).is_some(), "net_benefit lacks {key}");
-    }
+    // B>A is the net benefit over all cells: B's recoveries against its disruptions.
+    let net = &s["primary"][0];
+    assert_eq!(net["name"], "B>A");
+    assert_eq!(net["test"], "mcnemar");
     assert_eq!(
-        net["recovered"], s["arms"]["B"]["recovered"],
+        net["b_wins"], s["arms"]["B"]["recovered"],
         "every A-failure B recovers is a recovered cell"
     );
-    assert_eq!(net["disrupted"], s["arms"]["B"]["disrupted"]);
+    assert_eq!(net["other_wins"], s["arms"]["B"]["disrupted"]);
+    assert_eq!(net["n_pairs"], s["n_cells"]);
+    // The paper's sign test beside it, on A's failing pool.
+    let paper = &s["paper_sign_test"];
+    for key in ["recovered", "n_pairs", "p", "mid_p", "test", "tested"] {
+        assert!(paper.get(key).is_some(), "paper_sign_test lacks {key}");
+    }
+    assert_eq!(paper["recovered"], s["arms"]["B"]["recovered"]);
+    assert_eq!(paper["test"], "binomial");
     assert_eq!(s["robustness"]["unaligned_cells"], 0);
     for st in ["easy", "medium", "hard"] {
         for key in ["n_a_fail", "primary", "floor_met"] {
@@ -486,15 +494,22 @@ fn budget_parity_is_measured_shown_and_its_tolerance_set() {
     let read = |name: &str| std::fs::read_to_string(d.join("o").join(name)).unwrap();
     let confirm = read("confirm-rtr.md");
     assert!(
-        confirm.contains("not budget-matched (ratio 0.900)"),
+        confirm.contains("not budget-matched (ratio 0.900 A-failing, 0.900 all cells)"),
         "{confirm}"
     );
     assert!(
         confirm.contains("not budget-matched (weak-only floor)"),
         "{confirm}"
     );
-    assert!(confirm.contains("matched (ratio 1.000)"), "{confirm}");
-    assert!(confirm.contains("net benefit B vs A"), "{confirm}");
+    assert!(
+        confirm.contains("matched (ratio 1.000 A-failing, 1.000 all cells)"),
+        "{confirm}"
+    );
+    assert!(
+        confirm.contains("B>A (net benefit, all 30 cells)"),
+        "{confirm}"
+    );
+    assert!(confirm.contains("B>A as the paper tests it"), "{confirm}");
     let budget = read("budget.csv");
     assert!(
         budget
@@ -507,11 +522,11 @@ fn budget_parity_is_measured_shown_and_its_tolerance_set() {
     let report = read("report.md");
     assert!(
         report.lines().any(|l| l.starts_with("| B>C |")
-            && l.contains("not budget-matched (its strong steps are 0.900 of B's")),
+            && l.contains("not budget-matched (its strong steps are 0.900 of B's on the A-failing pool and 0.900 over all cells")),
         "{report}"
     );
     assert!(
-        report.contains("net benefit B vs A (all 30 cells)"),
+        report.contains("B>A (net benefit, all 30 cells)"),
         "{report}"
     );
 

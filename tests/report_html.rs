@@ -88,9 +88,10 @@ fn every_figure_is_embedded_as_png_and_svg() {
             "table {table} missing"
         );
     }
-    // B>A is labelled for what it is, and the net benefit stands beside it.
+    // B>A is labelled for what it is (the net benefit), and the paper's sign test stands beside it.
     assert!(html.contains("not budget-matched (weak-only floor)"));
-    assert!(html.contains("net benefit B vs A (all"));
+    assert!(html.contains("B&gt;A (net benefit, all"));
+    assert!(html.contains("B&gt;A as the paper tests it"));
     // What was run comes first, then the verdict table and the terms.
     let (setup, verdict, terms) = (
         html.find("<h2>Setup</h2>").unwrap(),

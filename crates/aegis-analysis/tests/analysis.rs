@@ -87,12 +87,21 @@ fn counts_rtr_and_the_primary_family() {
     assert_eq!(b.net, 22);
     assert_eq!(s.arms["C"].recovered, 11);
 
+    // B>A is the net benefit over all 60 cells: 24 recovered against 2 disrupted.
     let ba = contrast(&s, "B>A");
     assert_eq!(
-        (ba.test, ba.b_wins, ba.other_wins),
-        (ContrastTest::Binomial, Some(24), Some(0))
+        (ba.test, ba.b_wins, ba.other_wins, ba.n_pairs),
+        (ContrastTest::Mcnemar, Some(24), Some(2), 60)
     );
-    let p = ba.p;
+    assert_eq!(ba.p, mcnemar_greater(24, 2).p);
+    assert!((ba.diff.unwrap() - 22.0 / 60.0).abs() < 1e-12);
+    // The paper's sign test on the 40 A-failing cells, beside the family.
+    let paper = &s.paper_sign_test;
+    assert_eq!(
+        (paper.test, paper.recovered, paper.n_pairs),
+        (ContrastTest::Binomial, Some(24), 40)
+    );
+    let p = paper.p.unwrap();
     assert!((p - 0.5f64.powi(24)).abs() < 1e-12 * p, "{p}");
     // B vs C on the A-failing pool: B-only = 6..24 (18) minus none; C-only = 30..35 (5).
     let bc = contrast(&s, "B>C");
@@ -114,7 +123,8 @@ fn counts_rtr_and_the_primary_family() {
         let [lo, hi] = c.ci.unwrap();
         let diff = c.diff.unwrap();
         assert!(lo <= diff && diff <= hi, "{n}: {lo} {diff} {hi}");
-        assert_eq!(c.won, want < 0.05 && lo > 0.0);
+        // The exact test alone decides.
+        assert_eq!(c.won, want < 0.05);
     }
     assert!(contrast(&s, "B>C").won);
 }
@@ -447,12 +457,8 @@ fn k2_fires_when_the_gain_is_a_difficulty_thermometer() {
     assert!(helm.p > 0.5 && helm.p_other_greater < 0.5);
     let two = helm.p_two_sided;
     assert!((two - 2.0 * helm.p_other_greater).abs() < 1e-12);
-    // BH runs over helm and the net benefit (B recovers 25 cells, disrupts none).
-    let net = &s.net_benefit;
-    assert_eq!((net.recovered, net.disrupted), (Some(25), Some(0)));
-    let adjusted = benjamini_hochberg(&[helm.p, net.p.unwrap()]);
-    assert_eq!(helm.p_bh, adjusted[0]);
-    assert_eq!(net.p_bh, Some(adjusted[1]));
+    // BH runs over the secondary contrasts present: helm alone here.
+    assert_eq!(helm.p_bh, benjamini_hochberg(&[helm.p])[0]);
 }
 
 #[test]
@@ -539,7 +545,11 @@ fn k2_triggers_at_the_floor_with_no_gain_over_c_and_d() {
     let k2 = &s.kill.k2;
     assert_eq!(k2.triggered, Some(true), "{}", k2.why);
     assert_eq!(k2.stratification, Some(Stratification::DoesNotSurvive));
-    assert!(k2.why.contains("B>C hard: no gain"));
+    assert!(
+        k2.why.contains("B>C hard 10:10 Holm p 1.000: not won"),
+        "{}",
+        k2.why
+    );
 }
 
 /// An inverted probe (failures score low) has an early-window DeLong CI wholly
@@ -640,14 +650,143 @@ fn unaligned_cells_are_counted_and_labelled() {
 }
 
 #[test]
-fn net_benefit_is_untested_without_b() {
+fn the_paper_sign_test_and_b_over_a_are_untested_without_b() {
     let cells: Vec<Cell> = (0..6)
         .flat_map(|i| [cell("t", i, Arm::A, i < 2), cell("t", i, Arm::C, true)])
         .collect();
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
-    assert!(!s.net_benefit.tested);
-    assert!(!s.net_benefit.won);
-    assert_eq!(s.net_benefit.p, None);
+    assert!(!s.paper_sign_test.tested);
+    assert_eq!(s.paper_sign_test.p, None);
+    let ba = contrast(&s, "B>A");
+    assert!(!ba.tested && !ba.won);
+}
+
+/// A B that recovers 6 of A's failures and disrupts 60 of A's successes wins
+/// nothing against A: the primary B>A is the net benefit over all cells. The
+/// paper's sign test on A's failing pool, which cannot fail, still "passes"
+/// (6 recoveries, p = 2⁻⁶), and it is reported outside the family.
+#[test]
+fn a_b_that_disrupts_more_than_it_recovers_wins_nothing_against_a() {
+    let mut cells = Vec::new();
+    for i in 0..200i64 {
+        let a = i >= 100; // A fails on 0..100, succeeds on 100..200
+        let b = if a { i >= 160 } else { i < 6 }; // disrupts 100..160, recovers 0..6
+        cells.push(cell("t", i, Arm::A, a));
+        cells.push(cell("t", i, Arm::B, b));
+        cells.push(cell("t", i, Arm::C, a));
+        cells.push(cell("t", i, Arm::D, a));
+    }
+    let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
+    let ba = contrast(&s, "B>A");
+    assert_eq!(
+        (ba.b_wins, ba.other_wins, ba.n_pairs),
+        (Some(6), Some(60), 200)
+    );
+    assert!(ba.p > 0.999, "{}", ba.p);
+    assert!(!ba.won);
+    assert!(ba.diff.unwrap() < 0.0);
+    let paper = &s.paper_sign_test;
+    assert_eq!((paper.recovered, paper.n_pairs), (Some(6), 100));
+    assert!((paper.p.unwrap() - 0.5f64.powi(6)).abs() < 1e-12);
+}
+
+/// "Won" is the exact test's verdict alone: at 18:8 (one-sided exact p =
+/// 0.038, and Holm keeps it, since B>A and B>D are far smaller here) the
+/// verdict is the same for all 30 bootstrap seeds, although the interval's
+/// lower end moves with the seed (it sits near 0 at 18:8).
+#[test]
+fn won_does_not_depend_on_the_bootstrap_seed() {
+    let mut cells = Vec::new();
+    for i in 0..60i64 {
+        // A fails everywhere; B and A never disagree otherwise.
+        cells.push(cell("t", i, Arm::A, false));
+        let b = i < 18 || (26..40).contains(&i);
+        let c = (18..26).contains(&i) || (26..40).contains(&i);
+        cells.push(cell("t", i, Arm::B, b));
+        cells.push(cell("t", i, Arm::C, c));
+        cells.push(cell("t", i, Arm::D, false));
+    }
+    let table = CellTable::new(cells).unwrap();
+    let mut verdicts = std::collections::BTreeSet::new();
+    let mut lows = std::collections::BTreeSet::new();
+    for seed in 0..30 {
+        let cfg = AnalysisConfig {
+            seed,
+            boot: 400,
+            ..small_boot()
+        };
+        let s = analyze(&table, &cfg).unwrap();
+        let bc = contrast(&s, "B>C");
+        assert_eq!((bc.b_wins, bc.other_wins), (Some(18), Some(8)));
+        verdicts.insert(bc.won);
+        lows.insert(bc.ci.unwrap()[0].to_bits());
+        assert_eq!(bc.won, bc.p_holm < cfg.fwer);
+    }
+    assert_eq!(
+        verdicts.len(),
+        1,
+        "the verdict moved with the bootstrap seed"
+    );
+    assert!(lows.len() > 1, "the interval should move with the seed");
+}
+
+/// K2 is not defeated by noise: a stratum at 11:10 for B>C (p ≈ 0.5) meets the
+/// floor but does not keep the gain alive while B>C and B>D are both lost.
+#[test]
+fn an_eleven_to_ten_stratum_does_not_keep_the_gain_alive() {
+    let mut cells = Vec::new();
+    for i in 0..60i64 {
+        let mut push = |arm, ok| {
+            let mut c = cell("t", i, arm, ok);
+            c.stratum = Some(Stratum::Medium);
+            cells.push(c);
+        };
+        push(Arm::A, false);
+        // B wins 11, C wins 10, D wins 10, on disjoint cells.
+        push(Arm::B, i < 11);
+        push(Arm::C, (11..21).contains(&i));
+        push(Arm::D, (21..31).contains(&i));
+    }
+    let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
+    let bc = &s.strata["medium"].primary[1];
+    assert_eq!(
+        (bc.name.as_str(), bc.b_wins, bc.other_wins),
+        ("B>C", 11, 10)
+    );
+    assert!(bc.floor_met && bc.diff.unwrap() > 0.0);
+    assert!(!contrast(&s, "B>C").won && !contrast(&s, "B>D").won);
+    assert_eq!(
+        s.kill.k2.stratification,
+        Some(Stratification::DoesNotSurvive),
+        "{}",
+        s.kill.k2.why
+    );
+    assert_eq!(s.kill.k2.triggered, Some(true), "{}", s.kill.k2.why);
+}
+
+/// The budget label reads both pools: C spends B's strong steps on A's
+/// failures (ratio 1.0) but 0.8 of them over all cells, which is not matched.
+#[test]
+fn a_ratio_off_over_all_cells_is_not_budget_matched() {
+    let mut cells = Vec::new();
+    for i in 0..100i64 {
+        let a = i >= 50;
+        cells.push(cell("t", i, Arm::A, a));
+        let mut b = cell("t", i, Arm::B, i < 20 || a);
+        b.strong_steps = Some(30);
+        cells.push(b);
+        let mut c = cell("t", i, Arm::C, i < 10 || a);
+        // 30 on the A-failing half; on A's successes 18 where B spends 30.
+        c.strong_steps = Some(if a { 18 } else { 30 });
+        cells.push(c);
+        cells.push(cell("t", i, Arm::D, a));
+    }
+    let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
+    let bc = contrast(&s, "B>C");
+    assert_eq!(bc.budget.ratio_a_fail, Some(1.0));
+    assert!((bc.budget.ratio_all.unwrap() - 0.8).abs() < 1e-12);
+    assert!(!bc.budget.matched);
+    assert!(!s.budget.arms["C"].matched);
 }
 
 /// C spends 27 strong steps where B spends 30 (ratio 0.9), D spends B's 30.

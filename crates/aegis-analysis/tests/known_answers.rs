@@ -11,7 +11,7 @@
 //! - Newcombe: `confint_proportions_2indep(k1, n1, k2, n2, method="newcomb", compare="diff")`.
 //! - AUROC: `sklearn.metrics.roc_auc_score`; DeLong variance: `confidenceinterval.roc_auc_score(…,
 //!   method="delong")` (float32 inside, so compared at 1e-9); DeLong CI: MLstatkit's (float64, clipped).
-//! - The net benefit of `analyze` on a known table: `binomtest` as above, with
+//! - B>A (the net benefit) of `analyze` on a known table: `binomtest` as above, with
 //!   the generating snippet and the values inline beside the test.
 
 use aegis_analysis::stats::*;
@@ -211,7 +211,7 @@ fn table_cell(seed: i64, arm: Arm, success: bool) -> Cell {
     }
 }
 
-/// The net benefit against scipy 1.17.1 (`pip install scipy`):
+/// B>A, the net benefit, against scipy 1.17.1 (`pip install scipy`):
 ///
 /// ```python
 /// from scipy.stats import binomtest, binom
@@ -220,9 +220,10 @@ fn table_cell(seed: i64, arm: Arm, success: bool) -> Cell {
 /// ```
 ///
 /// on 120 cells: A fails on 60, of which B recovers 37; A succeeds on 60, of
-/// which B disrupts 21.
+/// which B disrupts 21. The paper's sign test on the 60 A-failing cells:
+/// `binomtest(37, 37, 0.5, alternative="greater").pvalue` = 0.5³⁷.
 #[test]
-fn net_benefit_is_the_exact_mcnemar_of_recovered_against_disrupted() {
+fn b_over_a_is_the_exact_mcnemar_of_recovered_against_disrupted() {
     let cells: Vec<Cell> = (0..120i64)
         .flat_map(|i| {
             let a = i >= 60;
@@ -235,18 +236,19 @@ fn net_benefit_is_the_exact_mcnemar_of_recovered_against_disrupted() {
         ..AnalysisConfig::default()
     };
     let s = analyze(&CellTable::new(cells).unwrap(), &cfg).unwrap();
-    let n = &s.net_benefit;
+    let n = &s.primary[0];
+    assert_eq!(n.name, "B>A");
     assert_eq!(
-        (n.recovered, n.disrupted, n.n_cells),
+        (n.b_wins, n.other_wins, n.n_pairs),
         (Some(37), Some(21), 120)
     );
     let (p, mid_p) = (0.023970162035833492, 0.01817158997852695);
-    assert!((n.p.unwrap() - p).abs() < 1e-12 * p, "{n:?}");
-    assert!((n.mid_p.unwrap() - mid_p).abs() < 1e-12 * mid_p, "{n:?}");
-    // Alone in the secondary family (no helm, no second_strong): BH leaves p.
-    assert_eq!(n.p_bh, n.p);
-    assert!(n.won);
-    // B>A on A's failing pool is the sign test on the 37 recoveries.
-    assert_eq!(s.primary[0].name, "B>A");
-    assert_eq!(s.primary[0].b_wins, Some(37));
+    assert!((n.p - p).abs() < 1e-12 * p, "{n:?}");
+    assert!((n.mid_p - mid_p).abs() < 1e-12 * mid_p, "{n:?}");
+    // C and D are absent: they enter Holm with p = 1, so B>A's Holm p is 3p.
+    assert!((n.p_holm - 3.0 * p).abs() < 1e-12);
+    assert!(!n.won);
+    let paper = &s.paper_sign_test;
+    assert_eq!((paper.recovered, paper.n_pairs), (Some(37), 60));
+    assert!((paper.p.unwrap() - 0.5f64.powi(37)).abs() < 1e-24);
 }

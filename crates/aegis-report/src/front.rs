@@ -110,7 +110,7 @@ pub(crate) fn glossary() -> Vec<(&'static str, String)> {
         ("RTR", "recovered-task rate: Pr[arm succeeds | A fails on that (task, seed)], on the A-failing pool."),
         ("A-failing pool", "the cells (task, seed) where A failed; RTR and the primary family are computed on it."),
         ("duty cycle", "the share of executed steps run by the strong policy."),
-        ("budget-matched", "a control whose strong steps over B's on the A-failing pool lie in the pre-registered parity tolerance; measured, not assumed (budget table)."),
+        ("budget-matched", "a control whose strong steps over B's, on the A-failing pool and over all cells, both lie in the pre-registered parity tolerance; measured, not assumed (budget table)."),
         ("compute units", "per chunk, the policies' parameter counts in billions by default (weak 0.45, strong 4.14; a probe read is free)."),
     ] {
         out.push((term, meaning.to_string()));
@@ -156,33 +156,24 @@ pub(crate) fn verdict_table(s: &Summary) -> Table {
             verdict.push_str(&match &c.budget.note {
                 Some(note) => format!(" (not budget-matched by design: {note})"),
                 None => format!(
-                    ", not budget-matched (its strong steps are {} of B's on the A-failing pool)",
-                    c.budget
-                        .ratio_a_fail
-                        .map_or("an undefined fraction".into(), |r| format!("{r:.3}"))
+                    ", not budget-matched (its strong steps are {})",
+                    budget_ratios(&c.budget)
                 ),
             });
         }
-        rows.push(vec![c.name.clone(), counts, sci(c.p_holm), diff, verdict]);
-    }
-    let n = &s.net_benefit;
-    if n.tested {
-        rows.push(vec![
-            format!("net benefit B vs A (all {} cells)", n.n_cells),
-            match (n.recovered, n.disrupted) {
-                (Some(r), Some(d)) => format!("{r}:{d}"),
-                _ => "—".into(),
-            },
-            n.p_bh.map_or("—".into(), |p| format!("{} (BH)", sci(p))),
-            "—".into(),
-            if n.won { "won" } else { "not won" }.into(),
-        ]);
+        let name = if c.name == "B>A" {
+            format!("B>A (net benefit, all {} cells)", c.n_pairs)
+        } else {
+            c.name.clone()
+        };
+        rows.push(vec![name, counts, sci(c.p_holm), diff, verdict]);
     }
     Table {
         name: "verdict".into(),
-        caption: "The primary family (Holm) and the net benefit (BH): B's wins against the other arm's on the \
-                  A-failing pool (for the net benefit: cells B recovered against cells B disrupted, over all cells), \
-                  the adjusted p, and B's RTR minus the other's with its paired-bootstrap 95% CI"
+        caption: "The primary family (Holm): B's wins against the other arm's on the A-failing pool (for B>A, \
+                  its net benefit: cells B recovered against cells B disrupted, over all cells), the adjusted p, \
+                  and B's RTR minus the other's (for B>A, B's success rate minus A's) with its paired-bootstrap 95% CI; \
+                  won = the Holm p below the family's level, the test alone"
             .into(),
         columns: ["contrast", "wins:losses", "Holm p", "RTR difference [95% CI]", "verdict"]
             .map(String::from)
@@ -233,15 +224,7 @@ fn k2_rests_on_unmatched(
     }
     let names: Vec<String> = won
         .iter()
-        .map(|c| {
-            format!(
-                "{} (strong steps {} of B's on the A-failing pool)",
-                c.name,
-                c.budget
-                    .ratio_a_fail
-                    .map_or("an undefined fraction".into(), |r| format!("{r:.3}"))
-            )
-        })
+        .map(|c| format!("{} (strong steps {})", c.name, budget_ratios(&c.budget)))
         .collect();
     Some(format!(
         "it is not triggered only because {} was won, and that contrast is not budget-matched",
@@ -270,10 +253,8 @@ pub(crate) fn verdict_notes(s: &Summary) -> Vec<String> {
             "at the same budget".to_string()
         } else {
             format!(
-                "at a budget that is not matched (its strong steps are {} of B's)",
-                c.budget
-                    .ratio_a_fail
-                    .map_or("an undefined fraction".into(), |r| format!("{r:.3}"))
+                "at a budget that is not matched (its strong steps are {})",
+                budget_ratios(&c.budget)
             )
         };
         out.push(if b <= o {
@@ -510,4 +491,15 @@ mod tests {
         }
         assert!(terms["K4"].contains("prior-art"), "{}", terms["K4"]);
     }
+}
+
+/// "0.812 of B's on the A-failing pool and 0.904 over all cells": the two
+/// strong-step ratios a contrast's budget label is decided from.
+pub(crate) fn budget_ratios(b: &aegis_analysis::summary::ContrastBudget) -> String {
+    let r = |v: Option<f64>| v.map_or("an undefined fraction".into(), |r| format!("{r:.3}"));
+    format!(
+        "{} of B's on the A-failing pool and {} over all cells",
+        r(b.ratio_a_fail),
+        r(b.ratio_all)
+    )
 }

@@ -4,7 +4,7 @@ use std::path::Path;
 
 use aegis_analysis::summary::{
     ArmBudget, Bounds, BudgetSums, ContrastBudget, ContrastTest, Kill, KillCriterion,
-    MarginalInterval, NetBenefit, PrimaryContrast, SecondaryContrast,
+    MarginalInterval, PaperSignTest, PrimaryContrast, SecondaryContrast,
 };
 use aegis_analysis::Summary;
 
@@ -63,22 +63,34 @@ pub(crate) fn kill_criteria(k: &Kill) -> [(&'static str, &KillCriterion); 4] {
 
 /// Whether a contrast (or an arm against B) is budget-matched, in words,
 /// from the `matched`, `note` and `ratio_a_fail` of its `budget` entry.
-pub(crate) fn budget_label(matched: bool, note: Option<&str>, ratio_a_fail: Option<f64>) -> String {
+/// The budget label from both ratios it is decided from: the A-failing pool's
+/// and all cells'.
+pub(crate) fn budget_label(
+    matched: bool,
+    note: Option<&str>,
+    ratio_a_fail: Option<f64>,
+    ratio_all: Option<f64>,
+) -> String {
+    let ratios = format!(
+        "ratio {} A-failing, {} all cells",
+        ratio(ratio_a_fail),
+        ratio(ratio_all)
+    );
     match (matched, note) {
-        (true, _) => format!("matched (ratio {})", ratio(ratio_a_fail)),
+        (true, _) => format!("matched ({ratios})"),
         // An arm that cannot spend B's strong steps by design (A is the
         // weak-only floor): not matched, and not a defect.
         (false, Some(note)) => format!("not budget-matched ({note})"),
-        (false, None) => format!("not budget-matched (ratio {})", ratio(ratio_a_fail)),
+        (false, None) => format!("not budget-matched ({ratios})"),
     }
 }
 
 fn contrast_budget_label(b: &ContrastBudget) -> String {
-    budget_label(b.matched, b.note.as_deref(), b.ratio_a_fail)
+    budget_label(b.matched, b.note.as_deref(), b.ratio_a_fail, b.ratio_all)
 }
 
 fn arm_budget_label(b: &ArmBudget) -> String {
-    budget_label(b.matched, b.note.as_deref(), b.ratio_a_fail)
+    budget_label(b.matched, b.note.as_deref(), b.ratio_a_fail, b.ratio_all)
 }
 
 /// One row of the confirm-rtr table: a primary (Holm) or secondary (BH) contrast.
@@ -162,23 +174,23 @@ impl ContrastRow<'_> {
     }
 }
 
-/// The net benefit's row of the confirm-rtr table: over all cells, B-recovered
-/// against B-disrupted cells (secondary family, BH).
-fn net_benefit_row(n: &NetBenefit) -> Vec<String> {
+/// The paper's B>A beside the family: the sign test of B's recoveries on A's
+/// failing pool, which cannot fail (A wins none of its own failures).
+fn paper_sign_test_row(t: &PaperSignTest) -> Vec<String> {
     vec![
         format!(
-            "net benefit B vs A (all {} cells, secondary, BH)",
-            n.n_cells
+            "B>A as the paper tests it (sign test on the {} A-failing cells; cannot fail, not in the family)",
+            t.n_pairs
         ),
-        test_name(n.test).to_string(),
-        count(n.recovered),
-        count(n.disrupted),
-        p(n.p),
-        p(n.mid_p),
-        p(n.p_bh),
+        test_name(t.test).to_string(),
+        count(t.recovered),
+        "0".into(),
+        p(t.p),
+        p(t.mid_p),
         "—".into(),
         "—".into(),
-        yes_no(n.won),
+        "—".into(),
+        "—".into(),
         "—".into(),
     ]
 }
@@ -219,7 +231,7 @@ fn budget_table(s: &Summary) -> Table {
             "Budget parity: each arm's strong steps beside B's over the cells where both ran (first draw of each), \
              on the A-failing pool and on all cells, and their ratio; planned and unspent strong steps (not run because the \
              episode ended by success, by a terminal failure, or was cut by T) as A-failing / all, — where the cell table \
-             does not record them; budget-matched = the A-failing ratio lies in the pre-registered tolerance {}",
+             does not record them; budget-matched = the A-failing and the all-cell ratios both lie in the pre-registered tolerance {}",
             interval(Some(b.tolerance), 2)
         ),
         columns: [
@@ -250,10 +262,14 @@ pub fn build_tables(s: &Summary) -> Vec<Table> {
     let columns = |names: &[&str]| names.iter().map(|n| n.to_string()).collect::<Vec<_>>();
     let mut rows: Vec<Vec<String>> = Vec::new();
     for c in &s.primary {
-        rows.push(ContrastRow::from(c).cells());
-        // The net benefit beside B>A, which cannot fail on A's failing pool.
-        if c.name == "B>A" && s.net_benefit.tested {
-            rows.push(net_benefit_row(&s.net_benefit));
+        let mut row = ContrastRow::from(c).cells();
+        if c.name == "B>A" {
+            row[0] = format!("B>A (net benefit, all {} cells)", c.n_pairs);
+        }
+        rows.push(row);
+        // The paper's B>A beside the family's, which it replaces.
+        if c.name == "B>A" && s.paper_sign_test.tested {
+            rows.push(paper_sign_test_row(&s.paper_sign_test));
         }
     }
     rows.extend(s.secondary.iter().map(|c| {
@@ -264,12 +280,15 @@ pub fn build_tables(s: &Summary) -> Vec<Table> {
     let confirm = Table {
         name: "confirm-rtr".into(),
         caption: format!(
-            "Recovered-task rate on the {} A-failing cells: one-sided exact tests (primary family Holm-adjusted, secondary BH), \
-             RTR difference B − other with a paired bootstrap 95% CI over whole cells; won = adjusted p below its level (Holm 0.05, BH 0.10) and CI > 0. \
-             The net benefit counts, over all cells, A-failures B recovered (B wins) against A-successes B disrupted (other wins); it is won on its BH p alone. \
-             budget: whether the other arm's strong steps over B's on the A-failing pool lie in the pre-registered tolerance; \
+            "Recovered-task rate on the {} A-failing cells: one-sided exact McNemar tests (primary family Holm-adjusted, secondary BH), \
+             RTR difference B − other with a paired bootstrap 95% CI over whole cells; won = adjusted p below its level (Holm {}, BH {}), \
+             decided by the test alone, with the interval beside it. \
+             B>A is B's net benefit over all cells: A-failures B recovered (B wins) against A-successes B disrupted (other wins), \
+             and its difference is B's success rate minus A's; the paper's sign test on A's failing pool follows it, outside the family, \
+             since B is A until its first fire and that test cannot fail. \
+             budget: whether the other arm's strong steps over B's, on the A-failing pool and over all cells, both lie in the pre-registered tolerance; \
              a contrast outside it is tested all the same but is not budget-matched",
-            s.n_a_fail
+            s.n_a_fail, s.settings.fwer, s.settings.fdr
         ),
         columns: columns(&["contrast", "test", "B wins", "other wins", "p", "mid-P", "adjusted p", "RTR diff", "95% CI", "won", "budget"]),
         rows,
@@ -422,7 +441,7 @@ mod tests {
         let mut s = demo();
         s.budget.arms.clear();
         s.secondary.clear();
-        s.net_benefit.tested = false;
+        s.paper_sign_test.tested = false;
         let d = &mut s.primary[2];
         assert_eq!(d.name, "B>D");
         (d.b_wins, d.other_wins, d.diff, d.ci) = (None, None, None, None);
@@ -455,40 +474,38 @@ mod tests {
     #[test]
     fn budget_labels_name_the_reason() {
         assert_eq!(
-            budget_label(true, None, Some(0.991)),
-            "matched (ratio 0.991)"
+            budget_label(true, None, Some(0.991), Some(1.01)),
+            "matched (ratio 0.991 A-failing, 1.010 all cells)"
         );
         assert_eq!(
-            budget_label(false, None, Some(0.86)),
-            "not budget-matched (ratio 0.860)"
+            budget_label(false, None, Some(0.99), Some(0.80)),
+            "not budget-matched (ratio 0.990 A-failing, 0.800 all cells)"
         );
         assert_eq!(
-            budget_label(false, None, None),
-            "not budget-matched (ratio undefined)"
+            budget_label(false, None, None, None),
+            "not budget-matched (ratio undefined A-failing, undefined all cells)"
         );
         assert_eq!(
-            budget_label(false, Some("weak-only floor"), Some(0.0)),
+            budget_label(false, Some("weak-only floor"), Some(0.0), Some(0.0)),
             "not budget-matched (weak-only floor)"
         );
     }
 
     #[test]
-    fn the_budget_table_and_the_net_benefit_row() {
+    fn the_budget_table_and_the_paper_sign_test_row() {
         let mut s = demo();
         s.primary.truncate(2);
         assert_eq!(s.primary[1].name, "B>C");
         s.secondary.clear();
-        s.net_benefit = NetBenefit {
-            disrupted: Some(21),
+        s.primary[0].n_pairs = 120;
+        s.paper_sign_test = PaperSignTest {
             mid_p: Some(0.018),
-            n_cells: 120,
+            n_pairs: 40,
             p: Some(0.024),
-            p_bh: Some(0.024),
             recovered: Some(37),
-            test: ContrastTest::Mcnemar,
+            test: ContrastTest::Binomial,
             tested: true,
             why: None,
-            won: true,
         };
         let sums = |n_cells, strong_steps, b_strong_steps, success| BudgetSums {
             b_strong_steps: Some(b_strong_steps),
@@ -521,12 +538,12 @@ mod tests {
         assert_eq!(
             names_in_order,
             [
-                "B>A",
-                "net benefit B vs A (all 120 cells, secondary, BH)",
+                "B>A (net benefit, all 120 cells)",
+                "B>A as the paper tests it (sign test on the 40 A-failing cells; cannot fail, not in the family)",
                 "B>C"
             ]
         );
-        assert_eq!(tables[0].rows[1][2..5], ["37", "21", "0.0240"]);
+        assert_eq!(tables[0].rows[1][1..5], ["binomial", "37", "0", "0.0240"]);
         let budget = &tables[2];
         assert_eq!(budget.columns.len(), budget.rows[0].len());
         assert_eq!(
@@ -545,7 +562,7 @@ mod tests {
                 "22 / 62",
                 "— / —",
                 "0 / 0",
-                "not budget-matched (ratio 0.900)"
+                "not budget-matched (ratio 0.900 A-failing, 0.900 all cells)"
             ]
         );
         assert!(budget.caption.contains("[0.95, 1.05]"));

@@ -97,9 +97,20 @@ fn the_figures_and_tables_follow_the_summary() {
 
 #[test]
 fn the_verdict_says_plainly_what_the_controls_showed_and_report_md_has_the_power_note() {
-    // The demo: B ties D 13:13 at a matched budget; B>C is won, not budget-matched
-    // (0.942), and it alone keeps K2 from triggering.
-    let s = demo();
+    // The demo, with B tying D 13:13 at a matched budget, and B>C won but not
+    // budget-matched (0.942), so that it alone keeps K2 from triggering.
+    let mut s = demo();
+    for c in &mut s.primary {
+        if c.name == "B>D" {
+            (c.b_wins, c.other_wins, c.won) = (Some(13), Some(13), false);
+            c.budget.matched = true;
+        }
+        if c.name == "B>C" {
+            assert!(c.won);
+            c.budget.matched = false;
+            (c.budget.ratio_a_fail, c.budget.ratio_all) = (Some(0.942), Some(0.954));
+        }
+    }
     let dir = tempfile::tempdir().unwrap();
     aegis_report::write_report(&s, dir.path()).unwrap();
     let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
@@ -114,7 +125,7 @@ fn the_verdict_says_plainly_what_the_controls_showed_and_report_md_has_the_power
         );
     }
     let k2 = "it is not triggered only because B>C (strong steps 0.942 of B's on the A-failing \
-              pool) was won, and that contrast is not budget-matched";
+              pool and 0.954 over all cells) was won, and that contrast is not budget-matched";
     assert!(
         md.contains(k2),
         "the K2 line does not say what keeps it from triggering"
@@ -124,4 +135,24 @@ fn the_verdict_says_plainly_what_the_controls_showed_and_report_md_has_the_power
     assert!(!s.power_note.is_empty());
     assert!(md.contains("## Power note"));
     assert!(md.contains(&s.power_note[0]));
+}
+
+#[test]
+fn a_control_off_budget_over_all_cells_is_named_with_both_ratios() {
+    // This machine's demo: D spends 0.984 of B's strong steps on the A-failing
+    // pool but 1.057 over all cells, outside [0.95, 1.05]: not budget-matched.
+    let s = demo();
+    let bd = s.primary.iter().find(|c| c.name == "B>D").unwrap();
+    assert!(!bd.budget.matched);
+    let dir = tempfile::tempdir().unwrap();
+    aegis_report::write_report(&s, dir.path()).unwrap();
+    let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
+    let both = format!(
+        "of B's on the A-failing pool and {:.3} over all cells",
+        bd.budget.ratio_all.unwrap()
+    );
+    assert!(
+        md.contains(&both),
+        "the B>D verdict does not name both ratios"
+    );
 }

@@ -86,8 +86,8 @@ impl Sums {
 }
 
 /// Budget parity of B against `other` (design §4): the strong-step ratios on
-/// the A-failing pool and on all cells, the tolerance, and whether the
-/// A-failing ratio lies inside it.
+/// the A-failing pool and on all cells, the tolerance, and whether both
+/// ratios lie inside it.
 pub(super) struct Parity {
     a_fail: Sums,
     all: Sums,
@@ -105,9 +105,13 @@ impl Parity {
         }
     }
 
+    /// Matched when the ratio on the A-failing pool and the ratio over all
+    /// cells both lie in the tolerance: an arm that spends B's budget on A's
+    /// failures but far less (or more) elsewhere is not spending B's budget.
     fn matched(&self) -> bool {
         let (lo, hi) = self.tolerance;
-        self.a_fail.ratio().is_some_and(|r| lo <= r && r <= hi)
+        let inside = |r: Option<f64>| r.is_some_and(|r| lo <= r && r <= hi);
+        inside(self.a_fail.ratio()) && inside(self.all.ratio())
     }
 
     /// Why an arm cannot match B's strong steps, where that is by design.

@@ -1,5 +1,6 @@
 //! The kill criteria the cell table decides (design §6): K2 (the gain must
-//! survive stratification, or B must beat C or D), K3 (B's duty cycle) and
+//! survive stratification, each stratum by its exact test, or B must beat C
+//! or D), K3 (B's duty cycle) and
 //! K4 (a manual entry). K1 reads the step-score table: see
 //! [`crate::probe_auc::auroc_summary`].
 
@@ -61,9 +62,11 @@ fn k2(
 ) -> KillCriterion {
     let won = |name: &str| primary.iter().any(|c| c.name == name && c.won);
     let (beats_c, beats_d) = (won("B>C"), won("B>D"));
-    // K2's stratification rule, on B>C and B>D only (B>A gains on A's
-    // failing pool by construction): every one of them that meets the floor
-    // in a stratum must show a gain there.
+    // K2's stratification rule, on B>C and B>D only (the controls of the
+    // timing claim): every one of them that meets the discordant-pair floor in
+    // a stratum must be won there by its exact one-sided McNemar test, under
+    // Holm over those judged stratum contrasts. A positive point estimate is
+    // not enough: an 11:10 stratum is noise, not a surviving gain.
     let judged: Vec<(Stratum, &StratumContrast)> = Stratum::ALL
         .into_iter()
         .flat_map(|s| {
@@ -74,10 +77,11 @@ fn k2(
                 .map(move |c| (s, c))
         })
         .collect();
-    let gain = |c: &StratumContrast| c.diff.is_some_and(|d| d > 0.0);
+    let p_holm = crate::stats::holm(&judged.iter().map(|(_, c)| c.p).collect::<Vec<_>>());
+    let gain = |i: usize| p_holm[i] < cfg.fwer;
     // Survival is shown only when some B>C or B>D stratum meets the floor.
     let any_stratum_met = !judged.is_empty();
-    let stratified = any_stratum_met && judged.iter().all(|(_, c)| gain(c));
+    let stratified = any_stratum_met && (0..judged.len()).all(gain);
     let triggered = !stratified && !beats_c && !beats_d;
     let stratification = if !any_stratum_met {
         format!(
@@ -87,22 +91,27 @@ fn k2(
     } else {
         let listed: Vec<String> = judged
             .iter()
-            .map(|(s, c)| {
+            .enumerate()
+            .map(|(i, (s, c))| {
                 format!(
-                    "{} {}: {}",
+                    "{} {} {}:{} Holm p {:.3}: {}",
                     c.name,
                     s.as_str(),
-                    if gain(c) { "gain" } else { "no gain" }
+                    c.b_wins,
+                    c.other_wins,
+                    p_holm[i],
+                    if gain(i) { "won" } else { "not won" }
                 )
             })
             .collect();
         format!(
-            "{} (B>C and B>D where they meet the floor: {})",
+            "{} (B>C and B>D where they meet the floor, each by its exact test under Holm over those {}: {})",
             if stratified {
                 "survives"
             } else {
                 "does not survive"
             },
+            judged.len(),
             listed.join(", ")
         )
     };

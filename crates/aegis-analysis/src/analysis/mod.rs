@@ -1,6 +1,6 @@
 //! The pre-registered analysis of design §6 over a cell table: RTR on the
-//! A-failing pool, the primary family under Holm, secondary contrasts under BH,
-//! the net benefit, budget parity, strata with their floors, harm accounting,
+//! A-failing pool, the primary family under Holm (B>A as the net benefit over
+//! all cells), secondary contrasts under BH, the paper's sign test, budget parity, strata with their floors, harm accounting,
 //! duty cycle, kill criteria K2–K3 (K1 needs scores: see
 //! [`crate::probe_auc`]), replicate robustness and internal consistency checks.
 //!
@@ -9,7 +9,7 @@
 //! [`crate::summary`]. One file per concept builds its part: `marginals`
 //! (per-arm marginals, RTR, harm, per-task recovery), `primary` (the primary
 //! family and the paired bootstrap, whose binomial tables are in `binomial`),
-//! `secondary` (helm, second_strong and the net benefit under BH), `budget`,
+//! `secondary` (helm and second_strong under BH), `budget`,
 //! `strata`, `kill` (K2–K4), `robustness` and `consistency`.
 
 use std::collections::BTreeMap;
@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::cells::{Arm, Cell, CellKey, CellTable};
 use crate::error::{AnalysisError, Result};
 use crate::summary::{
-    ArmSummary, Budget, ConsistencyCheck, Costs, Deviation, KillCriterion, NetBenefit,
+    ArmSummary, Budget, ConsistencyCheck, Costs, Deviation, KillCriterion, PaperSignTest,
     PrimaryContrast, Robustness, SecondaryContrast, Settings, StratumSummary, TaskRecovery,
     Verdict,
 };
@@ -66,7 +66,8 @@ pub struct AnalysisConfig {
     /// Effect size for the power note: an RTR gap of 10 percentage points.
     pub power_effect: f64,
     /// `(lo, hi)`: a contrast of B against X is budget-matched when X's strong
-    /// steps over B's on the A-failing pool lie in `[lo, hi]`. Default
+    /// steps over B's on the A-failing pool and over all cells both lie in
+    /// `[lo, hi]`. Default
     /// (0.95, 1.05).
     pub parity_tolerance: (f64, f64),
     /// `(C_w, C_probe, C_s)` compute units per step for the cost ratio; not
@@ -207,8 +208,8 @@ pub struct CellAnalysis {
     pub kill: CellKill,
     /// Budget parity.
     pub budget: Budget,
-    /// B's net benefit over A on every cell where both ran.
-    pub net_benefit: NetBenefit,
+    /// The paper's B>A, the sign test on A's failing pool (beside the family).
+    pub paper_sign_test: PaperSignTest,
     /// B's compute per step over always-strong's; `None` when B's duty cycle is unknown.
     pub cost_relative_to_always_strong: Option<f64>,
     /// Power and floor notes in words.
@@ -351,12 +352,14 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<CellAnalysis> 
     let missing_cells = marginals::missing_cells(&o, &arms, &mut warnings);
     let arm_summaries = marginals::arms(table, &o, &arms);
 
-    let primary_tested = primary::tested(&o, &pool, cfg);
+    let all: Vec<usize> = (0..o.keys.len()).collect();
+    let primary_tested = primary::tested(&o, &all, &pool, cfg);
     warnings.extend(primary::absent_arm_warnings(&arms));
     let primary = primary::primary(&primary_tested, &parities, cfg);
 
     let secondary_tested = secondary::tested(&o, &pool, cfg);
-    let (secondary, net_benefit) = secondary::secondary(&secondary_tested, &o, &parities, cfg);
+    let secondary = secondary::secondary(&secondary_tested, &parities, cfg);
+    let paper_sign_test = primary::paper_sign_test(&o, &pool);
     let budget = budget::budget(&arms, &parities, cfg);
 
     let stratum_of = strata::assign(table, &mut deviations)?;
@@ -386,7 +389,7 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<CellAnalysis> 
         strata,
         kill,
         budget,
-        net_benefit,
+        paper_sign_test,
         cost_relative_to_always_strong: cost,
         power_note,
         per_task,

@@ -1,8 +1,12 @@
-//! The primary family of design §6: B>A (the exact sign test on A's failing
-//! pool), B>C and B>D (exact one-sided McNemar) under Holm over exactly three
-//! contrasts, each with the paired-bootstrap interval of its RTR difference
-//! and the McNemar power of the power note. [`contrast`] is also the test of
-//! the secondary family and of each stratum.
+//! The primary family: B>A, B>C and B>D, each an exact one-sided McNemar
+//! test, under Holm over exactly three contrasts, each with the
+//! paired-bootstrap interval of its difference and the McNemar power of the
+//! power note. B>A is B's net benefit over A on every cell where both ran
+//! (cells B recovered against cells B disrupted): on A's own failing pool, as
+//! the paper tests it, B can only recover (B is A until its first fire), so
+//! that test cannot fail; it is kept beside the family as the paper's sign
+//! test ([`paper_sign_test`]). B>C and B>D are tested on A's failing pool.
+//! [`contrast`] is also the test of the secondary family and of each stratum.
 
 use std::collections::BTreeMap;
 
@@ -12,7 +16,7 @@ use super::{finite, pairs, AnalysisConfig, Outcomes, Pairs};
 use crate::cells::Arm;
 use crate::resample::{percentile_interval, stream};
 use crate::stats::{holm, mcnemar_greater};
-use crate::summary::{ContrastTest, PrimaryContrast};
+use crate::summary::{ContrastTest, PaperSignTest, PrimaryContrast};
 
 /// The arms B is tested against in the primary family, in report order.
 pub(super) const PRIMARY_ARMS: [Arm; 3] = [Arm::A, Arm::C, Arm::D];
@@ -31,14 +35,9 @@ pub(super) struct Contrast {
     pub(super) ci: Option<[f64; 2]>,
 }
 
-/// The exact test of B against `other`: the sign test against A (which
-/// never wins on its own failing pool), McNemar otherwise.
-pub(super) fn test_of(other: Arm) -> ContrastTest {
-    if other == Arm::A {
-        ContrastTest::Binomial
-    } else {
-        ContrastTest::Mcnemar
-    }
+/// The exact test of every contrast of the families: McNemar.
+pub(super) fn test_of(_other: Arm) -> ContrastTest {
+    ContrastTest::Mcnemar
 }
 
 /// B against `other` on the cells of `pool` where both ran; `None` when
@@ -53,12 +52,7 @@ pub(super) fn contrast(
     if !o.has(other) || !o.has(Arm::B) {
         return None;
     }
-    let (mut p, paired) = pairs(o, pool, Arm::B, other);
-    if other == Arm::A {
-        // On A's own failing pool A never wins: the sign test on B's recoveries.
-        assert_eq!(p.other_wins, 0);
-        p.other_wins = 0;
-    }
+    let (p, paired) = pairs(o, pool, Arm::B, other);
     let tail = mcnemar_greater(p.b_wins, p.other_wins);
     let diff = if p.n == 0 {
         f64::NAN
@@ -82,12 +76,59 @@ pub(super) fn contrast(
     })
 }
 
-/// The primary contrasts whose arms (and B) ran, on the pooled A-failing cells.
-pub(super) fn tested(o: &Outcomes, pool: &[usize], cfg: &AnalysisConfig) -> Vec<Contrast> {
+/// The cells a primary contrast of B against `other` is tested on: every
+/// cell of `cells` for B>A (the net benefit), the A-failing ones of them
+/// (`a_fail`) otherwise.
+pub(super) fn pool_of<'a>(other: Arm, cells: &'a [usize], a_fail: &'a [usize]) -> &'a [usize] {
+    if other == Arm::A {
+        cells
+    } else {
+        a_fail
+    }
+}
+
+/// The primary contrasts whose arms (and B) ran: B>A over `cells`, the others
+/// over the A-failing `pool`.
+pub(super) fn tested(
+    o: &Outcomes,
+    cells: &[usize],
+    pool: &[usize],
+    cfg: &AnalysisConfig,
+) -> Vec<Contrast> {
     PRIMARY_ARMS
         .into_iter()
-        .filter_map(|other| contrast(o, pool, other, cfg, "pooled"))
+        .filter_map(|other| contrast(o, pool_of(other, cells, pool), other, cfg, "pooled"))
         .collect()
+}
+
+/// The paper's B>A: the exact one-sided sign test of B's recoveries on A's
+/// failing pool. Reported beside the primary family and never in it: B is A
+/// until its first fire, so on that pool A cannot win and the test cannot
+/// fail. `None` without B.
+pub(super) fn paper_sign_test(o: &Outcomes, pool: &[usize]) -> PaperSignTest {
+    if !o.has(Arm::B) {
+        return PaperSignTest {
+            mid_p: None,
+            n_pairs: 0,
+            p: None,
+            recovered: None,
+            test: ContrastTest::Binomial,
+            tested: false,
+            why: Some("arm B is absent from the cell table".into()),
+        };
+    }
+    let (p, _) = pairs(o, pool, Arm::B, Arm::A);
+    debug_assert_eq!(p.other_wins, 0, "A wins no cell of its own failing pool");
+    let tail = mcnemar_greater(p.b_wins, 0);
+    PaperSignTest {
+        mid_p: Some(tail.mid_p),
+        n_pairs: p.n,
+        p: Some(tail.p),
+        recovered: Some(p.b_wins),
+        test: ContrastTest::Binomial,
+        tested: true,
+        why: None,
+    }
 }
 
 /// A warning for each arm of the primary family (B included) absent from the table.
@@ -145,7 +186,10 @@ pub(super) fn primary(
                 test: c.test,
                 tested: true,
                 why: None,
-                won: p_holm < cfg.fwer && c.ci.is_some_and(|[lo, _]| lo > 0.0),
+                // The exact test alone decides (the interval is reported
+                // beside it): a percentile interval's end moves with the
+                // bootstrap seed, a test's verdict must not.
+                won: p_holm < cfg.fwer,
             }
         })
         .collect();

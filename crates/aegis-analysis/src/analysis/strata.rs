@@ -4,7 +4,7 @@
 
 use std::collections::BTreeMap;
 
-use super::primary::{contrast, Contrast, PRIMARY_ARMS};
+use super::primary::{contrast, pool_of, Contrast, PRIMARY_ARMS};
 use super::{finite, AnalysisConfig, Outcomes};
 use crate::cells::{Arm, CellTable, Stratum};
 use crate::error::{AnalysisError, Result};
@@ -86,7 +86,8 @@ pub(super) fn assign(
 }
 
 /// The primary contrasts within each stratum, keyed by stratum name (all
-/// three, in a map), on the stratum's share of the A-failing `pool`.
+/// three, in a map): B>A on the stratum's cells, B>C and B>D on its share of
+/// the A-failing `pool`.
 pub(super) fn strata(
     o: &Outcomes,
     pool: &[usize],
@@ -100,9 +101,14 @@ pub(super) fn strata(
             .copied()
             .filter(|&i| stratum_of[i] == Some(s))
             .collect();
+        let scells: Vec<usize> = (0..o.keys.len())
+            .filter(|&i| stratum_of[i] == Some(s))
+            .collect();
         let contrasts: Vec<Contrast> = PRIMARY_ARMS
             .into_iter()
-            .filter_map(|other| contrast(o, &spool, other, cfg, s.as_str()))
+            .filter_map(|other| {
+                contrast(o, pool_of(other, &scells, &spool), other, cfg, s.as_str())
+            })
             .collect();
         let primary: Vec<StratumContrast> = contrasts
             .iter()

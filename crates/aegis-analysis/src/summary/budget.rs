@@ -16,7 +16,7 @@ pub struct Budget {
     pub arms: BTreeMap<String, ArmBudget>,
     /// How the sums are taken, in words.
     pub basis: String,
-    /// `[lo, hi]`: budget-matched when the A-failing strong-step ratio lies inside, 0 < lo ≤ 1 ≤ hi.
+    /// `[lo, hi]`: budget-matched when the strong-step ratios on the A-failing pool and over all cells both lie inside, 0 < lo ≤ 1 ≤ hi.
     pub tolerance: Bounds,
 }
 
@@ -28,7 +28,7 @@ pub struct ArmBudget {
     pub a_fail: BudgetSums,
     /// Sums over every cell where the arm and B both ran.
     pub all: BudgetSums,
-    /// Whether `ratio_a_fail` lies within the tolerance.
+    /// Whether `ratio_a_fail` and `ratio_all` both lie within the tolerance.
     pub matched: bool,
     /// Why the arm cannot match B's strong steps by design (A, helm, safe, always_strong); null otherwise.
     pub note: Option<String>,
@@ -72,7 +72,7 @@ pub struct Unspent {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ContrastBudget {
-    /// Whether `ratio_a_fail` lies within the tolerance.
+    /// Whether `ratio_a_fail` and `ratio_all` both lie within the tolerance.
     pub matched: bool,
     /// Why the arm cannot match B's strong steps by design; null otherwise.
     pub note: Option<String>,

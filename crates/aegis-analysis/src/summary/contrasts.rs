@@ -1,6 +1,6 @@
-//! The contrast families: the primary family under Holm, the secondary
-//! family and the net benefit under BH, and the primary contrasts within each
-//! difficulty stratum.
+//! The contrast families: the primary family under Holm (B>A as the net
+//! benefit over all cells), the secondary family under BH, the paper's sign
+//! test beside them, and the primary contrasts within each difficulty stratum.
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -10,7 +10,7 @@ use super::{Bounds, ContrastBudget};
 /// Which exact test a contrast uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub enum ContrastTest {
-    /// The exact one-sided sign test (B>A on A's failing pool, where A never wins).
+    /// The exact one-sided sign test (the paper's B>A on A's failing pool, where A never wins).
     #[serde(rename = "binomial")]
     Binomial,
     /// The exact one-sided McNemar test on the discordant pairs.
@@ -22,21 +22,21 @@ pub enum ContrastTest {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PrimaryContrast {
-    /// A-failing cells where B succeeded and the other arm failed; null when untested.
+    /// Cells of the contrast's pool where B succeeded and the other arm failed (for B>A: cells B recovered); null when untested.
     pub b_wins: Option<u64>,
     /// Budget parity of B against the other arm.
     pub budget: ContrastBudget,
     /// Paired-bootstrap percentile 95% interval of `diff`, in [-1, 1]; null when untested or no pairs.
     pub ci: Option<Bounds>,
-    /// RTR difference `(b_wins − other_wins) / n_pairs`, in [-1, 1]; null when untested or no pairs.
+    /// `(b_wins − other_wins) / n_pairs`, in [-1, 1]: the RTR difference for B>C and B>D, the success-rate difference over all cells for B>A; null when untested or no pairs.
     pub diff: Option<f64>,
     /// Mid-P companion of `p`, in [0, 1] (1 when untested).
     pub mid_p: f64,
-    /// A-failing cells where B and the other arm both ran (0 when untested).
+    /// Cells of the pool where B and the other arm both ran: every cell for B>A (its net benefit), the A-failing cells for B>C and B>D (0 when untested).
     pub n_pairs: u64,
     /// `B>A`, `B>C` or `B>D`.
     pub name: String,
-    /// A-failing cells where the other arm succeeded and B failed (0 for B>A); null when untested.
+    /// Cells of the pool where the other arm succeeded and B failed (for B>A: cells B disrupted); null when untested.
     pub other_wins: Option<u64>,
     /// Exact one-sided p-value, in [0, 1] (1 when untested).
     pub p: f64,
@@ -52,7 +52,7 @@ pub struct PrimaryContrast {
     /// Why it was not tested (present only then).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub why: Option<String>,
-    /// Whether `p_holm` < FWER and the interval lies above 0 (false when untested).
+    /// Whether `p_holm` < FWER, the exact test alone (false when untested); the interval is reported beside it.
     pub won: bool,
 }
 
@@ -88,35 +88,29 @@ pub struct SecondaryContrast {
     pub test: ContrastTest,
     /// Always true: untested secondary contrasts are not listed.
     pub tested: bool,
-    /// Whether `p_bh` < FDR and the interval lies above 0.
+    /// Whether `p_bh` < FDR, the exact test alone; the interval is reported beside it.
     pub won: bool,
 }
 
-/// B's net benefit over A: recovered against disrupted cells over every cell where both ran (exact one-sided McNemar, in the BH family).
+/// The paper's B>A: the exact one-sided sign test of B's recoveries on A's failing pool. It is not in any family: B is A until its first fire, so A wins no cell of that pool and the test cannot fail. The primary B>A is the net benefit over all cells.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
-pub struct NetBenefit {
-    /// Cells where A succeeded and B failed; null when untested.
-    pub disrupted: Option<u64>,
+pub struct PaperSignTest {
     /// Mid-P companion of `p`, in [0, 1]; null when untested.
     pub mid_p: Option<f64>,
-    /// Cells where A and B both ran (0 when untested).
-    pub n_cells: u64,
-    /// Exact one-sided p-value, in [0, 1]; null when untested.
+    /// A-failing cells where B ran (0 when untested).
+    pub n_pairs: u64,
+    /// Exact one-sided sign-test p-value, in [0, 1]; null when untested.
     pub p: Option<f64>,
-    /// BH-adjusted p-value within the secondary family, in [0, 1]; null when untested.
-    pub p_bh: Option<f64>,
-    /// Cells where A failed and B succeeded; null when untested.
+    /// A-failing cells where B succeeded; null when untested.
     pub recovered: Option<u64>,
-    /// The test (always McNemar).
+    /// The test (always the sign test, `binomial`).
     pub test: ContrastTest,
     /// Whether the test ran (false when arm B is absent).
     pub tested: bool,
     /// Why it was not tested (present only then).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub why: Option<String>,
-    /// Whether `p_bh` is below the FDR level (false when untested).
-    pub won: bool,
 }
 
 /// One primary contrast within a stratum; only contrasts whose arms ran are listed.

@@ -76,8 +76,9 @@ pub const KILL_DEFINITIONS: [(&str, &str); 4] = [
     ),
     (
         "K2",
-        "the gain survives neither stratification nor the blind (C) and random-trigger (D) \
-         controls.",
+        "the gain survives neither stratification (B>C and B>D won by their exact tests, under \
+         Holm, in every stratum that meets the discordant-pair floor) nor the blind (C) and \
+         random-trigger (D) controls.",
     ),
     ("K3", "B's duty cycle exceeds 50%."),
     (

@@ -50,7 +50,8 @@ pub use arms::{ArmSummary, DiffVsA, MarginalInterval, TaskRecovery};
 pub use auroc::{Auroc, EarlyWindow, FractionAuroc, SignalAuroc};
 pub use budget::{ArmBudget, Budget, BudgetSums, ContrastBudget, Unspent};
 pub use contrasts::{
-    ContrastTest, NetBenefit, PrimaryContrast, SecondaryContrast, StratumContrast, StratumSummary,
+    ContrastTest, PaperSignTest, PrimaryContrast, SecondaryContrast, StratumContrast,
+    StratumSummary,
 };
 pub use kill::{Kill, KillCriterion, Stratification, Verdict, KILL_DEFINITIONS};
 pub use robustness::{
@@ -63,7 +64,7 @@ pub use settings::{Costs, Settings};
 pub use trajectory_strip::{StripEpisode, TrajectoryStrip};
 
 /// The version of the `summary.json` shape these types describe; bumped on any breaking change.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
 
 /// A closed interval `[lo, hi]` (a 95% confidence or percentile interval unless stated otherwise).
 pub type Bounds = [f64; 2];
@@ -72,7 +73,7 @@ pub type Bounds = [f64; 2];
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Summary {
-    /// Version of this shape (`SCHEMA_VERSION`, now 2: version 1 had no `setup`); a reader refuses any other.
+    /// Version of this shape (`SCHEMA_VERSION`, now 3: version 2 tested B>A by the sign test on A's failing pool and had `net_benefit` where 3 has `paper_sign_test`; version 1 had no `setup`); a reader refuses any other.
     pub schema_version: u32,
     /// B's recovery and duty cycle at each calibration level α, ascending in α; null when the cell table has no rows at another α.
     pub alpha_sweep: Option<Vec<SweepPoint>>,
@@ -100,8 +101,8 @@ pub struct Summary {
     pub n_cells: u64,
     /// Rows of the headline cell table (every arm and draw).
     pub n_rows: u64,
-    /// B's net benefit over A on every cell where both ran (secondary family).
-    pub net_benefit: NetBenefit,
+    /// The paper's B>A, the sign test on A's failing pool, beside the primary family and not in it (it cannot fail: B is A until its first fire).
+    pub paper_sign_test: PaperSignTest,
     /// B's recovery per task on that task's A-failing cells (forest plot), ordered by task name.
     pub per_task: Vec<TaskRecovery>,
     /// The pre-registration plan that was checked, if any.
@@ -176,7 +177,7 @@ impl Summary {
             n_a_fail: cells.n_a_fail,
             n_cells: cells.n_cells,
             n_rows: cells.n_rows,
-            net_benefit: cells.net_benefit,
+            paper_sign_test: cells.paper_sign_test,
             per_task: cells.per_task,
             plan: run.plan,
             power_note: cells.power_note,

@@ -16,11 +16,12 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
     s.push_str("# `aegis analyze --plan` re-checks its SHA-256 against main/plan.sha256.\n\n");
     s.push_str("[estimand]\n");
     s.push_str("rtr = \"Pr[X succeeds | A fails on that (task, seed)], on the A-failing pool\"\n");
-    s.push_str("primary = [\"B>A (exact one-sided sign test)\", \"B>C (exact one-sided McNemar)\", \"B>D (exact one-sided McNemar)\"]\n");
-    s.push_str("secondary = [\"B vs helm\", \"B vs second_strong\", \"net benefit: B-recovered against B-disrupted cells over all cells (exact one-sided McNemar)\"]\n");
-    s.push_str("won = \"Holm-adjusted p < fwer and the paired-bootstrap 95% CI of the RTR difference excludes 0\"\n");
-    s.push_str("kill = [\"K1: the early-window AUROC's DeLong CI does not lie wholly above 0.5\", \"K2: the gain survives neither stratification (B>C and B>D within strata meeting the floor) nor C nor D\", \"K3: B's duty cycle > 50%\"]\n");
-    s.push_str("budget = \"an arm's strong steps over B's on the A-failing pool outside parity_tolerance labels its contrast not budget-matched\"\n");
+    s.push_str("primary = [\"B>A: B's net benefit, B-recovered against B-disrupted cells over all cells (exact one-sided McNemar)\", \"B>C (exact one-sided McNemar on the A-failing pool)\", \"B>D (exact one-sided McNemar on the A-failing pool)\"]\n");
+    s.push_str("secondary = [\"B vs helm\", \"B vs second_strong\"]\n");
+    s.push_str("beside = \"the paper's B>A, the exact sign test on the A-failing pool, which cannot fail there: reported, in no family\"\n");
+    s.push_str("won = \"the adjusted p below its level (Holm at fwer, BH at fdr), the exact test alone; the paired-bootstrap 95% CI is reported beside it\"\n");
+    s.push_str("kill = [\"K1: the early-window AUROC's DeLong CI does not lie wholly above 0.5\", \"K2: the gain survives neither stratification (B>C and B>D won by their exact tests, under Holm, in every stratum meeting the floor) nor C nor D\", \"K3: B's duty cycle > 50%\"]\n");
+    s.push_str("budget = \"an arm's strong steps over B's, on the A-failing pool or over all cells, outside parity_tolerance labels its contrast not budget-matched\"\n");
     s.push_str("strata = \"terciles of weak-only pilot success per task (pilot/strata.json)\"\n\n");
     s.push_str("[analysis]\n");
     s.push_str(&format!(
