@@ -373,6 +373,17 @@ pub(crate) fn figure_takeaway(s: &Summary, figure: &str) -> Option<String> {
     }
 }
 
+/// "0.812 of B's on the A-failing pool and 0.904 over all cells": the two
+/// strong-step ratios a contrast's budget label is decided from.
+pub(crate) fn budget_ratios(b: &aegis_analysis::summary::ContrastBudget) -> String {
+    let r = |v: Option<f64>| v.map_or("an undefined fraction".into(), |r| format!("{r:.3}"));
+    format!(
+        "{} of B's on the A-failing pool and {} over all cells",
+        r(b.ratio_a_fail),
+        r(b.ratio_all)
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -491,15 +502,4 @@ mod tests {
         }
         assert!(terms["K4"].contains("prior-art"), "{}", terms["K4"]);
     }
-}
-
-/// "0.812 of B's on the A-failing pool and 0.904 over all cells": the two
-/// strong-step ratios a contrast's budget label is decided from.
-pub(crate) fn budget_ratios(b: &aegis_analysis::summary::ContrastBudget) -> String {
-    let r = |v: Option<f64>| v.map_or("an undefined fraction".into(), |r| format!("{r:.3}"));
-    format!(
-        "{} of B's on the A-failing pool and {} over all cells",
-        r(b.ratio_a_fail),
-        r(b.ratio_all)
-    )
 }
