@@ -38,24 +38,29 @@ pub struct AnalyzeArgs {
     /// Step-score table, for the early-window AUROC and kill criterion K1.
     #[arg(long, value_name = "scores.csv")]
     scores: Option<PathBuf>,
-    /// Paired-bootstrap resamples per contrast and stratum.
-    #[arg(long, default_value_t = 10_000)]
-    boot: usize,
-    /// Task-cluster bootstrap resamples for the AUROC intervals.
-    #[arg(long = "cluster-boot", default_value_t = 2_000)]
-    cluster_boot: usize,
-    /// Replicate-robustness redraws (used when cells carry several draws).
-    #[arg(long, default_value_t = 2_000)]
-    redraws: usize,
-    /// Seed of every resampling stream.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    /// Paired-bootstrap resamples per contrast and stratum [default: 10000].
+    /// With --plan, a value other than the plan's is refused.
+    #[arg(long)]
+    boot: Option<usize>,
+    /// Task-cluster bootstrap resamples for the AUROC intervals [default: 2000].
+    #[arg(long = "cluster-boot")]
+    cluster_boot: Option<usize>,
+    /// Replicate-robustness redraws (used when cells carry several draws)
+    /// [default: 2000].
+    #[arg(long)]
+    redraws: Option<usize>,
+    /// Seed of every resampling stream [default: 0].
+    #[arg(long)]
+    seed: Option<u64>,
     /// The frozen pre-registration plan (TOML). Its SHA-256 is checked against
-    /// the hash recorded with the run (`plan.sha256` beside the cell table, or
-    /// --plan-sha256); its `[analysis]` table sets the analysis settings.
+    /// the hash the run recorded when it froze the plan (`plan.sha256` beside
+    /// the cell table); its `[analysis]` table sets the analysis settings, and
+    /// a flag that disagrees with it is refused.
     #[arg(long, value_name = "prereg.toml")]
     plan: Option<PathBuf>,
-    /// The plan hash recorded when the plan was frozen (overrides plan.sha256).
+    /// A hash the plan must also match (one published when it was frozen). It
+    /// never stands in for the run's own record: with no `plan.sha256` beside
+    /// the cells, a match is recorded as a deviation, not as "matches".
     #[arg(long = "plan-sha256", value_name = "HEX")]
     plan_sha256: Option<String>,
     /// Analyse although the plan changed since it was frozen, recording this
@@ -68,23 +73,26 @@ pub struct AnalyzeArgs {
     traces: Option<PathBuf>,
     /// The headline α: rows of the cell table with another `alpha` are B runs
     /// of the α sweep, used only for the overhead/recovery curve.
-    #[arg(long, default_value_t = 0.10, value_parser = parse_level)]
-    alpha: f64,
-    /// Compute units per step of the weak policy, for the cost ratio (C_w).
-    #[arg(long = "cost-weak", default_value_t = 0.45)]
-    cost_weak: f64,
-    /// Compute units per step of one probe read (C_probe).
-    #[arg(long = "cost-probe", default_value_t = 0.0)]
-    cost_probe: f64,
-    /// Compute units per step of the strong policy (C_s).
-    #[arg(long = "cost-strong", default_value_t = 4.14)]
-    cost_strong: f64,
+    /// [default: 0.1]
+    #[arg(long, value_parser = parse_level)]
+    alpha: Option<f64>,
+    /// Compute units per step of the weak policy, for the cost ratio (C_w)
+    /// [default: 0.45].
+    #[arg(long = "cost-weak")]
+    cost_weak: Option<f64>,
+    /// Compute units per step of one probe read (C_probe) [default: 0].
+    #[arg(long = "cost-probe")]
+    cost_probe: Option<f64>,
+    /// Compute units per step of the strong policy (C_s) [default: 4.14].
+    #[arg(long = "cost-strong")]
+    cost_strong: Option<f64>,
     /// Budget-parity tolerance LO,HI: a contrast of B against X is
-    /// budget-matched when X's strong steps over B's on the A-failing pool
-    /// lie in [LO, HI] (0 < LO <= 1 <= HI). A plan's `[analysis]
-    /// parity_tolerance = [LO, HI]` overrides it.
-    #[arg(long = "parity-tolerance", value_name = "LO,HI", default_value = "0.95,1.05", value_parser = parse_tolerance)]
-    parity_tolerance: (f64, f64),
+    /// budget-matched when X's strong steps over B's, on the A-failing pool
+    /// and over all cells, lie in [LO, HI] (0 < LO <= 1 <= HI)
+    /// [default: 0.95,1.05]. A plan's `[analysis] parity_tolerance = [LO, HI]`
+    /// fixes it.
+    #[arg(long = "parity-tolerance", value_name = "LO,HI", value_parser = parse_tolerance)]
+    parity_tolerance: Option<(f64, f64)>,
     /// Output directory (created if needed).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -123,8 +131,128 @@ fn new_deviation(what: impl Into<String>, why: impl Into<String>, effect: &str) 
     }
 }
 
-/// Checks the plan's hash against the recorded one; returns the plan, its
-/// record for the summary, and any deviation.
+/// A plan whose hash differs from the one it must match: refused, or
+/// analysed with a deviation under `--accept-plan-change`.
+trait IntoChanged {
+    fn into_changed(
+        self,
+        hash: &str,
+        args: &AnalyzeArgs,
+        path: &std::path::Path,
+    ) -> Result<(PlanStatus, Option<Deviation>)>;
+}
+
+impl IntoChanged for (String, String) {
+    fn into_changed(
+        self,
+        hash: &str,
+        args: &AnalyzeArgs,
+        path: &std::path::Path,
+    ) -> Result<(PlanStatus, Option<Deviation>)> {
+        let (h, from) = self;
+        match &args.accept_plan_change {
+            None => bail!(
+                "{}: the plan changed since it was frozen: SHA-256 {hash}, recorded {h} ({from}); \
+                 pass --accept-plan-change WHY to analyse anyway and record a deviation",
+                path.display()
+            ),
+            Some(why) => Ok((
+                PlanStatus::ChangedAccepted,
+                Some(new_deviation(
+                    format!("the plan changed after it was frozen (recorded {h}, now {hash})"),
+                    why.as_str(),
+                    "the settings of the changed plan were used",
+                )),
+            )),
+        }
+    }
+}
+
+/// Each analysis flag given on the command line, against the plan: a value
+/// the plan fixes otherwise is refused, naming both; a setting the plan does
+/// not fix is used and recorded as a deviation.
+fn flags_against_plan(
+    args: &AnalyzeArgs,
+    plan: &Plan,
+    path: &std::path::Path,
+) -> Result<Vec<Deviation>> {
+    let p = &plan.analysis;
+    let num = |v: f64| format!("{v}");
+    let given: Vec<(&str, &str, Option<String>, Option<String>)> = vec![
+        (
+            "--boot",
+            "boot",
+            args.boot.map(|v| v.to_string()),
+            p.boot.map(|v| v.to_string()),
+        ),
+        (
+            "--cluster-boot",
+            "cluster_boot",
+            args.cluster_boot.map(|v| v.to_string()),
+            p.cluster_boot.map(|v| v.to_string()),
+        ),
+        (
+            "--redraws",
+            "redraws",
+            args.redraws.map(|v| v.to_string()),
+            p.redraws.map(|v| v.to_string()),
+        ),
+        (
+            "--seed",
+            "seed",
+            args.seed.map(|v| v.to_string()),
+            p.seed.map(|v| v.to_string()),
+        ),
+        ("--alpha", "alpha", args.alpha.map(num), p.alpha.map(num)),
+        (
+            "--cost-weak",
+            "cost_weak",
+            args.cost_weak.map(num),
+            p.cost_weak.map(num),
+        ),
+        (
+            "--cost-probe",
+            "cost_probe",
+            args.cost_probe.map(num),
+            p.cost_probe.map(num),
+        ),
+        (
+            "--cost-strong",
+            "cost_strong",
+            args.cost_strong.map(num),
+            p.cost_strong.map(num),
+        ),
+        (
+            "--parity-tolerance",
+            "parity_tolerance",
+            args.parity_tolerance
+                .map(|(lo, hi)| format!("[{lo}, {hi}]")),
+            p.parity_tolerance
+                .as_ref()
+                .map(|t| format!("[{}, {}]", t[0], t[1])),
+        ),
+    ];
+    let mut out = Vec::new();
+    for (flag, key, cli, planned) in given {
+        match (cli, planned) {
+            (Some(c), Some(p)) if c != p => bail!(
+                "{flag} {c} differs from the plan's {key} = {p} ({}): the frozen plan fixes it; \
+                 drop the flag (a changed plan needs --accept-plan-change)",
+                path.display()
+            ),
+            (Some(c), None) => out.push(new_deviation(
+                format!("{key} = {c} from the command line ({flag}); the plan does not fix it"),
+                format!("{} has no [analysis] {key}", path.display()),
+                "a setting chosen at analysis time, not frozen before the main factorial",
+            )),
+            _ => {}
+        }
+    }
+    Ok(out)
+}
+
+/// Checks the plan's hash against the one the run recorded; returns the
+/// plan, its record for the summary, and any deviation.
 fn check_plan(args: &AnalyzeArgs) -> Result<CheckedPlan> {
     use sha2::{Digest, Sha256};
     let Some(path) = &args.plan else {
@@ -140,44 +268,50 @@ fn check_plan(args: &AnalyzeArgs) -> Result<CheckedPlan> {
     let plan =
         Plan::from_toml_str(&text).map_err(|m| anyhow::anyhow!("{}: {m}", path.display()))?;
     let recorded_file = args.cells.with_file_name("plan.sha256");
-    let recorded = match &args.plan_sha256 {
-        Some(h) => Some((h.trim().to_lowercase(), "--plan-sha256".to_string())),
-        None => std::fs::read_to_string(&recorded_file).ok().map(|h| {
-            (
-                h.split_whitespace().next().unwrap_or("").to_lowercase(),
-                recorded_file.display().to_string(),
-            )
-        }),
-    };
-    let (status, deviation) = match recorded {
-        None => (
+    // The run's own record wins: a hash given on the same command line can
+    // never certify a plan by itself (an edited plan matches its own hash).
+    let recorded = std::fs::read_to_string(&recorded_file).ok().map(|h| {
+        (
+            h.split_whitespace().next().unwrap_or("").to_lowercase(),
+            recorded_file.display().to_string(),
+        )
+    });
+    let given = args.plan_sha256.as_ref().map(|h| h.trim().to_lowercase());
+    if let (Some((r, from)), Some(g)) = (&recorded, &given) {
+        if r != g {
+            bail!(
+                "--plan-sha256 {g} differs from the hash the run recorded when it froze the plan \
+                 ({r}, {from})"
+            );
+        }
+    }
+    let (status, deviation) = match (recorded, given) {
+        (None, None) => (
             PlanStatus::NotRecorded,
             Some(new_deviation(
                 "the plan's hash was not recorded with the run",
+                format!("{} was not found", recorded_file.display()),
+                "the plan cannot be shown to be the one frozen before the main factorial",
+            )),
+        ),
+        (None, Some(g)) if g == hash => (
+            PlanStatus::NotRecorded,
+            Some(new_deviation(
+                "the plan matches only the hash given on the command line (--plan-sha256)",
                 format!(
-                    "neither --plan-sha256 nor {} was found",
+                    "{} was not found, and a hash given with the plan cannot show that the plan \
+                     is the one frozen before the main factorial",
                     recorded_file.display()
                 ),
                 "the plan cannot be shown to be the one frozen before the main factorial",
             )),
         ),
-        Some((h, _)) if h == hash => (PlanStatus::Matches, None),
-        Some((h, from)) => match &args.accept_plan_change {
-            None => bail!(
-                "{}: the plan changed since it was frozen: SHA-256 {hash}, recorded {h} ({from}); \
-                 pass --accept-plan-change WHY to analyse anyway and record a deviation",
-                path.display()
-            ),
-            Some(why) => (
-                PlanStatus::ChangedAccepted,
-                Some(new_deviation(
-                    format!("the plan changed after it was frozen (recorded {h}, now {hash})"),
-                    why.as_str(),
-                    "the settings of the changed plan were used",
-                )),
-            ),
-        },
+        (None, Some(g)) => (g, "--plan-sha256".to_string()).into_changed(&hash, args, path)?,
+        (Some((h, _)), _) if h == hash => (PlanStatus::Matches, None),
+        (Some((h, from)), _) => (h, from).into_changed(&hash, args, path)?,
     };
+    let mut deviations: Vec<Deviation> = deviation.into_iter().collect();
+    deviations.extend(flags_against_plan(args, &plan, path)?);
     let record = PlanRecord {
         path: Some(path.display().to_string()),
         sha256: Some(hash),
@@ -186,7 +320,7 @@ fn check_plan(args: &AnalyzeArgs) -> Result<CheckedPlan> {
     Ok(CheckedPlan {
         plan,
         record,
-        deviation,
+        deviations,
     })
 }
 
@@ -200,14 +334,19 @@ pub fn run(args: AnalyzeArgs) -> Result<()> {
 pub fn run_with(args: AnalyzeArgs, headline: &mut dyn std::io::Write) -> Result<()> {
     let started = std::time::Instant::now();
     let checked = check_plan(&args)?;
+    let d = Settings::default();
     let settings = Settings {
-        boot: args.boot,
-        cluster_boot: args.cluster_boot,
-        redraws: args.redraws,
-        seed: args.seed,
-        alpha: args.alpha,
-        costs: (args.cost_weak, args.cost_probe, args.cost_strong),
-        parity_tolerance: args.parity_tolerance,
+        boot: args.boot.unwrap_or(d.boot),
+        cluster_boot: args.cluster_boot.unwrap_or(d.cluster_boot),
+        redraws: args.redraws.unwrap_or(d.redraws),
+        seed: args.seed.unwrap_or(d.seed),
+        alpha: args.alpha.unwrap_or(d.alpha),
+        costs: (
+            args.cost_weak.unwrap_or(d.costs.0),
+            args.cost_probe.unwrap_or(d.costs.1),
+            args.cost_strong.unwrap_or(d.costs.2),
+        ),
+        parity_tolerance: args.parity_tolerance.unwrap_or(d.parity_tolerance),
     };
     // Settings errors name where the settings came from.
     let origin = match &args.plan {
@@ -322,6 +461,7 @@ fn print_headline(s: &Summary, out: &mut dyn std::io::Write) -> std::io::Result<
     }
     let kill = &s.kill;
     for (k, v) in [
+        ("K0", &kill.k0),
         ("K1", &kill.k1),
         ("K2", &kill.k2),
         ("K3", &kill.k3),

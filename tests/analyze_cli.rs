@@ -424,6 +424,111 @@ fn the_plan_hash_is_checked_and_a_change_is_refused_or_recorded() {
     );
 }
 
+/// A plan cannot certify itself: an edited plan passed with its own hash
+/// (`--plan-sha256`) is not "matches" without the run's record, and against
+/// the run's record it is refused. A flag that disagrees with the plan is
+/// refused; one the plan does not fix is a deviation; with no plan, every
+/// non-default setting is named.
+#[test]
+fn a_plan_is_checked_against_the_runs_record_and_its_flags() {
+    use sha2::{Digest, Sha256};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::copy(example("cells.csv"), d.join("cells.csv")).unwrap();
+    let sha = |text: &str| -> String {
+        Sha256::digest(text.as_bytes())
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    };
+    let frozen = "[analysis]\nboot = 200\nparity_tolerance = [0.95, 1.05]\n";
+    let edited = frozen.replace("[0.95, 1.05]", "[0.85, 1.15]");
+    std::fs::write(d.join("prereg.toml"), &edited).unwrap();
+    let run = |extra: &[&str]| {
+        let mut args = vec!["analyze", "--cells", "cells.csv", "--out", "o"];
+        args.extend_from_slice(extra);
+        aegis(&args, d)
+    };
+    let summary = || -> Value { read_summary(&d.join("o/summary.json")) };
+    let deviations = || -> Vec<String> {
+        summary()["deviations"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| format!("{} | {}", x["what"], x["effect"]))
+            .collect()
+    };
+    let own = sha(&edited);
+    // No record beside the cells: the edited plan's own hash is not a match.
+    let out = run(&["--plan", "prereg.toml", "--plan-sha256", &own]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(summary()["plan"]["status"], "not recorded");
+    assert!(
+        deviations()
+            .iter()
+            .any(|x| x.contains("only the hash given on the command line")),
+        "{:?}",
+        deviations()
+    );
+    // The run recorded the frozen plan's hash: the edited plan is refused,
+    // and so is a --plan-sha256 that disagrees with the record.
+    std::fs::write(
+        d.join("plan.sha256"),
+        format!("{}  prereg.toml\n", sha(frozen)),
+    )
+    .unwrap();
+    assert_one_line_error(
+        &run(&["--plan", "prereg.toml", "--plan-sha256", &own]),
+        &["--plan-sha256", "differs from the hash the run recorded"],
+    );
+    assert_one_line_error(
+        &run(&["--plan", "prereg.toml"]),
+        &["changed since it was frozen"],
+    );
+    // The frozen plan matches; a flag that disagrees with it is refused.
+    std::fs::write(d.join("prereg.toml"), frozen).unwrap();
+    assert!(run(&["--plan", "prereg.toml"]).status.success());
+    assert_eq!(summary()["plan"]["status"], "matches");
+    assert_one_line_error(
+        &run(&["--plan", "prereg.toml", "--parity-tolerance", "0.85,1.15"]),
+        &[
+            "--parity-tolerance",
+            "differs from the plan's parity_tolerance = [0.95, 1.05]",
+        ],
+    );
+    assert_one_line_error(
+        &run(&["--plan", "prereg.toml", "--boot", "50"]),
+        &["--boot 50", "boot = 200"],
+    );
+    // The same value as the plan is fine; a setting the plan does not fix is a deviation.
+    assert!(
+        run(&["--plan", "prereg.toml", "--boot", "200", "--seed", "7"])
+            .status
+            .success()
+    );
+    assert_eq!(summary()["settings"]["seed"], 7);
+    assert!(
+        deviations()
+            .iter()
+            .any(|x| x.contains("seed = 7 from the command line")),
+        "{:?}",
+        deviations()
+    );
+    // No plan: the deviation names every non-default setting.
+    assert!(run(&["--boot", "50", "--parity-tolerance", "0.85,1.15"])
+        .status
+        .success());
+    let all = deviations().join("\n");
+    assert!(
+        all.contains("defaults except boot = 50, parity-tolerance = 0.85,1.15"),
+        "{all}"
+    );
+}
+
 /// A cell table with the runner's budget columns: C plans B's 40 strong steps
 /// per cell and runs 36 (4 unspent: by success where C succeeded, cut by T
 /// where it failed); D runs all 40.

@@ -172,9 +172,9 @@ fn the_smoke_run_with_its_worker_killed_twice_ends_in_the_report() {
     ] {
         assert!(b.join(f).is_file(), "{f} is missing:\n{stderr}");
     }
-    // 2 tasks × 1 seed, all eight arms, each once: a killed episode is neither lost nor doubled.
+    // 2 tasks × 1 seed, all nine arms, each once: a killed episode is neither lost nor doubled.
     let cells = std::fs::read_to_string(b.join("main/cells.csv")).unwrap();
-    assert_eq!(cells.lines().count(), 1 + 2 * 8, "{cells}");
+    assert_eq!(cells.lines().count(), 1 + 2 * 9, "{cells}");
     for arm in aegis_formats::arm::ArmKind::ALL.map(aegis_formats::arm::ArmKind::as_str) {
         assert_eq!(
             cells.matches(&format!(",{arm},")).count(),
@@ -182,7 +182,7 @@ fn the_smoke_run_with_its_worker_killed_twice_ends_in_the_report() {
             "not one {arm} row per cell:\n{cells}"
         );
     }
-    for (phase, episodes) in [("collect", 2 * 4), ("main", 2 * 8)] {
+    for (phase, episodes) in [("collect", 2 * 4), ("main", 2 * 9)] {
         let names: Vec<String> = files(&b.join(phase).join("episodes")).into_keys().collect();
         assert!(
             names.iter().all(|n| !n.starts_with('.')),

@@ -216,7 +216,7 @@ fn a_run_killed_mid_phase_resumes_to_the_same_logs_as_an_uninterrupted_one() {
     child.wait().unwrap();
     let partial = npz_files(&episodes).len();
     assert!(
-        partial < 6 * 8,
+        partial < 6 * 9,
         "the run finished before it was killed ({partial} files)"
     );
 
@@ -228,7 +228,7 @@ fn a_run_killed_mid_phase_resumes_to_the_same_logs_as_an_uninterrupted_one() {
     );
     assert_eq!(
         got.len(),
-        6 * 8,
+        6 * 9,
         "one log per cell and arm, none duplicated"
     );
     assert!(

@@ -24,11 +24,13 @@ pub enum Arm {
     Safe,
     /// B with a second strong policy as the target.
     SecondStrong,
+    /// B with the probe's information removed (another cell's score trace).
+    Placebo,
 }
 
 impl Arm {
     /// Every arm, in report order.
-    pub const ALL: [Arm; 8] = [
+    pub const ALL: [Arm; 9] = [
         Arm::A,
         Arm::B,
         Arm::C,
@@ -37,6 +39,7 @@ impl Arm {
         Arm::Helm,
         Arm::Safe,
         Arm::SecondStrong,
+        Arm::Placebo,
     ];
 
     /// The name used in cell tables.
@@ -50,6 +53,7 @@ impl Arm {
             Arm::Helm => "helm",
             Arm::Safe => "safe",
             Arm::SecondStrong => "second_strong",
+            Arm::Placebo => "placebo",
         }
     }
 
@@ -80,6 +84,11 @@ impl Arm {
             }
             Arm::SecondStrong => {
                 "the same gate, handing chunks to a second strong policy of another family."
+            }
+            Arm::Placebo => {
+                "placebo gate: B's gate, thresholds, hold and cap, fed the probe scores of another \
+                 cell's weak-only episode, so it fires at about B's rate but knows nothing of this \
+                 episode; if it beats C or D, the controls are unfair (K0)."
             }
         }
     }

@@ -37,6 +37,47 @@ pub struct Settings {
     pub parity_tolerance: (f64, f64),
 }
 
+impl Settings {
+    /// Each setting that differs from [`Settings::default`], as `name = value`
+    /// (the CLI's flag names).
+    pub fn non_defaults(&self) -> Vec<String> {
+        let d = Settings::default();
+        let mut out = Vec::new();
+        if self.boot != d.boot {
+            out.push(format!("boot = {}", self.boot));
+        }
+        if self.cluster_boot != d.cluster_boot {
+            out.push(format!("cluster-boot = {}", self.cluster_boot));
+        }
+        if self.redraws != d.redraws {
+            out.push(format!("redraws = {}", self.redraws));
+        }
+        if self.seed != d.seed {
+            out.push(format!("seed = {}", self.seed));
+        }
+        if self.alpha != d.alpha {
+            out.push(format!("alpha = {}", self.alpha));
+        }
+        let names = ["cost-weak", "cost-probe", "cost-strong"];
+        let (got, want) = (
+            [self.costs.0, self.costs.1, self.costs.2],
+            [d.costs.0, d.costs.1, d.costs.2],
+        );
+        for ((name, g), w) in names.iter().zip(got).zip(want) {
+            if g != w {
+                out.push(format!("{name} = {g}"));
+            }
+        }
+        if self.parity_tolerance != d.parity_tolerance {
+            out.push(format!(
+                "parity-tolerance = {},{}",
+                self.parity_tolerance.0, self.parity_tolerance.1
+            ));
+        }
+        out
+    }
+}
+
 impl Default for Settings {
     /// `aegis analyze`'s defaults.
     fn default() -> Settings {
@@ -70,8 +111,9 @@ pub struct CheckedPlan {
     pub plan: Plan,
     /// Its record in the summary (path, hash, status).
     pub record: PlanRecord,
-    /// A deviation the check itself found (no plan, hash not recorded, changed).
-    pub deviation: Option<Deviation>,
+    /// Deviations the check itself found (no plan, hash not recorded, changed,
+    /// a setting the plan does not fix taken from the caller).
+    pub deviations: Vec<Deviation>,
 }
 
 impl CheckedPlan {
@@ -85,12 +127,12 @@ impl CheckedPlan {
                 sha256: None,
                 status: PlanStatus::NoPlanGiven,
             },
-            deviation: Some(Deviation {
+            deviations: vec![Deviation {
                 effect: "the analysis settings are the defaults, not verified as frozen before the main factorial".into(),
                 source: None,
                 what: "no pre-registration plan was checked".into(),
                 why: caller.into(),
-            }),
+            }],
         }
     }
 }
@@ -150,8 +192,23 @@ pub fn run(
     let CheckedPlan {
         plan,
         record,
-        deviation,
+        deviations: mut checked_deviations,
     } = checked;
+    if record.status == PlanStatus::NoPlanGiven {
+        // Without a plan, name every setting that is not the default.
+        let changed = settings.non_defaults();
+        if !changed.is_empty() {
+            for d in &mut checked_deviations {
+                if d.what == "no pre-registration plan was checked" {
+                    d.effect = format!(
+                        "the analysis settings are the defaults except {}, none verified as frozen \
+                         before the main factorial",
+                        changed.join(", ")
+                    );
+                }
+            }
+        }
+    }
     let headline_alpha = plan.analysis.alpha.unwrap_or(settings.alpha);
     let config = config(settings, &plan);
     config
@@ -239,7 +296,7 @@ pub fn run(
             why: d.why.clone(),
         })
         .collect();
-    deviations.extend(deviation);
+    deviations.extend(checked_deviations);
     let setup = plan.setup();
     let summary = Summary::assemble(
         cells,

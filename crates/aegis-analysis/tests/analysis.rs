@@ -261,7 +261,10 @@ fn no_arm_a_is_an_error() {
 #[test]
 fn replicate_robustness_redraws_one_draw_per_cell() {
     let mut cells = table();
-    // A second draw of B on every cell that always fails: gaps shrink on redraws.
+    // A second draw of B on every cell that always fails. A and C have no
+    // draw 1 to pair it with, so every redraw pairs on draw 0: the gap is the
+    // headline's, 18 − 5 B-wins over 40 A-failing cells, on every redraw (an
+    // independent pick per arm once drew B's unpaired failures half the time).
     let extra: Vec<Cell> = cells
         .iter()
         .filter(|c| c.arm == Arm::B)
@@ -276,10 +279,9 @@ fn replicate_robustness_redraws_one_draw_per_cell() {
     let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
     let r = &redrawn(&s).contrasts["B>C"];
     assert_eq!(r.redraws, 200);
-    let median = r.median;
-    // With half of B's draws failing, B's RTR gap over C is about 24/2/40 − 11/40 ≈ 0.025.
-    assert!(median < 13.0 / 40.0 && median > -0.2, "{median}");
-    assert!(r.min <= median);
+    assert!((r.median - 13.0 / 40.0).abs() < 1e-12, "{}", r.median);
+    assert_eq!(r.min, r.median);
+    assert_eq!(redrawn(&s).unaligned_cells, 60);
 }
 
 fn step(task: &str, ep: usize, label: bool, fraction: f64, score: f64) -> StepScore {
@@ -625,9 +627,12 @@ fn replicate_robustness_keeps_the_crn_pairing() {
 }
 
 /// A cell whose arms carry different draw indices (B re-rolled as draw 2 by a
-/// merge) falls back to independent picks, and is counted and labelled.
+/// merge) is counted and labelled, and redrawn per contrast from the indices
+/// its arms share: B's draw 0 against A's draw 0, so B>A's gap stays exactly
+/// 0 (independent picks per arm once paired A's failing draw with B's
+/// succeeding re-roll).
 #[test]
-fn unaligned_cells_are_counted_and_labelled() {
+fn unaligned_cells_are_counted_labelled_and_still_paired() {
     let mut cells = crn_grid();
     for c in cells.iter_mut() {
         if c.arm == Arm::B && c.seed < 3 && c.draw == 1 {
@@ -638,15 +643,79 @@ fn unaligned_cells_are_counted_and_labelled() {
     let r = redrawn(&s);
     assert_eq!(r.unaligned_cells, 3);
     assert!(r.note.as_deref().unwrap().starts_with("3 cell(s)"));
-    // The 37 aligned cells still pair, so B>A's gap moves only through the
-    // three: at most 3 B-wins over a pool that always holds the 7 cells failing
-    // in every draw (i = 3, 9, 15, 21, 27, 33, 39).
-    let c = &r.contrasts["B>A"];
-    assert!(c.min >= 0.0);
-    assert!(c.interval[1] <= 3.0 / 7.0, "{c:?}");
-    // Independent picks there pair A's failing draw 0 of cell 1 with B's
-    // succeeding re-roll in about a quarter of the redraws.
-    assert!(c.share_positive > 0.0, "{c:?}");
+    for name in ["B>A", "B>C", "B>D"] {
+        let c = &r.contrasts[name];
+        assert_eq!(
+            (c.min, c.median, c.share_positive),
+            (0.0, 0.0, 0.0),
+            "{name}: {c:?}"
+        );
+        assert_eq!(c.interval, [0.0, 0.0], "{name}");
+    }
+}
+
+/// Only C lacks draw 1 (on every cell). A and B succeed or fail together
+/// within each draw, so the true B−A gap is 0 on every redraw; redrawing the
+/// cells C leaves unaligned independently per arm gave B−A a median gap of
+/// 0.333. Pairing per contrast keeps it at 0.
+#[test]
+fn a_draw_one_arm_lacks_does_not_unpair_the_others() {
+    let mut cells = Vec::new();
+    for i in 0..30i64 {
+        for d in 0..2u32 {
+            let ok = if d == 0 { i % 2 == 0 } else { i % 2 == 1 };
+            for arm in [Arm::A, Arm::B, Arm::C, Arm::D] {
+                if arm == Arm::C && d == 1 {
+                    continue;
+                }
+                let mut c = cell("t", i, arm, ok);
+                c.draw = d;
+                cells.push(c);
+            }
+        }
+    }
+    let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
+    let r = redrawn(&s);
+    assert_eq!(r.unaligned_cells, 30);
+    let ba = &r.contrasts["B>A"];
+    assert_eq!(
+        (ba.min, ba.median, ba.share_positive),
+        (0.0, 0.0, 0.0),
+        "{ba:?}"
+    );
+    // B>C pairs on draw 0, the only one C has: B and C agree there.
+    let bc = &r.contrasts["B>C"];
+    assert_eq!((bc.min, bc.median), (0.0, 0.0), "{bc:?}");
+}
+
+/// The headline pairs each cell's arms on the lowest draw they all carry: C
+/// with draw 1 only, against A and B at draw 0, is refused, naming the cell,
+/// where pairing each arm's lowest draw gave B>C 0:120 with no warning.
+#[test]
+fn a_cell_whose_arms_share_no_draw_is_refused() {
+    let mut cells = Vec::new();
+    for i in 0..120i64 {
+        cells.push(cell("t", i, Arm::A, false));
+        cells.push(cell("t", i, Arm::B, false));
+        let mut c = cell("t", i, Arm::C, true);
+        c.draw = 1;
+        cells.push(c);
+    }
+    let err = analyze(&CellTable::new(cells.clone()).unwrap(), &small_boot())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("share no draw index") && err.contains("seed 0"),
+        "{err}"
+    );
+    // With C's draw 0 present too, the lowest common draw is 0 and C's draw 1
+    // is left to the robustness redraws.
+    for i in 0..120i64 {
+        cells.push(cell("t", i, Arm::C, false));
+    }
+    let s = analyze(&CellTable::new(cells).unwrap(), &small_boot()).unwrap();
+    let bc = contrast(&s, "B>C");
+    assert_eq!((bc.b_wins, bc.other_wins), (Some(0), Some(0)));
 }
 
 #[test]

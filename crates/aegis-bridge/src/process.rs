@@ -230,6 +230,22 @@ impl Worker {
     }
 
     fn garbage(&mut self, call: &str, message: String) -> BridgeError {
+        // A peer that prints text instead of frames usually writes why to
+        // stderr a moment later (an import error after a banner): let its log
+        // settle, for at most half a second, before killing it, so that the
+        // error can quote it.
+        let size = |p: &Path| std::fs::metadata(p).map_or(0, |m| m.len());
+        let mut last = size(&self.spec.log);
+        let mut still = 0;
+        for _ in 0..10 {
+            if still >= 2 || matches!(self.child.try_wait(), Ok(Some(_))) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+            let now = size(&self.spec.log);
+            still = if now == last && now > 0 { still + 1 } else { 0 };
+            last = now;
+        }
         self.kill();
         self.failed = Some(format!("garbled {call}"));
         BridgeError::Garbage {

@@ -26,11 +26,16 @@ pub enum ArmKind {
     /// B with the second strong policy as the target.
     #[serde(rename = "second_strong")]
     SecondStrong,
+    /// B with the probe's information removed: the same gate, thresholds,
+    /// hold law and cap, fed the score trace of another cell's weak-only
+    /// episode (a keyed permutation within the task).
+    #[serde(rename = "placebo")]
+    Placebo,
 }
 
 impl ArmKind {
     /// Every arm, in the order the cell table lists them.
-    pub const ALL: [ArmKind; 8] = [
+    pub const ALL: [ArmKind; 9] = [
         ArmKind::A,
         ArmKind::B,
         ArmKind::C,
@@ -39,6 +44,7 @@ impl ArmKind {
         ArmKind::Helm,
         ArmKind::Safe,
         ArmKind::SecondStrong,
+        ArmKind::Placebo,
     ];
 
     /// The name used in the cell table and file names.
@@ -52,6 +58,7 @@ impl ArmKind {
             ArmKind::Helm => "helm",
             ArmKind::Safe => "safe",
             ArmKind::SecondStrong => "second_strong",
+            ArmKind::Placebo => "placebo",
         }
     }
 
@@ -63,16 +70,17 @@ impl ArmKind {
     /// Whether the arm runs before the reduction over B (stage 1) or after it (stage 2).
     pub fn stage(self) -> u8 {
         match self {
-            ArmKind::C | ArmKind::D | ArmKind::Helm => 2,
+            ArmKind::C | ArmKind::D | ArmKind::Helm | ArmKind::Placebo => 2,
             _ => 1,
         }
     }
 
-    /// Whether the weak policy is gated by the probe in this arm.
+    /// Whether the arm runs the gate (and pays for its probe); the placebo's
+    /// gate reads another cell's scores, but runs all the same.
     pub fn gated(self) -> bool {
         matches!(
             self,
-            ArmKind::B | ArmKind::Helm | ArmKind::Safe | ArmKind::SecondStrong
+            ArmKind::B | ArmKind::Helm | ArmKind::Safe | ArmKind::SecondStrong | ArmKind::Placebo
         )
     }
 }

@@ -57,8 +57,14 @@ fn test_name(t: ContrastTest) -> &'static str {
 }
 
 /// The kill criteria in the order `summary.json` lists them.
-pub(crate) fn kill_criteria(k: &Kill) -> [(&'static str, &KillCriterion); 4] {
-    [("K1", &k.k1), ("K2", &k.k2), ("K3", &k.k3), ("K4", &k.k4)]
+pub(crate) fn kill_criteria(k: &Kill) -> [(&'static str, &KillCriterion); 5] {
+    [
+        ("K0", &k.k0),
+        ("K1", &k.k1),
+        ("K2", &k.k2),
+        ("K3", &k.k3),
+        ("K4", &k.k4),
+    ]
 }
 
 /// Whether a contrast (or an arm against B) is budget-matched, in words,
@@ -274,7 +280,11 @@ pub fn build_tables(s: &Summary) -> Vec<Table> {
     }
     rows.extend(s.secondary.iter().map(|c| {
         let mut r = ContrastRow::from(c).cells();
-        r[0] = format!("{} (secondary, BH)", r[0]);
+        r[0] = if c.name.starts_with("placebo>") {
+            format!("{} (fairness of the controls, secondary, BH)", r[0])
+        } else {
+            format!("{} (secondary, BH)", r[0])
+        };
         r
     }));
     let confirm = Table {

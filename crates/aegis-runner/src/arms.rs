@@ -19,49 +19,66 @@ pub struct Segment {
     pub end: SegmentEnd,
 }
 
-/// What B did, pooled over the grid: the empirical distributions C and D draw from.
+/// What B did, pooled over the grid: the empirical distributions C and D draw
+/// from, kept per task with the cell each entry came from, so that a cell's
+/// controls draw only from B's behaviour on the other cells
+/// ([`BReduction::pools`]).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct BReduction {
-    /// Buckets of B's episode length as a fraction of T (equal widths over [0, 1]).
-    pub buckets: usize,
-    /// Per bucket: B's fire fractions `t/T`, pooled over its episodes in the bucket.
-    pub fire_fractions: Vec<Vec<f64>>,
-    /// Per bucket: B's segments (length and how each ended).
-    pub segments: Vec<Vec<Segment>>,
-    /// Every segment, for a bucket that has none.
-    pub all_segments: Vec<Segment>,
+    /// Per task: B's fire fractions `t/T`, each with the seed of its cell.
+    pub fire_fractions: BTreeMap<String, Vec<(u64, f64)>>,
+    /// Per task: B's segments (length and how each ended), each with the seed of its cell.
+    pub segments: BTreeMap<String, Vec<(u64, Segment)>>,
     /// B's fires over the grid.
     pub fires: u64,
     /// B's eligible boundaries (weak mode, `t ≥ t_min`, fires below `K_max`).
     pub eligible: u64,
-    /// D's probability per eligible boundary, `fires / eligible` (0 when none).
+    /// `fires / eligible` over the grid (0 when none); a cell's D uses the
+    /// rate without that cell ([`CellPools::rate`]).
     pub rate: f64,
-    /// Per cell `(task, seed)`: B's fires, bucket, strong chunks and extra compute.
+    /// Per cell `(task, seed)`: B's fires, strong chunks and extra compute.
     pub cells: BTreeMap<String, BCell>,
 }
 
 /// B's realised behaviour on one cell.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BCell {
+    /// The cell's task.
+    pub task: String,
+    /// The cell's seed.
+    pub seed: u64,
     /// Fires.
     pub fires: usize,
-    /// Episode-length bucket.
-    pub bucket: usize,
+    /// Eligible boundaries.
+    pub eligible: u64,
     /// Strong chunks: the budget C spends on this cell.
     pub strong_chunks: usize,
     /// Extra compute over weak-only: strong chunks × C_s.
     pub extra_compute: f64,
+    /// B's last segment ended with its episode (success, terminal failure or
+    /// T) rather than by a return to weak: its length is only a lower bound
+    /// on how long B would have held, so C's matching hold does not end
+    /// where B's episode ended it ([`CSchedule::open_last`]).
+    pub last_cut_short: bool,
+}
+
+/// What one cell's controls draw from: B's behaviour on the other cells of
+/// the cell's task (on the other cells of every task when the task has no
+/// other entry), never anything B's episode on this cell determined.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CellPools {
+    /// B's fire fractions `t/T`.
+    pub fire_fractions: Vec<f64>,
+    /// B's segments.
+    pub segments: Vec<Segment>,
+    /// D's probability per eligible boundary: B's fires over its eligible
+    /// boundaries on the other cells of the grid (0 when none).
+    pub rate: f64,
 }
 
 /// The key of a cell in [`BReduction::cells`].
 pub fn cell_key(task: &str, seed: u64) -> String {
     format!("{task}/{seed}")
-}
-
-/// The bucket of an episode that ran `steps` of `horizon`.
-pub fn length_bucket(steps: usize, horizon: usize, buckets: usize) -> usize {
-    let f = steps as f64 / horizon as f64;
-    ((f * buckets as f64).floor() as usize).min(buckets - 1)
 }
 
 /// How many whole schedules C draws before it falls back (see [`BReduction::c_schedule`]).
@@ -119,10 +136,14 @@ pub struct CSchedule {
     pub tries: usize,
     /// Whether no draw fitted within [`C_SCHEDULE_TRIES`] and the fallback placed it.
     pub fallback: bool,
+    /// The last hold is open-ended: after its planned chunks it holds until
+    /// the episode ends (B's last segment on the cell was cut short by B's
+    /// episode's end, so B's realised chunks are only a lower bound).
+    pub open_last: bool,
 }
 
 impl CSchedule {
-    /// Strong chunks planned.
+    /// Strong chunks planned (an open-ended last hold counts its planned chunks).
     pub fn strong_chunks(&self) -> usize {
         self.holds.iter().map(|(_, h)| h).sum()
     }
@@ -199,27 +220,13 @@ fn project(holds: &mut [(usize, usize)], line: &Timeline) {
 
 impl BReduction {
     /// Pools B's episodes (headline α only, draw 0 ordering is the caller's).
-    pub fn from_logs(
-        logs: &[EpisodeLog],
-        buckets: usize,
-        strong_cost: f64,
-    ) -> Result<BReduction, String> {
-        let mut r = BReduction::empty(buckets);
+    pub fn from_logs(logs: &[EpisodeLog], strong_cost: f64) -> Result<BReduction, String> {
+        let mut r = BReduction::default();
         for log in logs {
             r.add(log, strong_cost)?;
         }
         r.finish();
         Ok(r)
-    }
-
-    /// A reduction over no episodes; [`Self::add`] them one at a time, then [`Self::finish`].
-    pub fn empty(buckets: usize) -> BReduction {
-        BReduction {
-            buckets,
-            fire_fractions: vec![Vec::new(); buckets],
-            segments: vec![Vec::new(); buckets],
-            ..BReduction::default()
-        }
     }
 
     /// Adds one B episode; a log whose segments lack their ends is an error.
@@ -233,10 +240,12 @@ impl BReduction {
                 log.segment_chunks.len()
             ));
         }
-        let b = length_bucket(log.steps, log.horizon, self.buckets);
+        let fractions = self.fire_fractions.entry(log.task.clone()).or_default();
         for &t in &log.handoff_steps {
-            self.fire_fractions[b].push(t as f64 / log.horizon as f64);
+            fractions.push((log.seed, t as f64 / log.horizon as f64));
         }
+        let segments = self.segments.entry(log.task.clone()).or_default();
+        let mut last = None;
         for (&chunks, &code) in log.segment_chunks.iter().zip(&log.segment_ends) {
             let end = SegmentEnd::from_code(code).ok_or_else(|| {
                 format!(
@@ -248,24 +257,27 @@ impl BReduction {
                 chunks: chunks.max(0) as usize,
                 end,
             };
-            self.segments[b].push(seg);
-            self.all_segments.push(seg);
+            segments.push((log.seed, seg));
+            last = Some(end);
         }
         self.fires += log.fires as u64;
         self.eligible += log.eligible_boundaries as u64;
         self.cells.insert(
             cell_key(&log.task, log.seed),
             BCell {
+                task: log.task.clone(),
+                seed: log.seed,
                 fires: log.fires,
-                bucket: b,
+                eligible: log.eligible_boundaries as u64,
                 strong_chunks: log.strong_chunks,
                 extra_compute: log.strong_chunks as f64 * strong_cost,
+                last_cut_short: last.is_some_and(SegmentEnd::cut_short),
             },
         );
         Ok(())
     }
 
-    /// Sets D's rate from the pooled counts.
+    /// Sets the grid's rate from the pooled counts.
     pub fn finish(&mut self) {
         self.rate = if self.eligible == 0 {
             0.0
@@ -274,47 +286,93 @@ impl BReduction {
         };
     }
 
-    fn segment_pool(&self, bucket: usize) -> &[Segment] {
-        if self.segments[bucket].is_empty() {
-            &self.all_segments
-        } else {
-            &self.segments[bucket]
+    /// What `cell`'s controls draw from: B's fire fractions and segments on
+    /// the other cells of its task (of every task when its task has none
+    /// there), and B's rate without this cell. B's episode on the cell
+    /// itself enters none of them: how long B's episode there ran, and so
+    /// whether B succeeded early, must not shape C's and D's draws on it.
+    pub fn pools(&self, cell: &BCell) -> CellPools {
+        fn others<T: Copy>(by_task: &BTreeMap<String, Vec<(u64, T)>>, cell: &BCell) -> Vec<T> {
+            let own: Vec<T> = by_task
+                .get(&cell.task)
+                .into_iter()
+                .flatten()
+                .filter(|(seed, _)| *seed != cell.seed)
+                .map(|(_, v)| *v)
+                .collect();
+            if !own.is_empty() {
+                return own;
+            }
+            by_task
+                .iter()
+                .flat_map(|(task, v)| {
+                    v.iter()
+                        .filter(move |(seed, _)| !(*task == cell.task && *seed == cell.seed))
+                        .map(|(_, v)| *v)
+                })
+                .collect()
+        }
+        let fires = self.fires.saturating_sub(cell.fires as u64);
+        let eligible = self.eligible.saturating_sub(cell.eligible);
+        CellPools {
+            fire_fractions: others(&self.fire_fractions, cell),
+            segments: others(&self.segments, cell),
+            rate: if eligible == 0 {
+                0.0
+            } else {
+                fires as f64 / eligible as f64
+            },
         }
     }
 
-    /// D's draw for an escalation in `bucket`: one of B's segments there (or
-    /// of all B's when the bucket has none), its length and how it ended
-    /// drawn together. A cut-short draw means "hold until the episode ends".
-    /// With no B segment at all: one chunk, returned.
-    pub fn draw_segment(&self, bucket: usize, stream: &mut Stream) -> Segment {
-        let pool = self.segment_pool(bucket);
-        if pool.is_empty() {
+    /// C's schedule on `cell`, drawn from [`Self::pools`] (see [`CellPools::c_schedule`]).
+    pub fn c_schedule(
+        &self,
+        cell: &BCell,
+        line: &Timeline,
+        stream: &mut Stream,
+    ) -> Result<CSchedule, String> {
+        self.pools(cell).c_schedule(cell, line, stream)
+    }
+}
+
+impl CellPools {
+    /// D's draw for an escalation: one of B's segments, its length and how
+    /// it ended drawn together. A cut-short draw means "hold until the
+    /// episode ends". With no B segment at all: one chunk, returned.
+    pub fn draw_segment(&self, stream: &mut Stream) -> Segment {
+        if self.segments.is_empty() {
             return Segment {
                 chunks: 1,
                 end: SegmentEnd::Returned,
             };
         }
-        let s = pool[stream.next_below(pool.len() as u64) as usize];
+        let s = self.segments[stream.next_below(self.segments.len() as u64) as usize];
         Segment {
             chunks: s.chunks.max(1),
             end: s.end,
         }
     }
 
-    /// C's schedule on a cell (design §4): exactly B's fire count, and exactly
-    /// B's strong chunks on the cell split over those holds.
+    /// C's schedule on a cell (design §4): exactly B's fire count, and B's
+    /// strong chunks on the cell split over those holds.
     ///
-    /// One draw of the whole schedule: each escalation takes a start from B's
-    /// fire fractions in the cell's length bucket (the empirical CDF, drawn
-    /// with replacement) and a weight from B's segment lengths there; the
-    /// budget is split over the holds in proportion to the weights, each hold
-    /// getting at least `min(k, ⌊budget/fires⌋)` ([`split_budget`]). The draw
-    /// is kept when it fits the timeline ([`CSchedule::fits`]): nothing is
-    /// pushed or dropped. Otherwise the whole schedule is drawn again, up to
+    /// One draw of the whole schedule: each escalation takes a start from
+    /// the pooled fire fractions (the empirical CDF, drawn with replacement)
+    /// and a weight from the pooled segment lengths; the budget is split over
+    /// the holds in proportion to the weights, each hold getting at least
+    /// `min(k, ⌊budget/fires⌋)` ([`split_budget`]). The draw is kept when it
+    /// fits the timeline ([`CSchedule::fits`]): nothing is pushed or dropped.
+    /// Otherwise the whole schedule is drawn again, up to
     /// [`C_SCHEDULE_TRIES`] times. If none fits, the first draw is placed by
     /// moving each start the least that makes it fit, in order (`fallback`).
     /// B's own episode on the cell fitted the same timeline, so a fitting
     /// placement always exists; a budget that could not fit is an error.
+    ///
+    /// When B's last segment on the cell was cut short by its episode's end
+    /// ([`BCell::last_cut_short`]), the last hold is open-ended: from its
+    /// drawn start it holds until C's own episode ends
+    /// ([`CSchedule::open_last`]), as D does with a cut-short draw.
     pub fn c_schedule(
         &self,
         cell: &BCell,
@@ -325,11 +383,10 @@ impl BReduction {
         if fires == 0 {
             return Ok(CSchedule::default());
         }
-        let pool = &self.fire_fractions[cell.bucket];
+        let pool = &self.fire_fractions;
         if pool.is_empty() {
             return Err(format!(
-                "B fired {fires} times on the cell but its bucket {} holds no fire time",
-                cell.bucket
+                "B fired {fires} times on the cell but no other cell of the grid holds a fire time"
             ));
         }
         let room = line.boundaries.saturating_sub(line.first);
@@ -340,12 +397,13 @@ impl BReduction {
                 line.first, line.boundaries
             ));
         }
+        let open_last = cell.last_cut_short;
         let mut first_draw: Option<Vec<(usize, usize)>> = None;
         for tries in 1..=C_SCHEDULE_TRIES {
             let mut draws: Vec<(usize, usize)> = (0..fires)
                 .map(|_| {
                     let f = pool[stream.next_below(pool.len() as u64) as usize];
-                    let w = self.draw_segment(cell.bucket, stream).chunks;
+                    let w = self.draw_segment(stream).chunks;
                     (line.chunk_of(f), w)
                 })
                 .collect();
@@ -359,6 +417,7 @@ impl BReduction {
                     holds: schedule,
                     tries,
                     fallback: false,
+                    open_last,
                 });
             }
             first_draw.get_or_insert(schedule);
@@ -370,8 +429,59 @@ impl BReduction {
             holds,
             tries: C_SCHEDULE_TRIES,
             fallback: true,
+            open_last,
         })
     }
+}
+
+/// The placebo's donors (design §4): for every cell, another cell whose
+/// weak-only (A) score trace the placebo's gate reads instead of its own
+/// episode's. Per task, the cells are put in a random order drawn from the
+/// keyed stream `placebo(task, draw)`, and each cell's donor is the next cell
+/// in that order, the last one's the first: a derangement, so that no cell
+/// reads its own scores. A task with a single cell takes the first cell of
+/// the next task (by name, cyclically) as its donor. `cells` maps each task to
+/// its seeds; the result maps `cell_key(task, seed)` to the donor's
+/// `(task, seed)`. Fewer than two cells in all: an error, since no cell then
+/// has another to read.
+pub fn placebo_donors(
+    cells: &BTreeMap<String, Vec<u64>>,
+    draw: u64,
+) -> Result<BTreeMap<String, (String, u64)>, String> {
+    let total: usize = cells.values().map(Vec::len).sum();
+    if total < 2 {
+        return Err(format!(
+            "the placebo reads another cell's scores, and the grid has {total} cell(s)"
+        ));
+    }
+    let tasks: Vec<&String> = cells.keys().filter(|t| !cells[*t].is_empty()).collect();
+    let mut out = BTreeMap::new();
+    for (i, task) in tasks.iter().enumerate() {
+        let mut order = cells[*task].clone();
+        order.sort_unstable();
+        order.dedup();
+        if order.len() == 1 {
+            let next = tasks[(i + 1) % tasks.len()];
+            let donor = *cells[next].iter().min().expect("non-empty");
+            out.insert(cell_key(task, order[0]), ((*next).clone(), donor));
+            continue;
+        }
+        let mut key = aegis_streams::StreamKey::new("placebo").with_str(task);
+        if draw > 0 {
+            key = key.with_str("draw").with_u64(draw);
+        }
+        let mut stream = key.stream();
+        // Fisher–Yates from the back.
+        for j in (1..order.len()).rev() {
+            let k = stream.next_below(j as u64 + 1) as usize;
+            order.swap(j, k);
+        }
+        for (j, &seed) in order.iter().enumerate() {
+            let donor = order[(j + 1) % order.len()];
+            out.insert(cell_key(task, seed), ((*task).clone(), donor));
+        }
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -387,9 +497,6 @@ mod tests {
         assert_eq!(ArmKind::C.stage(), 2);
         assert_eq!(ArmKind::Helm.stage(), 2);
         assert_eq!(ArmKind::Safe.stage(), 1);
-        assert_eq!(length_bucket(280, 280, 4), 3);
-        assert_eq!(length_bucket(69, 280, 4), 0);
-        assert_eq!(length_bucket(70, 280, 4), 1);
     }
 
     #[test]
@@ -423,18 +530,29 @@ mod tests {
         assert_eq!(split_budget(10, &[0, 0, 0], 3), vec![4, 3, 3]);
     }
 
-    fn reduction() -> BReduction {
+    fn pools() -> CellPools {
         let seg = |chunks, end| Segment { chunks, end };
-        BReduction {
-            buckets: 1,
-            fire_fractions: vec![vec![0.25, 0.36, 0.5, 0.5, 0.61, 0.75, 0.9]],
-            segments: vec![vec![
+        CellPools {
+            fire_fractions: vec![0.25, 0.36, 0.5, 0.5, 0.61, 0.75, 0.9],
+            segments: vec![
                 seg(3, SegmentEnd::Returned),
                 seg(5, SegmentEnd::Returned),
                 seg(2, SegmentEnd::Success),
                 seg(9, SegmentEnd::Horizon),
-            ]],
-            ..BReduction::default()
+            ],
+            rate: 0.1,
+        }
+    }
+
+    fn b_cell(fires: usize, strong_chunks: usize) -> BCell {
+        BCell {
+            task: "t".into(),
+            seed: 0,
+            fires,
+            eligible: 20,
+            strong_chunks,
+            extra_compute: 0.0,
+            last_cut_short: false,
         }
     }
 
@@ -442,7 +560,7 @@ mod tests {
     /// chunks, every start at or after t_min, no overlap, nothing past T.
     #[test]
     fn c_schedules_match_bs_count_and_strong_chunks_on_multi_fire_cells() {
-        let r = reduction();
+        let r = pools();
         let line = Timeline::new(280, 10, 56, 3);
         assert_eq!((line.first, line.boundaries), (6, 28));
         let mut fallbacks = 0;
@@ -453,12 +571,7 @@ mod tests {
                 if budget < fires || budget + fires - 1 > 22 {
                     continue;
                 }
-                let cell = BCell {
-                    fires,
-                    bucket: 0,
-                    strong_chunks: budget,
-                    extra_compute: 0.0,
-                };
+                let cell = b_cell(fires, budget);
                 for i in 0..100u64 {
                     let mut s = StreamKey::new("test").with_u64(i).stream();
                     let c = r.c_schedule(&cell, &line, &mut s).unwrap();
@@ -496,10 +609,9 @@ mod tests {
     #[test]
     fn c_starts_on_multi_fire_cells_follow_bs_fire_time_law() {
         let pool: Vec<f64> = (0..40).map(|i| (7 + (i * 7) % 19) as f64 / 28.0).collect();
-        let r = BReduction {
-            buckets: 1,
-            fire_fractions: vec![pool.clone()],
-            segments: vec![vec![
+        let r = CellPools {
+            fire_fractions: pool.clone(),
+            segments: vec![
                 Segment {
                     chunks: 3,
                     end: SegmentEnd::Returned,
@@ -508,19 +620,14 @@ mod tests {
                     chunks: 4,
                     end: SegmentEnd::Returned,
                 },
-            ]],
-            ..BReduction::default()
+            ],
+            rate: 0.1,
         };
         let line = Timeline::new(280, 10, 56, 3);
         let mut drawn = Vec::new();
         for i in 0..600u64 {
             let fires = 1 + (i % 3) as usize;
-            let cell = BCell {
-                fires,
-                bucket: 0,
-                strong_chunks: 3 * fires,
-                extra_compute: 0.0,
-            };
+            let cell = b_cell(fires, 3 * fires);
             let mut s = StreamKey::new("law").with_u64(i).stream();
             let c = r.c_schedule(&cell, &line, &mut s).unwrap();
             assert!(!c.fallback);
@@ -543,22 +650,16 @@ mod tests {
     #[test]
     fn a_schedule_that_never_fits_falls_back_deterministically() {
         // Every fire time is the last boundary: no draw of two holds can fit.
-        let r = BReduction {
-            buckets: 1,
-            fire_fractions: vec![vec![27.0 / 28.0]],
-            segments: vec![vec![Segment {
+        let r = CellPools {
+            fire_fractions: vec![27.0 / 28.0],
+            segments: vec![Segment {
                 chunks: 3,
                 end: SegmentEnd::Returned,
-            }]],
-            ..BReduction::default()
+            }],
+            rate: 0.1,
         };
         let line = Timeline::new(280, 10, 56, 3);
-        let cell = BCell {
-            fires: 2,
-            bucket: 0,
-            strong_chunks: 6,
-            extra_compute: 0.0,
-        };
+        let cell = b_cell(2, 6);
         let run = |i: u64| {
             let mut s = StreamKey::new("test").with_u64(i).stream();
             r.c_schedule(&cell, &line, &mut s).unwrap()
@@ -579,12 +680,12 @@ mod tests {
 
     #[test]
     fn d_draws_a_segment_with_how_it_ended() {
-        let r = reduction();
+        let r = pools();
         let mut ends = std::collections::BTreeSet::new();
         for i in 0..200u64 {
             let mut s = StreamKey::new("d").with_u64(i).stream();
-            let seg = r.draw_segment(0, &mut s);
-            assert!(r.segments[0].contains(&seg));
+            let seg = r.draw_segment(&mut s);
+            assert!(r.segments.contains(&seg));
             ends.insert(seg.end);
         }
         assert_eq!(ends.len(), 3);
@@ -596,5 +697,77 @@ mod tests {
         assert_eq!(line.hold_steps(20, 3), (30, 0));
         assert_eq!(line.hold_steps(26, 3), (15, 15));
         assert_eq!(line.chunk_of(0.5), 14);
+    }
+
+    /// A cell's controls draw from B on the other cells of its task only: the
+    /// cell's own fire times, segments and fires never enter its pools, and a
+    /// task with no other entry falls back to the other tasks' cells.
+    #[test]
+    fn a_cells_pools_leave_out_bs_episode_on_that_cell() {
+        let seg = |chunks| Segment {
+            chunks,
+            end: SegmentEnd::Returned,
+        };
+        let mut r = BReduction::default();
+        r.fire_fractions
+            .insert("t".into(), vec![(0, 0.9), (1, 0.3), (2, 0.4), (2, 0.5)]);
+        r.fire_fractions.insert("u".into(), vec![(0, 0.7)]);
+        r.segments
+            .insert("t".into(), vec![(0, seg(20)), (1, seg(3))]);
+        r.segments.insert("u".into(), vec![(0, seg(7))]);
+        (r.fires, r.eligible) = (6, 60);
+        let mut cell = b_cell(1, 20);
+        cell.eligible = 10;
+        let p = r.pools(&cell);
+        assert_eq!(p.fire_fractions, vec![0.3, 0.4, 0.5]);
+        assert_eq!(p.segments, vec![seg(3)]);
+        assert!((p.rate - 5.0 / 50.0).abs() < 1e-15);
+        // Task u's only cell: its pools come from task t's cells.
+        cell.task = "u".into();
+        let p = r.pools(&cell);
+        assert_eq!(p.fire_fractions, vec![0.9, 0.3, 0.4, 0.5]);
+        assert_eq!(p.segments, vec![seg(20), seg(3)]);
+    }
+
+    /// When B's last segment on the cell was cut short by its episode's end,
+    /// C's last hold is open-ended; otherwise every hold returns.
+    #[test]
+    fn a_hold_matched_to_a_cut_short_segment_is_open_ended() {
+        let line = Timeline::new(280, 10, 56, 3);
+        let mut cell = b_cell(2, 8);
+        let mut s = StreamKey::new("open").stream();
+        assert!(!pools().c_schedule(&cell, &line, &mut s).unwrap().open_last);
+        cell.last_cut_short = true;
+        let c = pools().c_schedule(&cell, &line, &mut s).unwrap();
+        assert!(c.open_last);
+        assert_eq!(c.strong_chunks(), 8);
+    }
+
+    /// The placebo's donors form a derangement within each task, drawn from
+    /// the keyed stream (the same for the same draw, another for another
+    /// draw), and a lone cell reads the next task's.
+    #[test]
+    fn placebo_donors_are_another_cell_of_the_task() {
+        let mut cells = BTreeMap::new();
+        cells.insert("t".to_string(), (0..20u64).collect::<Vec<_>>());
+        cells.insert("u".to_string(), vec![7u64]);
+        let d = placebo_donors(&cells, 0).unwrap();
+        assert_eq!(d.len(), 21);
+        let mut donors = std::collections::BTreeSet::new();
+        for seed in 0..20u64 {
+            let (task, donor) = &d[&cell_key("t", seed)];
+            assert_eq!(task, "t");
+            assert_ne!(*donor, seed, "cell {seed} reads its own scores");
+            donors.insert(*donor);
+        }
+        assert_eq!(donors.len(), 20, "every cell of t donates exactly once");
+        assert_eq!(d[&cell_key("u", 7)], ("t".to_string(), 0));
+        assert_eq!(placebo_donors(&cells, 0).unwrap(), d);
+        assert_ne!(placebo_donors(&cells, 1).unwrap(), d);
+        // Not the identity shifted by one: the order is drawn.
+        assert!((0..20u64).any(|s| d[&cell_key("t", s)].1 != (s + 1) % 20));
+        let mut one = BTreeMap::new();
+        one.insert("t".to_string(), vec![3u64]);
+        assert!(placebo_donors(&one, 0).is_err());
     }
 }

@@ -5,6 +5,7 @@
 //!   policy's score and runs the strong policy throughout.
 //! - [`Gated`] (B, safe, second_strong) asks the runtime gate of `aegis-gate`,
 //!   unchanged; safe halts where B would hand over.
+//! - [`Placebo`] is B's gate on another cell's weak-only score trace.
 //! - [`Scheduled`] (C) replays its budget-matched schedule; [`Random`] (D) fires
 //!   at B's pooled rate per eligible boundary and draws each hold jointly with
 //!   how B's segment ended.
@@ -15,7 +16,7 @@
 use aegis_gate::{EpisodeGate, Event, Mode};
 use aegis_streams::Stream;
 
-use crate::arms::{BCell, BReduction, CSchedule, Timeline};
+use crate::arms::{CSchedule, CellPools, Timeline};
 use crate::error::Result;
 use crate::log::EpisodeLog;
 
@@ -134,6 +135,35 @@ impl Controller for Gated<'_> {
     }
 }
 
+/// The placebo: B's gate, thresholds, hold law and cap, deciding on the score
+/// trace of another cell's weak-only episode (its donor, [`crate::arms::placebo_donors`])
+/// instead of this episode's own scores. Past the donor's last boundary it
+/// reads the donor's last score. It fires at about B's rate and knows nothing
+/// about this episode, so a control it beats is one B could beat without
+/// timing anything (K0).
+pub(crate) struct Placebo<'g> {
+    pub(crate) gated: Gated<'g>,
+    pub(crate) trace: &'g [f32],
+}
+
+impl Controller for Placebo<'_> {
+    fn decide(&mut self, at: &Boundary, mode: Mode, log: &mut EpisodeLog) -> Result<Verdict> {
+        let score = self
+            .trace
+            .get(at.c)
+            .or(self.trace.last())
+            .copied()
+            .unwrap_or(f32::NAN);
+        let donor = Boundary {
+            c: at.c,
+            t: at.t,
+            score,
+            eligible: at.eligible,
+        };
+        self.gated.decide(&donor, mode, log)
+    }
+}
+
 /// The hold shared by C and D: a strong segment runs for its drawn number of
 /// chunks, then returns at the next boundary.
 #[derive(Default)]
@@ -175,7 +205,10 @@ pub(crate) struct Scheduled<'s> {
     schedule: &'s CSchedule,
     next: usize,
     hold: Hold,
+    /// Strong steps planned by the returning holds, and how many fall past T.
     planned: (usize, usize),
+    /// Strong steps when the open-ended last hold began.
+    until_end_from: Option<usize>,
 }
 
 impl<'s> Scheduled<'s> {
@@ -186,7 +219,8 @@ impl<'s> Scheduled<'s> {
         log.schedule_fallback = schedule.fallback;
         let chunk = line.chunk;
         let mut planned = (0, 0);
-        for &(start, hold) in &schedule.holds {
+        let returning = schedule.holds.len() - schedule.open_last as usize;
+        for &(start, hold) in &schedule.holds[..returning] {
             planned.0 += hold * chunk;
             planned.1 += line.hold_steps(start, hold).1;
         }
@@ -195,6 +229,7 @@ impl<'s> Scheduled<'s> {
             next: 0,
             hold: Hold::default(),
             planned,
+            until_end_from: None,
         }
     }
 }
@@ -205,8 +240,16 @@ impl Controller for Scheduled<'_> {
         if v.mode == Mode::Weak && !v.returned {
             if let Some(&(start, hold)) = self.schedule.holds.get(self.next) {
                 if start == at.c {
-                    self.hold.left = hold;
                     self.next += 1;
+                    self.hold.left =
+                        if self.schedule.open_last && self.next == self.schedule.holds.len() {
+                            // B's last segment was cut short by B's episode's end:
+                            // hold until this episode ends.
+                            self.until_end_from = Some(log.strong_steps);
+                            usize::MAX
+                        } else {
+                            hold
+                        };
                     v.mode = Mode::Strong;
                     v.fired = true;
                 }
@@ -216,16 +259,19 @@ impl Controller for Scheduled<'_> {
         Ok(v)
     }
 
-    fn planned(&self, _: &EpisodeLog) -> Option<(usize, usize)> {
-        Some(self.planned)
+    fn planned(&self, log: &EpisodeLog) -> Option<(usize, usize)> {
+        let extra = self
+            .until_end_from
+            .map_or(0, |from| log.strong_steps - from);
+        Some((self.planned.0 + extra, self.planned.1))
     }
 }
 
-/// D: fires at B's pooled rate per eligible boundary; each hold and how it
-/// ended drawn jointly from B's segments in the cell's bucket.
+/// D: fires at B's rate per eligible boundary on the other cells; each hold
+/// and how it ended drawn jointly from B's segments on the other cells of the
+/// task ([`CellPools`]).
 pub(crate) struct Random<'r> {
-    reduction: &'r BReduction,
-    cell: &'r BCell,
+    pools: &'r CellPools,
     stream: Stream,
     line: Timeline,
     hold: Hold,
@@ -237,15 +283,9 @@ pub(crate) struct Random<'r> {
 
 impl<'r> Random<'r> {
     /// D on one cell, drawing from `stream` (the arm's keyed stream).
-    pub(crate) fn new(
-        reduction: &'r BReduction,
-        cell: &'r BCell,
-        stream: Stream,
-        line: Timeline,
-    ) -> Self {
+    pub(crate) fn new(pools: &'r CellPools, stream: Stream, line: Timeline) -> Self {
         Random {
-            reduction,
-            cell,
+            pools,
             stream,
             line,
             hold: Hold::default(),
@@ -261,11 +301,9 @@ impl Controller for Random<'_> {
         if v.mode == Mode::Weak
             && !v.returned
             && at.eligible
-            && self.stream.next_open01() < self.reduction.rate
+            && self.stream.next_open01() < self.pools.rate
         {
-            let seg = self
-                .reduction
-                .draw_segment(self.cell.bucket, &mut self.stream);
+            let seg = self.pools.draw_segment(&mut self.stream);
             self.hold.left = if seg.end.cut_short() {
                 // B's segment was cut by its episode's end: hold until this
                 // episode ends.

@@ -18,9 +18,11 @@ use aegis_policy::{Chunk, Policy, Request, Tap};
 use aegis_streams::{Stream, StreamKey};
 use aegis_world::Environment;
 
-use crate::arms::{ArmKind, BCell, BReduction, CSchedule, SegmentEnd, Timeline};
+use crate::arms::{ArmKind, CSchedule, CellPools, SegmentEnd, Timeline};
 use crate::config::CostSettings;
-use crate::controller::{AlwaysStrong, Boundary, Controller, Gated, Random, Scheduled, WeakOnly};
+use crate::controller::{
+    AlwaysStrong, Boundary, Controller, Gated, Placebo, Random, Scheduled, WeakOnly,
+};
 use crate::error::{Result, RunnerError};
 use crate::log::EpisodeLog;
 
@@ -36,18 +38,15 @@ pub struct Actors {
 
 /// How the control arms and HELM are driven on this cell.
 #[derive(Clone, Debug)]
-pub enum Control<'a> {
+pub enum Control {
     /// Nothing beyond the arm's own rule.
     None,
     /// C: its schedule on the cell.
     Schedule(CSchedule),
-    /// D: B's pooled rate and segments; the cell's B bucket.
-    Random {
-        /// The reduction over B.
-        reduction: &'a BReduction,
-        /// B's record on this cell.
-        cell: &'a BCell,
-    },
+    /// D: B's rate and segments on the other cells ([`crate::arms::BReduction::pools`]).
+    Random(CellPools),
+    /// The placebo: its donor's weak-only score per boundary.
+    Placebo(Vec<f32>),
     /// HELM: the cap on extra compute (B's on the cell) and `R_max`.
     Helm {
         /// B's extra compute on the cell.
@@ -92,7 +91,7 @@ pub struct Job<'a> {
     /// Compute units per chunk.
     pub costs: &'a CostSettings,
     /// The control arm's draws.
-    pub control: Control<'a>,
+    pub control: Control,
 }
 
 fn keyed(key: StreamKey, draw: u64) -> Stream {
@@ -549,10 +548,15 @@ where
             halts_on_fire: job.arm == ArmKind::Safe,
         }),
         (ArmKind::C, Control::Schedule(s)) => Box::new(Scheduled::new(s, &line, &mut rec.log)),
-        (ArmKind::D, Control::Random { reduction, cell }) => {
-            Box::new(Random::new(reduction, cell, arm_stream, line))
-        }
-        (ArmKind::C | ArmKind::D | ArmKind::Helm, _) => {
+        (ArmKind::D, Control::Random(pools)) => Box::new(Random::new(pools, arm_stream, line)),
+        (ArmKind::Placebo, Control::Placebo(trace)) => Box::new(Placebo {
+            gated: Gated {
+                episode: gate.episode(),
+                halts_on_fire: false,
+            },
+            trace,
+        }),
+        (ArmKind::C | ArmKind::D | ArmKind::Helm | ArmKind::Placebo, _) => {
             return Err(RunnerError::Order(format!(
                 "arm {} needs its draws from B",
                 job.arm.as_str()

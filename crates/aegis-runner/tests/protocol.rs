@@ -161,9 +161,19 @@ fn c_plans_bs_fires_and_strong_chunks_on_each_cell_at_b_like_times() {
     for c in arm(&logs, "C") {
         let b = get(&logs, c, "B");
         let what = format!("{} seed {}", c.task, c.seed);
-        // The plan: exactly B's fires and B's strong chunks, all within T.
+        // The plan: exactly B's fires and B's strong chunks, all within T;
+        // where B's last segment ended with its episode, C's last hold is
+        // open-ended and holds until C's episode ends (it never returns).
         assert_eq!(c.planned_fires, b.fires, "{what}");
-        assert_eq!(c.planned_strong_steps, b.strong_chunks * h, "{what}");
+        let open = b.segment_ends.last().is_some_and(|e| *e != 0);
+        if open {
+            if c.fires == c.planned_fires && c.fires > 0 {
+                assert_eq!(c.return_steps.len(), c.fires - 1, "{what}: {c:?}");
+                assert!(*c.source_is_strong.last().unwrap(), "{what}");
+            }
+        } else {
+            assert_eq!(c.planned_strong_steps, b.strong_chunks * h, "{what}");
+        }
         assert!(c.fires <= c.planned_fires, "{what}");
         assert!(!c.schedule_fallback, "{what}");
         assert_eq!(c.schedule_tries > 0, b.fires > 0, "{what}");
@@ -206,11 +216,13 @@ fn c_plans_bs_fires_and_strong_chunks_on_each_cell_at_b_like_times() {
 /// C's sampler on a larger grid: every one of B's cells drawn 100 times
 /// with B's own fires and strong chunks there. Each plan has exactly the
 /// cell's fires and strong chunks, fits [t_min, T] without overlap or the
-/// fallback, and its start times within each bucket pass a two-sample test
-/// against B's fire times there. (The arms unit tests cover multi-fire cells
-/// on a synthetic pool, and the fallback.)
+/// fallback, takes its starts from B's fire times on the other cells of the
+/// cell's task (never from B's episode on the cell itself), and those starts,
+/// pooled per task, pass a two-sample test against B's fire times on the
+/// task. (The arms unit tests cover multi-fire cells on a synthetic pool, the
+/// leave-one-out pools and the fallback.)
 #[test]
-fn c_schedules_on_bs_cells_keep_bs_budget_and_bucket_fire_law() {
+fn c_schedules_on_bs_cells_keep_bs_budget_and_draw_from_the_other_cells() {
     let run = RunDir::open(&fixture().full, None).unwrap();
     let cfg = config();
     let b: Vec<EpisodeLog> = protocol::main_logs(&run)
@@ -218,12 +230,21 @@ fn c_schedules_on_bs_cells_keep_bs_budget_and_bucket_fire_law() {
         .into_iter()
         .filter(|l| l.arm == "B" && !l.sweep)
         .collect();
-    let r = BReduction::from_logs(&b, 4, 4.14).unwrap();
+    let r = BReduction::from_logs(&b, 4.14).unwrap();
     let t_min = ((cfg.gate.t_min_fraction * 280.0).ceil() as usize).max(2);
     let line = aegis_runner::arms::Timeline::new(280, 10, t_min, cfg.gate.hold);
-    let mut starts: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
+    let mut starts: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     let mut checked = 0;
     for (key, cell) in r.cells.iter().filter(|(_, c)| c.fires > 0) {
+        let pools = r.pools(cell);
+        let others: Vec<f64> = r.fire_fractions[&cell.task]
+            .iter()
+            .filter(|(seed, _)| *seed != cell.seed)
+            .map(|(_, f)| *f)
+            .collect();
+        if !others.is_empty() {
+            assert_eq!(pools.fire_fractions, others, "{key}");
+        }
         for i in 0..100u64 {
             let mut s = aegis_streams::StreamKey::new("c-test")
                 .with_str(key)
@@ -233,27 +254,29 @@ fn c_schedules_on_bs_cells_keep_bs_budget_and_bucket_fire_law() {
             assert_eq!(c.holds.len(), cell.fires, "{key}: {c:?}");
             assert_eq!(c.strong_chunks(), cell.strong_chunks, "{key}: {c:?}");
             assert!(c.fits(&line) && !c.fallback, "{key}: {c:?}");
+            assert_eq!(c.open_last, cell.last_cut_short, "{key}");
             let floor = cfg.gate.hold.min(cell.strong_chunks / cell.fires);
             assert!(c.holds.iter().all(|(_, h)| *h >= floor), "{key}: {c:?}");
+            for (start, _) in &c.holds {
+                let f = *start as f64 * 10.0 / 280.0;
+                assert!(
+                    pools.fire_fractions.iter().any(|x| (x - f).abs() < 1e-9),
+                    "{key}: {f} not in the cell's pools"
+                );
+            }
             starts
-                .entry(cell.bucket)
+                .entry(cell.task.clone())
                 .or_default()
                 .extend(c.holds.iter().map(|(s, _)| *s as f64 * 10.0 / 280.0));
             checked += 1;
         }
     }
     assert!(checked >= 500, "only {checked} schedules drawn");
-    for (bucket, drawn) in &starts {
-        let pool = &r.fire_fractions[*bucket];
-        for f in drawn {
-            assert!(
-                pool.iter().any(|x| (x - f).abs() < 1e-9),
-                "{f} not in {pool:?}"
-            );
-        }
+    for (task, drawn) in &starts {
+        let pool: Vec<f64> = r.fire_fractions[task].iter().map(|(_, f)| *f).collect();
         if pool.len() >= 5 {
-            let p = ks_p(pool, drawn);
-            assert!(p > 0.01, "bucket {bucket}: KS p = {p}");
+            let p = ks_p(&pool, drawn);
+            assert!(p > 0.01, "task {task}: KS p = {p}");
         }
     }
 }
@@ -851,13 +874,62 @@ fn the_probe_build_reports_its_test_auroc_and_the_tables_have_the_documented_col
             "{col} missing from {header}"
         );
     }
-    // 20 cells × 8 arms + 20 α-sweep B rows.
-    assert_eq!(cells.lines().count() - 1, 20 * 8 + 20);
+    // 20 cells × 9 arms + 20 α-sweep B rows.
+    assert_eq!(cells.lines().count() - 1, 20 * 9 + 20);
     // The parquet twin holds the same rows.
     let bytes = bytes::Bytes::from(std::fs::read(f.full.join("main/cells.parquet")).unwrap());
     use parquet::file::reader::{FileReader, SerializedFileReader};
     let reader = SerializedFileReader::new(bytes).unwrap();
-    assert_eq!(reader.metadata().file_metadata().num_rows(), 180);
+    assert_eq!(reader.metadata().file_metadata().num_rows(), 200);
+}
+
+/// The placebo: every cell reads another cell of its task (the donors are
+/// recorded), and it fires at about B's rate although its scores carry
+/// nothing about its own episode.
+#[test]
+fn the_placebo_reads_another_cells_scores_and_fires_at_about_bs_rate() {
+    let f = fixture();
+    let run = RunDir::open(&f.full, None).unwrap();
+    let donors: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(f.full.join("main/placebo_donors_d0.json")).unwrap(),
+    )
+    .unwrap();
+    let donors = donors.as_object().unwrap();
+    assert_eq!(donors.len(), 20);
+    for (cell, donor) in donors {
+        let donor = donor.as_str().unwrap();
+        assert_ne!(cell, donor, "{cell} reads its own scores");
+        let task = |k: &str| k.rsplit_once('/').unwrap().0.to_string();
+        assert_eq!(task(cell), task(donor), "{cell} reads another task");
+    }
+    let logs = protocol::main_logs(&run).unwrap();
+    let fires = |arm: &str| -> usize {
+        logs.iter()
+            .filter(|l| l.arm == arm && !l.sweep)
+            .map(|l| l.fires)
+            .sum()
+    };
+    let (b, placebo) = (fires("B"), fires("placebo"));
+    assert!(
+        b > 0 && placebo > 0,
+        "B fired {b} times, the placebo {placebo}"
+    );
+    let ratio = placebo as f64 / b as f64;
+    assert!(
+        (0.5..=2.0).contains(&ratio),
+        "the placebo fired {placebo} times against B's {b}"
+    );
+    // Its gate read the donor's scores, not its own: on some cell the
+    // placebo's first fire differs from B's.
+    let first = |arm: &str, task: &str, seed: u64| {
+        logs.iter()
+            .find(|l| l.arm == arm && !l.sweep && l.task == task && l.seed == seed)
+            .map(|l| l.handoff_steps.first().copied())
+    };
+    assert!(logs
+        .iter()
+        .filter(|l| l.arm == "B" && !l.sweep)
+        .any(|l| first("placebo", &l.task, l.seed) != Some(l.handoff_steps.first().copied())));
 }
 
 #[test]

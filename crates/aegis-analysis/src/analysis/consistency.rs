@@ -19,7 +19,7 @@ pub(super) fn consistency(
     let mut checks = Vec::new();
     let arm = |a: Arm| arms.get(a.as_str());
     for c in primary.iter().chain(secondary) {
-        let (Some(b), Some(other)) = (arm(Arm::B), arm(c.other)) else {
+        let (Some(b), Some(other)) = (arm(c.arm), arm(c.other)) else {
             continue;
         };
         // Only comparable when both arms cover the same A-failing cells.
@@ -32,8 +32,8 @@ pub(super) fn consistency(
             && both_from_b >= 0;
         checks.push(ConsistencyCheck {
             check: format!(
-                "{}: B recovered − B wins = both recover = {} recovered − {} wins",
-                c.name, c.other, c.other
+                "{}: {} recovered − {} wins = both recover = {} recovered − {} wins",
+                c.name, c.arm, c.arm, c.other, c.other
             ),
             ok,
         });

@@ -9,13 +9,16 @@ use std::collections::BTreeMap;
 use super::{verdict, AnalysisConfig, CellKill};
 use crate::cells::{Arm, Stratum};
 use crate::summary::{
-    KillCriterion, PrimaryContrast, Stratification, StratumContrast, StratumSummary, Verdict,
+    KillCriterion, PrimaryContrast, SecondaryContrast, Stratification, StratumContrast,
+    StratumSummary, Verdict,
 };
 
-/// K2 from the primary family and the strata, K3 from B's duty cycle, and K4.
+/// K0 from the placebo's contrasts, K2 from the primary family and the
+/// strata, K3 from B's duty cycle, and K4.
 pub(super) fn kill(
     arms: &[Arm],
     primary: &[PrimaryContrast],
+    secondary: &[SecondaryContrast],
     strata: &BTreeMap<String, StratumSummary>,
     b_duty: Option<f64>,
     cfg: &AnalysisConfig,
@@ -50,7 +53,65 @@ pub(super) fn kill(
         verdict: Verdict::ManualEntry,
         why: "manual entry: a prior-art check, not computable from logs".into(),
     };
-    CellKill { k2, k3, k4 }
+    CellKill {
+        k0: k0(arms, secondary),
+        k2,
+        k3,
+        k4,
+    }
+}
+
+/// K0, the fairness of the controls: triggered when the placebo gate (B's
+/// gate on another cell's scores) beats C or D under BH. A placebo carries
+/// no information about the episode, so a control it beats is one that B
+/// could beat without timing anything.
+fn k0(arms: &[Arm], secondary: &[SecondaryContrast]) -> KillCriterion {
+    if !arms.contains(&Arm::Placebo) || !(arms.contains(&Arm::C) || arms.contains(&Arm::D)) {
+        return KillCriterion {
+            stratification: None,
+            triggered: None,
+            verdict: verdict(None),
+            why: "needs the placebo arm and C or D in the cell table".into(),
+        };
+    }
+    let listed: Vec<&SecondaryContrast> = secondary
+        .iter()
+        .filter(|c| c.name == "placebo>C" || c.name == "placebo>D")
+        .collect();
+    let won: Vec<&str> = listed
+        .iter()
+        .filter(|c| c.won)
+        .map(|c| c.name.as_str())
+        .collect();
+    let triggered = !won.is_empty();
+    let counts: Vec<String> = listed
+        .iter()
+        .map(|c| {
+            format!(
+                "{} {}:{} BH p {:.3}{}",
+                c.name,
+                c.b_wins,
+                c.other_wins,
+                c.p_bh,
+                if c.won { " won" } else { "" }
+            )
+        })
+        .collect();
+    KillCriterion {
+        stratification: None,
+        triggered: Some(triggered),
+        verdict: verdict(Some(triggered)),
+        why: format!(
+            "{} ({}; kill when the placebo beats C or D: then B could beat that control \
+             without timing anything)",
+            if triggered {
+                format!("the controls are unfair: {} won", won.join(" and "))
+            } else {
+                "the placebo beats neither control".to_string()
+            },
+            counts.join(", ")
+        ),
+    }
 }
 
 /// K2, with arms B, C and D present: triggered when the gain survives none

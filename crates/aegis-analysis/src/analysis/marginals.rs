@@ -40,7 +40,7 @@ fn arms_success(table: &CellTable, arm: Arm) -> u64 {
     table
         .by_key
         .values()
-        .filter_map(|m| m.get(&arm).and_then(|d| d.values().next()))
+        .filter_map(|m| super::first_draw(m, arm))
         .filter(|c| c.success)
         .count() as u64
 }
@@ -54,7 +54,7 @@ pub(super) fn arms(table: &CellTable, o: &Outcomes, arms: &[Arm]) -> BTreeMap<St
         let primary_cells: Vec<_> = table
             .by_key
             .values()
-            .filter_map(|m| m.get(&arm).and_then(|d| d.values().next()))
+            .filter_map(|m| super::first_draw(m, arm))
             .collect();
         let n = primary_cells.len() as u64;
         let success = primary_cells.iter().filter(|c| c.success).count() as u64;

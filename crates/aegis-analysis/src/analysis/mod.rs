@@ -10,7 +10,7 @@
 //! (per-arm marginals, RTR, harm, per-task recovery), `primary` (the primary
 //! family and the paired bootstrap, whose binomial tables are in `binomial`),
 //! `secondary` (helm and second_strong under BH), `budget`,
-//! `strata`, `kill` (K2–K4), `robustness` and `consistency`.
+//! `strata`, `kill` (K0, K2–K4), `robustness` and `consistency`.
 
 use std::collections::BTreeMap;
 
@@ -181,6 +181,8 @@ pub struct CellKill {
     pub k3: KillCriterion,
     /// K4: a prior-art check, entered by hand (never computed).
     pub k4: KillCriterion,
+    /// K0: the controls are unfair when the placebo beats C or D.
+    pub k0: KillCriterion,
 }
 
 /// Every part of the summary that the cell table decides, as [`analyze`]
@@ -204,7 +206,7 @@ pub struct CellAnalysis {
     pub secondary: Vec<SecondaryContrast>,
     /// The primary contrasts within each difficulty stratum.
     pub strata: BTreeMap<String, StratumSummary>,
-    /// K2, K3 and K4.
+    /// K0, K2, K3 and K4.
     pub kill: CellKill,
     /// Budget parity.
     pub budget: Budget,
@@ -237,7 +239,7 @@ struct Outcomes {
 }
 
 impl Outcomes {
-    /// The first draw of each (cell, arm), as the headline analysis uses.
+    /// The headline draw of each (cell, arm) ([`first_draw`]).
     fn first_draws(table: &CellTable) -> Outcomes {
         let keys: Vec<CellKey> = table.by_key.keys().cloned().collect();
         let mut success = BTreeMap::new();
@@ -245,11 +247,7 @@ impl Outcomes {
             let v = table
                 .by_key
                 .values()
-                .map(|arms| {
-                    arms.get(&arm)
-                        .and_then(|draws| draws.values().next())
-                        .map(|c| c.success)
-                })
+                .map(|arms| first_draw(arms, arm).map(|c| c.success))
                 .collect();
             success.insert(arm, v);
         }
@@ -301,9 +299,53 @@ fn pairs(o: &Outcomes, pool: &[usize], b: Arm, other: Arm) -> (Pairs, Vec<(bool,
     (p, outcomes)
 }
 
-/// The first draw of `arm` on one pairing unit, as the headline analysis uses.
+/// The draw index the headline analysis reads on one pairing unit: the
+/// lowest index that every arm present there carries, so that each arm's
+/// episode is CRN-paired with the others'. `None` when the arms share no
+/// index ([`check_common_draws`] refuses such a table first).
+fn common_draw(m: &BTreeMap<Arm, BTreeMap<u32, Box<Cell>>>) -> Option<u32> {
+    let mut sets = m.values().filter(|d| !d.is_empty());
+    let first = sets.next()?;
+    let rest: Vec<_> = sets.collect();
+    first
+        .keys()
+        .copied()
+        .find(|k| rest.iter().all(|d| d.contains_key(k)))
+}
+
+/// The headline episode of `arm` on one pairing unit: its draw at the
+/// cell's common index ([`common_draw`]), never another arm's unpaired draw.
 fn first_draw(m: &BTreeMap<Arm, BTreeMap<u32, Box<Cell>>>, arm: Arm) -> Option<&Cell> {
-    m.get(&arm).and_then(|d| d.values().next()).map(|c| &**c)
+    let k = common_draw(m)?;
+    m.get(&arm).and_then(|d| d.get(&k)).map(|c| &**c)
+}
+
+/// Refuses a table with a pairing unit whose arms share no draw index: the
+/// headline would compare episodes that are not CRN-paired (for example C
+/// re-rolled as draw 1 only, against A and B at draw 0).
+fn check_common_draws(table: &CellTable) -> Result<()> {
+    for ((task, seed), m) in &table.by_key {
+        if common_draw(m).is_none() {
+            let draws: Vec<String> = m
+                .iter()
+                .map(|(arm, d)| {
+                    format!(
+                        "{arm} {{{}}}",
+                        d.keys().map(u32::to_string).collect::<Vec<_>>().join(", ")
+                    )
+                })
+                .collect();
+            return Err(AnalysisError::InvalidInput {
+                statistic: "cell table",
+                reason: format!(
+                    "task {task:?} seed {seed}: the arms share no draw index ({}), so no \
+                     episodes of that cell are paired; run the missing draws or drop the unpaired rows",
+                    draws.join("; ")
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Pairing units where `arm` ran.
@@ -340,6 +382,7 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<CellAnalysis> 
             ),
         });
     }
+    check_common_draws(table)?;
     let o = Outcomes::first_draws(table);
     // Each arm's budget against B, computed once for the contrasts and the budget block.
     let parities = budget::parities(table, &o, cfg);
@@ -369,7 +412,7 @@ pub fn analyze(table: &CellTable, cfg: &AnalysisConfig) -> Result<CellAnalysis> 
     let b_duty = arm_summaries
         .get(Arm::B.as_str())
         .and_then(|b| b.duty_cycle);
-    let kill = kill::kill(&arms, &primary, &strata, b_duty, cfg);
+    let kill = kill::kill(&arms, &primary, &secondary, &strata, b_duty, cfg);
     let per_task = marginals::per_task(&o, &pool);
 
     // Cost relative to always-strong.

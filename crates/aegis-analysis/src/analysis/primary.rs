@@ -21,10 +21,12 @@ use crate::summary::{ContrastTest, PaperSignTest, PrimaryContrast};
 /// The arms B is tested against in the primary family, in report order.
 pub(super) const PRIMARY_ARMS: [Arm; 3] = [Arm::A, Arm::C, Arm::D];
 
-/// One tested contrast of B against another arm on a pool of cells.
+/// One tested contrast of an arm (B, or the placebo) against another on a pool of cells.
 pub(super) struct Contrast {
-    /// `B>X`.
+    /// `B>X` (or `placebo>X`).
     pub(super) name: String,
+    /// The arm whose wins are `pairs.b_wins`: B, or the placebo.
+    pub(super) arm: Arm,
     pub(super) other: Arm,
     pub(super) test: ContrastTest,
     pub(super) pairs: Pairs,
@@ -49,10 +51,25 @@ pub(super) fn contrast(
     cfg: &AnalysisConfig,
     tag: &str,
 ) -> Option<Contrast> {
-    if !o.has(other) || !o.has(Arm::B) {
+    contrast_of(o, pool, Arm::B, other, cfg, tag)
+}
+
+/// `arm` against `other` on the cells of `pool` where both ran; `None` when
+/// either arm is absent from the table. `tag` keys the bootstrap stream
+/// (`<tag>/B>X` for B, so B's streams are what they always were).
+pub(super) fn contrast_of(
+    o: &Outcomes,
+    pool: &[usize],
+    arm: Arm,
+    other: Arm,
+    cfg: &AnalysisConfig,
+    tag: &str,
+) -> Option<Contrast> {
+    if !o.has(other) || !o.has(arm) {
         return None;
     }
-    let (p, paired) = pairs(o, pool, Arm::B, other);
+    let (p, paired) = pairs(o, pool, arm, other);
+    let name = format!("{}>{}", arm.as_str(), other.as_str());
     let tail = mcnemar_greater(p.b_wins, p.other_wins);
     let diff = if p.n == 0 {
         f64::NAN
@@ -60,19 +77,15 @@ pub(super) fn contrast(
         (p.b_wins as f64 - p.other_wins as f64) / p.n as f64
     };
     Some(Contrast {
-        name: format!("B>{}", other.as_str()),
+        ci: bootstrap_diff(&paired, cfg.boot, cfg.seed, &format!("{tag}/{name}")),
+        name,
+        arm,
         other,
         test: test_of(other),
         pairs: p,
         p: tail.p,
         mid_p: tail.mid_p,
         diff,
-        ci: bootstrap_diff(
-            &paired,
-            cfg.boot,
-            cfg.seed,
-            &format!("{tag}/B>{}", other.as_str()),
-        ),
     })
 }
 

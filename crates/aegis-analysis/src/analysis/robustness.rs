@@ -1,6 +1,7 @@
 //! Replicate robustness (design §6): when cells carry several draws, the
 //! primary gaps over redraws of one draw index per cell, shared by the arms
-//! of a cell so that the CRN pairing holds.
+//! of a cell so that the CRN pairing holds; where a cell's arms carry
+//! different draw indices, one index per contrast from those its arms share.
 
 use std::collections::BTreeMap;
 
@@ -79,12 +80,13 @@ impl SharedPicks {
     }
 }
 
-/// One arm's draws over the pairing units, as bit planes of 64 cells a word:
-/// a redraw picks every two-draw cell's draw with one random bit, so a redraw
-/// of 700 cells costs eleven random words and a few word operations instead of
-/// a branch per cell. The bit comes from the word shared by every arm of the
-/// cell ([`SharedPicks`]) where the cell's draws line up, and from a word of
-/// this arm's own where they do not.
+/// One arm's draws over the aligned pairing units, as bit planes of 64 cells
+/// a word: a redraw picks every two-draw cell's draw with one random bit, so a
+/// redraw of 700 cells costs eleven random words and a few word operations
+/// instead of a branch per cell. The bit comes from the word shared by every
+/// arm of the cell ([`SharedPicks`]). Cells whose arms carry different draw
+/// indices are left out of the planes and redrawn per contrast
+/// ([`Unaligned`]).
 struct DrawPlanes {
     /// Bit set where the arm ran on the cell.
     present: Vec<u64>,
@@ -92,13 +94,9 @@ struct DrawPlanes {
     first: Vec<u64>,
     /// Success of draw 1 (equal to `first` for one-draw cells).
     second: Vec<u64>,
-    /// Two-draw cells whose draws do not line up: picked independently.
-    own: Vec<u64>,
     /// Aligned cells with more than two draws: (cell, index into the shared
     /// picks, the draws' successes).
     many_shared: Vec<(usize, usize, Vec<bool>)>,
-    /// Unaligned cells with more than two draws: (cell, the draws' successes).
-    many_own: Vec<(usize, Vec<bool>)>,
 }
 
 impl DrawPlanes {
@@ -114,47 +112,37 @@ impl DrawPlanes {
             present: vec![0; words],
             first: vec![0; words],
             second: vec![0; words],
-            own: vec![0; words],
             many_shared: Vec::new(),
-            many_own: Vec::new(),
         };
         for (i, m) in table.by_key.values().enumerate() {
-            let Some(draws) = m.get(&arm).filter(|d| !d.is_empty()) else {
+            let Some(draws) = m.get(&arm).filter(|d| !d.is_empty() && aligned[i]) else {
                 continue;
             };
             let (w, bit) = (i / 64, 1u64 << (i % 64));
             planes.present[w] |= bit;
             let s: Vec<bool> = draws.values().map(|c| c.success).collect();
-            match (s.len(), aligned[i]) {
-                (1 | 2, _) => {
-                    if s[0] {
-                        planes.first[w] |= bit;
-                    }
-                    if s[s.len() - 1] {
-                        planes.second[w] |= bit;
-                    }
-                    if s.len() == 2 && !aligned[i] {
-                        planes.own[w] |= bit;
-                    }
+            if s.len() <= 2 {
+                if s[0] {
+                    planes.first[w] |= bit;
                 }
-                (_, true) => planes.many_shared.push((
+                if s[s.len() - 1] {
+                    planes.second[w] |= bit;
+                }
+            } else {
+                planes.many_shared.push((
                     i,
                     shared_index[i].expect("an aligned many-draw cell has a shared pick"),
                     s,
-                )),
-                (_, false) => planes.many_own.push((i, s)),
+                ));
             }
         }
         planes
     }
 
     /// Successes of one redraw (bits outside `present` are 0).
-    fn redraw(&self, s: &mut aegis_streams::Stream, shared: &SharedPicks, out: &mut [u64]) {
+    fn redraw(&self, shared: &SharedPicks, out: &mut [u64]) {
         for (w, o) in out.iter_mut().enumerate() {
-            let mut r = shared.word[w];
-            if self.own[w] != 0 {
-                r = (r & !self.own[w]) | (rand_core::RngCore::next_u64(s) & self.own[w]);
-            }
+            let r = shared.word[w];
             *o = (r & self.second[w]) | (!r & self.first[w]);
         }
         let mut set = |i: usize, ok: bool| {
@@ -168,9 +156,60 @@ impl DrawPlanes {
         for (i, k, d) in &self.many_shared {
             set(*i, d[shared.pick[*k] as usize]);
         }
-        for (i, d) in &self.many_own {
-            set(*i, d[s.next_below_u32(d.len() as u32) as usize]);
+    }
+}
+
+/// The cells whose arms carry different draw indices, redrawn per contrast:
+/// for B against X, one index drawn uniformly from the indices that A, B and
+/// X all carry on the cell, so every contrast compares CRN-paired episodes.
+/// A cell where they share none is left out of that contrast.
+struct Unaligned {
+    /// Per cell: per arm, the successes by draw index.
+    cells: Vec<BTreeMap<Arm, BTreeMap<u32, bool>>>,
+}
+
+impl Unaligned {
+    fn new(table: &CellTable, aligned: &[bool]) -> Unaligned {
+        let cells = table
+            .by_key
+            .values()
+            .zip(aligned)
+            .filter(|(_, al)| !**al)
+            .map(|(m, _)| {
+                m.iter()
+                    .map(|(arm, d)| (*arm, d.iter().map(|(k, c)| (*k, c.success)).collect()))
+                    .collect()
+            })
+            .collect();
+        Unaligned { cells }
+    }
+
+    /// `(pairs, B's wins − X's wins)` of one redraw of B against `other`: on
+    /// every cell for X = A (the net benefit), on the A-failing ones otherwise.
+    fn redraw(&self, s: &mut aegis_streams::Stream, other: Arm) -> (i64, i64) {
+        let (mut n, mut net) = (0i64, 0i64);
+        for m in &self.cells {
+            let (Some(a), Some(b), Some(x)) = (m.get(&Arm::A), m.get(&Arm::B), m.get(&other))
+            else {
+                continue;
+            };
+            let common: Vec<u32> = b
+                .keys()
+                .copied()
+                .filter(|k| a.contains_key(k) && x.contains_key(k))
+                .collect();
+            if common.is_empty() {
+                continue;
+            }
+            let k = common[s.next_below_u32(common.len() as u32) as usize];
+            let (sa, sb, sx) = (a[&k], b[&k], x[&k]);
+            if other != Arm::A && sa {
+                continue;
+            }
+            n += 1;
+            net += sb as i64 - sx as i64;
         }
+        (n, net)
     }
 }
 
@@ -210,6 +249,7 @@ fn redrawn(table: &CellTable, cfg: &AnalysisConfig) -> RobustnessRedrawn {
         .map(|arm| (arm, planes(arm)))
         .collect();
     let words = a.present.len();
+    let unaligned_cells = Unaligned::new(table, &aligned);
     let mut shared = SharedPicks::new(words, many);
     let mut s = stream(cfg.seed, "robustness");
     let mut gaps: BTreeMap<Arm, Vec<f64>> = BTreeMap::new();
@@ -221,23 +261,25 @@ fn redrawn(table: &CellTable, cfg: &AnalysisConfig) -> RobustnessRedrawn {
     );
     for _ in 0..cfg.redraws {
         shared.redraw(&mut s);
-        a.redraw(&mut s, &shared, &mut a_won);
+        a.redraw(&shared, &mut a_won);
         for w in 0..words {
             // The A-failing pool, restricted to cells where B ran.
             pool[w] = a.present[w] & !a_won[w] & b.present[w];
         }
         // One draw of B per cell per redraw, shared by every contrast.
-        b.redraw(&mut s, &shared, &mut b_won);
+        b.redraw(&shared, &mut b_won);
         for (other, planes) in &others {
-            let (mut n, mut net) = (0i64, 0i64);
+            let (mut n, mut net) = unaligned_cells.redraw(&mut s, *other);
             if *other == Arm::A {
-                // A never wins on its own failing pool.
+                // B>A is the net benefit over every cell where both ran.
                 for w in 0..words {
-                    n += pool[w].count_ones() as i64;
-                    net += (pool[w] & b_won[w]).count_ones() as i64;
+                    let both = a.present[w] & b.present[w];
+                    n += both.count_ones() as i64;
+                    net += (both & b_won[w] & !a_won[w]).count_ones() as i64
+                        - (both & a_won[w] & !b_won[w]).count_ones() as i64;
                 }
             } else {
-                planes.redraw(&mut s, &shared, &mut o_won);
+                planes.redraw(&shared, &mut o_won);
                 for w in 0..words {
                     let both = pool[w] & planes.present[w];
                     n += both.count_ones() as i64;
@@ -287,7 +329,8 @@ fn pairing_note(unaligned: usize) -> Option<String> {
     (unaligned > 0).then(|| {
         format!(
             "{unaligned} cell(s) whose arms carry different draw indices (e.g. a merge re-roll of one arm) \
-             were redrawn independently per arm: their CRN pairing is not kept"
+             were redrawn per contrast, from the draw indices A, B and the other arm share there \
+             (left out of a contrast where they share none)"
         )
     })
 }

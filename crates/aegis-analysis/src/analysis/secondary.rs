@@ -1,21 +1,29 @@
-//! The secondary family under BH (design §6): B against helm and against
-//! second_strong on the A-failing pool (where those arms ran).
+//! The secondary family under BH (design §6), on the A-failing pool where the
+//! arms ran: B against helm and against second_strong, and the fairness of
+//! the controls, the placebo against C and against D (K0 reads those).
 
 use std::collections::BTreeMap;
 
 use super::budget::Parity;
-use super::primary::{contrast, Contrast};
+use super::primary::{contrast, contrast_of, Contrast};
 use super::{AnalysisConfig, Outcomes};
 use crate::cells::Arm;
 use crate::stats::{benjamini_hochberg, mcnemar_greater};
 use crate::summary::SecondaryContrast;
 
-/// The secondary contrasts whose arms (and B) ran, on the pooled A-failing cells.
+/// The secondary contrasts whose arms ran, on the pooled A-failing cells: B
+/// against helm and second_strong, then the placebo against C and D.
 pub(super) fn tested(o: &Outcomes, pool: &[usize], cfg: &AnalysisConfig) -> Vec<Contrast> {
-    [Arm::Helm, Arm::SecondStrong]
+    let mut out: Vec<Contrast> = [Arm::Helm, Arm::SecondStrong]
         .into_iter()
         .filter_map(|other| contrast(o, pool, other, cfg, "pooled"))
-        .collect()
+        .collect();
+    out.extend(
+        [Arm::C, Arm::D]
+            .into_iter()
+            .filter_map(|other| contrast_of(o, pool, Arm::Placebo, other, cfg, "pooled")),
+    );
+    out
 }
 
 /// The secondary family under BH: the `tested` contrasts, with the other

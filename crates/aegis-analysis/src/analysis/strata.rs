@@ -56,7 +56,7 @@ pub(super) fn assign(
     // Terciles of A's per-task success, by the pilot's rule (`Stratum::tercile`).
     let mut per_task: BTreeMap<&str, (u64, u64)> = BTreeMap::new();
     for ((task, _), arms) in &table.by_key {
-        if let Some(c) = arms.get(&Arm::A).and_then(|d| d.values().next()) {
+        if let Some(c) = super::first_draw(arms, Arm::A) {
             let e = per_task.entry(task.as_str()).or_default();
             e.0 += c.success as u64;
             e.1 += 1;

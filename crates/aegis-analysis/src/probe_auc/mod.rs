@@ -97,10 +97,14 @@ pub fn auroc_summary(scores: &ScoreTable, cfg: &AurocConfig) -> Result<(Auroc, K
         signals.insert(name.to_string(), v);
     }
     let primary = signals.get(&cfg.primary_signal).cloned();
+    // K1 reads the task-cluster interval: episodes of one task share its
+    // scenes and its policy's habits, so DeLong's interval, which treats
+    // episodes as independent, is too narrow for the verdict (it is reported
+    // beside it).
     let k1 = match primary.as_ref().map(|p| &p.early_window) {
         Some(
             e @ EarlyWindow {
-                delong_ci: Some([lo, hi]),
+                cluster_ci: Some([lo, hi]),
                 ..
             },
         ) => {
@@ -115,16 +119,35 @@ pub fn auroc_summary(scores: &ScoreTable, cfg: &AurocConfig) -> Result<(Auroc, K
             } else {
                 "includes 0.5"
             };
+            let delong = e
+                .delong_ci
+                .map_or(String::new(), |[a, b]| format!("; DeLong [{a:.4}, {b:.4}], beside it"));
             KillCriterion {
                 stratification: None,
                 triggered: Some(triggered),
                 verdict: verdict(Some(triggered)),
                 why: format!(
-                    "early-window AUROC {:.4}, DeLong 95% CI [{lo:.4}, {hi:.4}], {position} (kill unless the CI lies wholly above 0.5)",
-                    e.auroc.unwrap_or(f64::NAN)
+                    "early-window AUROC {:.4}, task-cluster bootstrap 95% CI [{lo:.4}, {hi:.4}] over {} tasks, {position}{delong} (kill unless the cluster CI lies wholly above 0.5)",
+                    e.auroc.unwrap_or(f64::NAN),
+                    e.n_tasks.unwrap_or(0)
                 ),
             }
         }
+        Some(
+            e @ EarlyWindow {
+                auroc: Some(auc), ..
+            },
+        ) => KillCriterion {
+            stratification: None,
+            triggered: None,
+            verdict: verdict(None),
+            why: format!(
+                "early-window AUROC {auc:.4}, but its task-cluster interval is undefined ({} task(s); \
+                 it needs two): K1 is judged on that interval, not on DeLong's, which treats \
+                 episodes of one task as independent",
+                e.n_tasks.unwrap_or(0)
+            ),
+        },
         Some(e) => KillCriterion {
             stratification: None,
             triggered: None,

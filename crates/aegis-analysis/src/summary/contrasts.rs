@@ -56,7 +56,7 @@ pub struct PrimaryContrast {
     pub won: bool,
 }
 
-/// One contrast of the secondary family (B>helm, B>second_strong under BH); only tested contrasts are listed.
+/// One contrast of the secondary family under BH (B>helm, B>second_strong, and the fairness of the controls, placebo>C and placebo>D); only tested contrasts are listed. `b_wins` counts the first arm's wins (B's, or the placebo's).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SecondaryContrast {
@@ -72,7 +72,7 @@ pub struct SecondaryContrast {
     pub mid_p: f64,
     /// A-failing cells where B and the other arm both ran.
     pub n_pairs: u64,
-    /// `B>helm` or `B>second_strong`.
+    /// `B>helm`, `B>second_strong`, `placebo>C` or `placebo>D`.
     pub name: String,
     /// A-failing cells where the other arm succeeded and B failed.
     pub other_wins: u64,

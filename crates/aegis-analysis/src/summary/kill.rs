@@ -1,4 +1,4 @@
-//! The kill criteria K1–K4 and their verdicts.
+//! The kill criteria K0–K4 and their verdicts.
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -7,7 +7,10 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Kill {
-    /// K1: the probe's early-window DeLong CI must lie wholly above 0.5.
+    /// K0: the controls are unfair when the placebo gate beats C or D.
+    #[serde(rename = "K0")]
+    pub k0: KillCriterion,
+    /// K1: the probe's early-window task-cluster CI must lie wholly above 0.5.
     #[serde(rename = "K1")]
     pub k1: KillCriterion,
     /// K2: B's gain must survive stratification, or B must beat C or D.
@@ -69,10 +72,17 @@ pub struct KillCriterion {
 
 /// What each kill criterion kills on, in the order `summary.json` lists them:
 /// the report's glossary and its kill table read these.
-pub const KILL_DEFINITIONS: [(&str, &str); 4] = [
+pub const KILL_DEFINITIONS: [(&str, &str); 5] = [
+    (
+        "K0",
+        "the controls are unfair: the placebo gate, which fires at about B's rate on another \
+         cell's scores and knows nothing of the episode, beats the blind (C) or the random-trigger \
+         (D) control (placebo>C or placebo>D won under BH).",
+    ),
     (
         "K1",
-        "the probe's early-window AUROC interval (DeLong, 95%) does not lie wholly above 0.5.",
+        "the probe's early-window AUROC interval (task-cluster bootstrap, 95%) does not lie \
+         wholly above 0.5.",
     ),
     (
         "K2",

@@ -1,8 +1,8 @@
 //! The typed, versioned shape of `summary.json`, the file `aegis analyze`
 //! writes: every number of the pre-registered analysis (design §6) that the
 //! report and any downstream reader uses — per-arm marginals and RTR, the
-//! primary family under Holm, the secondary family under BH, the net benefit,
-//! budget parity, strata with their floors, the kill criteria K1–K4, replicate
+//! primary family under Holm, the secondary family under BH (with the placebo's fairness contrasts), the paper's sign test,
+//! budget parity, strata with their floors, the kill criteria K0–K4, replicate
 //! robustness, consistency checks, the probe precondition (AUROC), the α
 //! sweep, the trajectory strip, and the plan, deviations and inputs of the run.
 //!
@@ -64,7 +64,7 @@ pub use settings::{Costs, Settings};
 pub use trajectory_strip::{StripEpisode, TrajectoryStrip};
 
 /// The version of the `summary.json` shape these types describe; bumped on any breaking change.
-pub const SCHEMA_VERSION: u32 = 3;
+pub const SCHEMA_VERSION: u32 = 4;
 
 /// A closed interval `[lo, hi]` (a 95% confidence or percentile interval unless stated otherwise).
 pub type Bounds = [f64; 2];
@@ -73,7 +73,7 @@ pub type Bounds = [f64; 2];
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Summary {
-    /// Version of this shape (`SCHEMA_VERSION`, now 3: version 2 tested B>A by the sign test on A's failing pool and had `net_benefit` where 3 has `paper_sign_test`; version 1 had no `setup`); a reader refuses any other.
+    /// Version of this shape (`SCHEMA_VERSION`, now 4: version 3 had no K0 (the placebo's fairness of the controls); version 2 tested B>A by the sign test on A's failing pool and had `net_benefit` where 3 has `paper_sign_test`; version 1 had no `setup`); a reader refuses any other.
     pub schema_version: u32,
     /// B's recovery and duty cycle at each calibration level α, ascending in α; null when the cell table has no rows at another α.
     pub alpha_sweep: Option<Vec<SweepPoint>>,
@@ -91,7 +91,7 @@ pub struct Summary {
     pub deviations: Vec<Deviation>,
     /// The input files of the run.
     pub inputs: Inputs,
-    /// The kill criteria K1–K4.
+    /// The kill criteria K0–K4.
     pub kill: Kill,
     /// Cells (`task/seed`) where an arm has no row, keyed by arm name; only arms missing somewhere appear.
     pub missing_cells: BTreeMap<String, Vec<String>>,
@@ -113,7 +113,7 @@ pub struct Summary {
     pub primary: Vec<PrimaryContrast>,
     /// Replicate robustness over redraws of one draw per cell.
     pub robustness: Robustness,
-    /// The secondary contrasts B>helm and B>second_strong under BH (only those whose arm ran).
+    /// The secondary contrasts under BH: B>helm, B>second_strong, placebo>C and placebo>D (only those whose arms ran).
     pub secondary: Vec<SecondaryContrast>,
     /// The analysis settings used.
     pub settings: Settings,
@@ -172,6 +172,7 @@ impl Summary {
                 k2: cells.kill.k2,
                 k3: cells.kill.k3,
                 k4: cells.kill.k4,
+                k0: cells.kill.k0,
             },
             missing_cells: cells.missing_cells,
             n_a_fail: cells.n_a_fail,

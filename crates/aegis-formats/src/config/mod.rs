@@ -226,8 +226,12 @@ impl Default for ProbeSettings {
 pub struct ArmSettings {
     /// Arms to run (A and B are required).
     pub run: Vec<ArmKind>,
-    /// C and D: buckets of B's episode length as a fraction of T (equal widths over [0, 1]).
-    pub length_buckets: usize,
+    /// Removed: C and D once drew from B's episodes of the same length as B's
+    /// episode on the cell, which B's outcome there decides. A configuration
+    /// that still sets it is refused with that reason; absent, it is not
+    /// written.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub length_buckets: Option<usize>,
     /// HELM: rollbacks per episode at most (R_max).
     pub r_max: usize,
     /// Extra B runs at these α for the overhead/recovery sweep (empty: none).
@@ -238,7 +242,7 @@ impl Default for ArmSettings {
     fn default() -> Self {
         ArmSettings {
             run: ArmKind::ALL.to_vec(),
-            length_buckets: 4,
+            length_buckets: None,
             r_max: 3,
             alpha_sweep: vec![0.01, 0.05, 0.15, 0.20],
         }

@@ -38,12 +38,12 @@ fn the_default_configuration_hash_is_pinned() {
     let c = RunConfig::default();
     assert_eq!(
         c.hash(),
-        "a888a73d3773af96a902436f766b0031e978df349e4fffa356e7d960c5657e9e"
+        "7b060519e94f86744389e985c66bfc0154467d281ff7c9e7cb110efb239cdf85"
     );
     let t = c.to_toml();
     assert_eq!(
         sha256(t.as_bytes()),
-        "21873c758bbc3ea338846b821ce6667cc31df96df43bdeb4d8688b8549e3a7ad",
+        "5fdce7aa328f1e40da24d0e147fc9e2d446c52953869191152684e625e1f60a2",
         "{t}"
     );
 }

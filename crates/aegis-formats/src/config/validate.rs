@@ -222,8 +222,15 @@ impl RunConfig {
         if arms.len() != a.run.len() {
             return Err(bad("arms.run", "lists an arm twice".into()));
         }
-        if a.length_buckets == 0 {
-            return Err(bad("arms.length_buckets", "must be at least 1".into()));
+        if let Some(n) = a.length_buckets {
+            return Err(bad(
+                "arms.length_buckets",
+                format!(
+                    "{n}: no longer a setting; C and D draw from B on the other cells of the \
+                     cell's task, not from B's episodes of the length B ran on the cell (which \
+                     B's outcome there decides; docs/design.md §4): remove the key"
+                ),
+            ));
         }
         for &s in &a.alpha_sweep {
             if !(s > 0.0 && s < 1.0) || (s - gs.alpha).abs() < 1e-12 {

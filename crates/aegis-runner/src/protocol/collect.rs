@@ -19,6 +19,7 @@ pub fn collect(run: &RunDir, opts: &RunOptions, progress: &dyn Progress) -> Resu
         calibrations: BTreeMap::new(),
         strata: &strata,
         reduction: None,
+        placebo: None,
         record_features: true,
         pooling: PoolingMode::default(),
     };

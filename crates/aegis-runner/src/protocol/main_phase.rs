@@ -1,5 +1,6 @@
 //! The main factorial: stage 1 (A, B, always_strong, safe, second_strong, α sweep), the
-//! reduction over B, stage 2 (C, D, HELM) (design §5 step 5).
+//! reduction over B and the placebo's donors, stage 2 (C, D, HELM, placebo) (design §5
+//! step 5).
 
 use super::*;
 
@@ -8,7 +9,7 @@ use super::*;
 pub enum Stage {
     /// A, B, always_strong, safe, second_strong and the α sweep.
     One,
-    /// C, D and HELM, from the reduction over B.
+    /// C, D, HELM and the placebo, from the reduction over B and A's score traces.
     Two,
     /// Both, in order (stage 2 only once every B episode is present).
     Both,
@@ -91,6 +92,7 @@ pub fn main_phase(
             calibrations: calibrations.clone(),
             strata: &strata,
             reduction: None,
+            placebo: None,
             record_features: false,
             pooling: probe.meta().pooling,
         };
@@ -128,7 +130,7 @@ pub fn main_phase(
         // One B log in memory at a time.
         let suite = &run.catalog;
         let dir = run.episodes_dir("main");
-        let mut reduction = BReduction::empty(c.arms.length_buckets);
+        let mut reduction = BReduction::default();
         let strong_units = run.costs()?.units.strong;
         for o in &b_owed {
             let path = owed_path(&dir, suite, o, opts.draw);
@@ -142,6 +144,11 @@ pub fn main_phase(
                 .join(format!("b_reduction_d{}.json", opts.draw)),
             &serde_json::to_value(&reduction).expect("serialises"),
         )?;
+        let placebo = if c.arms.run.contains(&ArmKind::Placebo) {
+            Some(placebo_traces(run, &owed1, opts.draw, progress)?)
+        } else {
+            None
+        };
         let plan = PhasePlan {
             phase: "main",
             owed: shard_filter(owed2.clone(), per_cell(&owed2), opts.shard),
@@ -149,6 +156,7 @@ pub fn main_phase(
             calibrations,
             strata: &strata,
             reduction: Some(&reduction),
+            placebo: placebo.as_ref(),
             record_features: false,
             pooling: probe.meta().pooling,
         };
@@ -190,4 +198,54 @@ pub fn main_logs(run: &RunDir) -> Result<Vec<EpisodeLog>> {
     let dir = run.episodes_dir("main");
     let names = npz_files(&dir);
     names.iter().map(|p| Ok(EpisodeLog::read(p)?)).collect()
+}
+
+/// The placebo's score trace per cell: the probe scores of its donor's arm A
+/// episode ([`crate::arms::placebo_donors`]), read once every A episode of the
+/// draw is present. Written beside the reduction as `placebo_donors_d<draw>.json`.
+fn placebo_traces(
+    run: &RunDir,
+    owed1: &[Owed],
+    draw: u64,
+    progress: &dyn Progress,
+) -> Result<BTreeMap<String, Vec<f32>>> {
+    let suite = &run.catalog;
+    let a_owed: Vec<Owed> = owed1
+        .iter()
+        .filter(|o| o.arm == ArmKind::A && !o.sweep)
+        .cloned()
+        .collect();
+    if missing_owed(run, "main", &a_owed, draw) > 0 {
+        return Err(RunnerError::Order(
+            "the placebo needs every arm A episode of the draw: merge the shards and run `aegis main` again"
+                .into(),
+        ));
+    }
+    let dir = run.episodes_dir("main");
+    let mut seeds: BTreeMap<String, Vec<u64>> = BTreeMap::new();
+    let mut traces: BTreeMap<String, Vec<f32>> = BTreeMap::new();
+    for o in &a_owed {
+        let path = owed_path(&dir, suite, o, draw);
+        let log = EpisodeLog::read(&path)?;
+        seeds.entry(log.task.clone()).or_default().push(log.seed);
+        traces.insert(crate::arms::cell_key(&log.task, log.seed), log.probe);
+    }
+    let donors = crate::arms::placebo_donors(&seeds, draw).map_err(RunnerError::Order)?;
+    let mut out = BTreeMap::new();
+    let mut record = serde_json::Map::new();
+    for (cell, (task, seed)) in &donors {
+        let donor = crate::arms::cell_key(task, *seed);
+        out.insert(cell.clone(), traces[&donor].clone());
+        record.insert(cell.clone(), serde_json::Value::String(donor));
+    }
+    write_json(
+        &run.phase_dir("main")
+            .join(format!("placebo_donors_d{draw}.json")),
+        &serde_json::Value::Object(record),
+    )?;
+    progress.note(&format!(
+        "main: the placebo reads the arm A scores of another cell of its task ({} cells)",
+        out.len()
+    ));
+    Ok(out)
 }

@@ -16,6 +16,7 @@ pub fn pilot(run: &RunDir, opts: &RunOptions, progress: &dyn Progress) -> Result
         calibrations: BTreeMap::new(),
         strata: &empty,
         reduction: None,
+        placebo: None,
         record_features: false,
         pooling: PoolingMode::default(),
     };

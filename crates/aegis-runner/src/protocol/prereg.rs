@@ -17,10 +17,12 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
     s.push_str("[estimand]\n");
     s.push_str("rtr = \"Pr[X succeeds | A fails on that (task, seed)], on the A-failing pool\"\n");
     s.push_str("primary = [\"B>A: B's net benefit, B-recovered against B-disrupted cells over all cells (exact one-sided McNemar)\", \"B>C (exact one-sided McNemar on the A-failing pool)\", \"B>D (exact one-sided McNemar on the A-failing pool)\"]\n");
-    s.push_str("secondary = [\"B vs helm\", \"B vs second_strong\"]\n");
+    s.push_str(
+        "secondary = [\"B vs helm\", \"B vs second_strong\", \"placebo vs C\", \"placebo vs D\"]\n",
+    );
     s.push_str("beside = \"the paper's B>A, the exact sign test on the A-failing pool, which cannot fail there: reported, in no family\"\n");
     s.push_str("won = \"the adjusted p below its level (Holm at fwer, BH at fdr), the exact test alone; the paired-bootstrap 95% CI is reported beside it\"\n");
-    s.push_str("kill = [\"K1: the early-window AUROC's DeLong CI does not lie wholly above 0.5\", \"K2: the gain survives neither stratification (B>C and B>D won by their exact tests, under Holm, in every stratum meeting the floor) nor C nor D\", \"K3: B's duty cycle > 50%\"]\n");
+    s.push_str("kill = [\"K0: the controls are unfair when placebo>C or placebo>D is won under BH\", \"K1: the early-window AUROC's task-cluster bootstrap CI does not lie wholly above 0.5\", \"K2: the gain survives neither stratification (B>C and B>D won by their exact tests, under Holm, in every stratum meeting the floor) nor C nor D\", \"K3: B's duty cycle > 50%\"]\n");
     s.push_str("budget = \"an arm's strong steps over B's, on the A-failing pool or over all cells, outside parity_tolerance labels its contrast not budget-matched\"\n");
     s.push_str("strata = \"terciles of weak-only pilot success per task (pilot/strata.json)\"\n\n");
     s.push_str("[analysis]\n");

@@ -89,6 +89,8 @@ pub(super) struct PhasePlan<'a> {
     pub(super) calibrations: BTreeMap<u64, &'a Calibration>,
     pub(super) strata: &'a BTreeMap<String, String>,
     pub(super) reduction: Option<&'a BReduction>,
+    /// Stage 2: per cell (`cell_key`), the placebo's donor's A score trace.
+    pub(super) placebo: Option<&'a BTreeMap<String, Vec<f32>>>,
     pub(super) record_features: bool,
     pub(super) pooling: PoolingMode,
 }
@@ -266,7 +268,19 @@ pub(super) fn run_owed(
                             ))
                         })?)
                     }
-                    (ArmKind::D, Some(r), Some(cell)) => Control::Random { reduction: r, cell },
+                    (ArmKind::D, Some(r), Some(cell)) => Control::Random(r.pools(cell)),
+                    (ArmKind::Placebo, _, _) => {
+                        let key = crate::arms::cell_key(&spec.name, o.seed);
+                        match plan.placebo.and_then(|p| p.get(&key)) {
+                            Some(trace) => Control::Placebo(trace.clone()),
+                            None => {
+                                return Err(RunnerError::Order(format!(
+                                    "the placebo on {} seed {} needs its donor's arm A episode",
+                                    spec.name, o.seed
+                                )))
+                            }
+                        }
+                    }
                     (ArmKind::Helm, Some(_), Some(cell)) => Control::Helm {
                         cap: cell.extra_compute,
                         r_max: run.config.arms.r_max,
