@@ -358,8 +358,9 @@ impl CellPools {
     /// strong chunks on the cell split over those holds.
     ///
     /// One draw of the whole schedule: each escalation takes a start from
-    /// the pooled fire fractions (the empirical CDF, drawn with replacement)
-    /// and a weight from the pooled segment lengths; the budget is split over
+    /// the pooled fire fractions (the empirical CDF, drawn with replacement;
+    /// uniform over the boundaries from the first eligible one when no other
+    /// cell fired) and a weight from the pooled segment lengths; the budget is split over
     /// the holds in proportion to the weights, each hold getting at least
     /// `min(k, ⌊budget/fires⌋)` ([`split_budget`]). The draw is kept when it
     /// fits the timeline ([`CSchedule::fits`]): nothing is pushed or dropped.
@@ -384,11 +385,6 @@ impl CellPools {
             return Ok(CSchedule::default());
         }
         let pool = &self.fire_fractions;
-        if pool.is_empty() {
-            return Err(format!(
-                "B fired {fires} times on the cell but no other cell of the grid holds a fire time"
-            ));
-        }
         let room = line.boundaries.saturating_sub(line.first);
         if budget < fires || budget + fires - 1 > room {
             return Err(format!(
@@ -402,9 +398,17 @@ impl CellPools {
         for tries in 1..=C_SCHEDULE_TRIES {
             let mut draws: Vec<(usize, usize)> = (0..fires)
                 .map(|_| {
-                    let f = pool[stream.next_below(pool.len() as u64) as usize];
+                    // No other cell of the grid fired (a grid of a cell or
+                    // two): no fire-time law to draw from but the one that
+                    // knows nothing, uniform over the boundaries a hold may
+                    // start at. Never this cell's own fire times.
+                    let start = if pool.is_empty() {
+                        line.first + stream.next_below(room as u64) as usize
+                    } else {
+                        line.chunk_of(pool[stream.next_below(pool.len() as u64) as usize])
+                    };
                     let w = self.draw_segment(stream).chunks;
-                    (line.chunk_of(f), w)
+                    (start, w)
                 })
                 .collect();
             draws.sort_unstable();
@@ -769,5 +773,27 @@ mod tests {
         let mut one = BTreeMap::new();
         one.insert("t".to_string(), vec![3u64]);
         assert!(placebo_donors(&one, 0).is_err());
+    }
+
+    /// A cell whose grid has no other fire time (B fired on this cell only)
+    /// still gets B's budget, its starts drawn uniformly over the timeline,
+    /// not from its own B episode.
+    #[test]
+    fn with_no_other_fire_time_c_draws_its_starts_uniformly() {
+        let line = Timeline::new(280, 10, 56, 3);
+        let empty = CellPools::default();
+        let cell = b_cell(2, 6);
+        let mut starts = std::collections::BTreeSet::new();
+        for i in 0..200u64 {
+            let mut s = StreamKey::new("uniform").with_u64(i).stream();
+            let c = empty.c_schedule(&cell, &line, &mut s).unwrap();
+            assert_eq!((c.holds.len(), c.strong_chunks()), (2, 6), "{c:?}");
+            assert!(c.fits(&line), "{c:?}");
+            starts.extend(c.holds.iter().map(|h| h.0));
+        }
+        assert!(starts.len() > 15, "{starts:?}");
+        assert!(starts
+            .iter()
+            .all(|s| *s >= line.first && *s < line.boundaries));
     }
 }
