@@ -131,41 +131,35 @@ fn new_deviation(what: impl Into<String>, why: impl Into<String>, effect: &str) 
     }
 }
 
-/// A plan whose hash differs from the one it must match: refused, or
-/// analysed with a deviation under `--accept-plan-change`.
-trait IntoChanged {
-    fn into_changed(
-        self,
-        hash: &str,
-        args: &AnalyzeArgs,
-        path: &std::path::Path,
-    ) -> Result<(PlanStatus, Option<Deviation>)>;
+/// A plan whose hash differs from the recorded `h` (read from `from`):
+/// refused, or analysed with a deviation under `--accept-plan-change`.
+fn changed(
+    h: String,
+    from: String,
+    hash: &str,
+    args: &AnalyzeArgs,
+    path: &std::path::Path,
+) -> Result<(PlanStatus, Option<Deviation>)> {
+    match &args.accept_plan_change {
+        None => bail!(
+            "{}: the plan changed since it was frozen: SHA-256 {hash}, recorded {h} ({from}); \
+             pass --accept-plan-change WHY to analyse anyway and record a deviation",
+            path.display()
+        ),
+        Some(why) => Ok((
+            PlanStatus::ChangedAccepted,
+            Some(new_deviation(
+                format!("the plan changed after it was frozen (recorded {h}, now {hash})"),
+                why.as_str(),
+                "the settings of the changed plan were used",
+            )),
+        )),
+    }
 }
 
-impl IntoChanged for (String, String) {
-    fn into_changed(
-        self,
-        hash: &str,
-        args: &AnalyzeArgs,
-        path: &std::path::Path,
-    ) -> Result<(PlanStatus, Option<Deviation>)> {
-        let (h, from) = self;
-        match &args.accept_plan_change {
-            None => bail!(
-                "{}: the plan changed since it was frozen: SHA-256 {hash}, recorded {h} ({from}); \
-                 pass --accept-plan-change WHY to analyse anyway and record a deviation",
-                path.display()
-            ),
-            Some(why) => Ok((
-                PlanStatus::ChangedAccepted,
-                Some(new_deviation(
-                    format!("the plan changed after it was frozen (recorded {h}, now {hash})"),
-                    why.as_str(),
-                    "the settings of the changed plan were used",
-                )),
-            )),
-        }
-    }
+/// A setting as the plan check compares it.
+fn text<T: ToString>(v: Option<T>) -> Option<String> {
+    v.map(|v| v.to_string())
 }
 
 /// Each analysis flag given on the command line, against the plan: a value
@@ -177,50 +171,35 @@ fn flags_against_plan(
     path: &std::path::Path,
 ) -> Result<Vec<Deviation>> {
     let p = &plan.analysis;
-    let num = |v: f64| format!("{v}");
+    // Every flag with its `[analysis]` key: the command line's value, the plan's.
     let given: Vec<(&str, &str, Option<String>, Option<String>)> = vec![
-        (
-            "--boot",
-            "boot",
-            args.boot.map(|v| v.to_string()),
-            p.boot.map(|v| v.to_string()),
-        ),
+        ("--boot", "boot", text(args.boot), text(p.boot)),
         (
             "--cluster-boot",
             "cluster_boot",
-            args.cluster_boot.map(|v| v.to_string()),
-            p.cluster_boot.map(|v| v.to_string()),
+            text(args.cluster_boot),
+            text(p.cluster_boot),
         ),
-        (
-            "--redraws",
-            "redraws",
-            args.redraws.map(|v| v.to_string()),
-            p.redraws.map(|v| v.to_string()),
-        ),
-        (
-            "--seed",
-            "seed",
-            args.seed.map(|v| v.to_string()),
-            p.seed.map(|v| v.to_string()),
-        ),
-        ("--alpha", "alpha", args.alpha.map(num), p.alpha.map(num)),
+        ("--redraws", "redraws", text(args.redraws), text(p.redraws)),
+        ("--seed", "seed", text(args.seed), text(p.seed)),
+        ("--alpha", "alpha", text(args.alpha), text(p.alpha)),
         (
             "--cost-weak",
             "cost_weak",
-            args.cost_weak.map(num),
-            p.cost_weak.map(num),
+            text(args.cost_weak),
+            text(p.cost_weak),
         ),
         (
             "--cost-probe",
             "cost_probe",
-            args.cost_probe.map(num),
-            p.cost_probe.map(num),
+            text(args.cost_probe),
+            text(p.cost_probe),
         ),
         (
             "--cost-strong",
             "cost_strong",
-            args.cost_strong.map(num),
-            p.cost_strong.map(num),
+            text(args.cost_strong),
+            text(p.cost_strong),
         ),
         (
             "--parity-tolerance",
@@ -306,9 +285,9 @@ fn check_plan(args: &AnalyzeArgs) -> Result<CheckedPlan> {
                 "the plan cannot be shown to be the one frozen before the main factorial",
             )),
         ),
-        (None, Some(g)) => (g, "--plan-sha256".to_string()).into_changed(&hash, args, path)?,
+        (None, Some(g)) => changed(g, "--plan-sha256".into(), &hash, args, path)?,
         (Some((h, _)), _) if h == hash => (PlanStatus::Matches, None),
-        (Some((h, from)), _) => (h, from).into_changed(&hash, args, path)?,
+        (Some((h, from)), _) => changed(h, from, &hash, args, path)?,
     };
     let mut deviations: Vec<Deviation> = deviation.into_iter().collect();
     deviations.extend(flags_against_plan(args, &plan, path)?);

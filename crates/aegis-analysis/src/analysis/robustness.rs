@@ -162,47 +162,44 @@ impl DrawPlanes {
 /// The cells whose arms carry different draw indices, redrawn per contrast:
 /// for B against X, one index drawn uniformly from the indices that A, B and
 /// X all carry on the cell, so every contrast compares CRN-paired episodes.
-/// A cell where they share none is left out of that contrast.
+/// A cell where they share none is left out of that contrast. The shared
+/// indices are found once, not per redraw.
 struct Unaligned {
-    /// Per cell: per arm, the successes by draw index.
-    cells: Vec<BTreeMap<Arm, BTreeMap<u32, bool>>>,
+    /// Per contrast's other arm: per cell where A, B and X share an index,
+    /// the `(A, B, X)` successes at each shared index.
+    by_other: BTreeMap<Arm, Vec<Shared>>,
 }
 
+/// One unaligned cell's `(A, B, X)` successes at each draw index the three share.
+type Shared = Vec<(bool, bool, bool)>;
+
 impl Unaligned {
-    fn new(table: &CellTable, aligned: &[bool]) -> Unaligned {
-        let cells = table
-            .by_key
-            .values()
-            .zip(aligned)
-            .filter(|(_, al)| !**al)
-            .map(|(m, _)| {
-                m.iter()
-                    .map(|(arm, d)| (*arm, d.iter().map(|(k, c)| (*k, c.success)).collect()))
-                    .collect()
-            })
-            .collect();
-        Unaligned { cells }
+    fn new(table: &CellTable, aligned: &[bool], others: &[Arm]) -> Unaligned {
+        let mut by_other: BTreeMap<Arm, Vec<Shared>> = BTreeMap::new();
+        for (m, _) in table.by_key.values().zip(aligned).filter(|(_, al)| !**al) {
+            for &other in others {
+                let (Some(a), Some(b), Some(x)) = (m.get(&Arm::A), m.get(&Arm::B), m.get(&other))
+                else {
+                    continue;
+                };
+                let shared: Shared = b
+                    .iter()
+                    .filter_map(|(k, cb)| Some((a.get(k)?.success, cb.success, x.get(k)?.success)))
+                    .collect();
+                if !shared.is_empty() {
+                    by_other.entry(other).or_default().push(shared);
+                }
+            }
+        }
+        Unaligned { by_other }
     }
 
     /// `(pairs, B's wins − X's wins)` of one redraw of B against `other`: on
     /// every cell for X = A (the net benefit), on the A-failing ones otherwise.
     fn redraw(&self, s: &mut aegis_streams::Stream, other: Arm) -> (i64, i64) {
         let (mut n, mut net) = (0i64, 0i64);
-        for m in &self.cells {
-            let (Some(a), Some(b), Some(x)) = (m.get(&Arm::A), m.get(&Arm::B), m.get(&other))
-            else {
-                continue;
-            };
-            let common: Vec<u32> = b
-                .keys()
-                .copied()
-                .filter(|k| a.contains_key(k) && x.contains_key(k))
-                .collect();
-            if common.is_empty() {
-                continue;
-            }
-            let k = common[s.next_below_u32(common.len() as u32) as usize];
-            let (sa, sb, sx) = (a[&k], b[&k], x[&k]);
+        for shared in self.by_other.get(&other).into_iter().flatten() {
+            let (sa, sb, sx) = shared[s.next_below_u32(shared.len() as u32) as usize];
             if other != Arm::A && sa {
                 continue;
             }
@@ -249,7 +246,8 @@ fn redrawn(table: &CellTable, cfg: &AnalysisConfig) -> RobustnessRedrawn {
         .map(|arm| (arm, planes(arm)))
         .collect();
     let words = a.present.len();
-    let unaligned_cells = Unaligned::new(table, &aligned);
+    let other_arms: Vec<Arm> = others.iter().map(|(arm, _)| *arm).collect();
+    let unaligned_cells = Unaligned::new(table, &aligned, &other_arms);
     let mut shared = SharedPicks::new(words, many);
     let mut s = stream(cfg.seed, "robustness");
     let mut gaps: BTreeMap<Arm, Vec<f64>> = BTreeMap::new();
