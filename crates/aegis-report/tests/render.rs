@@ -139,11 +139,15 @@ fn the_verdict_says_plainly_what_the_controls_showed_and_report_md_has_the_power
 
 #[test]
 fn a_control_off_budget_over_all_cells_is_named_with_both_ratios() {
-    // This machine's demo: D spends 0.984 of B's strong steps on the A-failing
-    // pool but 1.057 over all cells, outside [0.95, 1.05]: not budget-matched.
-    let s = demo();
-    let bd = s.primary.iter().find(|c| c.name == "B>D").unwrap();
-    assert!(!bd.budget.matched);
+    // The demo's D, moved off budget over all cells only: 1.064 of B's
+    // strong steps there (D held to its episode's end once gave that), its
+    // A-failing ratio unchanged, outside [0.95, 1.05]: not budget-matched.
+    let mut s = demo();
+    let bd = s.primary.iter_mut().find(|c| c.name == "B>D").unwrap();
+    assert!(bd.budget.matched, "the demo's B>D was budget-matched");
+    bd.budget.ratio_all = Some(1.064);
+    bd.budget.matched = false;
+    let bd = bd.clone();
     let dir = tempfile::tempdir().unwrap();
     aegis_report::write_report(&s, dir.path()).unwrap();
     let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();

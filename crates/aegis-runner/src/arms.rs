@@ -58,8 +58,11 @@ pub struct BCell {
     /// B's last segment ended with its episode (success, terminal failure or
     /// T) rather than by a return to weak: its length is only a lower bound
     /// on how long B would have held, so C's matching hold does not end
-    /// where B's episode ended it ([`CSchedule::open_last`]).
+    /// where B's episode ended it ([`CSchedule::last`]).
     pub last_cut_short: bool,
+    /// Strong chunks of B's last segment on the cell (0 when B never fired).
+    #[serde(default)]
+    pub last_chunks: usize,
 }
 
 /// What one cell's controls draw from: B's behaviour on the other cells of
@@ -136,10 +139,25 @@ pub struct CSchedule {
     pub tries: usize,
     /// Whether no draw fitted within [`C_SCHEDULE_TRIES`] and the fallback placed it.
     pub fallback: bool,
-    /// The last hold is open-ended: after its planned chunks it holds until
-    /// the episode ends (B's last segment on the cell was cut short by B's
-    /// episode's end, so B's realised chunks are only a lower bound).
-    pub open_last: bool,
+    /// How the last hold ends: as planned, or, when B's last segment on the
+    /// cell was cut short by B's episode's end (so that B's realised chunks
+    /// are only a lower bound), completed from B's hold law on the other
+    /// cells ([`CellPools::complete`]).
+    pub last: LastHold,
+}
+
+/// How C's last hold ends ([`CSchedule::last`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord)]
+pub enum LastHold {
+    /// After its planned chunks, like every other hold.
+    #[default]
+    AsPlanned,
+    /// After its planned chunks and this many more: B's censored last
+    /// segment, completed by a draw from the Kaplan–Meier hold law.
+    Extended(usize),
+    /// Only when C's episode ends: the hold law says nothing past B's
+    /// censored length (no segment of the pools held that long).
+    UntilEnd,
 }
 
 impl CSchedule {
@@ -272,6 +290,7 @@ impl BReduction {
                 strong_chunks: log.strong_chunks,
                 extra_compute: log.strong_chunks as f64 * strong_cost,
                 last_cut_short: last.is_some_and(SegmentEnd::cut_short),
+                last_chunks: log.segment_chunks.last().map_or(0, |&c| c.max(0) as usize),
             },
         );
         Ok(())
@@ -354,6 +373,70 @@ impl CellPools {
         }
     }
 
+    /// A hold length of at least `at_least` chunks drawn from B's hold law,
+    /// the Kaplan–Meier estimate over the pools' segments: a returned
+    /// segment of `ℓ` chunks is an event at `ℓ`; a segment cut short after
+    /// `ℓ` chunks (by its episode's end) is censored, known only to have
+    /// held at least `ℓ`, so it is at risk at `1, …, ℓ − 1` and not at `ℓ`,
+    /// where its return was never decided. Walking `j = at_least, …`, the
+    /// hold stops at `j` with the hazard `returned at j / at risk at j`.
+    /// `None` once no segment is at risk: the pools say nothing about holds
+    /// that long, and the caller holds until its episode ends.
+    ///
+    /// Why: B's realised hold on a cell that B's success cut short is a
+    /// lower bound. Under the timing-null (only the number of strong chunks
+    /// matters), a control that stops at that bound is truncated by B's
+    /// success and so favours B; one that holds to the end is given more than
+    /// B would have spent and favours the control. The Kaplan–Meier residual
+    /// gives the control what B would have spent in distribution, when the
+    /// censoring (the episode's end) is independent of the hold's return law.
+    pub fn complete(&self, at_least: usize, stream: &mut Stream) -> Option<usize> {
+        let at_least = at_least.max(1);
+        let longest = self.segments.iter().map(|s| s.chunks.max(1)).max()?;
+        if at_least > longest {
+            return None;
+        }
+        // Per length j (index j): returned at j, cut short at j.
+        let mut returned = vec![0u64; longest + 2];
+        let mut cut = vec![0u64; longest + 2];
+        for s in &self.segments {
+            let l = s.chunks.max(1);
+            if s.end.cut_short() {
+                cut[l] += 1;
+            } else {
+                returned[l] += 1;
+            }
+        }
+        // At risk at j: returned at ≥ j, and cut short at > j.
+        let mut risk_returned: u64 = returned[at_least..].iter().sum();
+        let mut risk_cut: u64 = cut[at_least + 1..].iter().sum();
+        for j in at_least..=longest {
+            let at_risk = risk_returned + risk_cut;
+            if at_risk == 0 {
+                return None;
+            }
+            if returned[j] > 0 && stream.next_open01() < returned[j] as f64 / at_risk as f64 {
+                return Some(j);
+            }
+            risk_returned -= returned[j];
+            risk_cut -= cut[j + 1];
+        }
+        None
+    }
+
+    /// D's hold on a fire: one of the pools' segments drawn uniformly, its
+    /// length if it returned, and if it was cut short, its length completed
+    /// from the hold law ([`Self::complete`]); `None`: hold until the
+    /// episode ends. With no B segment at all: one chunk.
+    pub fn draw_hold(&self, stream: &mut Stream) -> Option<usize> {
+        let seg = self.draw_segment(stream);
+        if seg.end.cut_short() {
+            self.complete(seg.chunks, stream)
+        } else {
+            Some(seg.chunks)
+        }
+    }
+
     /// C's schedule on a cell (design §4): exactly B's fire count, and B's
     /// strong chunks on the cell split over those holds.
     ///
@@ -371,9 +454,11 @@ impl CellPools {
     /// placement always exists; a budget that could not fit is an error.
     ///
     /// When B's last segment on the cell was cut short by its episode's end
-    /// ([`BCell::last_cut_short`]), the last hold is open-ended: from its
-    /// drawn start it holds until C's own episode ends
-    /// ([`CSchedule::open_last`]), as D does with a cut-short draw.
+    /// ([`BCell::last_cut_short`]) after `ℓ` chunks, the last hold runs
+    /// `L − ℓ` chunks past its plan, with `L ≥ ℓ` drawn from B's hold law on
+    /// the other cells given that it exceeds `ℓ − 1` ([`CellPools::complete`]);
+    /// when that law says nothing past `ℓ`, it holds until C's own episode
+    /// ends ([`CSchedule::last`]).
     pub fn c_schedule(
         &self,
         cell: &BCell,
@@ -393,7 +478,16 @@ impl CellPools {
                 line.first, line.boundaries
             ));
         }
-        let open_last = cell.last_cut_short;
+        // B's censored last segment, completed before the schedule is drawn.
+        let last = if cell.last_cut_short {
+            let at_least = cell.last_chunks.max(1);
+            match self.complete(at_least, stream) {
+                Some(total) => LastHold::Extended(total - at_least),
+                None => LastHold::UntilEnd,
+            }
+        } else {
+            LastHold::AsPlanned
+        };
         let mut first_draw: Option<Vec<(usize, usize)>> = None;
         for tries in 1..=C_SCHEDULE_TRIES {
             let mut draws: Vec<(usize, usize)> = (0..fires)
@@ -421,7 +515,7 @@ impl CellPools {
                     holds: schedule,
                     tries,
                     fallback: false,
-                    open_last,
+                    last,
                 });
             }
             first_draw.get_or_insert(schedule);
@@ -433,7 +527,7 @@ impl CellPools {
             holds,
             tries: C_SCHEDULE_TRIES,
             fallback: true,
-            open_last,
+            last,
         })
     }
 }
@@ -557,6 +651,7 @@ mod tests {
             strong_chunks,
             extra_compute: 0.0,
             last_cut_short: false,
+            last_chunks: 0,
         }
     }
 
@@ -734,17 +829,111 @@ mod tests {
     }
 
     /// When B's last segment on the cell was cut short by its episode's end,
-    /// C's last hold is open-ended; otherwise every hold returns.
+    /// C's last hold is completed from the hold law (or held to the end
+    /// where the law says nothing); otherwise every hold returns as planned.
     #[test]
-    fn a_hold_matched_to_a_cut_short_segment_is_open_ended() {
+    fn a_hold_matched_to_a_cut_short_segment_is_completed() {
         let line = Timeline::new(280, 10, 56, 3);
         let mut cell = b_cell(2, 8);
         let mut s = StreamKey::new("open").stream();
-        assert!(!pools().c_schedule(&cell, &line, &mut s).unwrap().open_last);
-        cell.last_cut_short = true;
         let c = pools().c_schedule(&cell, &line, &mut s).unwrap();
-        assert!(c.open_last);
-        assert_eq!(c.strong_chunks(), 8);
+        assert_eq!(c.last, LastHold::AsPlanned);
+        cell.last_cut_short = true;
+        // Cut short after 4 chunks: the pools' returned holds of 3 and 5 and
+        // the cut ones of 2 and 9 leave 5 (hazard 1/2) or past 9.
+        cell.last_chunks = 4;
+        let mut seen = std::collections::BTreeSet::new();
+        for i in 0..200u64 {
+            let mut s = StreamKey::new("open").with_u64(i).stream();
+            let c = pools().c_schedule(&cell, &line, &mut s).unwrap();
+            assert_eq!(c.strong_chunks(), 8);
+            seen.insert(c.last);
+        }
+        assert_eq!(
+            seen,
+            [LastHold::Extended(1), LastHold::UntilEnd]
+                .into_iter()
+                .collect()
+        );
+        // Longer than any segment of the pools: held to the end.
+        cell.last_chunks = 12;
+        let c = pools().c_schedule(&cell, &line, &mut s).unwrap();
+        assert_eq!(c.last, LastHold::UntilEnd);
+    }
+
+    /// The completion follows the Kaplan–Meier law of the pools' segments,
+    /// a cut-short segment of `ℓ` chunks censored just below `ℓ`. Expected
+    /// probabilities from scipy 1.18.1:
+    ///
+    /// ```python
+    /// from scipy.stats import ecdf, CensoredData
+    /// unc = [2, 2, 3, 4, 4, 4, 6, 7]; cut = [1, 3, 4, 6, 8]
+    /// r = ecdf(CensoredData(uncensored=unc, right=[c - 0.5 for c in cut]))
+    /// sf = lambda x: float(r.sf.evaluate(x))
+    /// [sf(j - 1) - sf(j) for j in range(1, 9)], sf(8)   # from 1 chunk
+    /// [(sf(j - 1) - sf(j)) / sf(3) for j in range(4, 9)], sf(8) / sf(3)   # at least 4
+    /// ```
+    #[test]
+    fn the_completion_draws_from_the_kaplan_meier_hold_law() {
+        let mut segments = Vec::new();
+        for l in [2, 2, 3, 4, 4, 4, 6, 7] {
+            segments.push(Segment {
+                chunks: l,
+                end: SegmentEnd::Returned,
+            });
+        }
+        for (l, end) in [
+            (1, SegmentEnd::Success),
+            (3, SegmentEnd::Horizon),
+            (4, SegmentEnd::Failure),
+            (6, SegmentEnd::Success),
+            (8, SegmentEnd::Success),
+        ] {
+            segments.push(Segment { chunks: l, end });
+        }
+        let p = CellPools {
+            segments,
+            ..CellPools::default()
+        };
+        let from_one: [(usize, f64); 6] = [
+            (2, 0.166666666667),
+            (3, 0.092592592593),
+            (4, 0.31746031746),
+            (6, 0.141093474427),
+            (7, 0.141093474427),
+            (0, 0.14109347442680775),
+        ];
+        let from_four: [(usize, f64); 4] = [
+            (4, 0.42857142857142855),
+            (6, 0.19047619047619047),
+            (7, 0.19047619047619047),
+            (0, 0.19047619047619047),
+        ];
+        let n = 40_000u64;
+        for (at_least, expected) in [(1, &from_one[..]), (4, &from_four[..])] {
+            let mut counts: BTreeMap<usize, u64> = BTreeMap::new();
+            for i in 0..n {
+                let mut s = StreamKey::new("km").with_u64(i).stream();
+                *counts
+                    .entry(p.complete(at_least, &mut s).unwrap_or(0))
+                    .or_default() += 1;
+            }
+            let total: f64 = expected.iter().map(|e| e.1).sum();
+            assert!((total - 1.0).abs() < 1e-9);
+            assert_eq!(counts.len(), expected.len(), "{counts:?}");
+            for &(len, prob) in expected {
+                let got = counts.get(&len).copied().unwrap_or(0) as f64 / n as f64;
+                let se = (prob * (1.0 - prob) / n as f64).sqrt();
+                assert!(
+                    (got - prob).abs() < 4.0 * se,
+                    "at least {at_least}: P(L = {len}) {got}, expected {prob}"
+                );
+            }
+        }
+        // Nothing is at risk past the longest segment.
+        let mut s = StreamKey::new("km").stream();
+        assert_eq!(p.complete(9, &mut s), None);
+        assert_eq!(CellPools::default().complete(1, &mut s), None);
     }
 
     /// The placebo's donors form a derangement within each task, drawn from

@@ -16,7 +16,7 @@
 use aegis_gate::{EpisodeGate, Event, Mode};
 use aegis_streams::Stream;
 
-use crate::arms::{CSchedule, CellPools, Timeline};
+use crate::arms::{CSchedule, CellPools, LastHold, Timeline};
 use crate::error::Result;
 use crate::log::EpisodeLog;
 
@@ -219,10 +219,11 @@ impl<'s> Scheduled<'s> {
         log.schedule_fallback = schedule.fallback;
         let chunk = line.chunk;
         let mut planned = (0, 0);
-        let returning = schedule.holds.len() - schedule.open_last as usize;
-        for &(start, hold) in &schedule.holds[..returning] {
-            planned.0 += hold * chunk;
-            planned.1 += line.hold_steps(start, hold).1;
+        for (i, &(start, _)) in schedule.holds.iter().enumerate() {
+            if let Some(hold) = Self::length(schedule, i) {
+                planned.0 += hold * chunk;
+                planned.1 += line.hold_steps(start, hold).1;
+            }
         }
         Scheduled {
             schedule,
@@ -232,24 +233,38 @@ impl<'s> Scheduled<'s> {
             until_end_from: None,
         }
     }
+
+    /// Chunks of hold `i`, its completion included; `None`: until the episode ends.
+    fn length(schedule: &CSchedule, i: usize) -> Option<usize> {
+        let hold = schedule.holds[i].1;
+        if i + 1 < schedule.holds.len() {
+            return Some(hold);
+        }
+        match schedule.last {
+            LastHold::AsPlanned => Some(hold),
+            LastHold::Extended(more) => Some(hold + more),
+            LastHold::UntilEnd => None,
+        }
+    }
 }
 
 impl Controller for Scheduled<'_> {
     fn decide(&mut self, at: &Boundary, mode: Mode, log: &mut EpisodeLog) -> Result<Verdict> {
         let mut v = self.hold.boundary(at, mode, log);
         if v.mode == Mode::Weak && !v.returned {
-            if let Some(&(start, hold)) = self.schedule.holds.get(self.next) {
+            if let Some(&(start, _)) = self.schedule.holds.get(self.next) {
                 if start == at.c {
-                    self.next += 1;
-                    self.hold.left =
-                        if self.schedule.open_last && self.next == self.schedule.holds.len() {
-                            // B's last segment was cut short by B's episode's end:
-                            // hold until this episode ends.
+                    self.hold.left = match Self::length(self.schedule, self.next) {
+                        Some(hold) => hold,
+                        None => {
+                            // B's last segment was cut short by B's episode's end
+                            // and the hold law says nothing past it: hold until
+                            // this episode ends.
                             self.until_end_from = Some(log.strong_steps);
                             usize::MAX
-                        } else {
-                            hold
-                        };
+                        }
+                    };
+                    self.next += 1;
                     v.mode = Mode::Strong;
                     v.fired = true;
                 }
@@ -303,16 +318,18 @@ impl Controller for Random<'_> {
             && at.eligible
             && self.stream.next_open01() < self.pools.rate
         {
-            let seg = self.pools.draw_segment(&mut self.stream);
-            self.hold.left = if seg.end.cut_short() {
-                // B's segment was cut by its episode's end: hold until this
-                // episode ends.
-                self.until_end_from = Some(log.strong_steps);
-                usize::MAX
-            } else {
-                self.planned.0 += seg.chunks * self.line.chunk;
-                self.planned.1 += self.line.hold_steps(at.c, seg.chunks).1;
-                seg.chunks
+            self.hold.left = match self.pools.draw_hold(&mut self.stream) {
+                Some(chunks) => {
+                    self.planned.0 += chunks * self.line.chunk;
+                    self.planned.1 += self.line.hold_steps(at.c, chunks).1;
+                    chunks
+                }
+                None => {
+                    // A cut-short segment the hold law cannot complete: hold
+                    // until this episode ends.
+                    self.until_end_from = Some(log.strong_steps);
+                    usize::MAX
+                }
             };
             v.mode = Mode::Strong;
             v.fired = true;

@@ -9,7 +9,7 @@
 //! A draw `d > 0` (a re-roll of the cell) appends `d` to the policy and arm
 //! keys; the scene, from `env(task, seed)`, is the same in every draw.
 
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 
 use aegis_gate::signals::{chunk_delta, mad_k, stac_var, ChunkShape};
 use aegis_gate::{Gate, Mode, PoolingMode, Probe};
@@ -18,7 +18,7 @@ use aegis_policy::{Chunk, Policy, Request, Tap};
 use aegis_streams::{Stream, StreamKey};
 use aegis_world::Environment;
 
-use crate::arms::{ArmKind, CSchedule, CellPools, SegmentEnd, Timeline};
+use crate::arms::{cell_key, ArmKind, BReduction, CSchedule, CellPools, SegmentEnd, Timeline};
 use crate::config::CostSettings;
 use crate::controller::{
     AlwaysStrong, Boundary, Controller, Gated, Placebo, Random, Scheduled, WeakOnly,
@@ -54,6 +54,59 @@ pub enum Control {
         /// Rollbacks at most.
         r_max: usize,
     },
+}
+
+impl Control {
+    /// What `arm` draws on the cell `(task, seed)` of draw `draw`: C's
+    /// schedule from the reduction over B (its stream `arm(task, seed, C)`
+    /// with `schedule`), D's pools, the placebo's donor trace (from
+    /// `placebo`, keyed by [`crate::arms::cell_key`]) or HELM's cap; nothing
+    /// for the other arms. The protocol's scheduler and the null-world tests
+    /// build every control arm through this one function. The error names
+    /// the arm and the cell when the draws it needs are missing.
+    #[allow(clippy::too_many_arguments)]
+    pub fn for_cell(
+        arm: ArmKind,
+        task: &str,
+        seed: u64,
+        draw: u64,
+        line: &Timeline,
+        reduction: Option<&BReduction>,
+        placebo: Option<&BTreeMap<String, Vec<f32>>>,
+        r_max: usize,
+    ) -> std::result::Result<Control, String> {
+        let key = cell_key(task, seed);
+        let b_cell = reduction.and_then(|r| r.cells.get(&key));
+        Ok(match (arm, reduction, b_cell) {
+            (ArmKind::C, Some(r), Some(cell)) => {
+                let mut s = keyed(StreamKey::arm(task, seed, "C").with_str("schedule"), draw);
+                Control::Schedule(
+                    r.c_schedule(cell, line, &mut s)
+                        .map_err(|e| format!("arm C on {task} seed {seed}: {e}"))?,
+                )
+            }
+            (ArmKind::D, Some(r), Some(cell)) => Control::Random(r.pools(cell)),
+            (ArmKind::Placebo, _, _) => match placebo.and_then(|p| p.get(&key)) {
+                Some(trace) => Control::Placebo(trace.clone()),
+                None => {
+                    return Err(format!(
+                        "the placebo on {task} seed {seed} needs its donor's arm A episode"
+                    ))
+                }
+            },
+            (ArmKind::Helm, Some(_), Some(cell)) => Control::Helm {
+                cap: cell.extra_compute,
+                r_max,
+            },
+            (ArmKind::C | ArmKind::D | ArmKind::Helm, _, _) => {
+                return Err(format!(
+                    "arm {} on {task} seed {seed} needs B's episode on that cell",
+                    arm.as_str()
+                ))
+            }
+            _ => Control::None,
+        })
+    }
 }
 
 /// One episode to run.

@@ -254,7 +254,11 @@ fn c_schedules_on_bs_cells_keep_bs_budget_and_draw_from_the_other_cells() {
             assert_eq!(c.holds.len(), cell.fires, "{key}: {c:?}");
             assert_eq!(c.strong_chunks(), cell.strong_chunks, "{key}: {c:?}");
             assert!(c.fits(&line) && !c.fallback, "{key}: {c:?}");
-            assert_eq!(c.open_last, cell.last_cut_short, "{key}");
+            assert_eq!(
+                c.last != aegis_runner::arms::LastHold::AsPlanned,
+                cell.last_cut_short,
+                "{key}"
+            );
             let floor = cfg.gate.hold.min(cell.strong_chunks / cell.fires);
             assert!(c.holds.iter().all(|(_, h)| *h >= floor), "{key}: {c:?}");
             for (start, _) in &c.holds {

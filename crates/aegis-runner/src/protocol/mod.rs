@@ -24,7 +24,6 @@ use aegis_gate::{
     PoolingMode, Probe, ThresholdTable,
 };
 use aegis_policy::recipes::Recipe;
-use aegis_streams::StreamKey;
 use aegis_world::{Catalog, TaskEntry};
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};

@@ -249,52 +249,23 @@ pub(super) fn run_owed(
                     );
                 }
                 let gate = &gates[&key];
-                let b_cell = plan
-                    .reduction
-                    .and_then(|r| r.cells.get(&crate::arms::cell_key(&spec.name, o.seed)));
-                let control = match (o.arm, plan.reduction, b_cell) {
-                    (ArmKind::C, Some(r), Some(cell)) => {
-                        let mut s = arm_stream(&spec.name, o.seed, "C", opts.draw);
-                        let line = crate::arms::Timeline::new(
-                            horizon,
-                            run.config.gate.chunk,
-                            gate.t_min(),
-                            run.config.gate.hold,
-                        );
-                        Control::Schedule(r.c_schedule(cell, &line, &mut s).map_err(|e| {
-                            RunnerError::Order(format!(
-                                "arm C on {} seed {}: {e}",
-                                spec.name, o.seed
-                            ))
-                        })?)
-                    }
-                    (ArmKind::D, Some(r), Some(cell)) => Control::Random(r.pools(cell)),
-                    (ArmKind::Placebo, _, _) => {
-                        let key = crate::arms::cell_key(&spec.name, o.seed);
-                        match plan.placebo.and_then(|p| p.get(&key)) {
-                            Some(trace) => Control::Placebo(trace.clone()),
-                            None => {
-                                return Err(RunnerError::Order(format!(
-                                    "the placebo on {} seed {} needs its donor's arm A episode",
-                                    spec.name, o.seed
-                                )))
-                            }
-                        }
-                    }
-                    (ArmKind::Helm, Some(_), Some(cell)) => Control::Helm {
-                        cap: cell.extra_compute,
-                        r_max: run.config.arms.r_max,
-                    },
-                    (ArmKind::C | ArmKind::D | ArmKind::Helm, _, _) => {
-                        return Err(RunnerError::Order(format!(
-                            "arm {} on {} seed {} needs B's episode on that cell",
-                            o.arm.as_str(),
-                            spec.name,
-                            o.seed
-                        )))
-                    }
-                    _ => Control::None,
-                };
+                let line = crate::arms::Timeline::new(
+                    horizon,
+                    run.config.gate.chunk,
+                    gate.t_min(),
+                    run.config.gate.hold,
+                );
+                let control = Control::for_cell(
+                    o.arm,
+                    &spec.name,
+                    o.seed,
+                    opts.draw,
+                    &line,
+                    plan.reduction,
+                    plan.placebo,
+                    run.config.arms.r_max,
+                )
+                .map_err(RunnerError::Order)?;
                 let job = Job {
                     phase: plan.phase,
                     task: o.task,
@@ -536,15 +507,6 @@ pub(super) fn record_timing(
     v["threads"] = json!(threads);
     v["host"] = json!(host_name());
     write_json(&path, &v)
-}
-
-pub(super) fn arm_stream(task: &str, seed: u64, arm: &str, draw: u64) -> aegis_streams::Stream {
-    let key = StreamKey::arm(task, seed, arm).with_str("schedule");
-    if draw == 0 {
-        key.stream()
-    } else {
-        key.with_str("draw").with_u64(draw).stream()
-    }
 }
 
 /// A table that never fires (phases before calibration run weak-only).
