@@ -14,6 +14,10 @@
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
+# The tests freeze many plans on the same seeds: none of them enters the user-level
+# seed ledger (~/.local/share/aegis, docs/protocol.md). The tests of that ledger set
+# AEGIS_USER_LEDGER themselves.
+export AEGIS_USER_LEDGER=off
 echo "== the Python environment and the package the workers import"
 if [[ "${AEGIS_PYTHON_READY:-0}" != 1 ]]; then
     scripts/setup-python.sh

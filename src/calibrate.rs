@@ -30,7 +30,7 @@ pub struct CalibrateArgs {
     )]
     scores: Option<PathBuf>,
     /// Instead of a score file: the calibration phase of a protocol run
-    /// (thresholds from the successful validation-split trajectories of its
+    /// (thresholds from the successful calibration-split trajectories of its
     /// probe collection, per stratum, at α and every α of the sweep; the
     /// settings come from the run's aegis.toml).
     #[arg(long, value_name = "DIR")]

@@ -64,7 +64,8 @@ pub struct MainArgs {
 #[derive(clap::Subcommand, Debug)]
 pub enum ProbeCommand {
     /// Train the failure probe on the collected early-window features
-    /// (trajectory-level 70/15/15 split, class-weighted BCE, early stop on
+    /// (the train and validation parts of the trajectory-level probe.split,
+    /// whose calibration part it never reads; class-weighted BCE, early stop on
     /// validation early-window AUROC, live-feature guard). Writes
     /// probe/probe.safetensors, probe/probe.json and probe/report.json with
     /// the test split's early-window AUROC and its DeLong CI.
@@ -78,10 +79,14 @@ pub enum PreregCommand {
     /// bootstrap size, floors, kill criteria, strata rule, seeds, and the
     /// hashes of the probe, thresholds and strata) and record its SHA-256 in
     /// main/plan.sha256. `aegis main` and `aegis analyze --plan` re-check it.
-    /// A new plan is recorded in the seed ledger (grid.seed_ledger; default
-    /// aegis-seed-ledger.jsonl beside the run directory) and refused if
-    /// another plan already froze overlapping main seeds on the same world
-    /// and policies, unless --accept-seed-reuse.
+    /// A new plan is recorded in two seed ledgers: the run's own
+    /// (grid.seed_ledger; default aegis-seed-ledger.jsonl beside the run
+    /// directory) and the user-level one (AEGIS_USER_LEDGER, a file or `off`;
+    /// default $XDG_DATA_HOME/aegis/seed-ledger.jsonl, or
+    /// ~/.local/share/aegis/seed-ledger.jsonl). It is refused if another plan
+    /// in either already froze overlapping main seeds on the same world's
+    /// scenes (whatever its policies or software version), unless
+    /// --accept-seed-reuse.
     Freeze(FreezeArgs),
 }
 
@@ -90,9 +95,9 @@ pub enum PreregCommand {
 pub struct FreezeArgs {
     #[command(flatten)]
     run: RunArgs,
-    /// Freeze although another plan in the seed ledger already used some of
-    /// these main seeds on the same world and policies; WHY is frozen into
-    /// the plan as a deviation and shown in the report.
+    /// Freeze although another plan in a seed ledger already used some of
+    /// these main seeds on the same world's scenes; WHY is frozen into the
+    /// plan as a deviation and shown in the report.
     #[arg(long = "accept-seed-reuse", value_name = "WHY")]
     accept_seed_reuse: Option<String>,
 }
@@ -440,14 +445,60 @@ fn print_calibration(report: &Value, run: &RunDir) {
 pub fn prereg(command: PreregCommand) -> Result<()> {
     let PreregCommand::Freeze(args) = command;
     let run = open(&args.run)?;
-    let hash = protocol::prereg_freeze(&run, args.accept_seed_reuse.as_deref())?;
+    let user = user_ledger();
+    let hash = protocol::prereg_freeze_with(
+        &run,
+        protocol::Freeze {
+            accept_seed_reuse: args.accept_seed_reuse.as_deref(),
+            user_ledger: user.as_deref().ok(),
+        },
+    )?;
     eprintln!(
-        "prereg: frozen {} (SHA-256 {hash}); main seeds recorded in {}",
+        "prereg: frozen {} (SHA-256 {hash}); main seeds recorded in {}{}",
         run.root.join(protocol::PREREG_FILE).display(),
-        run.ledger_path().display()
+        run.ledger_path().display(),
+        match &user {
+            Ok(p) => format!(" and {}", p.display()),
+            Err(why) => format!(" ({why})"),
+        }
     );
     Ok(())
 }
+
+/// The environment variable naming the user-level seed ledger (`off`: none).
+pub const USER_LEDGER_ENV: &str = "AEGIS_USER_LEDGER";
+
+/// The user-level seed ledger: `AEGIS_USER_LEDGER` (a file, or `off`), else
+/// `$XDG_DATA_HOME/aegis/seed-ledger.jsonl`, else
+/// `$HOME/.local/share/aegis/seed-ledger.jsonl` (the XDG base directory
+/// default). Otherwise why there is none (off, or no home known), for the
+/// freeze to say after it succeeds.
+fn user_ledger() -> std::result::Result<PathBuf, String> {
+    let set = |k: &str| std::env::var_os(k).filter(|v| !v.is_empty());
+    if let Some(v) = set(USER_LEDGER_ENV) {
+        if v == "off" {
+            return Err(format!(
+                "the user-level seed ledger is off ({USER_LEDGER_ENV}=off): only the run's own was checked"
+            ));
+        }
+        return Ok(PathBuf::from(v));
+    }
+    let data = set("XDG_DATA_HOME")
+        .map(PathBuf::from)
+        .filter(|p| p.is_absolute())
+        .or_else(|| set("HOME").map(|h| PathBuf::from(h).join(".local/share")));
+    data.map(|d| d.join("aegis").join("seed-ledger.jsonl"))
+        .ok_or_else(|| {
+            format!(
+                "no XDG_DATA_HOME or HOME, so no user-level seed ledger: only the run's own was checked (set {USER_LEDGER_ENV})"
+            )
+        })
+}
+
+/// The reason `aegis demo` gives for re-running its seeds: it runs the same
+/// documented cells on every version, so an earlier demo (or any plan) that
+/// froze them is an expected reuse, frozen into the demo's plan as a deviation.
+const DEMO_REUSE: &str = "aegis demo re-runs its documented seeds on every version: a demonstration, not a confirmatory run";
 
 /// `aegis main`.
 pub fn main_phase(args: MainArgs) -> Result<()> {
@@ -643,7 +694,17 @@ fn run_protocol(
     if !quiet {
         print_calibration(&cal, run);
     }
-    protocol::prereg_freeze(run, accept_seed_reuse)?;
+    let user = user_ledger();
+    protocol::prereg_freeze_with(
+        run,
+        protocol::Freeze {
+            accept_seed_reuse,
+            user_ledger: user.as_deref().ok(),
+        },
+    )?;
+    if let (Err(why), false) = (&user, quiet) {
+        eprintln!("prereg: {why}");
+    }
     let out = protocol::main_phase(run, Stage::Both, opts, &bars)?;
     if !out.complete {
         bail!("the main factorial did not complete");
@@ -705,6 +766,6 @@ pub fn demo(args: DemoArgs) -> Result<()> {
         args.quiet,
         args.json,
         &args.out.join("report"),
-        None,
+        Some(DEMO_REUSE),
     )
 }

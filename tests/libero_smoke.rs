@@ -67,6 +67,8 @@ fn aegis_run(config: &Path, run: &Path) -> Command {
     // One runner thread, one worker per phase (the whole smoke grid measured
     // 603 s with one thread, 571 s with two, docs/libero.md; on one seed the
     // phases are mostly worker starts and env builds: this test took 582 s).
+    // The user-level seed ledger off: a test's plan is not the user's.
+    c.env("AEGIS_USER_LEDGER", "off");
     c.args(["run", "--threads", "1", "--config"])
         .arg(config)
         .arg("--run")

@@ -10,10 +10,18 @@ use std::time::{Duration, Instant};
 /// (`AEGIS_KEEP_PROTOCOL_RUN`) and compares the Slurm chain with it.
 const CONFIG: &str = include_str!("../deploy/slurm/check/small.toml");
 
+/// The binary, with the user-level seed ledger off: the tests' plans must
+/// not meet each other's (or the user's) in `~/.local/share/aegis`.
 fn aegis(args: &[&str]) -> std::process::Output {
+    aegis_ledger(args, Path::new("off"))
+}
+
+/// The binary with `AEGIS_USER_LEDGER` set to `ledger`.
+fn aegis_ledger(args: &[&str], ledger: &Path) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_aegis"))
         .args(args)
         .env("RAYON_NUM_THREADS", "1")
+        .env("AEGIS_USER_LEDGER", ledger)
         .output()
         .expect("aegis runs")
 }
@@ -25,6 +33,18 @@ fn ok(args: &[&str]) {
         "aegis {args:?} failed:\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        let dest = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &dest);
+        } else {
+            std::fs::copy(e.path(), dest).unwrap();
+        }
+    }
 }
 
 fn npz_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
@@ -172,6 +192,38 @@ fn a_run_killed_mid_phase_resumes_to_the_same_logs_as_an_uninterrupted_one() {
         msg.contains("prereg.toml") && msg.contains("prereg freeze"),
         "{msg}"
     );
+    // The user-level seed ledger: a run in another directory, with another
+    // plan on the same seeds, is refused although its own ledger is empty.
+    let elsewhere = tmp.path().join("elsewhere").join("copy");
+    copy_dir(&killed, &elsewhere);
+    let user = tmp.path().join("user-ledger.jsonl");
+    let frozen = aegis_ledger(&["prereg", "freeze", "--run", killed_s], &user);
+    assert!(frozen.status.success());
+    assert!(String::from_utf8_lossy(&frozen.stderr).contains(user.to_str().unwrap()));
+    let entry: serde_json::Value =
+        serde_json::from_str(std::fs::read_to_string(&user).unwrap().trim()).unwrap();
+    assert!(
+        entry["software"].as_str().unwrap().starts_with("aegis "),
+        "{entry}"
+    );
+    let cfg2 = elsewhere.join("aegis.toml");
+    let text = std::fs::read_to_string(&cfg2).unwrap();
+    std::fs::write(&cfg2, text.replace("boot = 100", "boot = 103")).unwrap();
+    let copy_s = elsewhere.to_str().unwrap();
+    let refused = aegis_ledger(&["prereg", "freeze", "--run", copy_s], &user);
+    let msg = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success(), "{msg}");
+    let first_plan = entry["plan_sha256"].as_str().unwrap();
+    assert!(
+        msg.contains(user.to_str().unwrap())
+            && msg.contains(&first_plan[..12])
+            && msg.contains("--accept-seed-reuse"),
+        "{msg}"
+    );
+    // With the user-level ledger off, only the run's own (empty) one is read.
+    let own_only = aegis(&["prereg", "freeze", "--run", copy_s]);
+    assert!(own_only.status.success());
+    assert!(String::from_utf8_lossy(&own_only.stderr).contains("AEGIS_USER_LEDGER=off"));
     ok(&["prereg", "freeze", "--run", killed_s]);
     // Another configuration is refused in a started run.
     let other = tmp.path().join("other.toml");
@@ -190,6 +242,7 @@ fn a_run_killed_mid_phase_resumes_to_the_same_logs_as_an_uninterrupted_one() {
     let mut child = Command::new(env!("CARGO_BIN_EXE_aegis"))
         .args(["main", "--run", killed_s, "--threads", "2", "--quiet"])
         .env("RAYON_NUM_THREADS", "1")
+        .env("AEGIS_USER_LEDGER", "off")
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -250,6 +303,7 @@ fn a_run_killed_mid_phase_resumes_to_the_same_logs_as_an_uninterrupted_one() {
         .args([slurm.to_str().unwrap(), "2", cfg])
         .env("AEGIS", env!("CARGO_BIN_EXE_aegis"))
         .env("RAYON_NUM_THREADS", "1")
+        .env("AEGIS_USER_LEDGER", "off")
         .output()
         .unwrap();
     assert!(

@@ -227,7 +227,9 @@ def fit_probe(
     outcome; only boundaries with ``fraction <= early_window`` are read; the
     loss is class-weighted BCE with AdamW, stopped early on the validation
     AUROC. ``probe.report`` holds the test split's early-window AUROC and its
-    DeLong interval. ``chunk`` and ``horizon``, when given, are recorded in the
+    DeLong interval. Calibrate the thresholds (``calibrate``) on episodes
+    outside all three parts, as the runner does with the calibration share of
+    its four-part ``probe.split``. ``chunk`` and ``horizon``, when given, are recorded in the
     probe so that ``Gate`` refuses a configuration that differs.
     """
     from ._arrays import as_numpy

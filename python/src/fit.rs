@@ -92,7 +92,6 @@ fn fit_probe_rows(
         hidden,
         layer: tap.clone(),
         early_window,
-        split,
         epochs,
         patience,
         learning_rate,
@@ -127,7 +126,7 @@ fn fit_probe_rows(
     let fitted = py
         .detach(|| {
             let success: Vec<bool> = eps.iter().map(|(f, _)| !f).collect();
-            let [tr, va, te] = split_by_outcome(&success, settings.split);
+            let [tr, va, te] = split_by_outcome(&success, split);
             let make = |idx: &[usize]| -> Vec<ProbeEpisode> {
                 idx.iter()
                     .map(|i| ProbeEpisode {

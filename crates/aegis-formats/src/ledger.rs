@@ -1,12 +1,16 @@
 //! The seed ledger (design §5.1): every frozen plan's main seeds, with the
-//! world and the policies' weight hashes they ran on.
+//! world (and its version) whose scenes they drew, the policies' weight
+//! hashes and the software that froze it.
 //!
 //! A confirmatory result is only confirmatory on seeds no earlier plan saw.
-//! `aegis prereg freeze` appends one line per new plan to the ledger (JSON
-//! Lines) and refuses a plan whose main cells overlap cells that a different
-//! plan already froze on the same world and policies, unless the reuse is
-//! accepted with a reason; the reason is then frozen into the plan as a
-//! deviation, so the analysis and the report carry it.
+//! What a seed *is* is its scene: the `env(task, seed)` stream of one world
+//! at one version. So `aegis prereg freeze` refuses a plan whose main cells
+//! overlap cells that a different plan already froze on the same world and
+//! world version, whatever the policies or the software (a changed policy or
+//! changed arm code does not make a seed new), unless the reuse is accepted
+//! with a reason; the reason is then frozen into the plan as a deviation, so
+//! the analysis and the report carry it. The freeze appends one line per new
+//! plan (JSON Lines) to the run's own ledger and to the user-level one.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -28,6 +32,15 @@ pub struct LedgerEntry {
     pub run: String,
     /// The world backend.
     pub world: String,
+    /// The version of the world's scene generator (`aegis-world 0.1.0`, or
+    /// the benchmark's init-state set); empty in entries written before it
+    /// was recorded, which match any version.
+    #[serde(default)]
+    pub world_version: String,
+    /// The software that froze the plan (`aegis 0.1.0 (commit …)`); empty in
+    /// entries written before it was recorded.
+    #[serde(default)]
+    pub software: String,
     /// Weight hashes by role (`weak`, `strong`, `second_strong`).
     pub policies: BTreeMap<String, String>,
     /// Task indices of the main grid.
@@ -42,9 +55,13 @@ pub struct LedgerEntry {
 }
 
 impl LedgerEntry {
-    /// Whether the two plans ran on the same world and policies.
-    pub fn same_setting(&self, other: &LedgerEntry) -> bool {
-        self.world == other.world && self.policies == other.policies
+    /// Whether the two plans drew their scenes from the same world at the
+    /// same version (an entry without a recorded version matches any).
+    pub fn same_scenes(&self, other: &LedgerEntry) -> bool {
+        self.world == other.world
+            && (self.world_version.is_empty()
+                || other.world_version.is_empty()
+                || self.world_version == other.world_version)
     }
 
     /// The main cells `(task, seed)` the two plans share: the tasks in both
@@ -119,15 +136,16 @@ impl Ledger {
         self.entries.iter().any(|e| e.plan_sha256 == plan_sha256)
     }
 
-    /// Entries of other plans on the same world and policies whose main
-    /// cells overlap `new`'s, with the shared cells.
+    /// Entries of other plans on the same world's scenes whose main cells
+    /// overlap `new`'s, with the shared cells. The policies and the software
+    /// do not enter: the same scene is the same seed under any of them.
     pub fn conflicts<'a>(
         &'a self,
         new: &LedgerEntry,
     ) -> Vec<(&'a LedgerEntry, Vec<usize>, [u64; 2])> {
         self.entries
             .iter()
-            .filter(|e| e.plan_base_sha256 != new.plan_base_sha256 && e.same_setting(new))
+            .filter(|e| e.plan_base_sha256 != new.plan_base_sha256 && e.same_scenes(new))
             .filter_map(|e| e.overlap(new).map(|(t, s)| (e, t, s)))
             .collect()
     }
@@ -176,6 +194,8 @@ mod tests {
             plan_base_sha256: base.into(),
             run: "r".into(),
             world: "embedded".into(),
+            world_version: "aegis-world 0.1.0".into(),
+            software: "aegis 0.1.0".into(),
             policies: [("weak".to_string(), "w1".to_string())].into(),
             tasks,
             main_seeds: seeds,
@@ -185,7 +205,7 @@ mod tests {
     }
 
     #[test]
-    fn overlapping_cells_of_another_plan_on_the_same_setting_conflict() {
+    fn overlapping_cells_of_another_plan_on_the_same_scenes_conflict() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("ledger.jsonl");
         let mut l = Ledger::open(&path).unwrap();
@@ -199,15 +219,27 @@ mod tests {
         assert_eq!(c.len(), 1);
         assert_eq!((c[0].1.clone(), c[0].2), (vec![2], [60, 70]));
         assert!(describe(&c).contains("seeds 60..70"));
-        // Disjoint seeds, disjoint tasks, another world or other weights: none.
+        // Disjoint seeds, disjoint tasks, another world or another version
+        // of its scenes: none.
         assert!(l.conflicts(&entry("p2", [70, 140], vec![0])).is_empty());
         assert!(l.conflicts(&entry("p2", [0, 70], vec![5])).is_empty());
         let mut other = entry("p2", [0, 70], vec![0]);
         other.world = "libero".into();
         assert!(l.conflicts(&other).is_empty());
         other.world = "embedded".into();
-        other.policies.insert("weak".into(), "w2".into());
+        other.world_version = "aegis-world 0.2.0".into();
         assert!(l.conflicts(&other).is_empty());
+        // Other weights (any role) or other software on the same scenes: a
+        // reuse all the same.
+        let mut other = entry("p2", [0, 70], vec![0]);
+        other.policies.insert("weak".into(), "w2".into());
+        other.policies.insert("second_strong".into(), "s9".into());
+        other.software = "aegis 0.1.0 (commit 0123abcd)".into();
+        assert_eq!(l.conflicts(&other).len(), 1);
+        // An entry from before the version was recorded matches any version.
+        let mut old = entry("p3", [0, 70], vec![0]);
+        old.world_version.clear();
+        assert!(old.same_scenes(&other));
     }
 
     #[test]

@@ -170,12 +170,17 @@ fn episode_scores(
     Ok(out)
 }
 
-/// A trajectory-level train/validation/test split by `shares`, stratified by
-/// outcome so that each part holds both: within successes and within failures
-/// separately, the episodes are shuffled by the keyed stream `probe-split` and
-/// cut by share. Indices come back sorted.
-pub fn split_by_outcome(success: &[bool], shares: [f64; 3]) -> [Vec<usize>; 3] {
-    let mut out: [Vec<usize>; 3] = Default::default();
+/// A trajectory-level split into `N` parts by `shares` (the runner's
+/// train/validation/calibration/test, the Python `fit_probe`'s
+/// train/validation/test), stratified by outcome so that each part holds
+/// both: within successes and within failures separately, the episodes are
+/// shuffled by the keyed stream `probe-split` and cut in order, each part
+/// but the last taking `round(share · n)` of what is left and the last the
+/// rest. So the first parts do not depend on how the later shares divide the
+/// rest: `[0.70, 0.15, 0.075, 0.075]` has the train and validation parts of
+/// `[0.70, 0.15, 0.15]`. Indices come back sorted.
+pub fn split_by_outcome<const N: usize>(success: &[bool], shares: [f64; N]) -> [Vec<usize>; N] {
+    let mut out: [Vec<usize>; N] = std::array::from_fn(|_| Vec::new());
     for outcome in [false, true] {
         let mut idx: Vec<usize> = (0..success.len())
             .filter(|i| success[*i] == outcome)
@@ -188,16 +193,18 @@ pub fn split_by_outcome(success: &[bool], shares: [f64; 3]) -> [Vec<usize>; 3] {
             idx.swap(i, j);
         }
         let n = idx.len();
-        let n_train = (shares[0] * n as f64).round() as usize;
-        let n_val = ((shares[1] * n as f64).round() as usize).min(n - n_train.min(n));
+        // Where each part ends in the shuffled order.
+        let mut ends = [n; N];
+        let mut start = 0;
+        for (k, share) in shares.iter().enumerate().take(N.saturating_sub(1)) {
+            start += ((share * n as f64).round() as usize).min(n - start);
+            ends[k] = start;
+        }
+        let mut part = 0;
         for (k, i) in idx.into_iter().enumerate() {
-            let part = if k < n_train {
-                0
-            } else if k < n_train + n_val {
-                1
-            } else {
-                2
-            };
+            while k >= ends[part] {
+                part += 1;
+            }
             out[part].push(i);
         }
     }
@@ -410,4 +417,32 @@ pub fn train(
             train_loss,
         },
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The runner's four-part split keeps the train and validation parts of
+    /// the three-part one and divides its test part between calibration and
+    /// test; every part holds both outcomes.
+    #[test]
+    fn a_four_part_split_divides_the_three_part_test_split() {
+        let success: Vec<bool> = (0..200).map(|i| i % 3 != 0).collect();
+        let [tr3, va3, te3] = split_by_outcome(&success, [0.70, 0.15, 0.15]);
+        let [tr, va, cal, te] = split_by_outcome(&success, [0.70, 0.15, 0.075, 0.075]);
+        assert_eq!((tr.clone(), va.clone()), (tr3, va3));
+        let mut rest: Vec<usize> = cal.iter().chain(&te).copied().collect();
+        rest.sort_unstable();
+        assert_eq!(rest, te3);
+        assert!(cal.iter().all(|i| !te.contains(i)));
+        for part in [&tr, &va, &cal, &te] {
+            assert!(part.iter().any(|&i| success[i]) && part.iter().any(|&i| !success[i]));
+        }
+        // 200 episodes: 67 failures and 133 successes, each cut 70/15/7.5/7.5 by rounding.
+        assert_eq!(
+            [tr.len(), va.len(), cal.len(), te.len()],
+            [47 + 93, 10 + 20, 5 + 10, 5 + 10]
+        );
+    }
 }

@@ -97,8 +97,9 @@ fn the_figures_and_tables_follow_the_summary() {
 
 #[test]
 fn the_verdict_says_plainly_what_the_controls_showed_and_report_md_has_the_power_note() {
-    // The demo, with B tying D 13:13 at a matched budget, and B>C won but not
-    // budget-matched (0.942), so that it alone keeps K2 from triggering.
+    // The demo, made to have B tying D 13:13 at a matched budget, and B>C won
+    // but not budget-matched (0.942), so that it alone keeps K2 from
+    // triggering (as an earlier demo had it).
     let mut s = demo();
     for c in &mut s.primary {
         if c.name == "B>D" {
@@ -106,11 +107,13 @@ fn the_verdict_says_plainly_what_the_controls_showed_and_report_md_has_the_power
             c.budget.matched = true;
         }
         if c.name == "B>C" {
-            assert!(c.won);
+            c.won = true;
             c.budget.matched = false;
             (c.budget.ratio_a_fail, c.budget.ratio_all) = (Some(0.942), Some(0.954));
         }
     }
+    s.kill.k2.triggered = Some(false);
+    s.kill.k2.verdict = aegis_analysis::analysis::verdict(Some(false));
     let dir = tempfile::tempdir().unwrap();
     aegis_report::write_report(&s, dir.path()).unwrap();
     let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();

@@ -30,6 +30,9 @@ fn config() -> RunConfig {
     c.arms.alpha_sweep = vec![0.4];
     c.signals.mad_samples = 2;
     c.probe.epochs = 150;
+    // 64 collect episodes: the default 7.5% test share would score the probe
+    // on four of them.
+    c.probe.split = [0.60, 0.10, 0.15, 0.15];
     c.analysis.boot = 200;
     c
 }
@@ -163,13 +166,23 @@ fn c_plans_bs_fires_and_strong_chunks_on_each_cell_at_b_like_times() {
         let what = format!("{} seed {}", c.task, c.seed);
         // The plan: exactly B's fires and B's strong chunks, all within T;
         // where B's last segment ended with its episode, C's last hold is
-        // open-ended and holds until C's episode ends (it never returns).
+        // completed from the hold law: it plans at least B's chunks, and
+        // either returns or holds until C's episode ends.
         assert_eq!(c.planned_fires, b.fires, "{what}");
         let open = b.segment_ends.last().is_some_and(|e| *e != 0);
         if open {
             if c.fires == c.planned_fires && c.fires > 0 {
-                assert_eq!(c.return_steps.len(), c.fires - 1, "{what}: {c:?}");
-                assert!(*c.source_is_strong.last().unwrap(), "{what}");
+                let returned_last = c.return_steps.len() == c.fires;
+                assert!(
+                    returned_last || c.return_steps.len() == c.fires - 1,
+                    "{what}: {c:?}"
+                );
+                if returned_last {
+                    assert!(
+                        c.planned_strong_steps >= b.strong_chunks * h,
+                        "{what}: {c:?}"
+                    );
+                }
             }
         } else {
             assert_eq!(c.planned_strong_steps, b.strong_chunks * h, "{what}");
@@ -365,6 +378,34 @@ fn d_accounts_for_every_planned_strong_step() {
     assert!(
         b_cut_short > 0,
         "no B segment was cut short by its episode's end; D's joint draw is untested"
+    );
+}
+
+/// The software is part of the plan: a plan frozen by another build is
+/// refused by the main factorial's check, naming both builds.
+#[test]
+fn a_plan_frozen_by_another_build_is_refused() {
+    let f = fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    copy_dir(&f.frozen, &dir);
+    let run = RunDir::open(&dir, None).unwrap();
+    protocol::prereg_freeze(&run, None).unwrap();
+    let plan = dir.join("prereg.toml");
+    let text = std::fs::read_to_string(&plan).unwrap();
+    let ours = format!("software = \"{}\"", protocol::software());
+    assert!(text.contains(&ours), "{text}");
+    let theirs = "software = \"aegis 0.0.9 (commit 0000000)\"";
+    std::fs::write(&plan, text.replace(&ours, theirs)).unwrap();
+    std::fs::write(
+        dir.join("main/plan.sha256"),
+        format!("{}\n", sha256_hex(&plan)),
+    )
+    .unwrap();
+    let e = protocol::check_prereg(&run).unwrap_err().to_string();
+    assert!(
+        e.contains("aegis 0.0.9 (commit 0000000)") && e.contains(&protocol::software()),
+        "{e}"
     );
 }
 
@@ -822,7 +863,7 @@ fn every_alpha_of_the_sweep_calibrates_with_its_own_n_min() {
 
 /// The fixture's probe test-split AUROC (a small split: few distinct values), as
 /// measured by this test; the band allows another CPU's rounding only.
-const PINNED_TEST_AUROC: f64 = 0.85;
+const PINNED_TEST_AUROC: f64 = 0.90;
 
 #[test]
 fn the_probe_build_reports_its_test_auroc_and_the_tables_have_the_documented_columns() {
@@ -832,7 +873,9 @@ fn the_probe_build_reports_its_test_auroc_and_the_tables_have_the_documented_col
     let auc = r["test"]["early_auroc"].as_f64().unwrap();
     assert!(
         (auc - PINNED_TEST_AUROC).abs() < 0.03,
-        "AUROC {auc}, pinned {PINNED_TEST_AUROC}"
+        "AUROC {auc}, pinned {PINNED_TEST_AUROC}: split {}, test {}",
+        r["split"],
+        r["test"]
     );
     assert!(r["test"]["delong_ci"][0].as_f64().unwrap() <= auc);
     assert!(

@@ -151,6 +151,27 @@ impl Default for GateSettings {
     }
 }
 
+/// `probe.split`: four shares. Three (the train/validation/test split of
+/// earlier versions, whose validation split was also the calibration split)
+/// is refused with what to write instead.
+fn four_shares<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<[f64; 4], D::Error> {
+    let v: Vec<f64> = Vec::deserialize(d)?;
+    match v.len() {
+        4 => Ok([v[0], v[1], v[2], v[3]]),
+        3 => Err(serde::de::Error::custom(format!(
+            "{v:?} has three shares (train, validation, test); it takes four: train, validation, \
+             calibration, test, e.g. [{}, {}, {}, {}] (the calibration split is no longer the validation split)",
+            v[0],
+            v[1],
+            v[2] / 2.0,
+            v[2] / 2.0
+        ))),
+        n => Err(serde::de::Error::custom(format!(
+            "{v:?} has {n} shares; it takes four: train, validation, calibration, test"
+        ))),
+    }
+}
+
 /// The probe's family.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -174,8 +195,13 @@ pub struct ProbeSettings {
     pub layer: String,
     /// Training reads only boundaries with `t ≤ early_window·T`.
     pub early_window: f64,
-    /// Trajectory-level train/validation/test shares.
-    pub split: [f64; 3],
+    /// Trajectory-level shares of the collect episodes: train (the probe's
+    /// weights), validation (its early stopping), calibration (the conformal
+    /// thresholds) and test (the probe's AUROC and the realised false-trigger
+    /// rate). Calibration has a split of its own, so the thresholds are not
+    /// fitted on the episodes that chose the probe's epoch.
+    #[serde(deserialize_with = "four_shares")]
+    pub split: [f64; 4],
     /// Full-batch epochs at most.
     pub epochs: usize,
     /// Stop after this many epochs without a better validation AUROC.
@@ -207,7 +233,7 @@ impl Default for ProbeSettings {
             hidden: 256,
             layer: "expert.layers.0.self_attn.o_proj".into(),
             early_window: 0.30,
-            split: [0.70, 0.15, 0.15],
+            split: [0.60, 0.10, 0.20, 0.10],
             epochs: 400,
             patience: 60,
             learning_rate: 1e-3,

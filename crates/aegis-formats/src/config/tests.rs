@@ -38,12 +38,12 @@ fn the_default_configuration_hash_is_pinned() {
     let c = RunConfig::default();
     assert_eq!(
         c.hash(),
-        "7b060519e94f86744389e985c66bfc0154467d281ff7c9e7cb110efb239cdf85"
+        "3e5d4a9f7187975513007359e151e2fc549cf2fc7491458ca88750513f27ce09"
     );
     let t = c.to_toml();
     assert_eq!(
         sha256(t.as_bytes()),
-        "5fdce7aa328f1e40da24d0e147fc9e2d446c52953869191152684e625e1f60a2",
+        "1b553db1bc37c82e67dd1b67a178b63a67f1b21b64c3169a5a171dce5fd2f581",
         "{t}"
     );
 }
@@ -296,4 +296,36 @@ fn compute_units_from_parameter_counts_keep_the_default_hash_and_need_an_openpi_
         ),
         (0.45, 4.14, 1.5)
     );
+}
+
+#[test]
+fn a_three_share_probe_split_is_refused_with_the_four_it_needs() {
+    let e = RunConfig::parse("[probe]\nsplit = [0.7, 0.15, 0.15]\n", "old.toml", &BACKEND)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("old.toml")
+            && e.contains("three shares")
+            && e.contains("calibration")
+            && e.contains("[0.7, 0.15, 0.075, 0.075]"),
+        "{e}"
+    );
+    let e = RunConfig::parse(
+        "[probe]\nsplit = [0.7, 0.15, 0.1, 0.1]\n",
+        "sum.toml",
+        &BACKEND,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("probe.split") && e.contains("summing to 1"),
+        "{e}"
+    );
+    let c = RunConfig::parse(
+        "[probe]\nsplit = [0.6, 0.2, 0.1, 0.1]\n",
+        "ok.toml",
+        &BACKEND,
+    )
+    .unwrap();
+    assert_eq!(c.probe.split, [0.6, 0.2, 0.1, 0.1]);
 }

@@ -24,7 +24,7 @@ impl RunConfig {
             return Err(bad(
                 "grid.n_collect",
                 format!(
-                    "is {}; the 70/15/15 split needs at least 4 episodes per task",
+                    "is {}; the four-part probe split needs at least 4 episodes per task",
                     g.n_collect
                 ),
             ));
@@ -137,7 +137,10 @@ impl RunConfig {
         if p.split.iter().any(|s| s.is_nan() || *s <= 0.0) || (sum - 1.0).abs() > 1e-9 {
             return Err(bad(
                 "probe.split",
-                format!("is {:?}; three positive shares summing to 1", p.split),
+                format!(
+                    "is {:?}; four positive shares (train, validation, calibration, test) summing to 1",
+                    p.split
+                ),
             ));
         }
         if p.epochs == 0 {

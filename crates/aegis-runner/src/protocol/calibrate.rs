@@ -17,9 +17,10 @@ pub(super) fn thresholds_file(run: &RunDir, alpha: f64, headline: bool) -> PathB
     }
 }
 
-/// Phase 4: conformal tables from the successful trajectories of the probe's
-/// validation split, per stratum with fallback; the realised false-trigger
-/// rate on the test split's successful trajectories.
+/// Phase 4: conformal tables from the successful trajectories of the
+/// calibration split (`probe.split`'s third share, which neither trains the
+/// probe nor stops its training), per stratum with fallback; the realised
+/// false-trigger rate on the test split's successful trajectories.
 pub fn calibrate(run: &RunDir) -> Result<Value> {
     let probe = load_probe(run)?;
     let strata = load_strata(run)?;
@@ -27,7 +28,7 @@ pub fn calibrate(run: &RunDir) -> Result<Value> {
     if let Some(source) = &run.config.gate.thresholds {
         return pretrained_thresholds(run, &probe, &strata, &logs, source);
     }
-    let [_, val_i, test_i] = split(&logs, run.config.probe.split);
+    let [_, _, cal_i, test_i] = split(&logs, run.config.probe.split);
     let scores_of = |idx: &[usize]| -> Result<Vec<CalibrationScore>> {
         let mut out = Vec::new();
         for &i in idx {
@@ -38,11 +39,11 @@ pub fn calibrate(run: &RunDir) -> Result<Value> {
         }
         Ok(out)
     };
-    let cal_scores = scores_of(&val_i)?;
+    let cal_scores = scores_of(&cal_i)?;
     let heldout = scores_of(&test_i)?;
     if cal_scores.is_empty() {
         return Err(RunnerError::Order(
-            "the validation split holds no successful trajectory to calibrate on (collect more: grid.n_collect)".into(),
+            "the calibration split holds no successful trajectory to calibrate on (collect more: grid.n_collect, or raise probe.split's calibration share)".into(),
         ));
     }
     let mut report = serde_json::Map::new();

@@ -26,9 +26,10 @@ pub fn collect(run: &RunDir, opts: &RunOptions, progress: &dyn Progress) -> Resu
     run_owed(run, &plan, opts, progress)
 }
 
-/// The 70/15/15 trajectory-level split of the collected episodes, stratified
-/// by outcome ([`probe_train::split_by_outcome`]).
-pub(super) fn split(logs: &[EpisodeLog], shares: [f64; 3]) -> [Vec<usize>; 3] {
+/// The trajectory-level train/validation/calibration/test split of the
+/// collected episodes (`probe.split`), stratified by outcome
+/// ([`probe_train::split_by_outcome`]).
+pub(super) fn split(logs: &[EpisodeLog], shares: [f64; 4]) -> [Vec<usize>; 4] {
     let success: Vec<bool> = logs.iter().map(|l| l.success).collect();
     probe_train::split_by_outcome(&success, shares)
 }

@@ -33,7 +33,12 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
         a.parity_tolerance.0, a.parity_tolerance.1
     ));
     s.push_str("[runner]\n");
+    s.push_str(&format!("software = {}\n", toml_string(&software())));
     s.push_str(&format!("world = {}\n", toml_string(world_name(c))));
+    s.push_str(&format!(
+        "world_version = {}\n",
+        toml_string(&world_version(c))
+    ));
     if let Some(note) = crn_note(c) {
         s.push_str(&format!("common_random_numbers = {}\n", toml_string(&note)));
     }
@@ -97,6 +102,34 @@ pub(super) fn world_name(c: &RunConfig) -> &'static str {
     c.world.backend.as_str()
 }
 
+/// The software a plan is frozen by: the package version and, when built
+/// from a git checkout, the commit (`build.rs`). It is part of the plan, so
+/// the main factorial refuses to run under another build than froze it, and
+/// a re-run of the same seeds with changed arm code is a new plan, which the
+/// seed ledger sees as a reuse.
+pub fn software() -> String {
+    match option_env!("AEGIS_GIT_COMMIT") {
+        Some(commit) => format!("aegis {} (commit {commit})", env!("CARGO_PKG_VERSION")),
+        None => format!(
+            "aegis {} (no commit recorded: built outside a git checkout)",
+            env!("CARGO_PKG_VERSION")
+        ),
+    }
+}
+
+/// The version of the world's scenes, for the plan and the seed ledger: the
+/// embedded tabletop's scene generator ships with the workspace (its version),
+/// LIBERO's scenes are its official init states.
+pub(super) fn world_version(c: &RunConfig) -> String {
+    use crate::config::WorldBackend;
+    match c.world.backend {
+        WorldBackend::Embedded => format!("aegis-world {}", env!("CARGO_PKG_VERSION")),
+        WorldBackend::Libero => {
+            "LIBERO-Spatial official init states (scripts/libero-init-states.sha256)".into()
+        }
+    }
+}
+
 /// How far common random numbers hold, when not bit for bit (design §4.1):
 /// a policy behind an openpi server draws its own sampling noise.
 pub(super) fn crn_note(c: &RunConfig) -> Option<String> {
@@ -142,16 +175,42 @@ pub(super) fn toml_string(s: &str) -> String {
     toml::Value::String(s.to_string()).to_string()
 }
 
+/// How a plan is frozen ([`prereg_freeze_with`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Freeze<'a> {
+    /// Admit a seed reuse, with this reason (`--accept-seed-reuse WHY`),
+    /// frozen into the plan as a deviation. Only used when there is a reuse.
+    pub accept_seed_reuse: Option<&'a str>,
+    /// The user-level seed ledger, checked and appended beside the run's own
+    /// ([`RunDir::ledger_path`]), so that a run in another directory sees the
+    /// seeds earlier plans froze. `None`: the run's own ledger alone. The
+    /// binary resolves it (`AEGIS_USER_LEDGER`, else the XDG data directory).
+    pub user_ledger: Option<&'a Path>,
+}
+
+/// [`prereg_freeze_with`] with the run's own ledger alone.
+pub fn prereg_freeze(run: &RunDir, accept_seed_reuse: Option<&str>) -> Result<String> {
+    prereg_freeze_with(
+        run,
+        Freeze {
+            accept_seed_reuse,
+            user_ledger: None,
+        },
+    )
+}
+
 /// Phase 5: freezes the pre-registration (`prereg.toml`) and records its
 /// hash in `main/plan.sha256`. Re-freezing the same plan is a no-op; a plan
 /// that would differ from the frozen one is refused.
 ///
-/// A new plan is checked against the seed ledger ([`RunDir::ledger_path`]):
-/// if another plan froze overlapping main cells on the same world and
-/// policies, the freeze is refused unless `accept_seed_reuse` gives a reason,
-/// which is frozen into the plan as a `[[deviations]]` entry. Every new plan
-/// is appended to the ledger.
-pub fn prereg_freeze(run: &RunDir, accept_seed_reuse: Option<&str>) -> Result<String> {
+/// A new plan is checked against the seed ledgers (the run's own,
+/// [`RunDir::ledger_path`], and the user-level one of `how`): if another
+/// plan froze overlapping main cells of the same world's scenes (whatever
+/// its policies or software), the freeze is refused unless
+/// `how.accept_seed_reuse` gives a reason, which is frozen into the plan as a
+/// `[[deviations]]` entry. Every new plan is appended to both ledgers.
+pub fn prereg_freeze_with(run: &RunDir, how: Freeze<'_>) -> Result<String> {
+    let accept_seed_reuse = how.accept_seed_reuse;
     let base = prereg_text(run)?;
     let base_hash = hex(&Sha256::digest(base.as_bytes()));
     let path = run.root.join(PREREG_FILE);
@@ -174,6 +233,8 @@ pub fn prereg_freeze(run: &RunDir, accept_seed_reuse: Option<&str>) -> Result<St
         plan_base_sha256: base_hash.clone(),
         run: run.root.display().to_string(),
         world: world_name(c).into(),
+        world_version: world_version(c),
+        software: software(),
         policies,
         tasks: c.tasks(&crate::config::limits(c)),
         main_seeds: [
@@ -185,7 +246,10 @@ pub fn prereg_freeze(run: &RunDir, accept_seed_reuse: Option<&str>) -> Result<St
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_secs()),
     };
-    let mut ledger = crate::ledger::Ledger::open(&run.ledger_path())?;
+    let mut ledgers = vec![crate::ledger::Ledger::open(&run.ledger_path())?];
+    if let Some(user) = how.user_ledger.filter(|p| *p != run.ledger_path()) {
+        ledgers.push(crate::ledger::Ledger::open(user)?);
+    }
     let text = if path.is_file() {
         let old = std::fs::read_to_string(&path).map_err(|e| RunnerError::io(&path, e))?;
         if frozen_base(&old) != base {
@@ -197,16 +261,34 @@ pub fn prereg_freeze(run: &RunDir, accept_seed_reuse: Option<&str>) -> Result<St
         }
         old
     } else {
-        let conflicts = ledger.conflicts(&entry);
+        // The same earlier plan may sit in both ledgers: named once.
+        let mut conflicts = Vec::new();
+        let mut found_in = Vec::new();
+        for ledger in &ledgers {
+            let mine = ledger.conflicts(&entry);
+            if !mine.is_empty() {
+                found_in.push(ledger.path().display().to_string());
+            }
+            for c in mine {
+                if !conflicts
+                    .iter()
+                    .any(|(e, _, _): &(&crate::ledger::LedgerEntry, _, _)| {
+                        e.plan_sha256 == c.0.plan_sha256
+                    })
+                {
+                    conflicts.push(c);
+                }
+            }
+        }
         let mut text = base.clone();
         if !conflicts.is_empty() {
             let what = crate::ledger::describe(&conflicts);
             let Some(why) = accept_seed_reuse else {
                 return Err(RunnerError::Mismatch(format!(
-                    "{}: this plan's main seeds {}..{} were already used on the same world and policies: {what}. \
+                    "{}: this plan's main seeds {}..{} were already used on the same world's scenes: {what}. \
                      A confirmatory run needs fresh seeds (grid.main_seed_start); pass --accept-seed-reuse WHY \
                      to freeze anyway and record the reuse as a deviation",
-                    ledger.path().display(),
+                    found_in.join(" and "),
                     entry.main_seeds[0],
                     entry.main_seeds[1]
                 )));
@@ -215,7 +297,7 @@ pub fn prereg_freeze(run: &RunDir, accept_seed_reuse: Option<&str>) -> Result<St
             text.push_str(&format!(
                 "[[deviations]]\nwhat = {}\nwhy = {}\neffect = {}\n",
                 toml_string(&format!(
-                    "main seeds {}..{} reuse cells earlier plans froze on the same world and policies: {what}",
+                    "main seeds {}..{} reuse cells earlier plans froze on the same world's scenes: {what}",
                     entry.main_seeds[0], entry.main_seeds[1]
                 )),
                 toml_string(why),
@@ -227,9 +309,11 @@ pub fn prereg_freeze(run: &RunDir, accept_seed_reuse: Option<&str>) -> Result<St
         text
     };
     let hash = hex(&Sha256::digest(text.as_bytes()));
-    if !ledger.has_plan(&hash) {
-        entry.plan_sha256 = hash.clone();
-        ledger.append(entry)?;
+    entry.plan_sha256 = hash.clone();
+    for ledger in &mut ledgers {
+        if !ledger.has_plan(&hash) {
+            ledger.append(entry.clone())?;
+        }
     }
     write_text(&record, &format!("{hash}\n"))?;
     // The run record names the frozen plan too.
@@ -237,6 +321,10 @@ pub fn prereg_freeze(run: &RunDir, accept_seed_reuse: Option<&str>) -> Result<St
     let mut v = read_json(&run_json)?;
     v["plan_sha256"] = json!(hash);
     v["seed_ledger"] = json!(run.ledger_path().display().to_string());
+    v["user_seed_ledger"] = match how.user_ledger {
+        Some(p) => json!(p.display().to_string()),
+        None => Value::Null,
+    };
     write_json(&run_json, &v)?;
     Ok(hash)
 }
@@ -270,7 +358,24 @@ pub fn check_prereg(run: &RunDir) -> Result<String> {
         )));
     }
     let text = std::fs::read_to_string(&path).map_err(|e| RunnerError::io(&path, e))?;
-    if prereg_text(run)? != frozen_base(&text) {
+    let now_text = prereg_text(run)?;
+    let line = |t: &str| {
+        t.lines()
+            .find(|l| l.starts_with("software = "))
+            .map(str::to_string)
+    };
+    if let (Some(frozen), Some(here)) = (line(frozen_base(&text)), line(&now_text)) {
+        if frozen != here {
+            return Err(RunnerError::Mismatch(format!(
+                "{}: the plan was frozen by {} and this is {}; the main factorial runs under the \
+                 build that froze its plan (rebuild that commit, or start a new run on fresh seeds)",
+                path.display(),
+                frozen.trim_start_matches("software = "),
+                here.trim_start_matches("software = ")
+            )));
+        }
+    }
+    if now_text != frozen_base(&text) {
         return Err(RunnerError::Mismatch(format!(
             "{}: the probe, thresholds, strata, compute units or configuration changed after the plan was frozen",
             path.display()

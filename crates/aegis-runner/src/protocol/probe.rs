@@ -25,7 +25,8 @@ pub fn probe_train(run: &RunDir, progress: &dyn Progress) -> Result<Value> {
     if let Some(source) = &p.pretrained {
         return pretrained_probe(run, &logs, d, &live, source);
     }
-    let [train_i, val_i, test_i] = split(&logs, p.split);
+    // The calibration part is calibrate's (phase 4): the probe never sees it.
+    let [train_i, val_i, cal_i, test_i] = split(&logs, p.split);
     let make = |idx: &[usize]| -> Vec<ProbeEpisode> {
         idx.iter()
             .map(|i| ProbeEpisode {
@@ -36,10 +37,11 @@ pub fn probe_train(run: &RunDir, progress: &dyn Progress) -> Result<Value> {
     };
     let (train, val, test) = (make(&train_i), make(&val_i), make(&test_i));
     progress.note(&format!(
-        "probe: {} train / {} validation / {} test trajectories, d = {d}",
+        "probe: {} train / {} validation / {} test trajectories ({} more held for calibration), d = {d}",
         train.len(),
         val.len(),
-        test.len()
+        test.len(),
+        cal_i.len()
     ));
     let fitted = probe_train::fit(
         p,
@@ -53,6 +55,7 @@ pub fn probe_train(run: &RunDir, progress: &dyn Progress) -> Result<Value> {
     std::fs::create_dir_all(&dir).map_err(|e| RunnerError::io(&dir, e))?;
     probe.save(dir.join("probe.safetensors"))?;
     let mut value = fitted.report_json(p.early_window);
+    value["split"]["calibration"] = json!(cal_i.len());
     value["tap"] = json!(p.layer);
     value["live_feature"] = live_json(&live);
     value["precondition"] = precondition(Some(delong), p.auroc_band, "test-split");
