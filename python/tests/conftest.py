@@ -34,3 +34,17 @@ def cli(aegis_bin: Path):
         return done
 
     return run
+
+
+@pytest.fixture(scope="session")
+def tiny_smolvla(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny random-weight SmolVLA's pretrained directory (``fixtures/tiny_smolvla.py``),
+    written once per session for every test that loads one; tests only read it."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parent / "fixtures" / "tiny_smolvla.py"
+    spec = importlib.util.spec_from_file_location("tiny_smolvla", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return Path(module.make_tiny_smolvla(tmp_path_factory.mktemp("tiny_smolvla")))

@@ -36,8 +36,8 @@ INSTRUCTION = "pick up the black bowl between the plate and the ramekin and plac
 
 
 @pytest.fixture(scope="module")
-def tiny_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tiny.make_tiny_smolvla(tmp_path_factory.mktemp("tiny_smolvla"))
+def tiny_dir(tiny_smolvla: Path) -> Path:
+    return tiny_smolvla
 
 
 @pytest.fixture(scope="module")
