@@ -29,6 +29,7 @@ from collections import deque
 from typing import Any
 
 from ._native import Decision, Episode, Gate, Probe, Thresholds
+from .torch import _float32, find_layer
 
 
 def _rows(batch: dict[str, Any], rows: list[int], n: int) -> dict[str, Any]:
@@ -98,14 +99,7 @@ class GatedPolicy:
         self.chunk = chunk
         self.stratum = stratum
         self.gate = Gate(probe, thresholds, horizon=horizon, chunk=chunk, **gate_options)
-        try:
-            module = weak.get_submodule(layer)
-        except AttributeError as e:
-            names = [n for n, _ in weak.named_modules() if n]
-            close = [n for n in names if n.split(".")[-1] == layer.split(".")[-1]][:5]
-            hint = f"; layers with that last name: {', '.join(close)}" if close else ""
-            raise ValueError(f"no layer {layer!r} in {type(weak).__name__}{hint}") from e
-        self._handle = module.register_forward_hook(self._hook)
+        self._handle = find_layer(weak, layer).register_forward_hook(self._hook)
         self._episodes: list[Episode] = []
         self._decisions: list[list[Decision]] = []
         self._queue: deque[Any] = deque()
@@ -256,12 +250,6 @@ class GatedPolicy:
                     f"{row.shape[0]} positions × {row.shape[-1]} features for an episode of "
                     f"d = {ep.d}: {e}"
                 ) from e
-
-
-def _float32() -> Any:
-    import torch
-
-    return torch.float32
 
 
 __all__ = ["GatedPolicy"]

@@ -31,13 +31,7 @@ class Tap:
     def __init__(
         self, module: Any, layer_name: str, episode: Episode | None = None, record: bool = False
     ) -> None:
-        try:
-            layer = module.get_submodule(layer_name)
-        except AttributeError as e:
-            names = [n for n, _ in module.named_modules() if n]
-            close = [n for n in names if n.split(".")[-1] == layer_name.split(".")[-1]][:5]
-            hint = f"; layers with that last name: {', '.join(close)}" if close else ""
-            raise ValueError(f"no layer {layer_name!r} in {type(module).__name__}{hint}") from e
+        layer = find_layer(module, layer_name)
         self.layer_name = layer_name
         self.episode = episode
         self.calls = 0
@@ -113,6 +107,18 @@ def _float32() -> Any:
     import torch
 
     return torch.float32
+
+
+def find_layer(module: Any, layer_name: str) -> Any:
+    """``module.get_submodule(layer_name)``, or a ValueError naming the layer and the
+    module's layers with the same last name."""
+    try:
+        return module.get_submodule(layer_name)
+    except AttributeError as e:
+        names = [n for n, _ in module.named_modules() if n]
+        close = [n for n in names if n.split(".")[-1] == layer_name.split(".")[-1]][:5]
+        hint = f"; layers with that last name: {', '.join(close)}" if close else ""
+        raise ValueError(f"no layer {layer_name!r} in {type(module).__name__}{hint}") from e
 
 
 def tap(
