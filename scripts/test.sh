@@ -29,8 +29,47 @@ scripts/install-package.sh
 # the tests resolve every shared dependency with the same features as the release
 # build above, so they reuse its compiled crates instead of building most of them
 # again (docs/ci.md).
-echo "== cargo test --workspace --exclude aegis-reflex-py --release (with the Python-worker tests)"
-AEGIS_WORKER_PYTHON="$root/.venv/bin/python" \
-    cargo test --workspace --exclude aegis-reflex-py --release -- --include-ignored
+tests=(cargo test --workspace --exclude aegis-reflex-py --release)
+export AEGIS_WORKER_PYTHON="$root/.venv/bin/python"
+echo "== ${tests[*]} --no-run (the test build)"
+built=$("${tests[@]}" --no-run --message-format=json-render-diagnostics)
+
+# The LIBERO smoke (tests/libero_smoke.rs, about ten minutes) runs beside the other
+# tests: its time goes mostly to single-threaded worker starts and env builds, so on
+# two cores it and the rest share the machine instead of waiting for each other
+# (docs/ci.md). It runs in its own process group, which is killed if this script
+# stops first, so that no run or worker of it outlives the script.
+smoke_test=the_smoke_run_with_its_worker_killed_twice_ends_in_the_report
+smoke_bin=$(printf '%s\n' "$built" | python3 -c '
+import json, sys
+for line in sys.stdin:
+    m = json.loads(line)
+    if m.get("reason") == "compiler-artifact" and m["target"]["name"] == "libero_smoke" and m.get("executable"):
+        print(m["executable"])
+')
+if [[ -z "$smoke_bin" ]]; then
+    echo "test: cargo built no tests/libero_smoke.rs binary" >&2
+    exit 1
+fi
+mkdir -p "$root/target"
+smoke_log="$root/target/libero-smoke-test.log"
+echo "== tests/libero_smoke.rs, in the background (its output: $smoke_log)"
+setsid bash -c 'cd "$1" && exec "$2" --include-ignored --exact "$3"' _ "$root" "$smoke_bin" "$smoke_test" \
+    >"$smoke_log" 2>&1 &
+smoke_pid=$!
+trap 'kill -- -"$smoke_pid" 2>/dev/null || true' EXIT
+
+echo "== ${tests[*]} (with the Python-worker tests, all but the LIBERO smoke)"
+"${tests[@]}" -- --include-ignored --skip "$smoke_test"
 echo "== Python package tests"
 AEGIS_REUSE_WHEEL=1 scripts/test-python.sh -q
+
+echo "== tests/libero_smoke.rs (waiting for it)"
+smoke_rc=0
+wait "$smoke_pid" || smoke_rc=$?
+trap - EXIT
+cat "$smoke_log"
+if [[ $smoke_rc -ne 0 ]]; then
+    echo "test: tests/libero_smoke.rs failed (exit $smoke_rc)" >&2
+    exit "$smoke_rc"
+fi
