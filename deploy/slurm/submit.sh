@@ -17,6 +17,15 @@ here=$(dirname "$(readlink -f "$0")")
 # Slurm runs batch scripts from a spooled copy: the array jobs find deploy/ through this.
 deploy=$(readlink -f "$here/..")
 AEGIS=${AEGIS:-aegis}
+# sbatch's --export splits its value at commas: a run directory with one would
+# reach the jobs cut short.
+case "$run$AEGIS$deploy" in *,*)
+  echo "submit.sh: the run directory ($run), AEGIS ($AEGIS) and deploy/ ($deploy) must not contain a comma (sbatch --export splits at commas)" >&2
+  exit 2;;
+esac
+# The --wrap jobs are shell command lines: every path goes in single quotes.
+sq() { printf "'%s'" "$(printf '%s' "$1" | sed "s/'/'\\\\''/g")"; }
+qa=$(sq "$AEGIS") qr=$(sq "$run")
 mkdir -p "$run/logs"
 # The run directory records its configuration; every shard copies it.
 if [ -n "$config" ]; then cp "$config" "$run/aegis.toml"; fi
@@ -28,11 +37,11 @@ for phase in pilot collect; do
   dep=$(submit --export=ALL,RUN="$run",AEGIS="$AEGIS" "$here/merge.sbatch")
 done
 dep=$(submit --job-name=aegis-probe --cpus-per-task=2 --wrap \
-  "$AEGIS probe train --run $run --quiet && $AEGIS calibrate --run $run && $AEGIS prereg freeze --run $run")
+  "$qa probe train --run $qr --quiet && $qa calibrate --run $qr && $qa prereg freeze --run $qr")
 for stage in 1 2; do
   dep=$(submit ${shard_opts[@]+"${shard_opts[@]}"} --array=0-$((n - 1)) --export=ALL,RUN="$run",PHASE="main --stage $stage",AEGIS="$AEGIS",AEGIS_DEPLOY="$deploy" "$here/phase.sbatch")
   dep=$(submit --export=ALL,RUN="$run",AEGIS="$AEGIS" "$here/merge.sbatch")
 done
 submit --job-name=aegis-analyze --wrap \
-  "$AEGIS analyze --cells $run/main/cells.csv --scores $run/main/scores.csv --traces $run/main/traces.csv --plan $run/prereg.toml --out $run/report"
+  "$qa analyze --cells $qr/main/cells.csv --scores $qr/main/scores.csv --traces $qr/main/traces.csv --plan $qr/prereg.toml --out $qr/report"
 echo "submitted; logs in $run/logs"

@@ -27,6 +27,7 @@ pub const TARGETS: &[(&str, Check)] = &[
     ("episode_npz", episode_npz),
     ("ledger_jsonl", ledger_jsonl),
     ("summary_json", summary_json),
+    ("worker_frame", worker_frame),
 ];
 
 fn source(bytes: &[u8]) -> Source<'_> {
@@ -162,5 +163,55 @@ pub fn ledger_jsonl(data: &[u8]) {
 pub fn summary_json(data: &[u8]) {
     if let Ok(text) = std::str::from_utf8(data) {
         let _ = aegis_analysis::Summary::from_json_str(text);
+    }
+}
+
+/// A worker's stdout: length-prefixed msgpack frames, each read as the bridge
+/// reads a policy worker's answers (`policy.load`'s reported shapes, then
+/// `policy.infer`'s actions and captures), directly and under `ok`. A value
+/// that decodes encodes to bytes that decode to the same bytes again.
+pub fn worker_frame(data: &[u8]) {
+    use aegis_wire::answers;
+    let mut rest = data;
+    for _ in 0..16 {
+        let Ok(Some(frame)) = aegis_wire::read_frame(&mut rest) else {
+            return;
+        };
+        let bytes = aegis_wire::encode(&frame);
+        let again = aegis_wire::decode(&bytes).expect("an encoded value decodes");
+        assert_eq!(aegis_wire::encode(&again), bytes, "msgpack round trip");
+        for v in std::iter::once(&frame).chain(aegis_wire::get(&frame, "ok")) {
+            let mut shapes = vec![(1, 1), (10, 7), (50, 32)];
+            // The shape the answer's own actions have, as a policy reporting it would.
+            if let Some(Ok(a)) =
+                aegis_wire::get(v, "actions").map(|a| aegis_wire::Array::from_value(a, "actions"))
+            {
+                if let [p, d] = a.shape[..] {
+                    shapes.push((p, d));
+                }
+            }
+            if let Ok(info) = answers::policy_info(v) {
+                assert!(info.chunk_len > 0 && info.action_dim > 0);
+                shapes.push((info.chunk_len, info.action_dim));
+            }
+            for (chunk, dim) in shapes {
+                if let Ok(actions) = answers::actions(v, chunk, dim) {
+                    assert_eq!(actions.len(), chunk);
+                    assert!(actions.iter().all(|a| a.len() == dim));
+                }
+            }
+            if let Ok(captures) = answers::captures(v) {
+                for (rows, cols, values) in captures {
+                    assert_eq!(values.len(), rows * cols);
+                }
+            }
+            if let Some(a) = aegis_wire::get(v, "actions") {
+                if let Ok(array) = aegis_wire::Array::from_value(a, "actions") {
+                    let back = aegis_wire::Array::from_value(&array.to_value(), "actions");
+                    assert_eq!(back.ok(), Some(array.clone()), "array round trip");
+                    let _ = array.to_f32("actions");
+                }
+            }
+        }
     }
 }

@@ -15,14 +15,16 @@ mod env;
 mod openpi;
 mod policy;
 mod process;
-pub mod wire;
 
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 
+/// The wire format (its own crate, `aegis-wire`, so that the worker frames can be fuzzed alone).
+pub use aegis_wire as wire;
+pub use aegis_wire::answers::PolicyInfo;
 pub use env::{EnvInfo, WorkerEnv, WorkerSnapshot};
 pub use openpi::OpenpiPolicy;
-pub use policy::{PolicyInfo, WorkerPolicy};
+pub use policy::WorkerPolicy;
 pub use process::{Worker, WorkerSpec};
 
 /// A worker shared by the environment and the policies of one runner thread.

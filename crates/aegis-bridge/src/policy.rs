@@ -13,29 +13,9 @@ use aegis_streams::Stream;
 use aegis_world::Observation;
 use rmpv::Value;
 
-use crate::wire::{self, map, Array};
+use crate::wire::answers::{self, PolicyInfo};
+use crate::wire::{map, Array};
 use crate::{lock, BridgeError, SharedWorker};
-
-/// What the worker reported when it loaded the policy.
-#[derive(Clone, Debug, PartialEq)]
-pub struct PolicyInfo {
-    /// Actions per chunk the policy hands over (`P`).
-    pub chunk_len: usize,
-    /// Action length.
-    pub action_dim: usize,
-    /// The sampling noise's shape per chunk (`chunk_size × max_action_dim`),
-    /// when the policy takes external noise.
-    pub noise_shape: Option<(usize, usize)>,
-    /// Modules a tap may name.
-    pub layers: Vec<String>,
-    /// Parameters of the loaded model (for compute units).
-    pub parameters: u64,
-    /// SHA-256 of the weights the worker loaded (or `random:` and its config's).
-    pub weights_sha256: String,
-    /// What else the worker reported (library versions, policy type, device),
-    /// for the run's record (`run.json`'s `stack`).
-    pub about: serde_json::Value,
-}
 
 /// A policy in a worker.
 pub struct WorkerPolicy {
@@ -64,7 +44,7 @@ impl WorkerPolicy {
         let reply = lock(&worker)
             .setup("policy.load", Value::Map(args))
             .map_err(failed)?;
-        let info = parse_info(&reply).map_err(|message| {
+        let info = answers::policy_info(&reply).map_err(|message| {
             failed(BridgeError::Answer {
                 worker: lock(&worker).name().to_string(),
                 call: "policy.load".into(),
@@ -90,41 +70,6 @@ impl WorkerPolicy {
             message,
         })
     }
-}
-
-fn parse_info(v: &Value) -> Result<PolicyInfo, String> {
-    let e = |e: wire::WireError| e.to_string();
-    let what = "policy.load's answer";
-    let uint = |k: &str| -> Result<u64, String> {
-        wire::uint(wire::need(v, k, what).map_err(e)?, k).map_err(e)
-    };
-    let noise_shape = match wire::get(v, "noise_shape") {
-        None | Some(Value::Nil) => None,
-        Some(Value::Array(d)) if d.len() == 2 => Some((
-            wire::uint(&d[0], "noise_shape").map_err(e)? as usize,
-            wire::uint(&d[1], "noise_shape").map_err(e)? as usize,
-        )),
-        Some(other) => return Err(format!("noise_shape {other}, not [chunk, dim]")),
-    };
-    let layers = match wire::get(v, "layers") {
-        Some(Value::Array(ls)) => ls
-            .iter()
-            .map(|l| wire::text(l, "a layer").map(str::to_string).map_err(e))
-            .collect::<Result<Vec<_>, _>>()?,
-        _ => Vec::new(),
-    };
-    Ok(PolicyInfo {
-        chunk_len: uint("chunk_len")? as usize,
-        action_dim: uint("action_dim")? as usize,
-        noise_shape,
-        layers,
-        parameters: uint("parameters")?,
-        weights_sha256: wire::get(v, "weights_sha256")
-            .and_then(|s| wire::text(s, "weights_sha256").ok())
-            .unwrap_or_default()
-            .to_string(),
-        about: wire::get(v, "about").map_or(serde_json::Value::Null, wire::to_json),
-    })
 }
 
 /// The observation as the worker's policies read it.
@@ -211,64 +156,19 @@ impl Policy for WorkerPolicy {
         let reply = lock(&self.worker)
             .call("policy.infer", args)
             .map_err(failed)?;
-        let actions = Array::from_value(
-            wire::need(&reply, "actions", "policy.infer's answer")
-                .map_err(|e| self.bad(e.to_string()))?,
-            "actions",
-        )
-        .map_err(|e| self.bad(e.to_string()))?;
-        let (p, d) = match actions.shape.as_slice() {
-            [p, d] => (*p, *d),
-            other => {
-                return Err(self.bad(format!(
-                    "actions of shape {other:?}; [chunk, action_dim] expected"
-                )))
-            }
-        };
-        if p < self.info.chunk_len || d != self.info.action_dim {
-            return Err(self.bad(format!(
-                "actions of shape [{p}, {d}]; the policy reported chunks of {} × {}",
-                self.info.chunk_len, self.info.action_dim
-            )));
-        }
-        let flat = actions
-            .to_f32("actions")
-            .map_err(|e| self.bad(e.to_string()))?;
-        if let Some(i) = flat.iter().position(|v| !v.is_finite()) {
-            return Err(self.bad(format!(
-                "a non-finite action value {} at index {i}",
-                flat[i]
-            )));
-        }
+        let actions = answers::actions(&reply, self.info.chunk_len, self.info.action_dim)
+            .map_err(|e| self.bad(e))?;
         if let Some(tap) = tap {
-            let captures = match wire::get(&reply, "captures") {
-                Some(Value::Array(cs)) => cs,
-                _ => {
-                    return Err(
-                        self.bad(format!("no captures of the tapped layer `{}`", tap.layer()))
-                    )
-                }
-            };
-            for (i, c) in captures.iter().enumerate() {
-                let a = Array::from_value(c, "a capture").map_err(|e| self.bad(e.to_string()))?;
-                let (rows, cols) = match a.shape.as_slice() {
-                    [r, c] => (*r, *c),
-                    other => {
-                        return Err(self.bad(format!(
-                            "capture {i} of shape {other:?}; [positions, d] expected"
-                        )))
-                    }
-                };
-                let values = a.to_f32("a capture").map_err(|e| self.bad(e.to_string()))?;
-                tap.capture(rows, cols, &values);
+            let captures = answers::captures(&reply).map_err(|e| {
+                self.bad(format!(
+                    "the captures of the tapped layer `{}`: {e}",
+                    tap.layer()
+                ))
+            })?;
+            for (rows, cols, values) in &captures {
+                tap.capture(*rows, *cols, values);
             }
         }
-        Ok(Chunk {
-            actions: flat
-                .chunks_exact(d)
-                .take(self.info.chunk_len)
-                .map(<[f32]>::to_vec)
-                .collect(),
-        })
+        Ok(Chunk { actions })
     }
 }

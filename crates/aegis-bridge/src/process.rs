@@ -20,6 +20,9 @@ use rmpv::Value;
 use crate::wire::{self, map, WireError, PROTOCOL};
 use crate::BridgeError;
 
+/// How long a worker whose pipe closed may take to exit before it is killed.
+const EXIT_GRACE: Duration = Duration::from_secs(2);
+
 /// How to start a worker.
 #[derive(Clone, Debug)]
 pub struct WorkerSpec {
@@ -215,11 +218,25 @@ impl Worker {
     }
 
     fn died(&mut self, call: &str) -> BridgeError {
-        let status = self
-            .child
-            .wait()
-            .map(|s| describe(&s))
-            .unwrap_or_else(|e| e.to_string());
+        // The pipe closed: the process has exited or is about to. One that
+        // closed its stdout and lives on is not waited for past a deadline.
+        let deadline = std::time::Instant::now() + EXIT_GRACE;
+        let status = loop {
+            match self.child.try_wait() {
+                Ok(Some(s)) => break describe(&s),
+                Ok(None) if std::time::Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(20))
+                }
+                Ok(None) => {
+                    self.kill();
+                    break format!(
+                        "it closed its pipe but was still running {:.1} s later; killed it",
+                        EXIT_GRACE.as_secs_f64()
+                    );
+                }
+                Err(e) => break e.to_string(),
+            }
+        };
         self.requests = None;
         self.failed = Some(format!("died in {call}"));
         BridgeError::Died {

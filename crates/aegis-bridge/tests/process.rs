@@ -74,6 +74,21 @@ fn a_peer_that_hangs_is_killed_at_the_timeout() {
 }
 
 #[test]
+fn a_peer_that_closes_its_pipe_and_lives_on_is_killed_not_waited_for() {
+    let dir = tempfile::tempdir().unwrap();
+    let t0 = Instant::now();
+    // Closes its stdout, then sleeps far past the call's timeout.
+    let e = start_err(dir.path(), "exec 1>&-; sleep 60", 120.0);
+    assert!(t0.elapsed() < Duration::from_secs(10), "{:?}", t0.elapsed());
+    let text = e.to_string();
+    assert!(matches!(e, BridgeError::Died { .. }), "{text}");
+    assert!(
+        text.contains("closed its pipe but was still running") && text.contains("killed it"),
+        "{text}"
+    );
+}
+
+#[test]
 fn a_peer_speaking_another_protocol_version_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     // One frame: {"aegis_worker": 99} (msgpack: 0x81 0xac "aegis_worker" 0x63).

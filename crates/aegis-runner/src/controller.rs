@@ -10,8 +10,8 @@
 //!   at B's pooled rate per eligible boundary and draws each hold jointly with
 //!   how B's segment ended.
 //!
-//! HELM rolls back rather than hands over and has its own loop
-//! (`episode::run_helm`).
+//! HELM rolls back rather than hands over: [`Helm`] fires by the gate's rule
+//! and its fault policy, and the episode machine rewinds where it fires.
 
 use aegis_gate::{EpisodeGate, Event, Mode};
 use aegis_streams::Stream;
@@ -143,7 +143,7 @@ impl Controller for Gated<'_> {
 /// timing anything (K0).
 pub(crate) struct Placebo<'g> {
     pub(crate) gated: Gated<'g>,
-    pub(crate) trace: &'g [f32],
+    pub(crate) trace: Vec<f32>,
 }
 
 impl Controller for Placebo<'_> {
@@ -201,8 +201,8 @@ impl Hold {
 }
 
 /// C: B's fire count and strong chunks on this cell, on a blind schedule.
-pub(crate) struct Scheduled<'s> {
-    schedule: &'s CSchedule,
+pub(crate) struct Scheduled {
+    schedule: CSchedule,
     next: usize,
     hold: Hold,
     /// Strong steps planned by the returning holds, and how many fall past T.
@@ -211,16 +211,16 @@ pub(crate) struct Scheduled<'s> {
     until_end_from: Option<usize>,
 }
 
-impl<'s> Scheduled<'s> {
+impl Scheduled {
     /// Records the schedule's plan in `log` (fires, tries, fallback).
-    pub(crate) fn new(schedule: &'s CSchedule, line: &Timeline, log: &mut EpisodeLog) -> Self {
+    pub(crate) fn new(schedule: CSchedule, line: &Timeline, log: &mut EpisodeLog) -> Self {
         log.planned_fires = schedule.holds.len();
         log.schedule_tries = schedule.tries;
         log.schedule_fallback = schedule.fallback;
         let chunk = line.chunk;
         let mut planned = (0, 0);
         for (i, &(start, _)) in schedule.holds.iter().enumerate() {
-            if let Some(hold) = Self::length(schedule, i) {
+            if let Some(hold) = Self::length(&schedule, i) {
                 planned.0 += hold * chunk;
                 planned.1 += line.hold_steps(start, hold).1;
             }
@@ -248,13 +248,13 @@ impl<'s> Scheduled<'s> {
     }
 }
 
-impl Controller for Scheduled<'_> {
+impl Controller for Scheduled {
     fn decide(&mut self, at: &Boundary, mode: Mode, log: &mut EpisodeLog) -> Result<Verdict> {
         let mut v = self.hold.boundary(at, mode, log);
         if v.mode == Mode::Weak && !v.returned {
             if let Some(&(start, _)) = self.schedule.holds.get(self.next) {
                 if start == at.c {
-                    self.hold.left = match Self::length(self.schedule, self.next) {
+                    self.hold.left = match Self::length(&self.schedule, self.next) {
                         Some(hold) => hold,
                         None => {
                             // B's last segment was cut short by B's episode's end
@@ -285,8 +285,8 @@ impl Controller for Scheduled<'_> {
 /// D: fires at B's rate per eligible boundary on the other cells; each hold
 /// and how it ended drawn jointly from B's segments on the other cells of the
 /// task ([`CellPools`]).
-pub(crate) struct Random<'r> {
-    pools: &'r CellPools,
+pub(crate) struct Random {
+    pools: CellPools,
     stream: Stream,
     line: Timeline,
     hold: Hold,
@@ -296,9 +296,9 @@ pub(crate) struct Random<'r> {
     until_end_from: Option<usize>,
 }
 
-impl<'r> Random<'r> {
+impl Random {
     /// D on one cell, drawing from `stream` (the arm's keyed stream).
-    pub(crate) fn new(pools: &'r CellPools, stream: Stream, line: Timeline) -> Self {
+    pub(crate) fn new(pools: CellPools, stream: Stream, line: Timeline) -> Self {
         Random {
             pools,
             stream,
@@ -310,7 +310,7 @@ impl<'r> Random<'r> {
     }
 }
 
-impl Controller for Random<'_> {
+impl Controller for Random {
     fn decide(&mut self, at: &Boundary, mode: Mode, log: &mut EpisodeLog) -> Result<Verdict> {
         let mut v = self.hold.boundary(at, mode, log);
         if v.mode == Mode::Weak
@@ -343,5 +343,51 @@ impl Controller for Random<'_> {
             .until_end_from
             .map_or(0, |from| log.strong_steps - from);
         Some((self.planned.0 + extra, self.planned.1))
+    }
+}
+
+/// HELM: the gate's fire rule at a weak boundary (its guard, its cap of
+/// `min(R_max, K_max)` fires, the upper threshold of the boundary's bin and
+/// its fault policy), where a fire rolls the episode back instead of handing
+/// over. The episode machine rewinds and replans when it fires.
+pub(crate) struct Helm<'g> {
+    pub(crate) gate: &'g aegis_gate::Gate,
+    pub(crate) r_max: usize,
+}
+
+/// What HELM's rule says at a boundary.
+pub(crate) enum HelmVerdict {
+    /// Execute the weak chunk.
+    Go,
+    /// Roll back (if the compute cap allows).
+    Fire,
+    /// A fault under `fault_policy = "halt"`: stop the episode here.
+    Halt,
+}
+
+impl Helm<'_> {
+    /// The rule at step `t` with the weak policy's `score`; counts eligible
+    /// boundaries and faults in `log`.
+    pub(crate) fn decide(&self, t: usize, score: f32, log: &mut EpisodeLog) -> HelmVerdict {
+        let g = self.gate;
+        let table = g.table();
+        let fault = !score.is_finite();
+        if fault {
+            log.fault_steps.push(t as i32);
+            if g.config().fault_policy == aegis_gate::FaultPolicy::Halt {
+                return HelmVerdict::Halt;
+            }
+        }
+        let s = if fault { f32::INFINITY } else { score };
+        let b = aegis_gate::conformal::bin_of_step(t, g.config().horizon, table.bins_nonzero());
+        let eligible = t >= g.t_min() && log.fires < self.r_max.min(g.k_max());
+        if eligible {
+            log.eligible_boundaries += 1;
+        }
+        if eligible && s >= table.upper()[b] {
+            HelmVerdict::Fire
+        } else {
+            HelmVerdict::Go
+        }
     }
 }

@@ -68,6 +68,15 @@ pub enum RunnerError {
     /// A statistic could not be computed.
     #[error(transparent)]
     Analysis(#[from] aegis_analysis::AnalysisError),
+
+    /// An episode failed: which one, and why.
+    #[error("{episode}: {source}")]
+    Episode {
+        /// The phase, arm, task, seed and draw.
+        episode: String,
+        /// What went wrong.
+        source: Box<RunnerError>,
+    },
 }
 
 impl From<aegis_bridge::BridgeError> for RunnerError {

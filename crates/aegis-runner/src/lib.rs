@@ -11,10 +11,10 @@ pub mod arms;
 pub mod backend;
 pub mod config;
 mod controller;
+pub(crate) mod driver;
 pub mod episode;
 mod error;
 pub mod eval;
-pub mod lockstep;
 pub mod parquet;
 /// The probe build, which lives in `aegis-probe` so that the Python package links it alone.
 pub use aegis_probe as probe_train;

@@ -640,6 +640,64 @@ fn merge_refuses_shards_of_another_configuration_or_plan() {
 }
 
 #[test]
+fn merge_refuses_an_episode_whose_log_names_a_path_or_an_unknown_task_or_arm() {
+    let f = fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    let shard = tmp.path().join("shard");
+    copy_dir(&f.full, &shard);
+    let episodes = shard.join("main/episodes");
+    let mut names: Vec<PathBuf> = std::fs::read_dir(&episodes)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "npz"))
+        .collect();
+    names.sort();
+    let victim = names[0].clone();
+    let good = EpisodeLog::read(&victim).unwrap();
+    // Each edit of the log is written under the victim's own file name, so the
+    // merge reads it in place of the real episode.
+    type Edit = fn(&mut EpisodeLog);
+    let cases: [(&str, Edit); 3] = [
+        ("not in this run's catalogue", |l| {
+            l.task = "../../escaped".into()
+        }),
+        ("which is not one of", |l| l.arm = "../escaped".into()),
+        ("does not match", |l| l.seed += 1),
+    ];
+    for (i, (want, edit)) in cases.into_iter().enumerate() {
+        let mut l = good.clone();
+        edit(&mut l);
+        std::fs::write(&victim, l.to_npz().unwrap()).unwrap();
+        let out = tmp.path().join(format!("m{i}"));
+        let e = protocol::merge(&out, std::slice::from_ref(&shard), &Silent)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(want) && e.contains(&victim.display().to_string()),
+            "{want}: {e}"
+        );
+    }
+    let escaped: Vec<_> = walk(tmp.path())
+        .into_iter()
+        .filter(|p| p.to_string_lossy().contains("escaped"))
+        .collect();
+    assert!(escaped.is_empty(), "written outside the run: {escaped:?}");
+}
+
+fn walk(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        }
+        out.push(p);
+    }
+    out
+}
+
+#[test]
 fn a_changed_preregistration_stops_the_main_factorial() {
     let f = fixture();
     let tmp = tempfile::tempdir().unwrap();
@@ -772,7 +830,7 @@ fn one_and_two_threads_write_identical_logs() {
 }
 
 #[test]
-fn shared_prefixes_and_lockstep_batches_change_no_byte_of_the_logs() {
+fn shared_prefixes_and_batched_episodes_change_no_byte_of_the_logs() {
     let f = fixture();
     // The fixture ran with the arms of each cell sharing their policy passes.
     let timing: serde_json::Value =
@@ -785,16 +843,28 @@ fn shared_prefixes_and_lockstep_batches_change_no_byte_of_the_logs() {
             "{timing}"
         );
     }
-    // Every control step an arm took outside HELM was stepped or forked.
-    let logs_steps: u64 = protocol::main_logs(&RunDir::open(&f.full, None).unwrap())
+    // Every control step an arm took was stepped or forked, HELM's with the
+    // steps each of its rollbacks discarded (from `k` chunks before the fire).
+    let full = RunDir::open(&f.full, None).unwrap();
+    let (h, k) = (full.config.gate.chunk as u64, full.config.gate.hold as u64);
+    let taken: u64 = protocol::main_logs(&full)
         .unwrap()
         .iter()
-        .filter(|l| l.arm != "helm")
-        .map(|l| l.steps as u64)
+        .map(|l| {
+            let discarded: u64 = if l.arm == "helm" {
+                l.handoff_steps
+                    .iter()
+                    .map(|&t| t as u64 - (t as u64 / h).saturating_sub(k) * h)
+                    .sum()
+            } else {
+                0
+            };
+            l.steps as u64 + discarded
+        })
         .sum();
     assert_eq!(
         count("physics", "shared") + count("physics", "run"),
-        logs_steps,
+        taken,
         "{timing}"
     );
     // Every weak pass the arms asked for, shared or run: one per logged
@@ -808,7 +878,7 @@ fn shared_prefixes_and_lockstep_batches_change_no_byte_of_the_logs() {
         strong,
         "{timing}"
     );
-    // It ran in lockstep lanes, its passes batched.
+    // It ran many episodes per driver, their passes batched.
     let lockstep = &timing["lockstep"];
     assert!(
         lockstep["lanes_per_thread"].as_u64().unwrap() > 1,

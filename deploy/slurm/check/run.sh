@@ -84,7 +84,9 @@ sinfo -h -o '%T' | grep -q '^idle' || { echo "the Slurm node did not come up:" >
 echo "== one-node Slurm up ($(sinfo -h -o '%N %c CPUs %m MB'))"
 
 # The chain, submitted from another directory than deploy/, as a user would.
-run="$work/slurm-run"
+# A run directory with a space in its name: every path the chain
+# passes to a job (sbatch --wrap, --export) must arrive as one word.
+run="$work/slurm run"
 cd "$work"
 AEGIS="$aegis" RAYON_NUM_THREADS=1 "$deploy/slurm/submit.sh" "$run" 2 "$here/small.toml"
 last=$(squeue -h -o '%i' | sort -n | tail -1)

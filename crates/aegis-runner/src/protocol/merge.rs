@@ -104,6 +104,7 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
             let files = npz_files(&dir);
             for f in files {
                 let log = EpisodeLog::read(&f)?;
+                admit(&run, phase, &f, &log)?;
                 let bytes = std::fs::read(&f).map_err(|e| RunnerError::io(&f, e))?;
                 let mut draw = log.draw;
                 loop {
@@ -166,4 +167,46 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
     });
     write_json(&out.join("merge.json"), &record)?;
     Ok(record)
+}
+
+/// Whether a shard's episode file may enter the merged run: its log's task is
+/// one of the catalogue's, its arm a known arm, its phase the directory's, and
+/// its file name the one the runner gives that log. A log's fields name the
+/// file it is merged into (a re-roll gets the name of its new draw), so a
+/// field that is not one of these (`../x`, a path) could otherwise write
+/// outside the run directory.
+fn admit(run: &RunDir, phase: &str, file: &Path, log: &EpisodeLog) -> Result<()> {
+    let bad = |why: String| {
+        Err(RunnerError::Mismatch(format!(
+            "{}: {why}; refusing to merge it",
+            file.display()
+        )))
+    };
+    if !run.catalog.tasks().iter().any(|t| t.name == log.task) {
+        return bad(format!(
+            "its log names task {:?}, which is not in this run's catalogue",
+            log.task
+        ));
+    }
+    if ArmKind::parse(&log.arm).is_none() {
+        return bad(format!(
+            "its log names arm {:?}, which is not one of {}",
+            log.arm,
+            ArmKind::ALL.map(|a| a.as_str()).join(", ")
+        ));
+    }
+    if log.phase != phase {
+        return bad(format!(
+            "its log is of phase {:?}, but it lies in {phase}/episodes",
+            log.phase
+        ));
+    }
+    let name = file.file_name().map(|n| n.to_string_lossy().to_string());
+    if name.as_deref() != Some(log.file_name().as_str()) {
+        return bad(format!(
+            "its log is {}; the file's name does not match it",
+            log.file_name()
+        ));
+    }
+    Ok(())
 }

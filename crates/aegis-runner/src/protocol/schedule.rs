@@ -2,10 +2,8 @@
 //! and the work pool that runs them.
 
 use super::*;
-use std::sync::Arc;
 
 use crate::backend::{Backends, World};
-use crate::lockstep::{Batcher, Lane};
 
 /// One episode a phase owes.
 #[derive(Clone, Debug)]
@@ -135,247 +133,299 @@ pub(super) fn run_owed(
         return Ok(0);
     }
     let threads = opts.threads.clamp(1, todo.len().max(1));
-    // The arms of one cell run on one thread (one lane), one after the other,
-    // so that they share the policy passes of their common prefix
-    // (episode::PassMemo).
-    let mut groups: Vec<Vec<&Owed>> = Vec::new();
-    for o in todo.iter().copied() {
+    // The arms of one cell run in one slot of one driver, one after the other,
+    // so that they share the policy passes and world steps of their common
+    // prefix (episode::PassMemo).
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for (i, o) in todo.iter().enumerate() {
         match groups.last_mut() {
-            Some(g) if opts.share_prefixes && (g[0].task, g[0].seed) == (o.task, o.seed) => {
-                g.push(o)
+            Some(g)
+                if opts.share_prefixes
+                    && (todo[g[0]].task, todo[g[0]].seed) == (o.task, o.seed) =>
+            {
+                g.push(i)
             }
-            _ => groups.push(vec![o]),
+            _ => groups.push(vec![i]),
         }
     }
-    // Runner thread 0's backends, loaded first: they size the lockstep lanes.
-    let first = if groups.is_empty() {
-        None
-    } else {
-        Some(run.backends(0)?)
-    };
-    if let Some(b) = &first {
-        record_stack(run, plan.phase, &b.stack, progress)?;
+    // Runner thread 0's backends, loaded first: their stack is recorded, and
+    // they say how many episodes a driver keeps in flight.
+    let first = run.backends(0)?;
+    record_stack(run, plan.phase, &first.stack, progress)?;
+    for note in &first.notes {
+        progress.note(note);
     }
-    let lanes = match &first {
-        Some(b) => lockstep_lanes(b, opts, progress),
-        None => 1,
+    let slots = slots_per_thread(&first, opts, progress).clamp(1, (groups.len() / threads).max(1));
+    // Every gate the owed episodes need, built once: the machines borrow them.
+    let gates = build_gates(run, plan, &todo, &first.costs)?;
+    let costs = first.costs.clone();
+    let shared = PhaseShared {
+        run,
+        plan,
+        todo: &todo,
+        groups: &groups,
+        gates: &gates,
+        costs: &costs,
+        dir: &dir,
+        draw: opts.draw,
+        share: opts.share_prefixes,
+        progress,
+        next: std::sync::atomic::AtomicUsize::new(0),
+        stop: std::sync::atomic::AtomicBool::new(false),
     };
-    let lanes = lanes.clamp(1, (groups.len() / threads).max(1));
-    let first = std::sync::Mutex::new(first);
-    // Per runner thread, with lockstep lanes: its batcher and its costs.
-    let batchers: std::sync::Mutex<Vec<Option<ThreadBatcher>>> =
-        std::sync::Mutex::new(vec![None; threads]);
-    type Worker = (
-        Backends,
-        BTreeMap<(u64, String, usize), Gate>,
-        Option<episode::PassMemo>,
-        Option<Lane>,
-    );
-    let counted = std::sync::Mutex::new(episode::PassCounts::default());
-    let started = std::sync::atomic::AtomicUsize::new(0);
-    let load = |index: usize| -> Result<Backends> {
-        let taken = if index == 0 {
-            first.lock().unwrap_or_else(|p| p.into_inner()).take()
-        } else {
-            None
-        };
-        let backends = match taken {
-            Some(b) => b,
-            None => run.backends(index)?,
-        };
-        if index == 0 {
-            for note in &backends.notes {
-                progress.note(note);
-            }
-        }
-        Ok(backends)
-    };
-    let init = || -> Result<Worker> {
-        let index = started.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-        let memo = opts.share_prefixes.then(episode::PassMemo::new);
-        if lanes == 1 {
-            return Ok((load(index)?, BTreeMap::new(), memo, None));
-        }
-        // Lanes go round the runner threads, so the first ones started
-        // spread over every batcher.
-        let thread = index % threads;
-        let (batcher, costs) = {
-            let mut all = batchers.lock().unwrap_or_else(|p| p.into_inner());
-            if all[thread].is_none() {
-                let backends = load(thread)?;
-                all[thread] = Some((Batcher::new(backends.actors), backends.costs));
-            }
-            all[thread].clone().expect("just built")
-        };
-        let (actors, lane) = batcher.lane();
-        let backends = Backends {
-            world: World::lane(),
-            actors,
-            worker: None,
-            costs,
-            notes: Vec::new(),
-            stack: serde_json::Map::new(),
-        };
-        Ok((backends, BTreeMap::new(), memo, Some(lane)))
-    };
-    // Seconds per arm on a worker thread; kept out of the logs, which stay bit-identical.
-    let timed = aegis_jobs::run(
-        &groups,
-        threads * lanes,
-        init,
-        |(backends, gates, memo, _lane): &mut Worker,
-         _,
-         group: &Vec<&Owed>|
-         -> Result<Vec<(String, f64)>> {
-            let mut times = Vec::with_capacity(group.len());
-            for &o in group {
-                let spec: &TaskEntry = &suite.tasks()[o.task];
-                let horizon = crate::config::horizon(&run.config, spec);
-                let stratum = plan.strata.get(&spec.name).cloned().unwrap_or_default();
-                let key = (o.alpha.to_bits(), stratum.clone(), horizon);
-                if !gates.contains_key(&key) {
-                    let table = match plan.calibrations.get(&o.alpha.to_bits()) {
-                        // A stratum with no calibration scores at all uses the shared table.
-                        Some(c) => c
-                            .strata()
-                            .get(&stratum)
-                            .map_or(c.shared(), |s| &s.table)
-                            .clone(),
-                        None => never_fire(run.config.gate.bins)?,
-                    };
-                    gates.insert(
-                        key.clone(),
-                        Gate::new(run.gate_config(horizon, &backends.costs), table)?,
-                    );
-                }
-                let gate = &gates[&key];
-                let line = crate::arms::Timeline::new(
-                    horizon,
-                    run.config.gate.chunk,
-                    gate.t_min(),
-                    run.config.gate.hold,
-                );
-                let control = Control::for_cell(
-                    o.arm,
-                    &spec.name,
-                    o.seed,
-                    opts.draw,
-                    &line,
-                    plan.reduction,
-                    plan.placebo,
-                    run.config.arms.r_max,
-                )
-                .map_err(RunnerError::Order)?;
-                let job = Job {
-                    phase: plan.phase,
-                    task: o.task,
-                    seed: o.seed,
-                    draw: opts.draw,
-                    arm: o.arm,
-                    alpha: o.alpha,
-                    sweep: o.sweep,
-                    stratum: &stratum,
-                    gate,
-                    probe: plan.probe,
-                    layer: &run.config.probe.layer,
-                    pooling: plan.pooling,
-                    record_features: plan.record_features,
-                    mad_samples: if plan.phase == "main" {
-                        run.config.signals.mad_samples
-                    } else {
-                        0
-                    },
-                    stac_m: run.config.signals.stac_m,
-                    costs: &backends.costs,
-                    control,
-                };
-                let t0 = std::time::Instant::now();
-                // A worker that died, hung or garbled its answer is restarted and the
-                // episode re-run from its start, so no partial episode is ever logged.
-                // An exception the worker raised and reported is the episode's error.
-                let mut attempt = 0;
-                let log = loop {
-                    match episode::run_shared(
-                        &mut backends.world,
-                        &mut backends.actors,
-                        &job,
-                        memo.as_mut(),
-                    ) {
-                        Ok(log) => break log,
-                        Err(e)
-                            if backends.worker_failed()
-                                && attempt < run.config.workers.restarts =>
-                        {
-                            if let Some(m) = memo.as_mut() {
-                                m.clear();
-                            }
-                            attempt += 1;
-                            progress.note(&format!(
-                            "{} on {} seed {}: {e}\nrestarting the worker and re-running the episode from its start (attempt {} of {})",
-                            o.arm.as_str(),
-                            spec.name,
-                            o.seed,
-                            attempt + 1,
-                            run.config.workers.restarts + 1
-                        ));
-                            backends.restart()?;
+    let first = std::sync::Mutex::new(Some(first));
+    let results: Vec<Result<ThreadOutcome>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads)
+            .map(|thread| {
+                let (shared, first) = (&shared, &first);
+                scope.spawn(move || {
+                    aegis_jobs::in_own_pool(|| {
+                        // Thread 0 drives the backends loaded above; the others load their own.
+                        let taken = if thread == 0 {
+                            first.lock().unwrap_or_else(|p| p.into_inner()).take()
+                        } else {
+                            None
+                        };
+                        let out = drive_thread(shared, thread, taken, slots);
+                        if out.is_err() {
+                            shared.stop.store(true, std::sync::atomic::Ordering::SeqCst);
                         }
-                        Err(e) => return Err(e),
-                    }
-                };
-                let took = t0.elapsed().as_secs_f64();
-                log.write(&owed_path(&dir, suite, o, opts.draw))?;
-                let arm_key = if o.sweep {
-                    "B (alpha sweep)".to_string()
-                } else {
-                    o.arm.as_str().to_string()
-                };
-                times.push((arm_key, took));
-                progress.episode();
-            }
-            if let Some(m) = memo.as_mut() {
-                let c = std::mem::take(&mut m.counts);
-                let mut all = counted.lock().unwrap_or_else(|p| p.into_inner());
-                all.weak_shared += c.weak_shared;
-                all.weak_run += c.weak_run;
-                all.strong_shared += c.strong_shared;
-                all.strong_run += c.strong_run;
-                all.steps_shared += c.steps_shared;
-                all.steps_run += c.steps_run;
-            }
-            Ok(times)
-        },
-        || {},
-    );
+                        out
+                    })
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join().unwrap_or_else(|panic| {
+                    Err(RunnerError::Order(format!(
+                        "a runner thread panicked: {}",
+                        episode::panic_text(&*panic)
+                    )))
+                })
+            })
+            .collect()
+    });
     progress.finish(plan.phase);
-    let mut timing: BTreeMap<String, (u64, f64)> = BTreeMap::new();
-    for (arm, took) in timed?.into_iter().flatten() {
-        let e = timing.entry(arm).or_insert((0, 0.0));
-        e.0 += 1;
-        e.1 += took;
+    let mut all = ThreadOutcome::default();
+    for r in results {
+        let r = r?;
+        for (arm, took) in r.times {
+            let e = all.timing.entry(arm).or_insert((0, 0.0));
+            e.0 += 1;
+            e.1 += took;
+        }
+        all.counts.add(&r.counts);
+        all.calls.calls += r.calls.calls;
+        all.calls.passes += r.calls.passes;
     }
-    record_timing(run, plan.phase, &timing, threads)?;
-    let batchers = batchers.into_inner().unwrap_or_else(|p| p.into_inner());
-    record_lockstep(run, plan.phase, lanes, &batchers)?;
-    if opts.share_prefixes {
-        let c = counted.into_inner().unwrap_or_else(|p| p.into_inner());
-        record_sharing(run, plan.phase, &c)?;
-    }
+    record_phase(run, plan.phase, &all, threads, slots, opts.share_prefixes)?;
     Ok(todo.len())
 }
 
-/// A runner thread's batcher, with the costs its backends charge.
-type ThreadBatcher = (Arc<Batcher>, crate::config::CostSettings);
+/// What every runner thread of a phase reads.
+struct PhaseShared<'a> {
+    run: &'a RunDir,
+    plan: &'a PhasePlan<'a>,
+    todo: &'a [&'a Owed],
+    groups: &'a [Vec<usize>],
+    gates: &'a BTreeMap<(u64, String, usize), Gate>,
+    costs: &'a crate::config::CostSettings,
+    dir: &'a Path,
+    draw: u64,
+    /// The arms of a cell share their passes and world steps.
+    share: bool,
+    progress: &'a dyn Progress,
+    next: std::sync::atomic::AtomicUsize,
+    stop: std::sync::atomic::AtomicBool,
+}
 
-/// The lockstep lanes per runner thread: `--batch`, or by default the weak
+/// What one runner thread did.
+#[derive(Default)]
+struct ThreadOutcome {
+    /// Per episode: its arm's key in `timing.json` and its wall seconds.
+    times: Vec<(String, f64)>,
+    /// Summed per arm key (the phase's total).
+    timing: BTreeMap<String, (u64, f64)>,
+    counts: episode::PassCounts,
+    calls: crate::driver::Calls,
+}
+
+/// One runner thread: its backends (thread 0's already loaded), a driver
+/// with `slots` episodes in flight, the groups it takes from the queue.
+fn drive_thread(
+    shared: &PhaseShared<'_>,
+    thread: usize,
+    loaded: Option<Backends>,
+    slots: usize,
+) -> Result<ThreadOutcome> {
+    let backends = match loaded {
+        Some(b) => b,
+        None => shared.run.backends(thread)?,
+    };
+    let Backends {
+        world,
+        mut actors,
+        worker,
+        ..
+    } = backends;
+    let mut worlds = vec![world];
+    worlds.extend((1..slots).map(|_| World::lane()));
+    let restarts = shared.run.config.workers.restarts;
+    let share = shared.share;
+    let mut driver = crate::driver::Driver::new(worlds, &mut actors, worker, restarts, share);
+    let mut host = PhaseHost {
+        shared,
+        times: Vec::new(),
+    };
+    driver.run(&mut host)?;
+    Ok(ThreadOutcome {
+        times: host.times,
+        timing: BTreeMap::new(),
+        counts: driver.take_counts(),
+        calls: driver.calls,
+    })
+}
+
+/// A runner thread's side of the driver: the phase's jobs and where their logs go.
+struct PhaseHost<'s, 'a> {
+    shared: &'s PhaseShared<'a>,
+    times: Vec<(String, f64)>,
+}
+
+impl<'a> crate::driver::Host<'a> for PhaseHost<'_, 'a> {
+    fn next_group(&self) -> Option<Vec<usize>> {
+        use std::sync::atomic::Ordering;
+        if self.shared.stop.load(Ordering::SeqCst) {
+            return None;
+        }
+        let i = self.shared.next.fetch_add(1, Ordering::SeqCst);
+        self.shared.groups.get(i).cloned()
+    }
+
+    fn job(&self, index: usize) -> Result<Job<'a>> {
+        let s = self.shared;
+        let (run, plan) = (s.run, s.plan);
+        let o = s.todo[index];
+        let spec: &TaskEntry = &run.catalog.tasks()[o.task];
+        let horizon = crate::config::horizon(&run.config, spec);
+        let stratum: &'a str = plan.strata.get(&spec.name).map_or("", |x| x.as_str());
+        let gates: &'a BTreeMap<(u64, String, usize), Gate> = s.gates;
+        let gate: &'a Gate = &gates[&(o.alpha.to_bits(), stratum.to_string(), horizon)];
+        let line = crate::arms::Timeline::new(
+            horizon,
+            run.config.gate.chunk,
+            gate.t_min(),
+            run.config.gate.hold,
+        );
+        let control = Control::for_cell(
+            o.arm,
+            &spec.name,
+            o.seed,
+            s.draw,
+            &line,
+            plan.reduction,
+            plan.placebo,
+            run.config.arms.r_max,
+        )
+        .map_err(RunnerError::Order)?;
+        Ok(Job {
+            phase: plan.phase,
+            task: o.task,
+            seed: o.seed,
+            draw: s.draw,
+            arm: o.arm,
+            alpha: o.alpha,
+            sweep: o.sweep,
+            stratum,
+            gate,
+            probe: plan.probe,
+            layer: &run.config.probe.layer,
+            pooling: plan.pooling,
+            record_features: plan.record_features,
+            mad_samples: if plan.phase == "main" {
+                run.config.signals.mad_samples
+            } else {
+                0
+            },
+            stac_m: run.config.signals.stac_m,
+            costs: s.costs,
+            control,
+        })
+    }
+
+    fn done(&mut self, index: usize, log: EpisodeLog, seconds: f64) -> Result<()> {
+        let s = self.shared;
+        let o = s.todo[index];
+        log.write(&owed_path(s.dir, &s.run.catalog, o, s.draw))?;
+        let arm_key = if o.sweep {
+            "B (alpha sweep)".to_string()
+        } else {
+            o.arm.as_str().to_string()
+        };
+        self.times.push((arm_key, seconds));
+        s.progress.episode();
+        Ok(())
+    }
+
+    fn note(&self, message: &str) {
+        self.shared.progress.note(message);
+    }
+
+    fn describe(&self, index: usize) -> String {
+        let s = self.shared;
+        let o = s.todo[index];
+        format!(
+            "{} episode of arm {} on {} seed {} (draw {})",
+            s.plan.phase,
+            o.arm.as_str(),
+            s.run.catalog.tasks()[o.task].name,
+            o.seed,
+            s.draw
+        )
+    }
+}
+
+/// Every gate the owed episodes need: one per α, stratum and horizon.
+fn build_gates(
+    run: &RunDir,
+    plan: &PhasePlan<'_>,
+    todo: &[&Owed],
+    costs: &crate::config::CostSettings,
+) -> Result<BTreeMap<(u64, String, usize), Gate>> {
+    let mut gates = BTreeMap::new();
+    for o in todo {
+        let spec: &TaskEntry = &run.catalog.tasks()[o.task];
+        let horizon = crate::config::horizon(&run.config, spec);
+        let stratum = plan.strata.get(&spec.name).cloned().unwrap_or_default();
+        let key = (o.alpha.to_bits(), stratum.clone(), horizon);
+        if gates.contains_key(&key) {
+            continue;
+        }
+        let table = match plan.calibrations.get(&o.alpha.to_bits()) {
+            // A stratum with no calibration scores at all uses the shared table.
+            Some(c) => c
+                .strata()
+                .get(&stratum)
+                .map_or(c.shared(), |s| &s.table)
+                .clone(),
+            None => never_fire(run.config.gate.bins)?,
+        };
+        gates.insert(key, Gate::new(run.gate_config(horizon, costs), table)?);
+    }
+    Ok(gates)
+}
+
+/// Episodes in flight per runner thread: `--batch`, or by default the weak
 /// policy's preferred batch; one where the world or a policy lives in a
-/// Python worker (a lane needs a world of its own and in-process policies).
-fn lockstep_lanes(first: &Backends, opts: &RunOptions, progress: &dyn Progress) -> usize {
+/// Python worker (a slot needs a world of its own and in-process policies).
+fn slots_per_thread(first: &Backends, opts: &RunOptions, progress: &dyn Progress) -> usize {
     let able = first.worker.is_none() && first.world.has_lanes();
     match (opts.batch, able) {
         (Some(n), false) if n > 1 => {
             progress.note(&format!(
-                "--batch {n}: lockstep batches need the embedded world and in-process policies; running one episode at a time per thread"
+                "--batch {n}: batches of episodes need the embedded world and in-process policies; running one episode at a time per thread"
             ));
             1
         }
@@ -426,65 +476,20 @@ fn record_stack(
     write_json(&path, &v)
 }
 
-/// Adds this invocation's lockstep record (lanes per runner thread, batched
-/// calls and the passes they served) to `<phase>/timing.json`.
-fn record_lockstep(
+/// Adds this invocation's record to `<phase>/timing.json`, in one write: the
+/// wall seconds per arm, the batched calls and the passes they served, and
+/// (where the arms of a cell share) the passes and steps shared and run.
+/// Added to what earlier calls of the phase (its stages, a resumed run)
+/// recorded.
+fn record_phase(
     run: &RunDir,
     phase: &str,
-    lanes: usize,
-    batchers: &[Option<ThreadBatcher>],
-) -> Result<()> {
-    let path = run.phase_dir(phase).join("timing.json");
-    if !path.is_file() {
-        return Ok(());
-    }
-    let mut v = read_json(&path).unwrap_or(json!({}));
-    // Added to what earlier calls of the phase (its stages, a resumed run) recorded.
-    let before = |key: &str| v["lockstep"][key].as_u64().unwrap_or(0);
-    let (calls, passes) = batchers.iter().flatten().map(|(b, _)| b.calls()).fold(
-        (before("batched_calls"), before("passes")),
-        |(c, p), (c2, p2)| (c + c2, p + p2),
-    );
-    v["lockstep"] = json!({
-        "lanes_per_thread": lanes,
-        "batched_calls": calls,
-        "passes": passes,
-        "mean_batch": if calls > 0 { passes as f64 / calls as f64 } else { 0.0 },
-        "note": "lanes: episodes in flight per runner thread; with one lane nothing is batched. Batch sizes depend on thread timing; the logs do not",
-    });
-    write_json(&path, &v)
-}
-
-/// Adds this invocation's counts of policy passes shared across the arms of
-/// a cell and of passes run to `<phase>/timing.json`.
-fn record_sharing(run: &RunDir, phase: &str, c: &episode::PassCounts) -> Result<()> {
-    let path = run.phase_dir(phase).join("timing.json");
-    let mut v = if path.is_file() {
-        read_json(&path).unwrap_or(json!({}))
-    } else {
-        json!({})
-    };
-    let add = |v: &Value, policy: &str, key: &str, n: u64| {
-        v["passes"][policy][key].as_u64().unwrap_or(0) + n
-    };
-    let passes = json!({
-        "weak": {"shared": add(&v, "weak", "shared", c.weak_shared), "run": add(&v, "weak", "run", c.weak_run)},
-        "strong": {"shared": add(&v, "strong", "shared", c.strong_shared), "run": add(&v, "strong", "run", c.strong_run)},
-        "physics": {"shared": add(&v, "physics", "shared", c.steps_shared), "run": add(&v, "physics", "run", c.steps_run)},
-        "note": "policy passes taken from another arm of the same cell on bit-identical observations, and passes run (weak: with arm A's extra mad_k samples; strong: both strong policies); physics: control steps taken from another arm's path by a restore, and steps stepped (HELM's are not counted)",
-    });
-    v["passes"] = passes;
-    write_json(&path, &v)
-}
-
-/// Adds this invocation's per-arm episode times to `<phase>/timing.json`.
-pub(super) fn record_timing(
-    run: &RunDir,
-    phase: &str,
-    timing: &BTreeMap<String, (u64, f64)>,
+    done: &ThreadOutcome,
     threads: usize,
+    slots: usize,
+    shared: bool,
 ) -> Result<()> {
-    if timing.is_empty() {
+    if done.timing.is_empty() {
         return Ok(());
     }
     let path = run.phase_dir(phase).join("timing.json");
@@ -496,7 +501,7 @@ pub(super) fn record_timing(
     if !v["arms"].is_object() {
         v = json!({"arms": {}});
     }
-    for (arm, (n, secs)) in timing {
+    for (arm, (n, secs)) in &done.timing {
         let e = &mut v["arms"][arm];
         let n_all = e["episodes"].as_u64().unwrap_or(0) + n;
         let s_all = e["seconds"].as_f64().unwrap_or(0.0) + secs;
@@ -506,6 +511,28 @@ pub(super) fn record_timing(
         json!("wall seconds per episode on one worker thread, summed; not part of the logs");
     v["threads"] = json!(threads);
     v["host"] = json!(host_name());
+    let before = |v: &Value, key: &str| v["lockstep"][key].as_u64().unwrap_or(0);
+    let calls = before(&v, "batched_calls") + done.calls.calls;
+    let passes = before(&v, "passes") + done.calls.passes;
+    v["lockstep"] = json!({
+        "lanes_per_thread": slots,
+        "batched_calls": calls,
+        "passes": passes,
+        "mean_batch": if calls > 0 { passes as f64 / calls as f64 } else { 0.0 },
+        "note": "lanes: episodes in flight per runner thread, each on its own world; with one nothing is batched. Batch sizes depend on the slots; the logs do not",
+    });
+    if shared {
+        let c = &done.counts;
+        let add = |v: &Value, policy: &str, key: &str, n: u64| {
+            v["passes"][policy][key].as_u64().unwrap_or(0) + n
+        };
+        v["passes"] = json!({
+            "weak": {"shared": add(&v, "weak", "shared", c.weak_shared), "run": add(&v, "weak", "run", c.weak_run)},
+            "strong": {"shared": add(&v, "strong", "shared", c.strong_shared), "run": add(&v, "strong", "run", c.strong_run)},
+            "physics": {"shared": add(&v, "physics", "shared", c.steps_shared), "run": add(&v, "physics", "run", c.steps_run)},
+            "note": "policy passes taken from another arm of the same cell on bit-identical observations, and passes run (weak: with arm A's extra mad_k samples; strong: both strong policies); physics: control steps taken from another arm's path by a restore, and steps stepped (HELM's included)",
+        });
+    }
     write_json(&path, &v)
 }
 

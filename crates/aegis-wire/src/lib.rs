@@ -5,6 +5,8 @@
 //! frames are length-prefixed: a little-endian `u32` byte count, then one
 //! msgpack value. Nothing is ever unpickled: a frame is plain msgpack data.
 
+pub mod answers;
+
 use std::io::{self, Read, Write};
 
 use rmpv::Value;
@@ -66,8 +68,19 @@ pub fn read_frame(r: &mut impl Read) -> Result<Option<Value>, WireError> {
     if len > MAX_FRAME {
         return Err(WireError::TooLarge(len));
     }
-    let mut body = vec![0u8; len];
-    r.read_exact(&mut body)?;
+    // Read, not preallocated: a peer that announces a large frame and dies
+    // costs only what it sent.
+    let mut body = Vec::new();
+    r.take(len as u64).read_to_end(&mut body)?;
+    if body.len() < len {
+        return Err(WireError::Io(io::Error::new(
+            io::ErrorKind::UnexpectedEof,
+            format!(
+                "the pipe closed inside a frame: {} of its {len} bytes came",
+                body.len()
+            ),
+        )));
+    }
     decode(&body).map(Some)
 }
 
@@ -220,9 +233,10 @@ impl Array {
         }
     }
 
-    /// Elements by the shape.
+    /// Elements by the shape (`usize::MAX` for a shape whose product overflows,
+    /// which [`Array::from_value`] never returns).
     pub fn len(&self) -> usize {
-        self.shape.iter().product()
+        elements(&self.shape).unwrap_or(usize::MAX)
     }
 
     /// Whether it has no elements.
@@ -275,11 +289,14 @@ impl Array {
         let item = item_size(&dtype).ok_or_else(|| {
             WireError::Shape(format!("{what} has dtype {dtype}, which is not supported"))
         })?;
-        let n: usize = shape.iter().product();
-        if n.checked_mul(item) != Some(data.len()) {
+        let Some(bytes) = elements(&shape).and_then(|n| n.checked_mul(item)) else {
             return Err(WireError::Shape(format!(
-                "{what}: shape {shape:?} of {dtype} needs {} bytes, got {}",
-                n * item,
+                "{what}: shape {shape:?} of {dtype} has more bytes than this machine can address"
+            )));
+        };
+        if bytes != data.len() {
+            return Err(WireError::Shape(format!(
+                "{what}: shape {shape:?} of {dtype} needs {bytes} bytes, got {}",
                 data.len()
             )));
         }
@@ -304,6 +321,12 @@ impl Array {
             ))),
         }
     }
+}
+
+/// The product of a shape's dimensions; `None` when it overflows `usize`
+/// (a peer's shape is never multiplied unchecked).
+pub fn elements(shape: &[usize]) -> Option<usize> {
+    shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d))
 }
 
 /// Bytes per element of the dtypes the bridge reads.
@@ -342,7 +365,7 @@ mod tests {
         // A frame cut short.
         let e = read_frame(&mut &buf[..10]).unwrap_err().to_string();
         assert!(
-            e.contains("fill") || e.contains("UnexpectedEof") || e.contains("failed to fill"),
+            e.contains("the pipe closed inside a frame: 6 of its"),
             "{e}"
         );
         // A body that is not one msgpack value.
@@ -367,6 +390,21 @@ mod tests {
             e.contains("actions: shape [2, 3] of <f4 needs 24 bytes, got 23"),
             "{e}"
         );
+        // A shape whose product overflows: refused, not multiplied (the old
+        // error message itself multiplied it and panicked in a debug build).
+        let huge = Array {
+            dtype: "<f4".into(),
+            shape: vec![1 << 40, 1 << 40],
+            data: vec![0; 8],
+        };
+        let e = Array::from_value(&huge.to_value(), "actions")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("more bytes than this machine can address"),
+            "{e}"
+        );
+        assert_eq!(huge.len(), usize::MAX);
         let mut odd = a.clone();
         odd.dtype = "<c8".into();
         let e = Array::from_value(&odd.to_value(), "x")
