@@ -272,3 +272,68 @@ def test_n_action_steps_past_chunk(tiny_dir: Path) -> None:
 def test_missing_path() -> None:
     with pytest.raises(FileNotFoundError):
         LeRobotPolicy("weak", "/nonexistent/policy-dir", random_weights=True)
+
+
+def test_infer_batch_of_one_is_infer_bit_for_bit(policy: LeRobotPolicy) -> None:
+    alone = policy.infer(observation(3), noise(3), TAP)
+    (batched,) = policy.infer_batch(
+        [{"observation": observation(3), "noise": noise(3), "tap": TAP}]
+    )
+    np.testing.assert_array_equal(alone["actions"], batched["actions"])
+    assert len(alone["captures"]) == len(batched["captures"]) == 10
+    for x, y in zip(alone["captures"], batched["captures"], strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_infer_batch_gives_each_item_its_own_chunk_and_captures(policy: LeRobotPolicy) -> None:
+    items = [
+        {"observation": observation(s), "noise": noise(s), "tap": TAP if s != 1 else None}
+        for s in range(4)
+    ]
+    out = policy.infer_batch(items)
+    assert len(out) == 4
+    worst = 0.0
+    for item, got in zip(items, out, strict=True):
+        alone = policy.infer(item["observation"], item["noise"], item["tap"])
+        assert got["actions"].shape == (10, 7) and got["actions"].dtype == np.float32
+        # One batched forward pass rounds differently from one per item: close, not equal.
+        np.testing.assert_allclose(got["actions"], alone["actions"], rtol=1e-4, atol=1e-5)
+        worst = max(worst, float(np.max(np.abs(got["actions"] - alone["actions"]))))
+        if item["tap"] is None:
+            assert got["captures"] == []
+            continue
+        assert len(got["captures"]) == 10
+        for x, y in zip(got["captures"], alone["captures"], strict=True):
+            assert x.shape == y.shape == (50, 96)
+            np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
+    # Each item's own observation and noise: no two chunks alike.
+    assert not np.allclose(out[0]["actions"], out[2]["actions"])
+    print(f"max |batched - alone| over 4 items: {worst:.3g}")
+
+
+@pytest.mark.parametrize(
+    ("items", "message"),
+    [
+        ([], "non-empty list"),
+        (
+            [{"observation": observation(0), "noise": noise(0)}, {"observation": observation(1)}],
+            "every item brings noise or none does",
+        ),
+        (
+            [
+                {"observation": observation(0), "tap": TAP},
+                {"observation": observation(1), "tap": "model.other"},
+            ],
+            "one tapped layer per batch",
+        ),
+        (
+            [{"observation": observation(0)}, {"observation": observation(1, size=96)}],
+            "a batch needs one shape",
+        ),
+    ],
+)
+def test_infer_batch_refuses_what_it_cannot_batch(
+    policy: LeRobotPolicy, items: list[dict[str, Any]], message: str
+) -> None:
+    with pytest.raises(ValueError, match=message):
+        policy.infer_batch(items)

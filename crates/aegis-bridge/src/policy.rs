@@ -8,13 +8,13 @@
 //! (every denoising step, every position) and go to the runner's [`Tap`],
 //! where the gate's pooler reads them as it reads the embedded policies'.
 
-use aegis_policy::{Chunk, Policy, PolicyError, Tap};
+use aegis_policy::{Chunk, Policy, PolicyError, Request, Tap};
 use aegis_streams::Stream;
 use aegis_world::Observation;
 use rmpv::Value;
 
 use crate::wire::answers::{self, PolicyInfo};
-use crate::wire::{map, Array};
+use crate::wire::{self, map, Array};
 use crate::{lock, BridgeError, SharedWorker};
 
 /// A policy in a worker.
@@ -137,29 +137,100 @@ impl Policy for WorkerPolicy {
         noise: &mut Stream,
         tap: Option<&mut (dyn Tap + '_)>,
     ) -> Result<Chunk, PolicyError> {
-        let noise_value = match self.info.noise_shape {
+        let layer = tap.as_ref().map(|t| t.layer().to_string());
+        let args = map(vec![
+            ("role", Value::from(self.role.as_str())),
+            ("observation", observation_value(observation)),
+            ("noise", self.noise_value(noise)),
+            ("tap", layer.as_deref().map_or(Value::Nil, Value::from)),
+        ]);
+        let reply = lock(&self.worker)
+            .call("policy.infer", args)
+            .map_err(failed)?;
+        self.answer(&reply, tap)
+    }
+
+    /// Every request in one `policy.infer_batch` call: the worker stacks the
+    /// observations on LeRobot's batch dimension, each with its own noise from
+    /// its own keyed stream and its own captures. Batched chunks may differ
+    /// from one-at-a-time chunks by float rounding (docs/libero.md, "Batched
+    /// policy calls"); a batch of one is the one-at-a-time call.
+    fn infer_batch(&mut self, requests: &mut [Request<'_>]) -> Result<Vec<Chunk>, PolicyError> {
+        match requests {
+            [] => return Ok(Vec::new()),
+            [one] => {
+                return self
+                    .infer(one.observation, one.noise, one.tap.as_deref_mut())
+                    .map(|c| vec![c])
+            }
+            _ => {}
+        }
+        let items: Vec<Value> = requests
+            .iter_mut()
+            .map(|r| {
+                let layer = r.tap.as_ref().map(|t| t.layer().to_string());
+                map(vec![
+                    ("observation", observation_value(r.observation)),
+                    ("noise", self.noise_value(r.noise)),
+                    ("tap", layer.as_deref().map_or(Value::Nil, Value::from)),
+                ])
+            })
+            .collect();
+        let args = map(vec![
+            ("role", Value::from(self.role.as_str())),
+            ("items", Value::Array(items)),
+        ]);
+        let reply = lock(&self.worker)
+            .call("policy.infer_batch", args)
+            .map_err(failed)?;
+        let answers = match wire::get(&reply, "items") {
+            Some(Value::Array(a)) if a.len() == requests.len() => a,
+            other => {
+                return Err(self.bad(format!(
+                    "policy.infer_batch answered {} items to a batch of {}",
+                    match other {
+                        Some(Value::Array(a)) => a.len().to_string(),
+                        _ => "no list of".into(),
+                    },
+                    requests.len()
+                )))
+            }
+        };
+        requests
+            .iter_mut()
+            .zip(answers)
+            .map(|(r, answer)| self.answer(answer, r.tap.as_deref_mut()))
+            .collect()
+    }
+}
+
+impl WorkerPolicy {
+    /// The chunk's noise tensor from its keyed stream, or nil for a policy
+    /// that draws its own.
+    fn noise_value(&self, noise: &mut Stream) -> Value {
+        match self.info.noise_shape {
             Some((rows, cols)) => {
+                // The reported shape was checked when the policy loaded
+                // (both dimensions above 0, one frame at most).
                 let eps: Vec<f32> = (0..rows * cols)
                     .map(|_| noise.next_normal() as f32)
                     .collect();
                 Array::f32(vec![rows, cols], &eps).to_value()
             }
             None => Value::Nil,
-        };
-        let layer = tap.as_ref().map(|t| t.layer().to_string());
-        let args = map(vec![
-            ("role", Value::from(self.role.as_str())),
-            ("observation", observation_value(observation)),
-            ("noise", noise_value),
-            ("tap", layer.as_deref().map_or(Value::Nil, Value::from)),
-        ]);
-        let reply = lock(&self.worker)
-            .call("policy.infer", args)
-            .map_err(failed)?;
-        let actions = answers::actions(&reply, self.info.chunk_len, self.info.action_dim)
+        }
+    }
+
+    /// One answer's chunk, and its captures into `tap`.
+    fn answer(
+        &self,
+        reply: &Value,
+        tap: Option<&mut (dyn Tap + '_)>,
+    ) -> Result<Chunk, PolicyError> {
+        let actions = answers::actions(reply, self.info.chunk_len, self.info.action_dim)
             .map_err(|e| self.bad(e))?;
         if let Some(tap) = tap {
-            let captures = answers::captures(&reply).map_err(|e| {
+            let captures = answers::captures(reply).map_err(|e| {
                 self.bad(format!(
                     "the captures of the tapped layer `{}`: {e}",
                     tap.layer()

@@ -200,24 +200,7 @@ pub fn run(
     strong: PolicySource<'_>,
     progress: &dyn Progress,
 ) -> Result<StudyReport> {
-    let probe_policy = weak()?;
-    let layer =
-        match &config.layer {
-            Some(l) if probe_policy.layers().contains(l) => l.clone(),
-            Some(l) => {
-                return Err(RunnerError::Config {
-                    file: "aegis world study".into(),
-                    field: "--layer".into(),
-                    message: format!(
-                        "{l:?} is not a layer of the weak policy; it has {:?}",
-                        probe_policy.layers()
-                    ),
-                })
-            }
-            None => probe_policy.layers().last().cloned().ok_or_else(|| {
-                RunnerError::Order("the weak policy has no tappable layer".into())
-            })?,
-        };
+    let layer = tapped_layer(config, &*weak()?)?;
     let suite = aegis_world::suite::Suite::libero_spatial();
     let horizon = suite.tasks()[0].horizon;
     let jobs: Vec<(usize, u64)> = (0..suite.tasks().len())
@@ -276,6 +259,68 @@ pub fn run(
     let ended_before = takeovers.iter().filter(|o| o.takeover.is_none()).count();
 
     let early = (config.early * horizon as f64).floor() as usize;
+    let signal = early_signal(&weak_only, &layer, early)?;
+
+    let weak_ok = weak_only.iter().filter(|o| o.success).count();
+    let wil = |k: usize, n: usize| wilson(k as u64, n as u64).map(|w| [w.lo, w.hi]);
+    let mut failure_modes = BTreeMap::new();
+    for o in weak_only.iter().filter(|o| !o.success) {
+        *failure_modes
+            .entry(o.failure_mode.clone().unwrap_or_default())
+            .or_insert(0usize) += 1;
+    }
+    Ok(StudyReport {
+        weak: WeakOnlyReport {
+            success: weak_ok,
+            n: weak_only.len(),
+            rate: weak_ok as f64 / weak_only.len() as f64,
+            wilson: wil(weak_ok, weak_only.len()),
+            failure_modes,
+        },
+        recoverability: Recoverability {
+            takeover_mark: mark,
+            takeover_step: at,
+            failures: failed.len(),
+            recovered,
+            rate: if failed.is_empty() {
+                f64::NAN
+            } else {
+                recovered as f64 / failed.len() as f64
+            },
+            wilson: wil(recovered, failed.len()),
+            ended_before_takeover: ended_before,
+        },
+        signal,
+    })
+}
+
+/// The weak policy's layer the study taps: `--layer`, checked against the
+/// policy's layers, or its last.
+fn tapped_layer(config: &StudyConfig, probe_policy: &dyn Policy) -> Result<String> {
+    Ok(match &config.layer {
+        Some(l) if probe_policy.layers().contains(l) => l.clone(),
+        Some(l) => {
+            return Err(RunnerError::Config {
+                file: "aegis world study".into(),
+                field: "--layer".into(),
+                message: format!(
+                    "{l:?} is not a layer of the weak policy; it has {:?}",
+                    probe_policy.layers()
+                ),
+            })
+        }
+        None => probe_policy
+            .layers()
+            .last()
+            .cloned()
+            .ok_or_else(|| RunnerError::Order("the weak policy has no tappable layer".into()))?,
+    })
+}
+
+/// The early-window signal: the runner's own linear probe on the weak-only
+/// episodes' pooled features up to step `early`, split by outcome, with its
+/// held-out AUROC and the dead-tap check.
+fn early_signal(weak_only: &[EpisodeOutcome], layer: &str, early: usize) -> Result<Signal> {
     let success: Vec<bool> = weak_only.iter().map(|o| o.success).collect();
     let [fit_i, val_i, test_i] = probe_train::split_by_outcome(&success, [0.6, 0.1, 0.3]);
     let episodes_of = |ids: &[usize]| -> Vec<ProbeEpisode> {
@@ -308,7 +353,7 @@ pub fn run(
     // The runner's own linear probe build (design §3.1), not a second fit.
     let settings = ProbeSettings {
         kind: ProbeKind::Linear,
-        layer: layer.clone(),
+        layer: layer.to_string(),
         ..ProbeSettings::default()
     };
     let (params, norm, _) = probe_train::train(&settings, d, &fit, &val, 0)?;
@@ -317,7 +362,7 @@ pub fn run(
         params,
         Some(norm),
         ProbeMeta {
-            tap: layer.clone(),
+            tap: layer.to_string(),
             pooling: PoolingMode::default(),
             extra: Default::default(),
         },
@@ -338,56 +383,26 @@ pub fn run(
         .collect();
     let refs: Vec<&[f32]> = per_episode.iter().map(|v| v.as_slice()).collect();
     let live = aegis_gate::live::check_live_feature(
-        &layer,
+        layer,
         d,
         &refs,
         aegis_gate::live::DEFAULT_RELATIVE_FLOOR,
     )?;
 
-    let weak_ok = weak_only.iter().filter(|o| o.success).count();
-    let wil = |k: usize, n: usize| wilson(k as u64, n as u64).map(|w| [w.lo, w.hi]);
-    let mut failure_modes = BTreeMap::new();
-    for o in weak_only.iter().filter(|o| !o.success) {
-        *failure_modes
-            .entry(o.failure_mode.clone().unwrap_or_default())
-            .or_insert(0usize) += 1;
-    }
-    Ok(StudyReport {
-        weak: WeakOnlyReport {
-            success: weak_ok,
-            n: weak_only.len(),
-            rate: weak_ok as f64 / weak_only.len() as f64,
-            wilson: wil(weak_ok, weak_only.len()),
-            failure_modes,
-        },
-        recoverability: Recoverability {
-            takeover_mark: mark,
-            takeover_step: at,
-            failures: failed.len(),
-            recovered,
-            rate: if failed.is_empty() {
-                f64::NAN
-            } else {
-                recovered as f64 / failed.len() as f64
-            },
-            wilson: wil(recovered, failed.len()),
-            ended_before_takeover: ended_before,
-        },
-        signal: Signal {
-            layer,
-            early_window_steps: early,
-            train_episodes: fit_i.len(),
-            validation_episodes: val_i.len(),
-            test_episodes: test_i.len(),
-            test_chunks: labels.len(),
-            test_failure_chunks: labels.iter().filter(|y| **y).count(),
-            auroc: auc.auroc,
-            delong_ci: [auc.ci.lo, auc.ci.hi],
-            live_feature: LiveFeature {
-                mean_std: live.mean_std,
-                mean_abs: live.mean_abs,
-                floor: live.floor,
-            },
+    Ok(Signal {
+        layer: layer.to_string(),
+        early_window_steps: early,
+        train_episodes: fit_i.len(),
+        validation_episodes: val_i.len(),
+        test_episodes: test_i.len(),
+        test_chunks: labels.len(),
+        test_failure_chunks: labels.iter().filter(|y| **y).count(),
+        auroc: auc.auroc,
+        delong_ci: [auc.ci.lo, auc.ci.hi],
+        live_feature: LiveFeature {
+            mean_std: live.mean_std,
+            mean_abs: live.mean_abs,
+            floor: live.floor,
         },
     })
 }

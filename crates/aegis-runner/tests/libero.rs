@@ -256,6 +256,87 @@ fn a_and_b_are_bit_identical_up_to_bs_first_fire_on_libero() {
         first, second,
         "restore → the same actions → the same states"
     );
+    batched_calls_match_one_at_a_time(&mut b);
+}
+
+/// The LeRobot worker's batched call (`policy.infer_batch`): a batch of one
+/// is the one-at-a-time call bit for bit; a batch of three, each request with
+/// its own keyed noise and some tapped, gives each the chunk and captures it
+/// gets alone up to float rounding (measured: docs/libero.md, "Batched policy
+/// calls").
+fn batched_calls_match_one_at_a_time(b: &mut Backends) {
+    use aegis_policy::{Recorder, Request, Tap};
+    use aegis_streams::StreamKey;
+    let obs = b.world.reset(0, 300_001).unwrap();
+    let noise = |c: u64| StreamKey::policy("t", 1, "weak", c, 0).stream();
+    type Captures = Vec<(usize, usize, Vec<f32>)>;
+    let alone: Vec<(Vec<Vec<f32>>, Captures)> = (0..3u64)
+        .map(|c| {
+            let mut tap = Recorder::new(LAYER);
+            let tapped = c != 1;
+            let chunk = b
+                .actors
+                .weak
+                .infer(
+                    &obs,
+                    &mut noise(c),
+                    tapped.then_some(&mut tap as &mut dyn Tap),
+                )
+                .unwrap();
+            (chunk.actions, tap.captures)
+        })
+        .collect();
+    // A batch of one: the call alone, bit for bit.
+    let (mut s0, mut tap0) = (noise(0), Recorder::new(LAYER));
+    let one = b
+        .actors
+        .weak
+        .infer_batch(&mut [Request {
+            observation: &obs,
+            noise: &mut s0,
+            tap: Some(&mut tap0 as &mut dyn Tap),
+        }])
+        .unwrap();
+    assert_eq!(
+        one[0].actions, alone[0].0,
+        "a batch of one is the call alone"
+    );
+    assert_eq!(tap0.captures, alone[0].1);
+    // A batch of three: each request its own chunk and captures, up to rounding.
+    let mut streams: Vec<_> = (0..3u64).map(noise).collect();
+    let mut taps: Vec<Recorder> = (0..3).map(|_| Recorder::new(LAYER)).collect();
+    let mut requests: Vec<Request<'_>> = streams
+        .iter_mut()
+        .zip(taps.iter_mut())
+        .enumerate()
+        .map(|(c, (noise, tap))| Request {
+            observation: &obs,
+            noise,
+            tap: (c != 1).then_some(tap as &mut dyn Tap),
+        })
+        .collect();
+    let chunks = b.actors.weak.infer_batch(&mut requests).unwrap();
+    drop(requests);
+    let mut worst = 0f32;
+    for (c, (chunk, (actions, captures))) in chunks.iter().zip(&alone).enumerate() {
+        for (x, y) in chunk.actions.iter().flatten().zip(actions.iter().flatten()) {
+            worst = worst.max((x - y).abs());
+        }
+        let got = &taps[c].captures;
+        assert_eq!(got.len(), captures.len(), "request {c}'s captures");
+        for ((r, k, v), (r2, k2, v2)) in got.iter().zip(captures) {
+            assert_eq!((r, k), (r2, k2), "request {c}'s capture shape");
+            for (x, y) in v.iter().zip(v2) {
+                worst = worst.max((x - y).abs());
+            }
+        }
+    }
+    assert!(taps[1].captures.is_empty(), "the untapped request");
+    assert!(
+        worst < 1e-4,
+        "batched chunks and captures differ from one at a time by {worst}"
+    );
+    eprintln!("LeRobot worker, a batch of 3 against one at a time: max |Δ| over actions and captures = {worst:e}");
 }
 
 #[test]

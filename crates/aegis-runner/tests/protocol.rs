@@ -597,6 +597,24 @@ fn shards_merged_equal_one_unsharded_run_bit_for_bit() {
             "{table}"
         );
     }
+    // The models' parameter counts (workers/parameters.json, which worker
+    // backends write; the embedded world writes none) come along, so the
+    // merged run need not load the models to count them; shards that counted
+    // differently are refused.
+    let params = "workers/parameters.json";
+    let counts = br#"{"weak": {"parameters": 1251552, "units": 0.001251552}}"#;
+    for d in &stage2 {
+        std::fs::create_dir_all(d.join("workers")).unwrap();
+        std::fs::write(d.join(params), counts).unwrap();
+    }
+    let merged2 = tmp.path().join("merged2");
+    protocol::merge(&merged2, &stage2, &Silent).unwrap();
+    assert_eq!(std::fs::read(merged2.join(params)).unwrap(), counts);
+    std::fs::write(stage2[1].join(params), b"{}").unwrap();
+    let e = protocol::merge(&tmp.path().join("merged3"), &stage2, &Silent)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("parameters.json") && e.contains("differs"), "{e}");
 }
 
 #[test]

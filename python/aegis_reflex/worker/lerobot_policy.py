@@ -330,10 +330,8 @@ class LeRobotPolicy:
 
     # -- inference ------------------------------------------------------------------------
 
-    def build_batch(self, observation: dict[str, Any]) -> dict[str, Any]:
-        """The pre-processed batch for one observation, as lerobot-eval builds it."""
-        from lerobot.envs.utils import prepare_canonical_observation
-
+    def _canonical(self, observation: dict[str, Any]) -> tuple[dict[str, np.ndarray], str]:
+        """One observation checked: its images and state by the policy's keys, its instruction."""
         if not isinstance(observation, dict):
             raise ValueError(f"observation: expected a map, got {type(observation).__name__}")
         state = self._state(observation)
@@ -346,34 +344,91 @@ class LeRobotPolicy:
         step = observation.get("step", 0)
         if isinstance(step, bool) or not isinstance(step, int | np.integer) or step < 0:
             raise ValueError(f"observation.step: expected an integer >= 0, got {step!r}")
+        canonical = dict(images)
+        canonical[self._state_key] = state
+        return canonical, instruction
 
-        canonical = {key: image[None] for key, image in images.items()}
-        canonical[self._state_key] = state[None]
-        batch = prepare_canonical_observation(canonical)
-        batch["task"] = [instruction]
+    def build_batch(self, observation: dict[str, Any]) -> dict[str, Any]:
+        """The pre-processed batch for one observation, as lerobot-eval builds it."""
+        return self._build_batch([observation])
+
+    def _build_batch(self, observations: list[dict[str, Any]]) -> dict[str, Any]:
+        """The pre-processed batch of several observations, stacked on the batch dimension as
+        lerobot-eval stacks a vector env's."""
+        from lerobot.envs.utils import prepare_canonical_observation
+
+        parts = [self._canonical(o) for o in observations]
+        keys = list(parts[0][0])
+        for i, (canonical, _) in enumerate(parts):
+            for key in keys:
+                if canonical[key].shape != parts[0][0][key].shape:
+                    raise ValueError(
+                        f"items[{i}].observation: {key} has shape {canonical[key].shape}, "
+                        f"item 0's has {parts[0][0][key].shape}; a batch needs one shape"
+                    )
+        stacked = {key: np.stack([c[key] for c, _ in parts]) for key in keys}
+        batch = prepare_canonical_observation(stacked)
+        batch["task"] = [instruction for _, instruction in parts]
         return self.preprocessor(batch)
 
-    def infer(
-        self, observation: dict[str, Any], noise: np.ndarray | None, tap: str | None
-    ) -> dict[str, Any]:
-        """One chunk: ``{"actions": [chunk_len, action_dim] float32, "captures": [...]}``."""
-        with contextlib.redirect_stdout(sys.stderr):
-            return self._infer(observation, noise, tap)
+    def infer_batch(self, items: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """One chunk per item (``{"observation", "noise", "tap"}``) in one forward pass.
 
-    def _infer(
-        self, observation: dict[str, Any], noise: np.ndarray | None, tap: str | None
-    ) -> dict[str, Any]:
+        The observations are stacked on the batch dimension; each item keeps its own noise
+        and gets its own captures (its row of the tapped layer's output). Either every item
+        brings noise or none does, and the tapped items name one layer. A chunk may differ
+        from the same item's one-at-a-time :meth:`infer` by float rounding (docs/libero.md,
+        "Batched policy calls")."""
+        with contextlib.redirect_stdout(sys.stderr):
+            return self._infer_batch(items)
+
+    def _infer_batch(self, items: list[dict[str, Any]]) -> list[dict[str, Any]]:
         import torch
 
+        if not isinstance(items, list) or not items:
+            raise ValueError("items: expected a non-empty list of {observation, noise, tap}")
+        for i, item in enumerate(items):
+            if not isinstance(item, dict) or "observation" not in item:
+                raise ValueError(f"items[{i}]: expected a map with an observation")
+        taps = {item["tap"] for item in items if item.get("tap") is not None}
+        if len(taps) > 1:
+            raise ValueError(f"items: one tapped layer per batch, got {sorted(taps)}")
+        tap = next(iter(taps), None)
+        with_noise = [item.get("noise") is not None for item in items]
+        if any(with_noise) and not all(with_noise):
+            raise ValueError(
+                "items: every item brings noise or none does; "
+                f"items {[i for i, n in enumerate(with_noise) if not n]} have none"
+            )
+        noise_t = None
+        if all(with_noise):
+            noise_t = torch.cat([self._noise(item["noise"]) for item in items])
         module = self._tap_module(tap) if tap is not None else None
-        noise_t = self._noise(noise)
-        batch = self.build_batch(observation)
+        batch = self._build_batch([item["observation"] for item in items])
+        actions_np, captures = self._forward(batch, noise_t, module)
+        if module is not None and not captures:
+            raise RuntimeError(f"tap: the hook on {tap!r} never fired during the chunk prediction")
+        n = len(items)
+        if actions_np.ndim == 2 and n == 1:
+            actions_np = actions_np[None]
+        if actions_np.ndim != 3 or actions_np.shape[0] != n:
+            raise RuntimeError(f"policy returned actions of shape {actions_np.shape} for {n} items")
+        out = []
+        for i, item in enumerate(items):
+            rows = [c[i] for c in captures] if item.get("tap") is not None else []
+            out.append({"actions": self._chunk(actions_np[i]), "captures": self._rows(rows, tap)})
+        return out
+
+    def _forward(self, batch: dict[str, Any], noise_t: Any, module: Any) -> tuple[Any, list[Any]]:
+        """The chunk prediction on a batch, with the tapped module's output per denoising step
+        (``[batch, positions, d]`` each)."""
+        import torch
 
         captures: list[np.ndarray] = []
 
         def hook(_module: Any, _inputs: Any, output: Any) -> None:
             out = output[0] if isinstance(output, tuple) else output
-            captures.append(out[0].detach().to("cpu", torch.float32).numpy().copy())
+            captures.append(out.detach().to("cpu", torch.float32).numpy().copy())
 
         handle = module.register_forward_hook(hook) if module is not None else None
         try:
@@ -386,11 +441,10 @@ class LeRobotPolicy:
         finally:
             if handle is not None:
                 handle.remove()
-        if module is not None and not captures:
-            raise RuntimeError(f"tap: the hook on {tap!r} never fired during the chunk prediction")
-        actions_np = actions.detach().to("cpu", torch.float32).numpy()
-        if actions_np.ndim == 3:
-            actions_np = actions_np[0]
+        return actions.detach().to("cpu", torch.float32).numpy(), captures
+
+    def _chunk(self, actions_np: np.ndarray) -> np.ndarray:
+        """One item's actions, checked against the policy's chunk length and action length."""
         if actions_np.ndim != 2 or actions_np.shape[1] != self.action_dim:
             raise RuntimeError(f"policy returned actions of shape {actions_np.shape}")
         if actions_np.shape[0] < self.chunk_len:
@@ -398,11 +452,37 @@ class LeRobotPolicy:
                 f"policy returned {actions_np.shape[0]} actions, fewer than chunk_len "
                 f"{self.chunk_len}"
             )
-        actions_np = np.ascontiguousarray(actions_np[: self.chunk_len], dtype=np.float32)
+        return np.ascontiguousarray(actions_np[: self.chunk_len], dtype=np.float32)
+
+    @staticmethod
+    def _rows(captures: list[np.ndarray], tap: str | None) -> list[np.ndarray]:
         for c in captures:
             if c.ndim != 2:
                 raise RuntimeError(f"tap: {tap!r} produced {c.shape}, expected [positions, d]")
-        return {"actions": actions_np, "captures": captures}
+        return captures
+
+    def infer(
+        self, observation: dict[str, Any], noise: np.ndarray | None, tap: str | None
+    ) -> dict[str, Any]:
+        """One chunk: ``{"actions": [chunk_len, action_dim] float32, "captures": [...]}``."""
+        with contextlib.redirect_stdout(sys.stderr):
+            return self._infer(observation, noise, tap)
+
+    def _infer(
+        self, observation: dict[str, Any], noise: np.ndarray | None, tap: str | None
+    ) -> dict[str, Any]:
+        module = self._tap_module(tap) if tap is not None else None
+        noise_t = self._noise(noise)
+        batch = self.build_batch(observation)
+        actions_np, captures = self._forward(batch, noise_t, module)
+        if module is not None and not captures:
+            raise RuntimeError(f"tap: the hook on {tap!r} never fired during the chunk prediction")
+        if actions_np.ndim == 3:
+            actions_np = actions_np[0]
+        return {
+            "actions": self._chunk(actions_np),
+            "captures": self._rows([c[0] for c in captures], tap),
+        }
 
 
 __all__ = ["CAMERAS", "LeRobotPolicy", "role_seed"]

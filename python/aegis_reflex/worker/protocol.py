@@ -138,6 +138,7 @@ class Worker:
             "policy.infer": lambda a: self._policy(a).infer(
                 a["observation"], a.get("noise"), a.get("tap")
             ),
+            "policy.infer_batch": lambda a: {"items": self._policy(a).infer_batch(a["items"])},
         }
 
     def env_open(self, args: dict[str, Any]) -> Any:

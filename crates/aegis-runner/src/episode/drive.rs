@@ -7,8 +7,9 @@ use aegis_policy::{Policy, PolicyError, Request, Tap};
 use aegis_world::Environment;
 
 use super::fork::Forking;
-use super::machine::{Answer, Machine, Need, PassRequest, PassResult, PolicyFacts, Role};
+use super::machine::Machine;
 use super::memo::{KeptWeak, PassKey, PassMemo};
+use super::need::{Answer, Need, PassRequest, PassResult, PolicyFacts, Role};
 use super::{Actors, Job};
 use crate::arms::ArmKind;
 use crate::error::Result;

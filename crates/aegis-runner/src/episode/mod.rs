@@ -21,6 +21,7 @@ mod drive;
 mod fork;
 mod machine;
 mod memo;
+mod need;
 mod record;
 
 use std::collections::BTreeMap;
@@ -35,8 +36,9 @@ use crate::config::CostSettings;
 pub use drive::{drive, run, run_shared};
 pub(crate) use drive::{keep, lookup, panic_text, run_batch, start};
 pub use fork::{Forking, Stepped};
-pub use machine::{Answer, Machine, Need, PassRequest, PassResult, PolicyFacts, Role};
+pub use machine::Machine;
 pub use memo::{PassCounts, PassMemo};
+pub use need::{Answer, Need, PassRequest, PassResult, PolicyFacts, Role};
 
 /// The three policies, one set per worker thread.
 pub struct Actors {

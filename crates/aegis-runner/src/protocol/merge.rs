@@ -44,6 +44,10 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
         "calibrate/thresholds.json",
         PREREG_FILE,
         "main/plan.sha256",
+        // The models' parameter counts (and, under costs.from_parameters, the
+        // run's compute units): without them the merged run would start a
+        // worker only to count them again.
+        "workers/parameters.json",
     ];
     let mut extra_products: Vec<String> = Vec::new();
     for s in shards {
@@ -93,6 +97,40 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
         v["plan_sha256"] = json!(hash.trim());
         write_json(&run_json, &v)?;
     }
+    let (copied, duplicates, rerolls) = merge_episodes(&run, shards, progress)?;
+    // Products of the whole grid, now that the shards are together.
+    let g = &run.config.grid;
+    let pilot_owed = weak_only_owed(&run, g.pilot_seed_start, g.n_pilot);
+    let pilot_logs = read_owed(&run, "pilot", &pilot_owed, 0)?;
+    if pilot_logs.iter().all(|l| l.is_some())
+        && !run.phase_dir("pilot").join("strata.json").is_file()
+    {
+        let logs: Vec<EpisodeLog> = pilot_logs.into_iter().flatten().collect();
+        write_json(
+            &run.phase_dir("pilot").join("strata.json"),
+            &strata_from_pilot(&logs),
+        )?;
+    }
+    let tables = run.root.join(PREREG_FILE).is_file() && write_tables(&run)?.is_some();
+    let record = json!({
+        "shards": shards.iter().map(|s| s.display().to_string()).collect::<Vec<_>>(),
+        "episodes_copied": copied,
+        "identical_duplicates": duplicates,
+        "rerolls": rerolls,
+        "tables_written": tables,
+    });
+    write_json(&out.join("merge.json"), &record)?;
+    Ok(record)
+}
+
+/// Unites the shards' episodes in `out`: an identical copy is kept once, and
+/// different bits under one name become the next free draw (a re-roll).
+/// Returns the episodes copied, the identical duplicates and the re-rolls.
+fn merge_episodes(
+    run: &RunDir,
+    shards: &[PathBuf],
+    progress: &dyn Progress,
+) -> Result<(usize, usize, Vec<Value>)> {
     let mut copied = 0usize;
     let mut duplicates = 0usize;
     let mut rerolls = Vec::new();
@@ -104,7 +142,7 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
             let files = npz_files(&dir);
             for f in files {
                 let log = EpisodeLog::read(&f)?;
-                admit(&run, phase, &f, &log)?;
+                admit(run, phase, &f, &log)?;
                 let bytes = std::fs::read(&f).map_err(|e| RunnerError::io(&f, e))?;
                 let mut draw = log.draw;
                 loop {
@@ -144,29 +182,7 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
             }
         }
     }
-    // Products of the whole grid, now that the shards are together.
-    let g = &run.config.grid;
-    let pilot_owed = weak_only_owed(&run, g.pilot_seed_start, g.n_pilot);
-    let pilot_logs = read_owed(&run, "pilot", &pilot_owed, 0)?;
-    if pilot_logs.iter().all(|l| l.is_some())
-        && !run.phase_dir("pilot").join("strata.json").is_file()
-    {
-        let logs: Vec<EpisodeLog> = pilot_logs.into_iter().flatten().collect();
-        write_json(
-            &run.phase_dir("pilot").join("strata.json"),
-            &strata_from_pilot(&logs),
-        )?;
-    }
-    let tables = run.root.join(PREREG_FILE).is_file() && write_tables(&run)?.is_some();
-    let record = json!({
-        "shards": shards.iter().map(|s| s.display().to_string()).collect::<Vec<_>>(),
-        "episodes_copied": copied,
-        "identical_duplicates": duplicates,
-        "rerolls": rerolls,
-        "tables_written": tables,
-    });
-    write_json(&out.join("merge.json"), &record)?;
-    Ok(record)
+    Ok((copied, duplicates, rerolls))
 }
 
 /// Whether a shard's episode file may enter the merged run: its log's task is

@@ -37,6 +37,7 @@ use crate::probe_train::{self, ProbeEpisode};
 
 mod calibrate;
 mod collect;
+mod drive;
 mod files;
 mod main_phase;
 mod merge;

@@ -1,0 +1,199 @@
+//! A phase's runner threads: each loads its backends and runs a driver
+//! (crate::driver) over the groups of owed episodes it takes from the queue.
+
+use super::schedule::{never_fire, owed_path, Owed, PhasePlan};
+use super::*;
+use crate::backend::{Backends, World};
+
+/// What every runner thread of a phase reads.
+pub(super) struct PhaseShared<'a> {
+    pub(super) run: &'a RunDir,
+    pub(super) plan: &'a PhasePlan<'a>,
+    pub(super) todo: &'a [&'a Owed],
+    pub(super) groups: &'a [Vec<usize>],
+    pub(super) gates: &'a BTreeMap<(u64, String, usize), Gate>,
+    pub(super) costs: &'a crate::config::CostSettings,
+    pub(super) dir: &'a Path,
+    pub(super) draw: u64,
+    /// The arms of a cell share their passes and world steps.
+    pub(super) share: bool,
+    pub(super) progress: &'a dyn Progress,
+    pub(super) next: std::sync::atomic::AtomicUsize,
+    pub(super) stop: std::sync::atomic::AtomicBool,
+}
+
+/// What one runner thread did.
+#[derive(Default)]
+pub(super) struct ThreadOutcome {
+    /// Per episode: its arm's key in `timing.json` and its wall seconds.
+    pub(super) times: Vec<(String, f64)>,
+    /// Summed per arm key (the phase's total).
+    pub(super) timing: BTreeMap<String, (u64, f64)>,
+    pub(super) counts: episode::PassCounts,
+    pub(super) calls: crate::driver::Calls,
+}
+
+/// One runner thread: its backends (thread 0's already loaded), a driver
+/// with `slots` episodes in flight, the groups it takes from the queue.
+pub(super) fn drive_thread(
+    shared: &PhaseShared<'_>,
+    thread: usize,
+    loaded: Option<Backends>,
+    slots: usize,
+) -> Result<ThreadOutcome> {
+    let backends = match loaded {
+        Some(b) => b,
+        None => shared.run.backends(thread)?,
+    };
+    let Backends {
+        world,
+        mut actors,
+        worker,
+        ..
+    } = backends;
+    let mut worlds = vec![world];
+    worlds.extend((1..slots).map(|_| World::lane()));
+    let restarts = shared.run.config.workers.restarts;
+    let share = shared.share;
+    let mut driver = crate::driver::Driver::new(worlds, &mut actors, worker, restarts, share);
+    let mut host = PhaseHost {
+        shared,
+        times: Vec::new(),
+    };
+    driver.run(&mut host)?;
+    Ok(ThreadOutcome {
+        times: host.times,
+        timing: BTreeMap::new(),
+        counts: driver.take_counts(),
+        calls: driver.calls,
+    })
+}
+
+/// A runner thread's side of the driver: the phase's jobs and where their logs go.
+struct PhaseHost<'s, 'a> {
+    shared: &'s PhaseShared<'a>,
+    times: Vec<(String, f64)>,
+}
+
+impl<'a> crate::driver::Host<'a> for PhaseHost<'_, 'a> {
+    fn next_group(&self) -> Option<Vec<usize>> {
+        use std::sync::atomic::Ordering;
+        if self.shared.stop.load(Ordering::SeqCst) {
+            return None;
+        }
+        let i = self.shared.next.fetch_add(1, Ordering::SeqCst);
+        self.shared.groups.get(i).cloned()
+    }
+
+    fn job(&self, index: usize) -> Result<Job<'a>> {
+        let s = self.shared;
+        let (run, plan) = (s.run, s.plan);
+        let o = s.todo[index];
+        let spec: &TaskEntry = &run.catalog.tasks()[o.task];
+        let horizon = crate::config::horizon(&run.config, spec);
+        let stratum: &'a str = plan.strata.get(&spec.name).map_or("", |x| x.as_str());
+        let gates: &'a BTreeMap<(u64, String, usize), Gate> = s.gates;
+        let gate: &'a Gate = &gates[&(o.alpha.to_bits(), stratum.to_string(), horizon)];
+        let line = crate::arms::Timeline::new(
+            horizon,
+            run.config.gate.chunk,
+            gate.t_min(),
+            run.config.gate.hold,
+        );
+        let control = Control::for_cell(
+            o.arm,
+            &spec.name,
+            o.seed,
+            s.draw,
+            &line,
+            plan.reduction,
+            plan.placebo,
+            run.config.arms.r_max,
+        )
+        .map_err(RunnerError::Order)?;
+        Ok(Job {
+            phase: plan.phase,
+            task: o.task,
+            seed: o.seed,
+            draw: s.draw,
+            arm: o.arm,
+            alpha: o.alpha,
+            sweep: o.sweep,
+            stratum,
+            gate,
+            probe: plan.probe,
+            layer: &run.config.probe.layer,
+            pooling: plan.pooling,
+            record_features: plan.record_features,
+            mad_samples: if plan.phase == "main" {
+                run.config.signals.mad_samples
+            } else {
+                0
+            },
+            stac_m: run.config.signals.stac_m,
+            costs: s.costs,
+            control,
+        })
+    }
+
+    fn done(&mut self, index: usize, log: EpisodeLog, seconds: f64) -> Result<()> {
+        let s = self.shared;
+        let o = s.todo[index];
+        log.write(&owed_path(s.dir, &s.run.catalog, o, s.draw))?;
+        let arm_key = if o.sweep {
+            "B (alpha sweep)".to_string()
+        } else {
+            o.arm.as_str().to_string()
+        };
+        self.times.push((arm_key, seconds));
+        s.progress.episode();
+        Ok(())
+    }
+
+    fn note(&self, message: &str) {
+        self.shared.progress.note(message);
+    }
+
+    fn describe(&self, index: usize) -> String {
+        let s = self.shared;
+        let o = s.todo[index];
+        format!(
+            "{} episode of arm {} on {} seed {} (draw {})",
+            s.plan.phase,
+            o.arm.as_str(),
+            s.run.catalog.tasks()[o.task].name,
+            o.seed,
+            s.draw
+        )
+    }
+}
+
+/// Every gate the owed episodes need: one per α, stratum and horizon.
+pub(super) fn build_gates(
+    run: &RunDir,
+    plan: &PhasePlan<'_>,
+    todo: &[&Owed],
+    costs: &crate::config::CostSettings,
+) -> Result<BTreeMap<(u64, String, usize), Gate>> {
+    let mut gates = BTreeMap::new();
+    for o in todo {
+        let spec: &TaskEntry = &run.catalog.tasks()[o.task];
+        let horizon = crate::config::horizon(&run.config, spec);
+        let stratum = plan.strata.get(&spec.name).cloned().unwrap_or_default();
+        let key = (o.alpha.to_bits(), stratum.clone(), horizon);
+        if gates.contains_key(&key) {
+            continue;
+        }
+        let table = match plan.calibrations.get(&o.alpha.to_bits()) {
+            // A stratum with no calibration scores at all uses the shared table.
+            Some(c) => c
+                .strata()
+                .get(&stratum)
+                .map_or(c.shared(), |s| &s.table)
+                .clone(),
+            None => never_fire(run.config.gate.bins)?,
+        };
+        gates.insert(key, Gate::new(run.gate_config(horizon, costs), table)?);
+    }
+    Ok(gates)
+}
