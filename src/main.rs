@@ -52,7 +52,7 @@ enum Command {
     /// Protocol phase 5: the pre-registration.
     #[command(subcommand)]
     Prereg(protocol_cli::PreregCommand),
-    /// Protocol phase 6: the factorial of arms (A, B, C, D, always_strong, helm, safe, second_strong).
+    /// Protocol phase 6: the factorial of arms (A, B, C, D, always_strong, helm, safe, second_strong, placebo).
     Main(protocol_cli::MainArgs),
     /// Every phase in order (pilot, collect, probe train, calibrate, prereg freeze, main), then the analysis and report.
     Run(protocol_cli::RunAllArgs),
