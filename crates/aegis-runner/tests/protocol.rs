@@ -614,7 +614,10 @@ fn shards_merged_equal_one_unsharded_run_bit_for_bit() {
     let e = protocol::merge(&tmp.path().join("merged3"), &stage2, &Silent)
         .unwrap_err()
         .to_string();
-    assert!(e.contains("parameters.json") && e.contains("differs"), "{e}");
+    assert!(
+        e.contains("parameters.json") && e.contains("differs"),
+        "{e}"
+    );
 }
 
 #[test]
