@@ -44,7 +44,7 @@ print(f"\nnumpy {numpy.get('numpy')} ({numpy.get('blas')}), python {platform.pyt
 print(f"{'what':<52} {'rust µs':>9} {'numpy µs':>9} {'numpy/rust':>10}")
 for name, r, n in rows:
     print(f"{name:<52} {r/1000:>9.2f} {n/1000:>9.2f} {n/r:>10.2f}")
-for extra in ("decision_10_captures", "push_capture", "decide_after_10_captures",
+for extra in ("decision_10_captures", "push_capture", "decide_after_10_captures", "read_first_layer_bytes",
               "probe_forward_Avx512", "probe_forward_Avx2Fma", "probe_forward_Portable"):
     v = median_ns(extra, required=False)
     if v is not None:

@@ -10,11 +10,11 @@ use aegis_gate::{
 };
 use numpy::{PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
-use pyo3::intern;
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyTuple};
+use pyo3::types::PyDict;
 
 use crate::py_err;
+use crate::tensor::TorchKinds;
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyProbe>()?;
@@ -25,6 +25,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(calibrate_csv, m)?)?;
     m.add_function(wrap_pyfunction!(replay, m)?)?;
     m.add_function(wrap_pyfunction!(pool_captures, m)?)?;
+    m.add_function(wrap_pyfunction!(crate::tensor::_read_capture, m)?)?;
     Ok(())
 }
 
@@ -492,37 +493,6 @@ pub(crate) struct PyEpisode {
     torch: Option<TorchKinds>,
 }
 
-/// What a capture is compared with to be read in place as a torch tensor:
-/// torch's `Tensor` type and `torch.float32`. They are taken
-/// from `sys.modules` (an episode never imports torch itself: a capture can
-/// only be a tensor once the user has imported it), the first time a capture
-/// is not a numpy array, and kept by the episode.
-struct TorchKinds {
-    tensor: Py<PyAny>,
-    float32: Py<PyAny>,
-}
-
-impl TorchKinds {
-    fn find(py: Python<'_>) -> PyResult<Option<TorchKinds>> {
-        let modules = py.import("sys")?.getattr("modules")?;
-        let Ok(torch) = modules.get_item("torch") else {
-            return Ok(None);
-        };
-        Ok(Some(TorchKinds {
-            tensor: torch.getattr("Tensor")?.unbind(),
-            float32: torch.getattr("float32")?.unbind(),
-        }))
-    }
-}
-
-/// `[positions, d]` from a capture's shape, dropping a leading batch of 1.
-fn capture_shape(shape: &[usize]) -> Option<(usize, usize)> {
-    match *shape {
-        [p, d] | [1, p, d] => Some((p, d)),
-        _ => None,
-    }
-}
-
 #[pymethods]
 impl PyEpisode {
     /// One capture of the tapped layer: `[positions × d]` float32 (a leading
@@ -552,79 +522,22 @@ impl PyEpisode {
         self.push_capture_array(converted.extract()?)
     }
 
-    /// A torch tensor read in place, without DLPack or numpy: what the hook of
+    /// A torch tensor read in place (see `crate::tensor`): what the hook of
     /// `aegis_reflex.torch.tap` pushes, a contiguous float32 CPU tensor of shape
     /// `[positions, d]` or `[1, positions, d]`. Returns `false`, having pushed
-    /// nothing, for anything else (and for a tensor subclass that will not
-    /// answer), which then takes the general path.
+    /// nothing, for anything else, which then takes the general path.
     fn push_tensor(&mut self, t: &Bound<'_, PyAny>) -> PyResult<bool> {
-        let py = t.py();
         if self.torch.is_none() {
-            self.torch = TorchKinds::find(py)?;
+            self.torch = TorchKinds::find(t.py())?;
         }
         let Some(kinds) = &self.torch else {
             return Ok(false);
         };
-        // Exactly torch.Tensor (an identity test: `isinstance` would run torch's
-        // Python-level `__instancecheck__`); a subclass takes the general path.
-        if !t.get_type().is(kinds.tensor.bind(py)) {
-            return Ok(false);
+        let inner = &mut self.inner;
+        match kinds.with_capture(t, |c| inner.on_capture(c.values, c.positions, c.d))? {
+            Some(pushed) => pushed.map(|()| true).map_err(py_err),
+            None => Ok(false),
         }
-        // No layout test: `is_contiguous()` raises for a sparse or MKL-DNN
-        // tensor, and a nested tensor's shape is not a tuple of integers, so
-        // either goes the general way below (each torch query costs 0.1–0.4 µs).
-        let plain = |t: &Bound<'_, PyAny>| -> PyResult<bool> {
-            Ok(t.getattr(intern!(py, "dtype"))?.is(kinds.float32.bind(py))
-                && t.getattr(intern!(py, "is_cpu"))?.is_truthy()?
-                && t.call_method0(intern!(py, "is_contiguous"))?.is_truthy()?)
-        };
-        if !plain(t).unwrap_or(false) {
-            return Ok(false);
-        }
-        // torch.Size is a tuple: read its items in place.
-        let Ok(size) = t.getattr(intern!(py, "shape")) else {
-            return Ok(false);
-        };
-        let Ok(size) = size.cast::<PyTuple>() else {
-            return Ok(false);
-        };
-        let mut shape = [0usize; 3];
-        if size.len() > 3 {
-            return Ok(false);
-        }
-        for (slot, item) in shape.iter_mut().zip(size.iter()) {
-            let Ok(n) = item.extract::<usize>() else {
-                return Ok(false);
-            };
-            *slot = n;
-        }
-        let Some((positions, d)) = capture_shape(&shape[..size.len()]) else {
-            return Ok(false);
-        };
-        let Some(n) = positions.checked_mul(d).filter(|n| *n > 0) else {
-            return Ok(false);
-        };
-        let Ok(address) = t
-            .call_method0(intern!(py, "data_ptr"))
-            .and_then(|a| a.extract::<usize>())
-        else {
-            return Ok(false);
-        };
-        if address == 0 || address % std::mem::align_of::<f32>() != 0 {
-            return Ok(false);
-        }
-        // SAFETY: `t` is a live torch.Tensor (the borrow keeps it alive for this
-        // call) whose storage is contiguous, strided, on the CPU and float32 with
-        // `n` elements from `data_ptr()`, aligned as checked. The GIL is held, so
-        // no Python code resizes or frees it while the slice exists; as with
-        // numpy's read-only borrow, a torch kernel running in another thread
-        // without the GIL could still write to it, which the caller must not do
-        // to a capture they are pushing. The slice does not outlive this call.
-        let values = unsafe { std::slice::from_raw_parts(address as *const f32, n) };
-        self.inner
-            .on_capture(values, positions, d)
-            .map_err(py_err)?;
-        Ok(true)
     }
 
     /// As `push_capture`, for a C-contiguous float32 `[positions × d]` array only.

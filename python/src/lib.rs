@@ -12,6 +12,7 @@ use pyo3::prelude::*;
 mod analysis;
 mod fit;
 mod gate;
+mod tensor;
 
 // Raised from the package's functions, so it is named where users import it:
 // tracebacks say `aegis_reflex.AegisError`.

@@ -188,3 +188,44 @@ def test_every_kind_of_tensor_pools_as_its_numpy_copy_does() -> None:
     with pytest.raises(ValueError):
         ep.push_capture(torch.zeros(2, 12, 6))
     assert ep.captures == 0
+
+
+def test_dlpack_exchange_and_torch_accessors_read_the_same_capture() -> None:
+    # The native module reads a tensor in place through DLPack's C exchange
+    # table (torch.Tensor.__dlpack_c_exchange_api__), or through torch's
+    # accessors on a torch without one; both must take the same tensors and
+    # read the same values, and leave the same ones to the general path.
+    from aegis_reflex import _native
+
+    assert hasattr(torch.Tensor, "__dlpack_c_exchange_api__")  # the pinned torch has it
+    base = torch.arange(30 * 6, dtype=torch.float32).reshape(30, 6) / 100.0
+    taken = {
+        "plain": torch.randn(12, 6),
+        "offset view": base[7:19],
+        "batch of 1": torch.randn(1, 12, 6),
+        "one position": torch.randn(1, 1, 6),
+        "requires grad": torch.randn(12, 6, requires_grad=True),
+        "a column slice that is contiguous": base[:, :6],
+    }
+    for name, t in taken.items():
+        expected = t.detach().numpy().reshape(-1, 6)
+        for via in ("dlpack", "accessors"):
+            read = _native._read_capture(t, via)
+            assert read is not None, (name, via)
+            np.testing.assert_array_equal(read, expected, err_msg=f"{name} via {via}")
+    left = {
+        "transposed": torch.randn(6, 12).t(),
+        "every other row": base[::2],
+        "float64": torch.zeros(12, 6, dtype=torch.float64),
+        "float16": torch.zeros(12, 6, dtype=torch.float16),
+        "a batch of 2": torch.zeros(2, 12, 6),
+        "four dimensions": torch.zeros(1, 1, 12, 6),
+        "one dimension": torch.zeros(6),
+        "empty": torch.zeros(0, 6),
+        "a subclass (Parameter)": torch.nn.Parameter(torch.zeros(12, 6)),
+    }
+    for name, t in left.items():
+        for via in ("dlpack", "accessors"):
+            assert _native._read_capture(t, via) is None, (name, via)
+    with pytest.raises(ValueError, match='via must be "dlpack" or "accessors"'):
+        _native._read_capture(torch.zeros(12, 6), "numpy")

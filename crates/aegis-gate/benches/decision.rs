@@ -45,6 +45,32 @@ fn probe(isa: Isa) -> Probe {
     Probe::with_isa(D, params, Some(normaliser), meta, isa).expect("valid probe")
 }
 
+/// A sum of `x` in 64 independent lanes (enough to keep the loads, not the
+/// additions, the bottleneck), under AVX2 where the CPU has it.
+fn sum_lanes(x: &[f32]) -> f32 {
+    #[inline(always)]
+    fn lanes(x: &[f32]) -> f32 {
+        let mut acc = [0.0f32; 64];
+        for row in x.chunks_exact(64) {
+            for (a, v) in acc.iter_mut().zip(row) {
+                *a += v;
+            }
+        }
+        acc.iter().sum()
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn avx2(x: &[f32]) -> f32 {
+        lanes(x)
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { avx2(x) };
+    }
+    lanes(x)
+}
+
 fn bench(c: &mut Criterion) {
     let chunks: Vec<Vec<f32>> = (0..64)
         .map(|i| normal_vec(&format!("act{i}"), H * D, 3.0))
@@ -67,6 +93,15 @@ fn bench(c: &mut Criterion) {
             b.iter(|| p.score(black_box(&x)).expect("scores"))
         });
     }
+
+    // The memory floor of one probe forward: reading as many bytes as the first
+    // layer's weights (`HIDDEN × D` float32, 737 KB) once, summed in 64 lanes.
+    // Where the weights do not fit in L2 (512 KiB on the AMD EPYC guest of
+    // BENCHMARKS.md) no forward can be faster than this read.
+    let weights = normal_vec("floor", HIDDEN * D, 1.0);
+    group.bench_function("read_first_layer_bytes", |b| {
+        b.iter(|| sum_lanes(black_box(&weights)))
+    });
 
     let mut pooler = ChunkPooler::new(D, H, PoolingMode::default()).expect("valid pooler");
     let mut episode = gate.episode();
@@ -117,7 +152,9 @@ fn bench(c: &mut Criterion) {
             i += 1;
         })
     });
-    pooler.finish().expect("pooled");
+    // A fresh pooler: the one above holds whatever `push_capture` left in it
+    // (nothing when a filter skipped that benchmark).
+    let pooler = ChunkPooler::new(D, H, PoolingMode::default()).expect("valid pooler");
     let mut episode = gate.episode();
     group.bench_function("decide_after_10_captures", |b| {
         b.iter_batched_ref(
