@@ -300,8 +300,8 @@ fn analyze_rejects_malformed_cell_tables_naming_file_line_and_value() {
         ),
         (
             "sweepc.csv",
-            "task,seed,arm,success,alpha\nt,0,A,0,\nt,0,C,1,0.05\n",
-            &["sweepc.csv", "line 3", "only arm B"],
+            "task,seed,arm,success,alpha\nt,0,A,0,\nt,0,helm,1,0.05\n",
+            &["sweepc.csv", "line 3", "only B and the controls matched to it", "helm"],
         ),
         (
             "planned.csv",

@@ -277,6 +277,8 @@ pub fn run(
             },
         ),
     };
+    let timing_budget =
+        crate::analysis::timing_budget(&table, &cells, &sweep, &config, headline_alpha)?;
     let alpha_sweep = if sweep.is_empty() {
         None
     } else {
@@ -304,6 +306,7 @@ pub fn run(
             auroc,
             k1,
             alpha_sweep,
+            timing_budget,
             trajectory_strip,
             plan: record,
             setup,

@@ -1,5 +1,6 @@
 //! The α sweep (design §3.2): B's recovery and overhead at each calibration
-//! level, for the overhead/recovery curve. Descriptive, never a contrast.
+//! level, for the overhead/recovery curve. Descriptive, never a contrast (the
+//! contrasts of the controls swept beside B are `analysis::timing`'s).
 
 use std::collections::BTreeMap;
 
@@ -8,24 +9,33 @@ use crate::error::{AnalysisError, Result};
 use crate::stats::wilson;
 use crate::summary::SweepPoint;
 
+/// The arms a cell table may carry at an α other than the headline one.
+pub const SWEPT: [Arm; 4] = [Arm::B, Arm::C, Arm::D, Arm::Placebo];
+
 /// One point per α: B's RTR on the headline A-failing pool and its duty cycle.
 /// `headline_alpha` labels the headline table's own B; `sweep` holds the B
-/// rows run at other levels (any other arm there is an error). Points are
-/// ascending in α.
+/// rows run at other levels, with the controls matched to them (C, D, the
+/// placebo), which this curve leaves out (any other arm there is an error).
+/// Points are ascending in α.
 pub fn alpha_sweep(
     headline: &CellTable,
     headline_alpha: f64,
     sweep: &[Cell],
 ) -> Result<Vec<SweepPoint>> {
-    if let Some(c) = sweep.iter().find(|c| c.arm != Arm::B) {
+    if let Some(c) = sweep.iter().find(|c| !SWEPT.contains(&c.arm)) {
         return Err(AnalysisError::InvalidInput {
             statistic: "α sweep",
             reason: format!(
-                "{}: only arm B is swept over α, but this row is arm {}",
-                c.origin, c.arm
+                "{}: only B and the controls matched to it (C, D, placebo) are swept over α, \
+                 but this row is arm {} at α {:?}",
+                c.origin,
+                c.arm,
+                c.alpha.unwrap_or(f64::NAN)
             ),
         });
     }
+    let sweep: Vec<Cell> = sweep.iter().filter(|c| c.arm == Arm::B).cloned().collect();
+    let sweep = &sweep[..];
     let a_failed = |task: &str, seed: i64| -> Option<bool> {
         headline
             .by_key

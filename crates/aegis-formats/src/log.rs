@@ -31,7 +31,8 @@ pub struct EpisodeLog {
     pub draw: u64,
     /// The gate's α for this episode (B runs of the α sweep differ).
     pub alpha: f64,
-    /// Whether this is a B episode of the α sweep rather than the headline α.
+    /// Whether this episode belongs to the α sweep rather than the headline α:
+    /// B at another level, or a control (C, D, the placebo) matched to it.
     pub sweep: bool,
     /// The task's difficulty stratum (empty before the pilot fixed them).
     pub stratum: String,
@@ -154,9 +155,10 @@ impl EpisodeLog {
         )
     }
 
-    /// The α that tags the file name of an α-sweep episode.
+    /// The α that tags the file name of an α-sweep episode (B, and the
+    /// controls matched to that α's B).
     fn alpha_tag(&self) -> Option<f64> {
-        if self.arm == "B" && self.sweep {
+        if self.sweep {
             Some(self.alpha)
         } else {
             None

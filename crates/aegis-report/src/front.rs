@@ -363,6 +363,7 @@ pub(crate) fn figure_takeaway(s: &Summary, figure: &str) -> Option<String> {
                 hi.duty_cycle.map_or("—".into(), |r| format!("{r:.2}")),
             ))
         }
+        "timing-budget" => s.timing_budget.as_ref().map(|t| t.takeaway.clone()),
         "trajectory-strip" => s.trajectory_strip.as_ref().map(|t| {
             format!(
                 "{} traced episodes, each a row of its per-step risk scores.",
@@ -465,6 +466,11 @@ mod tests {
         if s.alpha_sweep.is_some() {
             assert!(figure_takeaway(&s, "alpha-sweep").is_some());
         }
+        let timing = figure_takeaway(&s, "timing-budget").expect("the demo sweeps its controls");
+        assert!(
+            timing.contains("duty cycles") && timing.ends_with('.'),
+            "{timing}"
+        );
         if s.trajectory_strip.is_some() {
             assert!(figure_takeaway(&s, "trajectory-strip").is_some());
         }

@@ -401,7 +401,65 @@ pub fn build_tables(s: &Summary) -> Vec<Table> {
                 .collect()
         },
     };
-    vec![confirm, harm, budget_table(s), strata, kill, deviations]
+    let mut tables = vec![confirm, harm, budget_table(s), strata, kill, deviations];
+    tables.extend(timing_table(s));
+    tables
+}
+
+/// Timing against budget: every contrast of B's controls and the placebo at
+/// each α where they ran, against B's duty cycle there.
+fn timing_table(s: &Summary) -> Option<Table> {
+    let t = s.timing_budget.as_ref()?;
+    let mut rows = Vec::new();
+    for point in &t.points {
+        let alpha = if point.headline {
+            format!("{} (headline)", point.alpha)
+        } else {
+            point.alpha.to_string()
+        };
+        for c in &point.contrasts {
+            rows.push(vec![
+                alpha.clone(),
+                num(point.b_duty_cycle, 3),
+                c.name.clone(),
+                point.n_a_fail.to_string(),
+                format!("{}:{}", c.b_wins, c.other_wins),
+                num(c.diff, 3),
+                interval(c.ci, 3),
+                p(c.p),
+                format!("{} ({})", p(c.p_adjusted), c.adjustment),
+                match (c.won, c.confirmatory) {
+                    (true, true) => "won".into(),
+                    (true, false) => "won (exploratory)".into(),
+                    (false, _) => "not won".into(),
+                },
+                contrast_budget_label(&c.budget),
+            ]);
+        }
+    }
+    let reference = match &t.always_strong {
+        Some(a) => format!(
+            " Always-strong, the ceiling: RTR {} at duty cycle {}.",
+            num(a.rtr, 3),
+            num(a.duty_cycle, 3)
+        ),
+        None => String::new(),
+    };
+    Some(Table {
+        name: "timing-budget".into(),
+        caption: format!(
+            "Timing against budget: at each α, B against C and D, and the placebo against both, \
+             each control matched to that α's B; ρ_B is B's strong duty cycle there. wins = cells \
+             of the A-failing pool where the first arm succeeded and the other failed, and the \
+             reverse; RTR diff = the timing advantage with its paired bootstrap 95% CI. {}.{reference} {}",
+            t.family, t.takeaway
+        ),
+        columns: ["α", "ρ_B", "contrast", "A-failing", "wins", "RTR diff", "95% CI", "p", "adjusted p", "won", "budget"]
+            .iter()
+            .map(|c| c.to_string())
+            .collect(),
+        rows,
+    })
 }
 
 /// Writes every table as `NAME.csv`, `NAME.md` and `NAME.tex` into `dir`.

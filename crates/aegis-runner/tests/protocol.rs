@@ -1012,13 +1012,25 @@ fn the_probe_build_reports_its_test_auroc_and_the_tables_have_the_documented_col
             "{col} missing from {header}"
         );
     }
-    // 20 cells × 9 arms + 20 α-sweep B rows.
-    assert_eq!(cells.lines().count() - 1, 20 * 9 + 20);
+    // 20 cells × 9 arms + 20 α-sweep rows of each of B, C, D and the placebo
+    // (the controls matched to that α's B), each carrying its α.
+    assert_eq!(cells.lines().count() - 1, 20 * 9 + 20 * 4);
+    let arm_col = header.split(',').position(|c| c == "arm").unwrap();
+    let alpha_col = header.split(',').position(|c| c == "alpha").unwrap();
+    for arm in ["B", "C", "D", "placebo"] {
+        let swept = cells
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').collect::<Vec<_>>())
+            .filter(|r| r[arm_col] == arm && !r[alpha_col].is_empty())
+            .count();
+        assert_eq!(swept, 20, "{arm}");
+    }
     // The parquet twin holds the same rows.
     let bytes = bytes::Bytes::from(std::fs::read(f.full.join("main/cells.parquet")).unwrap());
     use parquet::file::reader::{FileReader, SerializedFileReader};
     let reader = SerializedFileReader::new(bytes).unwrap();
-    assert_eq!(reader.metadata().file_metadata().num_rows(), 200);
+    assert_eq!(reader.metadata().file_metadata().num_rows(), 260);
 }
 
 /// The placebo: every cell reads another cell of its task (the donors are

@@ -33,8 +33,10 @@ mod primary;
 mod robustness;
 mod secondary;
 mod strata;
+mod timing;
 
 pub use primary::mcnemar_power;
+pub use timing::timing_budget;
 
 /// Settings of the analysis; the defaults are the pre-registered values.
 ///

@@ -43,6 +43,7 @@ mod kill;
 mod robustness;
 mod run;
 mod settings;
+mod timing;
 mod trajectory_strip;
 
 pub use alpha_sweep::SweepPoint;
@@ -61,10 +62,11 @@ pub use run::{
     ConsistencyCheck, Deviation, DeviationSource, Inputs, Plan, PlanStatus, PolicyRecord, Setup,
 };
 pub use settings::{Costs, Settings};
+pub use timing::{TimingBudget, TimingContrast, TimingPoint, TimingReference};
 pub use trajectory_strip::{StripEpisode, TrajectoryStrip};
 
 /// The version of the `summary.json` shape these types describe; bumped on any breaking change.
-pub const SCHEMA_VERSION: u32 = 4;
+pub const SCHEMA_VERSION: u32 = 5;
 
 /// A closed interval `[lo, hi]` (a 95% confidence or percentile interval unless stated otherwise).
 pub type Bounds = [f64; 2];
@@ -73,7 +75,7 @@ pub type Bounds = [f64; 2];
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Summary {
-    /// Version of this shape (`SCHEMA_VERSION`, now 4: version 3 had no K0 (the placebo's fairness of the controls); version 2 tested B>A by the sign test on A's failing pool and had `net_benefit` where 3 has `paper_sign_test`; version 1 had no `setup`); a reader refuses any other.
+    /// Version of this shape (`SCHEMA_VERSION`, now 5: version 4 had no `timing_budget`; version 3 had no K0 (the placebo's fairness of the controls); version 2 tested B>A by the sign test on A's failing pool and had `net_benefit` where 3 has `paper_sign_test`; version 1 had no `setup`); a reader refuses any other.
     pub schema_version: u32,
     /// B's recovery and duty cycle at each calibration level α, ascending in α; null when the cell table has no rows at another α.
     pub alpha_sweep: Option<Vec<SweepPoint>>,
@@ -122,6 +124,8 @@ pub struct Summary {
     pub setup: Option<Setup>,
     /// The primary contrasts within each difficulty stratum, keyed by stratum (`easy`, `medium`, `hard`; always all three).
     pub strata: BTreeMap<String, StratumSummary>,
+    /// Timing against budget: B's contrasts with its matched controls and the placebo's at every α where the controls ran; null when they ran at the headline α alone.
+    pub timing_budget: Option<TimingBudget>,
     /// Episodes with per-step traces for the report's trajectory strip; null when no traces table was given.
     pub trajectory_strip: Option<TrajectoryStrip>,
     /// Warnings about the input in words (missing arms, no A-failing cells, …).
@@ -138,6 +142,8 @@ pub struct RunParts {
     pub k1: KillCriterion,
     /// The α sweep ([`crate::sweep::alpha_sweep`]); `None` without rows at another α.
     pub alpha_sweep: Option<Vec<SweepPoint>>,
+    /// Timing against budget ([`crate::analysis::timing_budget`]); `None` without controls at another α.
+    pub timing_budget: Option<TimingBudget>,
     /// The trajectory strip ([`crate::traces::strip`]); `None` without a traces table.
     pub trajectory_strip: Option<TrajectoryStrip>,
     /// The pre-registration plan that was checked.
@@ -188,6 +194,7 @@ impl Summary {
             settings: cells.settings,
             setup: run.setup,
             strata: cells.strata,
+            timing_budget: run.timing_budget,
             trajectory_strip: run.trajectory_strip,
             warnings: cells.warnings,
         }

@@ -262,6 +262,10 @@ pub struct ArmSettings {
     pub r_max: usize,
     /// Extra B runs at these α for the overhead/recovery sweep (empty: none).
     pub alpha_sweep: Vec<f64>,
+    /// Whether C, D and the placebo (those of `run`) also run at every α of
+    /// `alpha_sweep`, each matched to that α's B, for the timing-against-budget
+    /// curve (design §3.2). Off, the sweep runs B alone.
+    pub sweep_controls: bool,
 }
 
 impl Default for ArmSettings {
@@ -271,6 +275,7 @@ impl Default for ArmSettings {
             length_buckets: None,
             r_max: 3,
             alpha_sweep: vec![0.01, 0.05, 0.15, 0.20],
+            sweep_controls: true,
         }
     }
 }

@@ -38,12 +38,12 @@ fn the_default_configuration_hash_is_pinned() {
     let c = RunConfig::default();
     assert_eq!(
         c.hash(),
-        "3e5d4a9f7187975513007359e151e2fc549cf2fc7491458ca88750513f27ce09"
+        "a37686e833609dd713db020dd1523b405d10d96e52c43c42e698b94503600e99"
     );
     let t = c.to_toml();
     assert_eq!(
         sha256(t.as_bytes()),
-        "1b553db1bc37c82e67dd1b67a178b63a67f1b21b64c3169a5a171dce5fd2f581",
+        "8940457fb7fe16b9c198ba9dbd896d18fb38c17c9ed175fab042befe95a0cdea",
         "{t}"
     );
 }

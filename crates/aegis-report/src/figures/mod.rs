@@ -34,6 +34,7 @@ mod roc;
 mod rtr_bars;
 mod strata;
 mod strip;
+mod timing_budget;
 
 use layout::*;
 // The palette shadows plotters' colours of the same names, here and in every figure.
@@ -49,6 +50,7 @@ use roc::*;
 use rtr_bars::*;
 use strata::*;
 use strip::*;
+use timing_budget::*;
 
 /// One rendered figure.
 #[derive(Clone, Debug)]
@@ -213,6 +215,17 @@ pub fn write_figures(s: &Summary, dir: &Path) -> Result<(Vec<Figure>, Vec<Skippe
         skipped.push(Skipped::new(
             "alpha-sweep",
             "needs B runs at several α (an `alpha` column in the cell table)",
+        ));
+    }
+    if s.timing_budget
+        .as_ref()
+        .is_some_and(|t| t.points.len() >= 2)
+    {
+        jobs.push(Box::new(|rgb| render(&TimingAgainstBudget(s), dir, rgb)));
+    } else {
+        skipped.push(Skipped::new(
+            "timing-budget",
+            "needs C, D or the placebo run at several α (arms.sweep_controls with an α sweep)",
         ));
     }
     // Figures are independent: draw them on every core, keeping their order.

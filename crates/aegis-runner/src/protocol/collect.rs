@@ -18,7 +18,7 @@ pub fn collect(run: &RunDir, opts: &RunOptions, progress: &dyn Progress) -> Resu
         probe: None,
         calibrations: BTreeMap::new(),
         strata: &strata,
-        reduction: None,
+        reductions: BTreeMap::new(),
         placebo: None,
         record_features: true,
         pooling: PoolingMode::default(),

@@ -106,7 +106,7 @@ impl<'a> crate::driver::Host<'a> for PhaseHost<'_, 'a> {
             o.seed,
             s.draw,
             &line,
-            plan.reduction,
+            plan.reductions.get(&o.alpha.to_bits()).copied(),
             plan.placebo,
             run.config.arms.r_max,
         )
@@ -141,7 +141,7 @@ impl<'a> crate::driver::Host<'a> for PhaseHost<'_, 'a> {
         let o = s.todo[index];
         log.write(&owed_path(s.dir, &s.run.catalog, o, s.draw))?;
         let arm_key = if o.sweep {
-            "B (alpha sweep)".to_string()
+            format!("{} (alpha sweep)", o.arm.as_str())
         } else {
             o.arm.as_str().to_string()
         };

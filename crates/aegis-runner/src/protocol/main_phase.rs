@@ -30,12 +30,12 @@ pub(super) fn main_owed(run: &RunDir, stage: u8) -> Vec<Owed> {
                 });
             }
         }
-        if stage == 1 {
-            for &alpha in &c.arms.alpha_sweep {
+        for &alpha in &c.arms.alpha_sweep {
+            for arm in sweep_arms(c, stage) {
                 owed.push(Owed {
                     task,
                     seed,
-                    arm: ArmKind::B,
+                    arm,
                     alpha,
                     sweep: true,
                 });
@@ -43,6 +43,20 @@ pub(super) fn main_owed(run: &RunDir, stage: u8) -> Vec<Owed> {
         }
     }
     owed
+}
+
+/// The arms run at each α of the sweep in `stage`: B in stage 1; in stage 2,
+/// with `arms.sweep_controls`, those of C, D and the placebo the run has, each
+/// matched to that α's B.
+fn sweep_arms(c: &RunConfig, stage: u8) -> Vec<ArmKind> {
+    match stage {
+        1 => vec![ArmKind::B],
+        _ if c.arms.sweep_controls => [ArmKind::C, ArmKind::D, ArmKind::Placebo]
+            .into_iter()
+            .filter(|a| c.arms.run.contains(a))
+            .collect(),
+        _ => Vec::new(),
+    }
 }
 
 pub(super) fn per_cell(owed: &[Owed]) -> usize {
@@ -91,7 +105,7 @@ pub fn main_phase(
             probe: Some(&probe),
             calibrations: calibrations.clone(),
             strata: &strata,
-            reduction: None,
+            reductions: BTreeMap::new(),
             placebo: None,
             record_features: false,
             pooling: probe.meta().pooling,
@@ -114,9 +128,11 @@ pub fn main_phase(
     }
     let owed2 = main_owed(run, 2);
     if !owed2.is_empty() {
+        // Every B the controls are matched to: the headline α's, and each
+        // swept α's when the controls run there too.
         let b_owed: Vec<Owed> = owed1
             .iter()
-            .filter(|o| o.arm == ArmKind::B && !o.sweep)
+            .filter(|o| o.arm == ArmKind::B && (!o.sweep || c.arms.sweep_controls))
             .cloned()
             .collect();
         if missing_owed(run, "main", &b_owed, opts.draw) > 0 {
@@ -127,23 +143,7 @@ pub fn main_phase(
                 rows: Vec::new(),
             });
         }
-        // One B log in memory at a time.
-        let suite = &run.catalog;
-        let dir = run.episodes_dir("main");
-        let mut reduction = BReduction::default();
-        let strong_units = run.costs()?.units.strong;
-        for o in &b_owed {
-            let path = owed_path(&dir, suite, o, opts.draw);
-            reduction
-                .add(&EpisodeLog::read(&path)?, strong_units)
-                .map_err(|e| RunnerError::corrupt(&path, e))?;
-        }
-        reduction.finish();
-        write_json(
-            &run.phase_dir("main")
-                .join(format!("b_reduction_d{}.json", opts.draw)),
-            &serde_json::to_value(&reduction).expect("serialises"),
-        )?;
+        let reductions = b_reductions(run, &b_owed, opts.draw)?;
         let placebo = if c.arms.run.contains(&ArmKind::Placebo) {
             Some(placebo_traces(run, &owed1, opts.draw, progress)?)
         } else {
@@ -155,7 +155,7 @@ pub fn main_phase(
             probe: Some(&probe),
             calibrations,
             strata: &strata,
-            reduction: Some(&reduction),
+            reductions: reductions.iter().map(|(a, r)| (*a, r)).collect(),
             placebo: placebo.as_ref(),
             record_features: false,
             pooling: probe.meta().pooling,
@@ -172,6 +172,40 @@ pub fn main_phase(
         complete: rows.is_some(),
         rows: rows.unwrap_or_default(),
     })
+}
+
+/// The reduction over B at each α its controls run at (by α's bit pattern),
+/// one B log in memory at a time; each is written beside the logs as
+/// `b_reduction_d<draw>.json` (the headline α) or
+/// `b_reduction_d<draw>@<α>.json` (a swept α).
+fn b_reductions(run: &RunDir, b_owed: &[Owed], draw: u64) -> Result<BTreeMap<u64, BReduction>> {
+    let dir = run.episodes_dir("main");
+    let strong_units = run.costs()?.units.strong;
+    let mut reductions: BTreeMap<u64, (bool, BReduction)> = BTreeMap::new();
+    for o in b_owed {
+        let path = owed_path(&dir, &run.catalog, o, draw);
+        reductions
+            .entry(o.alpha.to_bits())
+            .or_insert_with(|| (o.sweep, BReduction::default()))
+            .1
+            .add(&EpisodeLog::read(&path)?, strong_units)
+            .map_err(|e| RunnerError::corrupt(&path, e))?;
+    }
+    let mut out = BTreeMap::new();
+    for (bits, (sweep, mut reduction)) in reductions {
+        reduction.finish();
+        let name = if sweep {
+            format!("b_reduction_d{draw}@{}.json", f64::from_bits(bits))
+        } else {
+            format!("b_reduction_d{draw}.json")
+        };
+        write_json(
+            &run.phase_dir("main").join(name),
+            &serde_json::to_value(&reduction).expect("serialises"),
+        )?;
+        out.insert(bits, reduction);
+    }
+    Ok(out)
 }
 
 /// The episode logs in `dir` (not temporaries), sorted by name; none if it does not exist.

@@ -15,7 +15,7 @@ pub fn pilot(run: &RunDir, opts: &RunOptions, progress: &dyn Progress) -> Result
         probe: None,
         calibrations: BTreeMap::new(),
         strata: &empty,
-        reduction: None,
+        reductions: BTreeMap::new(),
         placebo: None,
         record_features: false,
         pooling: PoolingMode::default(),

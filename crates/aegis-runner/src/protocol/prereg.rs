@@ -23,6 +23,9 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
     s.push_str("beside = \"the paper's B>A, the exact sign test on the A-failing pool, which cannot fail there: reported, in no family\"\n");
     s.push_str("won = \"the adjusted p below its level (Holm at fwer, BH at fdr), the exact test alone; the paired-bootstrap 95% CI is reported beside it\"\n");
     s.push_str("kill = [\"K0: the controls are unfair when placebo>C or placebo>D is won under BH\", \"K1: the early-window AUROC's task-cluster bootstrap CI does not lie wholly above 0.5\", \"K2: the gain survives neither stratification (B>C and B>D won by their exact tests, under Holm, in every stratum meeting the floor) nor C nor D\", \"K3: B's duty cycle > 50%\"]\n");
+    if c.arms.sweep_controls && !c.arms.alpha_sweep.is_empty() {
+        s.push_str("timing = \"timing against budget: B>C, B>D, placebo>C and placebo>D (exact one-sided McNemar on the A-failing pool) at every alpha of alpha_sweep, each control matched to that alpha's B; at the headline alpha they are the primary and secondary families above (confirmatory); the other levels are exploratory, one Benjamini-Hochberg family at fdr over all their contrasts\"\n");
+    }
     s.push_str("budget = \"an arm's strong steps over B's, on the A-failing pool or over all cells, outside parity_tolerance labels its contrast not budget-matched\"\n");
     s.push_str("strata = \"terciles of weak-only pilot success per task (pilot/strata.json)\"\n\n");
     s.push_str("[analysis]\n");
@@ -66,7 +69,7 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
         }
     }
     s.push_str(&format!(
-        "tasks = {:?}\nmain_seeds = [{}, {}]\narms = [{}]\nalpha_sweep = {:?}\n",
+        "tasks = {:?}\nmain_seeds = [{}, {}]\narms = [{}]\nalpha_sweep = {:?}\nsweep_controls = {}\n",
         c.tasks(&crate::config::limits(c)),
         c.grid.main_seed_start,
         c.grid.main_seed_start + c.grid.seeds,
@@ -76,7 +79,8 @@ pub(super) fn prereg_text(run: &RunDir) -> Result<String> {
             .map(|a| format!("{:?}", a.as_str()))
             .collect::<Vec<_>>()
             .join(", "),
-        c.arms.alpha_sweep
+        c.arms.alpha_sweep,
+        c.arms.sweep_controls
     ));
     let policies = run.policy_hashes()?;
     for (role, p) in policies.as_object().into_iter().flatten() {

@@ -87,7 +87,8 @@ pub(super) struct PhasePlan<'a> {
     /// Per α (bit pattern): the calibration.
     pub(super) calibrations: BTreeMap<u64, &'a Calibration>,
     pub(super) strata: &'a BTreeMap<String, String>,
-    pub(super) reduction: Option<&'a BReduction>,
+    /// Stage 2: per α (bit pattern), the reduction over that α's B.
+    pub(super) reductions: BTreeMap<u64, &'a BReduction>,
     /// Stage 2: per cell (`cell_key`), the placebo's donor's A score trace.
     pub(super) placebo: Option<&'a BTreeMap<String, Vec<f32>>>,
     pub(super) record_features: bool,
