@@ -404,3 +404,117 @@ fn a_worker_killed_mid_episode_is_restarted_and_the_episode_rerun_gives_the_same
         "the re-run episode's log differs from the uninterrupted one's"
     );
 }
+
+/// Kills the process of `worker 0.1` (the thread's second world) once `after`
+/// episodes are done, and keeps every note.
+struct KillSecondWorld {
+    dir: PathBuf,
+    after: usize,
+    done: std::sync::atomic::AtomicUsize,
+    notes: std::sync::Mutex<Vec<String>>,
+}
+
+impl aegis_runner::Progress for KillSecondWorld {
+    fn start(&self, _: &str, _: usize, _: usize, _: usize) {}
+    fn episode(&self) {
+        let n = self.done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+        if n != self.after {
+            return;
+        }
+        // The lane worker's log names its process: "aegis worker <pid> started".
+        let log = std::fs::read_to_string(self.dir.join("workers/worker-0-1.log")).unwrap();
+        let pid: i32 = log
+            .split("aegis worker ")
+            .nth(1)
+            .and_then(|rest| rest.split_whitespace().next())
+            .and_then(|p| p.parse().ok())
+            .expect("the second world's worker logged its pid");
+        unsafe {
+            libc::kill(pid, libc::SIGKILL);
+        }
+    }
+    fn note(&self, message: &str) {
+        self.notes.lock().unwrap().push(message.to_string());
+    }
+    fn finish(&self, _: &str) {}
+}
+
+/// Every pilot log of `dir`, by file name.
+fn pilot_logs(dir: &Path) -> std::collections::BTreeMap<String, aegis_runner::EpisodeLog> {
+    std::fs::read_dir(dir.join("pilot/episodes"))
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".npz"))
+        .map(|e| {
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                aegis_runner::EpisodeLog::read(&e.path()).unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+#[ignore = "needs LIBERO and LeRobot in the Python environment; scripts/test.sh runs it"]
+fn two_worlds_step_in_parallel_and_a_dead_world_reruns_only_its_own_episode() {
+    let (one, two) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let edit = |worlds: usize| {
+        move |c: &mut RunConfig| {
+            c.grid.n_pilot = 2;
+            c.workers.worlds = worlds;
+        }
+    };
+    let opts = aegis_runner::RunOptions {
+        threads: 1,
+        ..aegis_runner::RunOptions::default()
+    };
+    let mut c = config();
+    edit(1)(&mut c);
+    let run = RunDir::open(one.path(), Some(c)).unwrap();
+    aegis_runner::protocol::pilot(&run, &opts, &aegis_runner::Silent).unwrap();
+    let mut c = config();
+    edit(2)(&mut c);
+    let run = RunDir::open(two.path(), Some(c)).unwrap();
+    let progress = KillSecondWorld {
+        dir: two.path().to_path_buf(),
+        after: 1,
+        done: Default::default(),
+        notes: Default::default(),
+    };
+    aegis_runner::protocol::pilot(&run, &opts, &progress).unwrap();
+    // The second world ran in a worker of its own, which was killed once and
+    // restarted alone: one note, naming it and only it.
+    let notes = progress.notes.lock().unwrap().clone();
+    let restarts: Vec<&String> = notes.iter().filter(|n| n.contains("restarting")).collect();
+    assert_eq!(restarts.len(), 1, "{notes:#?}");
+    assert!(
+        restarts[0].contains("restarting worker 0.1 and re-running"),
+        "{}",
+        restarts[0]
+    );
+    assert_eq!(
+        progress.done.load(std::sync::atomic::Ordering::SeqCst),
+        4,
+        "each of the 2 tasks × 2 pilot episodes is logged once"
+    );
+    // The same episodes as with one world, up to the rounding of batched
+    // policy calls (measured below and printed; docs/libero.md records it).
+    let (a, b) = (pilot_logs(one.path()), pilot_logs(two.path()));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    let mut worst = 0.0f32;
+    for (name, x) in &a {
+        let y = &b[name];
+        assert_eq!((x.success, x.steps), (y.success, y.steps), "{name}");
+        // chunk_delta: how far each predicted chunk moved from the last, a
+        // function of the actions the policy chose.
+        assert_eq!(x.chunk_delta.len(), y.chunk_delta.len(), "{name}");
+        assert!(!x.chunk_delta.is_empty(), "{name}");
+        for (p, q) in x.chunk_delta.iter().zip(&y.chunk_delta) {
+            if p.is_finite() || q.is_finite() {
+                worst = worst.max((p - q).abs());
+            }
+        }
+    }
+    println!("two worlds against one: largest chunk_delta difference {worst:e}");
+    assert!(worst < 1e-3, "chunk_delta differs by {worst}");
+}

@@ -72,6 +72,11 @@ pub struct WorkerSettings {
     pub startup_timeout_s: f64,
     /// Restarts of a failed worker per episode before the run stops.
     pub restarts: usize,
+    /// LIBERO worlds per runner thread, each in a worker process of its own
+    /// beyond the first: their episodes run together, their policy passes go
+    /// to the policy worker as one batched call, and their steps run in
+    /// parallel. 1: one world per thread.
+    pub worlds: usize,
 }
 
 impl Default for WorkerSettings {
@@ -81,6 +86,7 @@ impl Default for WorkerSettings {
             timeout_s: 300.0,
             startup_timeout_s: 900.0,
             restarts: 2,
+            worlds: 1,
         }
     }
 }

@@ -329,3 +329,29 @@ fn a_three_share_probe_split_is_refused_with_the_four_it_needs() {
     .unwrap();
     assert_eq!(c.probe.split, [0.6, 0.2, 0.1, 0.1]);
 }
+
+#[test]
+fn workers_worlds_lies_in_its_range_and_needs_a_world_in_workers() {
+    let parse = |text: &str| RunConfig::parse(text, "w.toml", &BACKEND);
+    let c = parse(&format!("{LIBERO}[workers]\nworlds = 4\n")).unwrap();
+    assert_eq!(c.workers.worlds, 4);
+    assert_eq!(
+        RunConfig::parse(&c.to_toml(), "w2.toml", &BACKEND).unwrap(),
+        c
+    );
+    for bad in [0, 65] {
+        let e = parse(&format!("{LIBERO}[workers]\nworlds = {bad}\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("w.toml") && e.contains("workers.worlds") && e.contains("1..=64"),
+            "{e}"
+        );
+    }
+    let e = parse("[workers]\nworlds = 2\n").unwrap_err().to_string();
+    assert!(
+        e.contains("workers.worlds") && e.contains("embedded") && e.contains("--batch"),
+        "{e}"
+    );
+    assert_eq!(RunConfig::default().workers.worlds, 1);
+}

@@ -5,6 +5,9 @@ use std::path::Path;
 
 use super::*;
 
+/// `workers.worlds` at most: each is a Python process with a simulator.
+const MAX_WORLDS: usize = 64;
+
 impl RunConfig {
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self, file: &str, backend: &Backend) -> Result<()> {
@@ -316,6 +319,22 @@ impl RunConfig {
             }
         }
         let k = &self.workers;
+        if !(1..=MAX_WORLDS).contains(&k.worlds) {
+            return Err(bad(
+                "workers.worlds",
+                format!("is {}; it must lie in 1..={MAX_WORLDS}", k.worlds),
+            ));
+        }
+        if k.worlds > 1 && w.backend == WorldBackend::Embedded {
+            return Err(bad(
+                "workers.worlds",
+                format!(
+                    "is {}, but world.backend is \"embedded\", which runs in the runner itself: \
+                     its episodes are batched with `--batch N`, not with worker worlds",
+                    k.worlds
+                ),
+            ));
+        }
         for (field, v) in [
             ("workers.timeout_s", k.timeout_s),
             ("workers.startup_timeout_s", k.startup_timeout_s),

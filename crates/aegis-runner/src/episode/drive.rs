@@ -18,7 +18,7 @@ use crate::log::EpisodeLog;
 /// Runs one episode and returns its log.
 pub fn run<E: Environment>(env: &mut E, actors: &mut Actors, job: &Job<'_>) -> Result<EpisodeLog>
 where
-    E::Snapshot: 'static,
+    E::Snapshot: Send + 'static,
 {
     drive(env, actors, job.clone(), &mut PassMemo::unshared())
 }
@@ -33,7 +33,7 @@ pub fn run_shared<E: Environment>(
     memo: Option<&mut PassMemo>,
 ) -> Result<EpisodeLog>
 where
-    E::Snapshot: 'static,
+    E::Snapshot: Send + 'static,
 {
     match memo {
         Some(m) => drive(env, actors, job.clone(), m),
@@ -50,7 +50,7 @@ pub fn drive<E: Environment>(
     memo: &mut PassMemo,
 ) -> Result<EpisodeLog>
 where
-    E::Snapshot: 'static,
+    E::Snapshot: Send + 'static,
 {
     let (mut machine, mut fork) = start(env, PolicyFacts::of(actors), job, memo)?;
     actors.weak.reset();
@@ -99,7 +99,7 @@ pub(crate) fn start<'a, E: Environment>(
     memo: &mut PassMemo,
 ) -> Result<(Machine<'a>, Forking)>
 where
-    E::Snapshot: 'static,
+    E::Snapshot: Send + 'static,
 {
     let task_name = env.task_name(job.task)?;
     let horizon = env.horizon(job.task)?;

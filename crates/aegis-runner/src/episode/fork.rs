@@ -45,7 +45,7 @@ impl Forking {
         rewinds: bool,
     ) -> Result<(Forking, Observation)>
     where
-        E::Snapshot: 'static,
+        E::Snapshot: Send + 'static,
     {
         memo.enter(cell);
         let obs = env.reset(cell.0, cell.1)?;
@@ -83,7 +83,7 @@ impl Forking {
         actions: &[Vec<f32>],
     ) -> Result<Stepped>
     where
-        E::Snapshot: 'static,
+        E::Snapshot: Send + 'static,
     {
         if !self.tree {
             return step_chunk(env, actions);

@@ -69,7 +69,7 @@ pub(crate) enum PassKey {
 /// A scene on one of the cell's executed paths.
 pub(crate) struct Node {
     /// The environment's snapshot (its `Environment::Snapshot`).
-    pub(crate) snapshot: Box<dyn std::any::Any>,
+    pub(crate) snapshot: Box<dyn std::any::Any + Send>,
     pub(crate) observation: Observation,
     /// Control steps the chunk into this node took.
     pub(crate) steps: usize,

@@ -3,7 +3,7 @@
 
 use super::schedule::{never_fire, owed_path, Owed, PhasePlan};
 use super::*;
-use crate::backend::{Backends, World};
+use crate::backend::Backends;
 
 /// What every runner thread of a phase reads.
 pub(super) struct PhaseShared<'a> {
@@ -52,7 +52,9 @@ pub(super) fn drive_thread(
         ..
     } = backends;
     let mut worlds = vec![world];
-    worlds.extend((1..slots).map(|_| World::lane()));
+    for lane in 1..slots {
+        worlds.push(shared.run.world_lane(thread, lane)?);
+    }
     let restarts = shared.run.config.workers.restarts;
     let share = shared.share;
     let mut driver = crate::driver::Driver::new(worlds, &mut actors, worker, restarts, share);

@@ -143,7 +143,8 @@ pub(super) fn run_owed(
     for note in &first.notes {
         progress.note(note);
     }
-    let slots = slots_per_thread(&first, opts, progress).clamp(1, (groups.len() / threads).max(1));
+    let slots =
+        slots_per_thread(run, &first, opts, progress).clamp(1, (groups.len() / threads).max(1));
     // Every gate the owed episodes need, built once: the machines borrow them.
     let gates = build_gates(run, plan, &todo, &first.costs)?;
     let costs = first.costs.clone();
@@ -227,11 +228,27 @@ fn cell_groups(todo: &[&Owed], share: bool) -> Vec<Vec<usize>> {
     groups
 }
 
-/// Episodes in flight per runner thread: `--batch`, or by default the weak
-/// policy's preferred batch; one where the world or a policy lives in a
-/// Python worker (a slot needs a world of its own and in-process policies).
-fn slots_per_thread(first: &Backends, opts: &RunOptions, progress: &dyn Progress) -> usize {
-    let able = first.worker.is_none() && first.world.has_lanes();
+/// Episodes in flight per runner thread: for a world in workers (LIBERO),
+/// `[workers] worlds`, one world each; for the embedded world `--batch`, or by
+/// default the weak policy's preferred batch, when the policies run in
+/// process; one otherwise.
+fn slots_per_thread(
+    run: &RunDir,
+    first: &Backends,
+    opts: &RunOptions,
+    progress: &dyn Progress,
+) -> usize {
+    if !first.world.has_lanes() {
+        if opts.batch.is_some_and(|n| n > 1) {
+            progress.note(&format!(
+                "--batch {}: a world in workers runs `[workers] worlds` ({}) episodes at a time per thread, one per world",
+                opts.batch.unwrap_or(1),
+                run.worker_worlds()
+            ));
+        }
+        return run.worker_worlds();
+    }
+    let able = first.worker.is_none();
     match (opts.batch, able) {
         (Some(n), false) if n > 1 => {
             progress.note(&format!(

@@ -10,7 +10,7 @@ use aegis_bridge::wire::map;
 use aegis_bridge::{SharedWorker, Worker, WorkerEnv, WorkerPolicy, WorkerSpec};
 use aegis_policy::recipes::Recipe;
 use aegis_policy::Policy;
-use aegis_world::{Environment, Observation, Step, Tabletop, WorldError};
+use aegis_world::Tabletop;
 use rmpv::Value;
 
 use crate::config::{CostSettings, PolicyBackend, PolicySpec, PolicyTable, WorldBackend};
@@ -18,97 +18,11 @@ use crate::episode::Actors;
 use crate::error::{Result, RunnerError};
 use crate::protocol::{sha256_file, RunDir};
 
+mod world;
+pub use world::{World, WorldSnapshot};
+
 /// LIBERO's action length (OSC_POSE deltas and the gripper).
 const LIBERO_ACTION_DIM: usize = 7;
-
-/// The environment of one runner thread.
-pub enum World {
-    /// The embedded tabletop.
-    Embedded(Box<Tabletop>),
-    /// An environment in a Python worker (LIBERO).
-    Worker(Box<WorkerEnv>),
-}
-
-impl World {
-    /// Whether lockstep lanes can run this world: each lane needs a world of
-    /// its own, which only the embedded tabletop makes for free.
-    pub fn has_lanes(&self) -> bool {
-        matches!(self, World::Embedded(_))
-    }
-
-    /// A fresh embedded world for a lockstep lane.
-    pub fn lane() -> World {
-        World::Embedded(Box::new(Tabletop::new()))
-    }
-}
-
-/// A snapshot of a [`World`].
-#[derive(Clone)]
-pub enum WorldSnapshot {
-    /// The embedded tabletop's.
-    Embedded(Box<aegis_world::tabletop::Snapshot>),
-    /// A worker environment's.
-    Worker(aegis_bridge::WorkerSnapshot),
-}
-
-/// Calls `$call` on whichever environment the world holds.
-macro_rules! each {
-    ($world:expr, $env:ident => $call:expr) => {
-        match $world {
-            World::Embedded($env) => $call,
-            World::Worker($env) => $call,
-        }
-    };
-}
-
-impl Environment for World {
-    type Snapshot = WorldSnapshot;
-
-    fn task_count(&self) -> usize {
-        each!(self, e => e.task_count())
-    }
-
-    fn task_name(&self, task: usize) -> std::result::Result<String, WorldError> {
-        each!(self, e => e.task_name(task))
-    }
-
-    fn instruction(&self, task: usize) -> std::result::Result<String, WorldError> {
-        each!(self, e => e.instruction(task))
-    }
-
-    fn horizon(&self, task: usize) -> std::result::Result<usize, WorldError> {
-        each!(self, e => e.horizon(task))
-    }
-
-    fn action_dim(&self) -> usize {
-        each!(self, e => e.action_dim())
-    }
-
-    fn reset(&mut self, task: usize, seed: u64) -> std::result::Result<Observation, WorldError> {
-        each!(self, e => e.reset(task, seed))
-    }
-
-    fn step(&mut self, action: &[f32]) -> std::result::Result<Step, WorldError> {
-        each!(self, e => e.step(action))
-    }
-
-    fn snapshot(&self) -> std::result::Result<WorldSnapshot, WorldError> {
-        match self {
-            World::Embedded(t) => Ok(WorldSnapshot::Embedded(Box::new(t.snapshot()?))),
-            World::Worker(w) => Ok(WorldSnapshot::Worker(w.snapshot()?)),
-        }
-    }
-
-    fn restore(&mut self, snapshot: &WorldSnapshot) -> std::result::Result<(), WorldError> {
-        match (self, snapshot) {
-            (World::Embedded(t), WorldSnapshot::Embedded(s)) => t.restore(s),
-            (World::Worker(w), WorldSnapshot::Worker(s)) => w.restore(s),
-            _ => Err(WorldError::State(
-                "a snapshot of another world backend".into(),
-            )),
-        }
-    }
-}
 
 /// The file under `RUN/workers/` recording each loaded model's parameter count.
 pub const PARAMETERS_FILE: &str = "parameters.json";
@@ -200,29 +114,78 @@ impl RunDir {
                 .any(|(_, p)| p.backend() == PolicyBackend::Lerobot)
     }
 
+    /// A Python worker named `name`, logging to `RUN/workers/<log>.log`.
+    fn start_worker(&self, name: String, log: String) -> Result<SharedWorker> {
+        let w = &self.config.workers;
+        let spec = WorkerSpec {
+            name,
+            python: worker_python(&w.python),
+            args: vec!["-m".into(), "aegis_reflex.worker".into()],
+            env: vec![
+                ("PYTHONUNBUFFERED".into(), "1".into()),
+                (
+                    "AEGIS_TORCH_THREADS".into(),
+                    std::env::var("AEGIS_TORCH_THREADS").unwrap_or_else(|_| "1".into()),
+                ),
+            ],
+            log: self.root.join("workers").join(format!("{log}.log")),
+            timeout: Duration::from_secs_f64(w.timeout_s),
+            startup_timeout: Duration::from_secs_f64(w.startup_timeout_s),
+        };
+        Ok(Arc::new(Mutex::new(Worker::start(spec)?)))
+    }
+
+    /// The LIBERO world in `worker`, its task list checked against the catalogue.
+    fn libero_world(&self, worker: SharedWorker) -> Result<WorkerEnv> {
+        let w = &self.config.world;
+        let settings = map(vec![
+            ("backend", Value::from("libero")),
+            ("suite", Value::from(w.suite.as_str())),
+            ("resolution", Value::from(w.resolution as u64)),
+            // Policies read images only at chunk boundaries.
+            ("render_every", Value::from(self.config.gate.chunk as u64)),
+        ]);
+        let env = WorkerEnv::open(worker, settings, w.max_steps)?;
+        let live: Vec<(String, String)> = env
+            .info()
+            .tasks
+            .iter()
+            .map(|t| (t.0.clone(), t.1.clone()))
+            .collect();
+        self.catalog.check(&live)?;
+        Ok(env)
+    }
+
+    /// How many worlds one runner thread drives: `[workers] worlds` for a
+    /// world in workers, one otherwise (the embedded world batches with `--batch`).
+    pub fn worker_worlds(&self) -> usize {
+        match self.config.world.backend {
+            WorldBackend::Embedded => 1,
+            WorldBackend::Libero => self.config.workers.worlds.max(1),
+        }
+    }
+
+    /// World `lane` (1, 2, …) of runner thread `index` beside its first: a
+    /// LIBERO world in a world-only worker of its own (`worker <index>.<lane>`,
+    /// logging to `RUN/workers/worker-<index>-<lane>.log`), or a fresh
+    /// embedded tabletop.
+    pub fn world_lane(&self, index: usize, lane: usize) -> Result<World> {
+        match self.config.world.backend {
+            WorldBackend::Embedded => Ok(World::lane()),
+            WorldBackend::Libero => {
+                let worker = self.start_worker(
+                    format!("worker {index}.{lane}"),
+                    format!("worker-{index}-{lane}"),
+                )?;
+                Ok(World::Worker(Box::new(self.libero_world(worker)?)))
+            }
+        }
+    }
+
     /// The world, the policies and the worker of runner thread `index`.
     pub fn backends(&self, index: usize) -> Result<Backends> {
         let worker = if self.needs_worker() {
-            let w = &self.config.workers;
-            let spec = WorkerSpec {
-                name: format!("worker {index}"),
-                python: worker_python(&w.python),
-                args: vec!["-m".into(), "aegis_reflex.worker".into()],
-                env: vec![
-                    ("PYTHONUNBUFFERED".into(), "1".into()),
-                    (
-                        "AEGIS_TORCH_THREADS".into(),
-                        std::env::var("AEGIS_TORCH_THREADS").unwrap_or_else(|_| "1".into()),
-                    ),
-                ],
-                log: self
-                    .root
-                    .join("workers")
-                    .join(format!("worker-{index}.log")),
-                timeout: Duration::from_secs_f64(w.timeout_s),
-                startup_timeout: Duration::from_secs_f64(w.startup_timeout_s),
-            };
-            Some(Arc::new(Mutex::new(Worker::start(spec)?)))
+            Some(self.start_worker(format!("worker {index}"), format!("worker-{index}"))?)
         } else {
             None
         };
@@ -231,26 +194,8 @@ impl RunDir {
         let world = match self.config.world.backend {
             WorldBackend::Embedded => World::Embedded(Box::new(Tabletop::new())),
             WorldBackend::Libero => {
-                let w = &self.config.world;
-                let settings = map(vec![
-                    ("backend", Value::from("libero")),
-                    ("suite", Value::from(w.suite.as_str())),
-                    ("resolution", Value::from(w.resolution as u64)),
-                    // Policies read images only at chunk boundaries.
-                    ("render_every", Value::from(self.config.gate.chunk as u64)),
-                ]);
-                let env = WorkerEnv::open(
-                    worker.clone().expect("a LIBERO world has a worker"),
-                    settings,
-                    w.max_steps,
-                )?;
-                let live: Vec<(String, String)> = env
-                    .info()
-                    .tasks
-                    .iter()
-                    .map(|t| (t.0.clone(), t.1.clone()))
-                    .collect();
-                self.catalog.check(&live)?;
+                let env =
+                    self.libero_world(worker.clone().expect("a LIBERO world has a worker"))?;
                 stack.insert("world".into(), env.info().about.clone());
                 World::Worker(Box::new(env))
             }

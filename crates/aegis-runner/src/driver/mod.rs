@@ -9,8 +9,16 @@
 //! world steps and rewinds are answered at once, and passes another arm of
 //! the cell already ran come from the memo. Then it runs the waiting passes,
 //! one [`aegis_policy::Policy::infer_batch`] call per policy, and advances
-//! again. There are no threads and no barrier here: a failing or panicking
-//! call is an error of the episodes that asked for it, named in the error.
+//! again. There are no barriers here: a failing or panicking call is an
+//! error of the episodes that asked for it, named in the error.
+//!
+//! Worlds in worker processes (LIBERO, `[workers] worlds`) take a chunk of
+//! steps in hundreds of milliseconds, so their steps are not answered at
+//! once: every slot's chunk is parked, and the parked chunks run at the same
+//! time, one scoped thread per world (each a process of its own), before the
+//! machines advance again. A world whose process fails is restarted alone and
+//! only its own episode re-runs; a policy worker that fails is restarted and
+//! the episodes of the failed call re-run.
 //! The policies promise batch invariance, so a log's bits do not depend on
 //! the slots, on which episodes shared a call, or on the thread count.
 
@@ -55,6 +63,8 @@ struct Running<'a> {
     answer: Answer,
     /// Passes of the current need still to run: their place in it, and the request.
     parked: Vec<(usize, PassRequest)>,
+    /// A chunk of steps waiting to run with the other worlds' (worker worlds only).
+    pending: Option<Vec<Vec<f32>>>,
     served: Vec<Option<PassResult>>,
     started: Instant,
     attempt: usize,
@@ -135,19 +145,70 @@ impl<'a, 'b> Driver<'a, 'b> {
             if !live {
                 return Ok(());
             }
+            if self.step_parked(host)? {
+                continue;
+            }
             self.serve(host)?;
         }
     }
 
+    /// Whether slot `s` parks its steps to run them beside the other
+    /// slots': worlds in worker processes, when there are several.
+    fn parks_steps(&self, s: usize) -> bool {
+        self.slots.len() > 1 && self.slots[s].world.worker().is_some()
+    }
+
+    /// Runs every parked chunk of steps at once, one scoped thread per world;
+    /// `false` when none was parked.
+    fn step_parked(&mut self, host: &mut dyn Host<'a>) -> Result<bool> {
+        let outcomes: Vec<(usize, Result<episode::Stepped>)> = std::thread::scope(|scope| {
+            let handles: Vec<_> = self
+                .slots
+                .iter_mut()
+                .enumerate()
+                .filter_map(|(s, slot)| {
+                    let r = slot.running.as_mut()?;
+                    let actions = r.pending.take()?;
+                    let (world, memo, fork) = (&mut slot.world, &mut slot.memo, &mut r.fork);
+                    Some((s, scope.spawn(move || fork.step(world, memo, &actions))))
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|(s, h)| {
+                    let outcome = h.join().unwrap_or_else(|panic| {
+                        Err(RunnerError::Order(format!(
+                            "a world's step panicked: {}",
+                            episode::panic_text(&*panic)
+                        )))
+                    });
+                    (s, outcome)
+                })
+                .collect()
+        });
+        let stepped = !outcomes.is_empty();
+        for (s, outcome) in outcomes {
+            match outcome {
+                Ok(done) => {
+                    let r = self.slots[s].running.as_mut().expect("parked a step");
+                    r.answer = Answer::Stepped(done);
+                }
+                Err(e) => self.failed(s, e, host)?,
+            }
+        }
+        Ok(stepped)
+    }
+
     /// Advances slot `s` until its machine waits on passes or it has no job left.
     fn advance(&mut self, s: usize, host: &mut dyn Host<'a>) -> Result<()> {
+        let parks = self.parks_steps(s);
         loop {
             if self.slots[s].running.is_none() && !self.start_next(s, host)? {
                 return Ok(());
             }
             let slot = &mut self.slots[s];
             let r = slot.running.as_mut().expect("started");
-            if !r.parked.is_empty() {
+            if !r.parked.is_empty() || r.pending.is_some() {
                 return Ok(());
             }
             let answer = std::mem::replace(&mut r.answer, Answer::Start);
@@ -167,6 +228,10 @@ impl<'a, 'b> Driver<'a, 'b> {
                     if r.parked.is_empty() {
                         r.answer = Answer::Passes(take_served(&mut r.served));
                     }
+                    Ok(())
+                }
+                Ok(Need::Step(actions)) if parks => {
+                    r.pending = Some(actions);
                     Ok(())
                 }
                 Ok(Need::Step(actions)) => r
@@ -233,6 +298,7 @@ impl<'a, 'b> Driver<'a, 'b> {
                     fork,
                     answer: Answer::Start,
                     parked: Vec::new(),
+                    pending: None,
                     served: Vec::new(),
                     started: Instant::now(),
                     attempt,
@@ -265,13 +331,23 @@ impl<'a, 'b> Driver<'a, 'b> {
         host: &mut dyn Host<'a>,
     ) -> Result<()> {
         let name = host.describe(index);
-        let failed = self.worker.as_ref().is_some_and(|w| {
-            w.lock()
+        // The workers this episode ran on: the policies' and its world's
+        // (the same process for the first world of a thread).
+        let mut failed: Vec<SharedWorker> = Vec::new();
+        for w in [self.worker.as_ref(), self.slots[s].world.worker()]
+            .into_iter()
+            .flatten()
+        {
+            let dead = w
+                .lock()
                 .unwrap_or_else(|p| p.into_inner())
                 .failed()
-                .is_some()
-        });
-        if !failed || attempt >= self.restarts {
+                .is_some();
+            if dead && !failed.iter().any(|f| std::sync::Arc::ptr_eq(f, w)) {
+                failed.push(w.clone());
+            }
+        }
+        if failed.is_empty() || attempt >= self.restarts {
             return Err(RunnerError::Episode {
                 episode: name,
                 source: Box::new(e),
@@ -279,16 +355,75 @@ impl<'a, 'b> Driver<'a, 'b> {
         }
         // A worker that died, hung or garbled its answer is restarted and the
         // episode re-run from its start, so no partial episode is ever logged.
+        // A world's own worker restarts alone: the other slots' episodes go on.
+        let which: Vec<String> = failed
+            .iter()
+            .map(|w| {
+                w.lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .name()
+                    .to_string()
+            })
+            .collect();
         host.note(&format!(
-            "{name}: {e}\nrestarting the worker and re-running the episode from its start (attempt {} of {})",
+            "{name}: {e}\nrestarting {} and re-running the episode from its start (attempt {} of {})",
+            which.join(" and "),
             attempt + 2,
             self.restarts + 1
         ));
-        if let Some(w) = &self.worker {
+        for w in &failed {
             w.lock().unwrap_or_else(|p| p.into_inner()).restart()?;
         }
         self.slots[s].memo.clear();
         self.start(s, index, attempt + 1, host)
+    }
+
+    /// A batched call of the episodes in slots `hit` failed with `e`: when the
+    /// policy worker failed and may restart, restarts it once and re-runs each
+    /// of those episodes from its start (`true`); `false` otherwise.
+    fn rerun_after_policy_failure(
+        &mut self,
+        hit: &[usize],
+        e: &RunnerError,
+        host: &mut dyn Host<'a>,
+    ) -> Result<bool> {
+        let Some(worker) = self.worker.clone() else {
+            return Ok(false);
+        };
+        let running: Vec<(usize, usize, usize)> = hit
+            .iter()
+            .filter_map(|&s| {
+                self.slots[s]
+                    .running
+                    .as_ref()
+                    .map(|r| (s, r.index, r.attempt))
+            })
+            .collect();
+        let dead = worker
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .failed()
+            .is_some();
+        if !dead
+            || running
+                .iter()
+                .any(|(_, _, attempt)| *attempt >= self.restarts)
+        {
+            return Ok(false);
+        }
+        let names: Vec<String> = running.iter().map(|(_, i, _)| host.describe(*i)).collect();
+        host.note(&format!(
+            "a batched call of {} episodes failed: {e}\nrestarting the policy worker and re-running them from their start: {}",
+            names.len(),
+            names.join("; ")
+        ));
+        worker.lock().unwrap_or_else(|p| p.into_inner()).restart()?;
+        for (s, index, attempt) in running {
+            self.slots[s].running = None;
+            self.slots[s].memo.clear();
+            self.start(s, index, attempt + 1, host)?;
+        }
+        Ok(true)
     }
 
     /// Runs every parked pass, one batched call per policy.
@@ -333,6 +468,9 @@ impl<'a, 'b> Driver<'a, 'b> {
                         self.failed(hit[0], e, host)?;
                         continue;
                     }
+                    if self.rerun_after_policy_failure(&hit, &e, host)? {
+                        continue;
+                    }
                     let names: Vec<String> = hit
                         .iter()
                         .filter_map(|&s| self.slots[s].running.as_ref())
@@ -370,170 +508,4 @@ fn take_served(served: &mut Vec<Option<PassResult>>) -> Vec<PassResult> {
 }
 
 #[cfg(test)]
-mod tests {
-    use std::cell::Cell;
-
-    use aegis_gate::{Gate, GateConfig, PoolingMode, ThresholdTable};
-    use aegis_policy::{Chunk, Policy, PolicyError, Tap};
-    use aegis_streams::Stream;
-    use aegis_world::{Environment, Observation};
-
-    use super::*;
-    use crate::arms::ArmKind;
-    use crate::config::CostSettings;
-    use crate::episode::Control;
-
-    /// A policy of the embedded world's action length that panics on its
-    /// `panic_at`-th request (counted from 1).
-    struct Chosen {
-        dim: usize,
-        seen: usize,
-        panic_at: usize,
-    }
-
-    impl Policy for Chosen {
-        fn id(&self) -> &str {
-            "chosen"
-        }
-        fn chunk_len(&self) -> usize {
-            10
-        }
-        fn layers(&self) -> Vec<String> {
-            vec!["layer".into()]
-        }
-        fn reset(&mut self) {}
-        fn infer(
-            &mut self,
-            observation: &Observation,
-            _noise: &mut Stream,
-            tap: Option<&mut (dyn Tap + '_)>,
-        ) -> std::result::Result<Chunk, PolicyError> {
-            self.seen += 1;
-            assert!(
-                self.seen != self.panic_at,
-                "the chosen request, number {}",
-                self.seen
-            );
-            if let Some(tap) = tap {
-                tap.capture(10, 2, &[observation.step as f32; 20]);
-            }
-            Ok(Chunk {
-                actions: vec![vec![0.0; self.dim]; 10],
-            })
-        }
-    }
-
-    struct TestHost<'a> {
-        gate: &'a Gate,
-        costs: &'a CostSettings,
-        groups: Vec<Vec<usize>>,
-        next: Cell<usize>,
-        done: Vec<usize>,
-    }
-
-    impl<'a> Host<'a> for TestHost<'a> {
-        fn next_group(&self) -> Option<Vec<usize>> {
-            let i = self.next.get();
-            self.next.set(i + 1);
-            self.groups.get(i).cloned()
-        }
-        fn job(&self, index: usize) -> Result<Job<'a>> {
-            Ok(Job {
-                phase: "main",
-                task: 0,
-                seed: index as u64,
-                draw: 0,
-                arm: ArmKind::A,
-                alpha: 0.1,
-                sweep: false,
-                stratum: "",
-                gate: self.gate,
-                probe: None,
-                layer: "layer",
-                pooling: PoolingMode::default(),
-                record_features: false,
-                mad_samples: 0,
-                stac_m: 3,
-                costs: self.costs,
-                control: Control::None,
-            })
-        }
-        fn done(&mut self, index: usize, _log: EpisodeLog, _seconds: f64) -> Result<()> {
-            self.done.push(index);
-            Ok(())
-        }
-        fn note(&self, _message: &str) {}
-        fn describe(&self, index: usize) -> String {
-            format!("main episode of arm A on task 0 seed {index}")
-        }
-    }
-
-    fn run(slots: usize, panic_at: usize) -> (Result<()>, Vec<usize>) {
-        let world = World::lane();
-        let (horizon, dim) = (world.horizon(0).unwrap(), world.action_dim());
-        let never = ThresholdTable::new(vec![f32::INFINITY], vec![f32::INFINITY], vec![0]).unwrap();
-        let gate = Gate::new(GateConfig::for_horizon(horizon), never).unwrap();
-        let costs = CostSettings::default();
-        let policy = |panic_at| -> Box<dyn Policy + Send> {
-            Box::new(Chosen {
-                dim,
-                seen: 0,
-                panic_at,
-            })
-        };
-        let mut actors = Actors {
-            weak: policy(panic_at),
-            strong: policy(0),
-            second: policy(0),
-        };
-        let mut host = TestHost {
-            gate: &gate,
-            costs: &costs,
-            groups: (0..6).map(|i| vec![i]).collect(),
-            next: Cell::new(0),
-            done: Vec::new(),
-        };
-        let worlds = (0..slots).map(|_| World::lane()).collect();
-        let mut driver = Driver::new(worlds, &mut actors, None, 0, true);
-        let out = driver.run(&mut host);
-        (out, host.done)
-    }
-
-    #[test]
-    fn a_panic_inside_a_batched_call_fails_the_run_naming_its_episodes() {
-        // Three slots: the 8th weak pass falls in the third batched call,
-        // which serves the three episodes in flight.
-        let (out, done) = run(3, 8);
-        let e = out.unwrap_err().to_string();
-        assert!(
-            e.contains("panicked in a batched call of 3 passes")
-                && e.contains("the chosen request, number 8"),
-            "{e}"
-        );
-        assert!(
-            e.contains("a batched call of 3 episodes")
-                && (0..3).all(|s| e.contains(&format!("seed {s}"))),
-            "{e}"
-        );
-        assert!(done.is_empty(), "{done:?}");
-        // One slot: the error names the one episode, after the ones before it finished.
-        let per_episode = World::lane().horizon(0).unwrap().div_ceil(10);
-        let (out, done) = run(1, per_episode + 3);
-        let e = out.unwrap_err().to_string();
-        let k = done.len();
-        assert!(
-            k >= 1
-                && e.starts_with(&format!("main episode of arm A on task 0 seed {k}:"))
-                && e.contains("panicked"),
-            "{e}"
-        );
-        assert_eq!(done, (0..k).collect::<Vec<_>>());
-        // No panic: every episode runs, in every slot count.
-        for slots in [1, 4] {
-            let (out, mut done) = run(slots, usize::MAX);
-            out.unwrap();
-            done.sort();
-            assert_eq!(done, (0..6).collect::<Vec<_>>());
-        }
-    }
-}
+mod tests;
