@@ -488,15 +488,58 @@ mod tests {
             .expect("the demo summary parses")
     }
 
-    /// The tables of a summary with a deviation, in report order.
-    const EVERY_TABLE: [&str; 6] = [
+    /// The tables of a summary with a deviation and controls swept over α, in report order.
+    const EVERY_TABLE: [&str; 7] = [
         "confirm-rtr",
         "harm",
         "budget",
         "strata",
         "kill",
         "deviations",
+        "timing-budget",
     ];
+
+    /// One row per contrast and α, the headline α marked, the adjustment and
+    /// the budget label named; no table without controls at another α.
+    #[test]
+    fn the_timing_table_has_a_row_per_contrast_and_alpha() {
+        let mut s = demo();
+        let t = s
+            .timing_budget
+            .clone()
+            .expect("the demo sweeps its controls");
+        let tables = build_tables(&s);
+        let table = tables.iter().find(|t| t.name == "timing-budget").unwrap();
+        let contrasts: usize = t.points.iter().map(|p| p.contrasts.len()).sum();
+        assert_eq!(table.rows.len(), contrasts);
+        assert!(contrasts >= 8, "{contrasts}");
+        let headline: Vec<&Vec<String>> = table
+            .rows
+            .iter()
+            .filter(|r| r[0].ends_with("(headline)"))
+            .collect();
+        assert_eq!(headline.len(), 4);
+        assert!(
+            headline[0][8].contains("Holm, primary family"),
+            "{:?}",
+            headline[0]
+        );
+        let swept = table
+            .rows
+            .iter()
+            .find(|r| !r[0].ends_with("(headline)"))
+            .unwrap();
+        assert!(swept[8].contains("BH, exploratory α sweep"), "{swept:?}");
+        assert!(table.caption.contains(&t.takeaway));
+        for r in &table.rows {
+            assert!(
+                r[10].starts_with("matched") || r[10].starts_with("not budget-matched"),
+                "{r:?}"
+            );
+        }
+        s.timing_budget = None;
+        assert!(!names(&s).iter().any(|n| n == "timing-budget"));
+    }
 
     fn names(s: &Summary) -> Vec<String> {
         build_tables(s).into_iter().map(|t| t.name).collect()

@@ -6,8 +6,8 @@ use std::path::Path;
 use aegis_analysis::Summary;
 
 /// The figures the demo summary supports (it has scores, traces, an α sweep
-/// and B's duty cycle, but no replicate draws).
-const FIGURES: [&str; 9] = [
+/// with its controls and B's duty cycle, but no replicate draws).
+const FIGURES: [&str; 10] = [
     "rtr-bars",
     "recovery-compute",
     "forest",
@@ -17,15 +17,17 @@ const FIGURES: [&str; 9] = [
     "cost-wedge",
     "trajectory-strip",
     "alpha-sweep",
+    "timing-budget",
 ];
 
-const TABLES: [&str; 6] = [
+const TABLES: [&str; 7] = [
     "confirm-rtr",
     "harm",
     "budget",
     "strata",
     "kill",
     "deviations",
+    "timing-budget",
 ];
 
 fn demo() -> Summary {
