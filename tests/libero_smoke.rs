@@ -161,7 +161,7 @@ fn the_smoke_run_with_its_worker_killed_twice_ends_in_the_report() {
     let stderr = reader.join().unwrap();
     assert!(status.success(), "the killed run failed:\n{stderr}");
     assert!(
-        stderr.matches("restarting the worker").count() >= kills.len(),
+        stderr.matches("restarting worker 0 and re-running").count() >= kills.len(),
         "killed {kills:?}, but the run did not say it restarted:\n{stderr}"
     );
     for f in [
