@@ -34,42 +34,74 @@ export AEGIS_WORKER_PYTHON="$root/.venv/bin/python"
 echo "== ${tests[*]} --no-run (the test build)"
 built=$("${tests[@]}" --no-run --message-format=json-render-diagnostics)
 
-# The LIBERO smoke (tests/libero_smoke.rs, about ten minutes) runs beside the other
-# tests: its time goes mostly to single-threaded worker starts and env builds, so on
-# two cores it and the rest share the machine instead of waiting for each other
-# (docs/ci.md). It runs in its own process group, which is killed if this script
-# stops first, so that no run or worker of it outlives the script.
-smoke_test=the_smoke_run_with_its_worker_killed_twice_ends_in_the_report
-smoke_bin=$(printf '%s\n' "$built" | python3 -c '
+# The LIBERO tests spend most of their time in single-threaded worker starts and env
+# builds, so on two cores they run beside other tests instead of before or after them
+# (docs/ci.md): the LIBERO smoke (tests/libero_smoke.rs, about twelve minutes) beside
+# the other Rust tests, and the runner's LIBERO tests (crates/aegis-runner/tests/libero.rs,
+# about ten) beside the Python package's tests. Each runs in its own process group,
+# killed if this script stops first, so that no run or worker of it outlives the script.
+test_bin() { # test_bin NAME: the executable cargo built for tests/NAME.rs
+    printf '%s\n' "$built" | python3 -c '
 import json, sys
 for line in sys.stdin:
     m = json.loads(line)
-    if m.get("reason") == "compiler-artifact" and m["target"]["name"] == "libero_smoke" and m.get("executable"):
+    if m.get("reason") == "compiler-artifact" and m["target"]["name"] == sys.argv[1] and m.get("executable"):
         print(m["executable"])
-')
-if [[ -z "$smoke_bin" ]]; then
-    echo "test: cargo built no tests/libero_smoke.rs binary" >&2
-    exit 1
-fi
+' "$1"
+}
 mkdir -p "$root/target"
-smoke_log="$root/target/libero-smoke-test.log"
-echo "== tests/libero_smoke.rs, in the background (its output: $smoke_log)"
-setsid bash -c 'cd "$1" && exec "$2" --include-ignored --exact "$3"' _ "$root" "$smoke_bin" "$smoke_test" \
-    >"$smoke_log" 2>&1 &
-smoke_pid=$!
-trap 'kill -- -"$smoke_pid" 2>/dev/null || true' EXIT
+background_pids=()
+trap 'for p in "${background_pids[@]}"; do kill -- -"$p" 2>/dev/null || true; done' EXIT
+# background NAME BIN LOG ARGS...: starts BIN ARGS in its own process group; its pid
+# goes to background_pids (and to $last_pid).
+background() {
+    local name=$1 bin=$2 log=$3
+    shift 3
+    echo "== $name, in the background (its output: $log)"
+    setsid bash -c 'cd "$1" && bin=$2 && shift 2 && exec "$bin" "$@"' _ "$root" "$bin" "$@" \
+        >"$log" 2>&1 &
+    last_pid=$!
+    background_pids+=("$last_pid")
+}
+# finish NAME PID LOG: waits for a background test, prints its output, stops on failure.
+finish() {
+    local name=$1 pid=$2 log=$3 rc=0
+    echo "== $name (waiting for it)"
+    wait "$pid" || rc=$?
+    cat "$log"
+    if [[ $rc -ne 0 ]]; then
+        echo "test: $name failed (exit $rc)" >&2
+        exit "$rc"
+    fi
+}
+smoke_bin=$(test_bin libero_smoke)
+libero_bin=$(test_bin libero)
+for bin in "$smoke_bin" "$libero_bin"; do
+    if [[ -z "$bin" ]]; then
+        echo "test: cargo built no tests/libero_smoke.rs or no crates/aegis-runner/tests/libero.rs binary" >&2
+        exit 1
+    fi
+done
+# The names of both binaries' tests, which the foreground run skips.
+skips=()
+for bin in "$smoke_bin" "$libero_bin"; do
+    while IFS= read -r name; do
+        skips+=(--skip "$name")
+    done < <("$bin" --list --include-ignored --format terse | sed -n 's/: test$//p')
+done
 
-echo "== ${tests[*]} (with the Python-worker tests, all but the LIBERO smoke)"
-"${tests[@]}" -- --include-ignored --skip "$smoke_test"
+smoke_log="$root/target/libero-smoke-test.log"
+background "tests/libero_smoke.rs" "$smoke_bin" "$smoke_log" --include-ignored
+smoke_pid=$last_pid
+echo "== ${tests[*]} (with the Python-worker tests, all but the LIBERO ones)"
+"${tests[@]}" -- --include-ignored "${skips[@]}"
+
+libero_log="$root/target/libero-runner-test.log"
+background "crates/aegis-runner/tests/libero.rs" "$libero_bin" "$libero_log" --include-ignored
+libero_pid=$last_pid
 echo "== Python package tests"
 AEGIS_REUSE_WHEEL=1 scripts/test-python.sh -q
 
-echo "== tests/libero_smoke.rs (waiting for it)"
-smoke_rc=0
-wait "$smoke_pid" || smoke_rc=$?
+finish "tests/libero_smoke.rs" "$smoke_pid" "$smoke_log"
+finish "crates/aegis-runner/tests/libero.rs" "$libero_pid" "$libero_log"
 trap - EXIT
-cat "$smoke_log"
-if [[ $smoke_rc -ne 0 ]]; then
-    echo "test: tests/libero_smoke.rs failed (exit $smoke_rc)" >&2
-    exit "$smoke_rc"
-fi
