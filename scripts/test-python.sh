@@ -32,6 +32,9 @@ rm -rf "$fresh"
 "$venv/bin/uv" venv --quiet --python "$venv/bin/python" "$fresh"
 "$venv/bin/uv" pip install --quiet --python "$fresh/bin/python" "$wheel" \
     -r "$root/python/requirements-dev.txt"
+# openpi's client, for tests/test_serve.py: without its dependencies, whose pins are older than
+# ours (its modules need only numpy, msgpack and websockets).
+"$venv/bin/uv" pip install --quiet --python "$fresh/bin/python" --no-deps openpi-client==0.1.2
 echo "test-python: installed it into a fresh $fresh"
 # From outside the source tree, so that `import aegis_reflex` is the installed wheel.
 cd "$fresh"

@@ -6,6 +6,7 @@ mod calibrate;
 mod output;
 mod protocol_cli;
 mod replay;
+mod serve;
 mod world;
 mod world_study;
 mod world_train;
@@ -27,7 +28,8 @@ use clap::{Parser, Subcommand};
 ///   and the report) and `audit` (a published table checked against itself);
 /// - the gate offline: `calibrate` (conformal thresholds from logged scores)
 ///   and `gate replay` (its decisions on a logged trace);
-/// - the embedded world: `world list`, `rollout`, `eval`, `study`, `train`.
+/// - the embedded world: `world list`, `rollout`, `eval`, `study`, `train`;
+/// - deployment: `serve`, the gate behind openpi's policy-server protocol.
 ///
 /// `aegis COMMAND --help` explains each; docs/protocol.md explains the run.
 #[derive(Parser, Debug)]
@@ -66,6 +68,8 @@ enum Command {
     /// The embedded default world: list tasks, run and render episodes, evaluate.
     #[command(subcommand)]
     World(world::WorldCommand),
+    /// Serve a weak policy backed up by a strong one where the gate fires, as an openpi policy server.
+    Serve(serve::ServeArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -130,5 +134,6 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Demo(args) => protocol_cli::demo(args),
         Command::Gate(GateCommand::Replay(args)) => replay::run(args),
         Command::World(command) => world::run(command),
+        Command::Serve(args) => serve::run(args),
     }
 }

@@ -24,8 +24,8 @@ pub use aegis_wire as wire;
 pub use aegis_wire::answers::PolicyInfo;
 pub use env::{EnvInfo, WorkerEnv, WorkerSnapshot};
 pub use openpi::OpenpiPolicy;
-pub use policy::WorkerPolicy;
-pub use process::{Worker, WorkerSpec};
+pub use policy::{lerobot_settings, WorkerPolicy};
+pub use process::{worker_python, Worker, WorkerSpec};
 
 /// A worker shared by the environment and the policies of one runner thread.
 pub type SharedWorker = Arc<Mutex<Worker>>;

@@ -72,6 +72,30 @@ impl WorkerPolicy {
     }
 }
 
+/// `policy.load`'s settings for a LeRobot policy: its pretrained directory or
+/// hub id, the torch device (empty: `cpu`), random weights (tests and
+/// benchmarks), and the actions of a chunk it hands over (0: its own
+/// `n_action_steps`).
+pub fn lerobot_settings(
+    path: &str,
+    device: &str,
+    random_weights: bool,
+    n_action_steps: usize,
+) -> Value {
+    let mut settings = vec![
+        ("path", Value::from(path)),
+        (
+            "device",
+            Value::from(if device.is_empty() { "cpu" } else { device }),
+        ),
+        ("random_weights", Value::from(random_weights)),
+    ];
+    if n_action_steps > 0 {
+        settings.push(("n_action_steps", Value::from(n_action_steps as u64)));
+    }
+    map(settings)
+}
+
 /// The observation as the worker's policies read it.
 pub(crate) fn observation_value(obs: &Observation) -> Value {
     let images = obs

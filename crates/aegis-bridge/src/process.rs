@@ -417,3 +417,33 @@ fn tail_of(path: &Path, lines: usize) -> String {
         .collect::<Vec<_>>()
         .join("\n")
 }
+
+/// The Python interpreter for workers: `configured` (`[workers] python`),
+/// `$AEGIS_WORKER_PYTHON`, `.venv/bin/python` in the current directory or
+/// beside the checkout the binary was built in, else `python3`.
+pub fn worker_python(configured: &str) -> PathBuf {
+    if !configured.is_empty() {
+        return PathBuf::from(configured);
+    }
+    if let Some(p) = std::env::var_os("AEGIS_WORKER_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let local = PathBuf::from(".venv/bin/python");
+    if local.is_file() {
+        return local;
+    }
+    // target/release/aegis → the checkout's .venv.
+    if let Ok(exe) = std::env::current_exe() {
+        if let Some(root) = exe
+            .parent()
+            .and_then(std::path::Path::parent)
+            .and_then(std::path::Path::parent)
+        {
+            let p = root.join(".venv/bin/python");
+            if p.is_file() {
+                return p;
+            }
+        }
+    }
+    PathBuf::from("python3")
+}

@@ -76,31 +76,7 @@ fn lock_worker(w: &SharedWorker) -> std::sync::MutexGuard<'_, Worker> {
     w.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// The Python interpreter for workers: `[workers] python`, `$AEGIS_WORKER_PYTHON`,
-/// `.venv/bin/python` in the current directory or beside the checkout the
-/// binary was built in, else `python3`.
-pub fn worker_python(configured: &str) -> PathBuf {
-    if !configured.is_empty() {
-        return PathBuf::from(configured);
-    }
-    if let Some(p) = std::env::var_os("AEGIS_WORKER_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let local = PathBuf::from(".venv/bin/python");
-    if local.is_file() {
-        return local;
-    }
-    // target/release/aegis → the checkout's .venv.
-    if let Ok(exe) = std::env::current_exe() {
-        if let Some(root) = exe.parent().and_then(Path::parent).and_then(Path::parent) {
-            let p = root.join(".venv/bin/python");
-            if p.is_file() {
-                return p;
-            }
-        }
-    }
-    PathBuf::from("python3")
-}
+pub use aegis_bridge::worker_python;
 
 impl RunDir {
     /// Whether any backend of this run lives in a Python worker.
@@ -406,22 +382,13 @@ impl RunDir {
         match t.backend {
             PolicyBackend::Lerobot => {
                 let worker = worker.expect("a LeRobot policy has a worker").clone();
-                let mut settings = vec![
-                    ("path", Value::from(t.path.as_str())),
-                    (
-                        "device",
-                        Value::from(if t.device.is_empty() {
-                            "cpu"
-                        } else {
-                            t.device.as_str()
-                        }),
-                    ),
-                    ("random_weights", Value::from(t.random_weights)),
-                ];
-                if t.n_action_steps > 0 {
-                    settings.push(("n_action_steps", Value::from(t.n_action_steps as u64)));
-                }
-                let policy = WorkerPolicy::load(worker, role, map(settings))?;
+                let settings = aegis_bridge::lerobot_settings(
+                    &t.path,
+                    &t.device,
+                    t.random_weights,
+                    t.n_action_steps,
+                );
+                let policy = WorkerPolicy::load(worker, role, settings)?;
                 about.insert(role.into(), policy.info().about.clone());
                 let p = policy.info().chunk_len;
                 if p < self.config.gate.chunk {
