@@ -35,7 +35,7 @@ use rmpv::Value;
 
 pub use config::{ServeConfig, ServerSettings};
 pub use dispatch::Dispatcher;
-pub use policies::{gate, load, Loaded};
+pub use policies::{gate, load, Loaded, Upstream};
 
 /// The version of the `aegis` fields in the metadata and answers.
 pub const PROTOCOL: u64 = 1;

@@ -195,19 +195,14 @@ fn policy(config: &ServeConfig, role: &str, t: &PolicyTable) -> Result<Started, 
             } else {
                 config.gate.chunk
             };
-            let policy = OpenpiPolicy::connect(
-                role,
-                &t.url,
-                chunk,
-                LIBERO_ACTION_DIM,
-                Duration::from_secs_f64(w.timeout_s),
-            )
-            .map_err(|e| fail(e.to_string()))?;
+            let upstream =
+                Upstream::connect(role, &t.url, chunk, Duration::from_secs_f64(w.timeout_s))
+                    .map_err(fail)?;
             let info = serde_json::json!({
                 "openpi_server": t.url,
-                "metadata": aegis_bridge::wire::to_json(policy.metadata()),
+                "metadata": upstream.metadata.clone(),
             });
-            Ok((Box::new(policy), None, info))
+            Ok((Box::new(upstream), None, info))
         }
         PolicyBackend::Embedded => Err(fail("the embedded backend is not served".into())),
     }
@@ -215,3 +210,74 @@ fn policy(config: &ServeConfig, role: &str, t: &PolicyTable) -> Result<Started, 
 
 /// LIBERO's action: end-effector delta (6) and gripper (1).
 const LIBERO_ACTION_DIM: usize = 7;
+
+/// An openpi server the user runs, reconnected after a failed call: openpi's
+/// server closes the connection after an error, and one client's bad moment
+/// must not end the strong policy for every later one.
+pub struct Upstream {
+    role: String,
+    url: String,
+    chunk: usize,
+    timeout: Duration,
+    metadata: serde_json::Value,
+    connection: Option<OpenpiPolicy>,
+}
+
+impl Upstream {
+    /// Connects once now, so that a wrong address fails at start.
+    pub fn connect(
+        role: &str,
+        url: &str,
+        chunk: usize,
+        timeout: Duration,
+    ) -> Result<Upstream, String> {
+        let connection = OpenpiPolicy::connect(role, url, chunk, LIBERO_ACTION_DIM, timeout)
+            .map_err(|e| e.to_string())?;
+        Ok(Upstream {
+            role: role.into(),
+            url: url.into(),
+            chunk,
+            timeout,
+            metadata: aegis_bridge::wire::to_json(connection.metadata()),
+            connection: Some(connection),
+        })
+    }
+}
+
+impl Policy for Upstream {
+    fn id(&self) -> &str {
+        &self.role
+    }
+    fn chunk_len(&self) -> usize {
+        self.chunk
+    }
+    fn layers(&self) -> Vec<String> {
+        Vec::new()
+    }
+    fn reset(&mut self) {}
+    fn infer(
+        &mut self,
+        observation: &aegis_world::Observation,
+        noise: &mut aegis_streams::Stream,
+        tap: Option<&mut (dyn aegis_policy::Tap + '_)>,
+    ) -> Result<aegis_policy::Chunk, aegis_policy::PolicyError> {
+        let connection = match &mut self.connection {
+            Some(c) => c,
+            None => self.connection.insert(
+                OpenpiPolicy::connect(
+                    &self.role,
+                    &self.url,
+                    self.chunk,
+                    LIBERO_ACTION_DIM,
+                    self.timeout,
+                )
+                .map_err(|e| aegis_policy::PolicyError::Backend(e.to_string()))?,
+            ),
+        };
+        let out = connection.infer(observation, noise, tap);
+        if out.is_err() {
+            self.connection = None;
+        }
+        out
+    }
+}

@@ -542,3 +542,118 @@ fn the_api_key_the_connection_limit_and_stop_are_enforced() {
             || connect(&r.url, Some("sesame")).is_err()
     );
 }
+
+/// python/tests/fixtures/openpi_server.py: a deterministic fake openpi policy.
+struct OpenpiFixture {
+    child: std::process::Child,
+    url: String,
+}
+
+impl Drop for OpenpiFixture {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn openpi_fixture() -> OpenpiFixture {
+    use std::io::BufRead;
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let python = std::env::var_os("AEGIS_WORKER_PYTHON")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| root.join(".venv/bin/python"));
+    let mut child = std::process::Command::new(python)
+        .arg(root.join("python/tests/fixtures/openpi_server.py"))
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("the Python environment (scripts/setup-python.sh)");
+    let mut line = String::new();
+    std::io::BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let url = format!("ws://127.0.0.1:{}", line.trim());
+    OpenpiFixture { child, url }
+}
+
+#[test]
+#[ignore = "needs the Python environment (openpi-client, websockets); scripts/test.sh runs it"]
+fn the_strong_policy_can_be_an_openpi_server_reconnected_after_its_errors() {
+    let fixture = openpi_fixture();
+    let upstream =
+        aegis_serve::Upstream::connect("strong", &fixture.url, 10, Duration::from_secs(30))
+            .unwrap();
+    let calls = Arc::new(AtomicUsize::new(0));
+    let weak = Dispatcher::start(
+        "weak",
+        Box::new(Scripted {
+            role: "weak".into(),
+            offset: 0.0,
+            calls: Arc::clone(&calls),
+            largest_batch: Arc::new(AtomicUsize::new(0)),
+        }),
+        Some(LAYER.into()),
+        8,
+        None,
+    );
+    let strong = Dispatcher::start("strong", Box::new(upstream), None, 8, None);
+    let server = Server::start(
+        ServerSettings {
+            port: 0,
+            ..ServerSettings::default()
+        },
+        None,
+        GateParts {
+            reflex: reflex(),
+            stratum: None,
+            layer: LAYER.into(),
+            gated: true,
+        },
+        weak,
+        strong,
+        serde_json::json!({}),
+        Box::new(|_: &str| {}),
+    )
+    .unwrap();
+    let url = format!("ws://{}", server.local_addr());
+    let prompt = "put the bowl on the plate";
+    let (mut s, _) = connect(&url, None).unwrap();
+    for step in 0..3 {
+        let a = ask_ok(&mut s, observation(1.0, prompt));
+        let actions = Array::from_value(field(&a, &["actions"]), "a")
+            .unwrap()
+            .to_f32("a")
+            .unwrap();
+        if step < 2 {
+            assert_eq!(field(&a, &["aegis", "mode"]).as_str(), Some("weak"));
+            continue;
+        }
+        // The fake openpi policy's chunk: 0.01·state[j] + 0.001·i + 1e-4·len(prompt).
+        assert_eq!(field(&a, &["aegis", "mode"]).as_str(), Some("strong"));
+        for i in 0..10 {
+            for j in 0..7 {
+                let state = if j == 0 { 1.0f32 } else { 0.25 };
+                let want = 0.01 * state + 0.001 * i as f32 + 1e-4 * prompt.len() as f32;
+                assert!((actions[i * 7 + j] - want).abs() < 1e-6, "{i} {j}");
+            }
+        }
+    }
+    // The upstream server fails one request ("raise") and closes its connection:
+    // that client gets the error, and the next client's strong chunk comes from
+    // a new connection.
+    let (mut bad, _) = connect(&url, None).unwrap();
+    for _ in 0..2 {
+        ask_ok(&mut bad, observation(1.0, "raise"));
+    }
+    let (why, code) = ask(&mut bad, wire::encode(&map(observation(1.0, "raise")))).unwrap_err();
+    assert!(why.contains("the fake policy failed"), "{why}");
+    assert_eq!(code, Some(CloseCode::Error));
+    let (mut next, _) = connect(&url, None).unwrap();
+    let modes: Vec<String> = (0..3)
+        .map(|_| {
+            let a = ask_ok(&mut next, observation(1.0, prompt));
+            field(&a, &["aegis", "mode"]).as_str().unwrap().to_string()
+        })
+        .collect();
+    assert_eq!(modes, ["weak", "weak", "strong"]);
+    drop(server);
+}
