@@ -35,6 +35,10 @@ rm -rf "$fresh"
 # openpi's client, for tests/test_serve.py: without its dependencies, whose pins are older than
 # ours (its modules need only numpy, msgpack and websockets).
 "$venv/bin/uv" pip install --quiet --python "$fresh/bin/python" --no-deps openpi-client==0.1.2
+# The LeRobot policy plugin (tests/test_lerobot_plugin.py): LeRobot imports a distribution
+# whose name starts with lerobot_policy_; its dependencies are installed above.
+"$venv/bin/uv" pip install --quiet --python "$fresh/bin/python" --no-deps \
+    "$root/python/plugins/lerobot_policy_aegis_gated"
 echo "test-python: installed it into a fresh $fresh"
 # From outside the source tree, so that `import aegis_reflex` is the installed wheel.
 cd "$fresh"

@@ -100,7 +100,8 @@ libero_log="$root/target/libero-runner-test.log"
 background "crates/aegis-runner/tests/libero.rs" "$libero_bin" "$libero_log" --include-ignored
 libero_pid=$last_pid
 echo "== Python package tests"
-AEGIS_REUSE_WHEEL=1 scripts/test-python.sh -q
+# --durations: the slowest tests, for keeping CI inside its time (docs/ci.md).
+AEGIS_REUSE_WHEEL=1 scripts/test-python.sh -q --durations=15
 
 finish "tests/libero_smoke.rs" "$smoke_pid" "$smoke_log"
 finish "crates/aegis-runner/tests/libero.rs" "$libero_pid" "$libero_log"

@@ -17,6 +17,12 @@ vector environment of batch N it keeps one gate episode per environment.
 >>> action = gated.select_action(batch)     # [N × action_dim], as the weak policy's
 >>> gated.summary()                         # one gate record per environment
 
+With ``log_dir=``, ``gated.end_episode(success, task=…, seeds=…)`` writes each environment's
+episode in the runner's files (``aegis_reflex.logs``: the episode log, a row of ``cells.csv``,
+and for ``arm="A"`` the scores of ``scores.csv``), so that ``aegis analyze`` reads the
+evaluation. ``arm="A"`` runs the weak policy alone with the gate in the shadow (it scores and
+decides; nothing is handed over): the paired baseline for the same tasks and seeds.
+
 The executed steps per chunk ``H`` are the weak policy's ``config.n_action_steps`` (set it to
 the gate's chunk, 10 for the paper). Both policies must read the same preprocessed batch and
 write actions in the same space (for LeRobot policies, the same normalisation statistics):
@@ -26,9 +32,12 @@ the batch the loop hands in goes to both.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from ._native import Decision, Episode, Gate, Probe, Thresholds
+from .logs import ARMS, EvalLog
 from .torch import _float32, find_layer
 
 
@@ -69,6 +78,8 @@ class GatedPolicy:
     ``[N × d]`` for one position per forward). ``horizon`` is the episode length ``T`` the
     thresholds were calibrated for; ``chunk`` defaults to ``weak.config.n_action_steps``;
     ``stratum`` picks the thresholds' table (its own, or the shared one it fell back to).
+    ``log_dir`` is where :meth:`end_episode` writes the episodes (none: nothing is written);
+    ``arm`` is ``"B"`` (gated) or ``"A"`` (the weak policy alone, the gate in the shadow).
     The remaining keywords go to ``Gate`` (``hold``, ``t_min_fraction``, ``k_max_fraction``,
     ``fault_policy``, the costs).
     """
@@ -84,8 +95,12 @@ class GatedPolicy:
         horizon: int,
         chunk: int | None = None,
         stratum: str | None = None,
+        log_dir: str | Path | None = None,
+        arm: str = "B",
         **gate_options: Any,
     ) -> None:
+        if arm not in ARMS:
+            raise ValueError(f"arm {arm!r}: 'B' (gated) or 'A' (the weak policy alone)")
         if chunk is None:
             chunk = getattr(getattr(weak, "config", None), "n_action_steps", None)
             if not isinstance(chunk, int):
@@ -98,7 +113,13 @@ class GatedPolicy:
         self.layer = layer
         self.chunk = chunk
         self.stratum = stratum
+        self.arm = arm
         self.gate = Gate(probe, thresholds, horizon=horizon, chunk=chunk, **gate_options)
+        self.log = (
+            None
+            if log_dir is None
+            else EvalLog(log_dir, self.gate, arm=arm, alpha=thresholds.alpha)
+        )
         self._handle = find_layer(weak, layer).register_forward_hook(self._hook)
         self._episodes: list[Episode] = []
         self._decisions: list[list[Decision]] = []
@@ -161,7 +182,8 @@ class GatedPolicy:
         decisions = [ep.decide(step) for ep in self._episodes]
         for record, d in zip(self._decisions, decisions, strict=True):
             record.append(d)
-        strong_rows = [i for i, d in enumerate(decisions) if d.mode == "strong"]
+        # Arm A: the gate decides in the shadow, the weak chunk is executed.
+        strong_rows = [i for i, d in enumerate(decisions) if d.mode == "strong" and self.arm == "B"]
         if strong_rows:
             sub = _rows(batch, strong_rows, n)
             with torch.inference_mode():
@@ -211,11 +233,67 @@ class GatedPolicy:
         for ep, decisions in zip(self._episodes, self._decisions, strict=True):
             s = dict(ep.summary())
             s["decisions"] = [
-                {"step": d.step, "score": d.score, "mode": d.mode, "event": d.event}
+                {
+                    "step": d.step,
+                    "score": d.score,
+                    "mode": d.mode,
+                    "event": d.event,
+                    "fault": d.fault,
+                }
                 for d in decisions
             ]
             out.append(s)
         return out
+
+    def end_episode(
+        self,
+        success: Sequence[bool] | bool,
+        *,
+        task: Sequence[str] | str,
+        seeds: Sequence[int] | int,
+        steps: Sequence[int] | int | None = None,
+        failure_modes: Sequence[str] | None = None,
+    ) -> list[Path]:
+        """Writes each environment's episode into ``log_dir`` (``aegis_reflex.logs``) and
+        returns the logs' paths. ``success``, ``task``, ``seeds`` and ``steps`` are one per
+        environment (or one for all); ``steps`` defaults to the actions handed out so far
+        (give each environment's own when some finished early). Call :meth:`reset` after."""
+        if self.log is None:
+            raise ValueError("end_episode: this GatedPolicy has no log_dir")
+        n = len(self._episodes)
+        if n == 0:
+            raise ValueError("end_episode: no episode has begun (no chunk was predicted)")
+
+        def each(v: Any, name: str) -> list[Any]:
+            if isinstance(v, (str, bool, int)):
+                return [v] * n
+            out = list(v)
+            if len(out) != n:
+                raise ValueError(f"end_episode: {name} has {len(out)} entries for {n} environments")
+            return out
+
+        executed = self._step - len(self._queue)
+        steps_each = each(executed if steps is None else steps, "steps")
+        modes = each(failure_modes if failure_modes is not None else [""] * n, "failure_modes")
+        return [
+            self.log.episode(
+                record["decisions"],
+                steps=int(k),
+                success=bool(ok),
+                task=name,
+                seed=int(seed),
+                failure_mode=mode,
+            )
+            for record, ok, name, seed, k, mode in zip(
+                self.summary(),
+                each(success, "success"),
+                each(task, "task"),
+                each(seeds, "seeds"),
+                steps_each,
+                modes,
+                strict=True,
+            )
+        ]
 
     def remove(self) -> None:
         """Unregisters the hook on the weak policy's layer."""

@@ -409,6 +409,22 @@ impl PyGate {
             .horizon
     }
 
+    /// Compute units per chunk: `{"weak", "probe", "strong"}`.
+    #[getter]
+    fn costs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let c = self
+            .reflex
+            .gate(None)
+            .expect("the shared gate")
+            .config()
+            .costs;
+        let d = PyDict::new(py);
+        d.set_item("weak", c.weak)?;
+        d.set_item("probe", c.probe)?;
+        d.set_item("strong", c.strong)?;
+        Ok(d)
+    }
+
     /// The chunk H.
     #[getter]
     fn chunk(&self) -> usize {

@@ -12,6 +12,7 @@ use pyo3::prelude::*;
 mod analysis;
 mod fit;
 mod gate;
+mod logs;
 mod tensor;
 
 // Raised from the package's functions, so it is named where users import it:
@@ -81,5 +82,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     gate::register(m)?;
     analysis::register(m)?;
     fit::register(m)?;
+    m.add_function(wrap_pyfunction!(logs::write_episode_log, m)?)?;
+    m.add_function(wrap_pyfunction!(logs::read_episode_log, m)?)?;
     Ok(())
 }

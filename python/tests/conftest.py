@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -37,9 +38,9 @@ def cli(aegis_bin: Path):
 
 
 @pytest.fixture(scope="session")
-def tiny_smolvla(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A tiny random-weight SmolVLA's pretrained directory (``fixtures/tiny_smolvla.py``),
-    written once per session for every test that loads one; tests only read it."""
+def tiny_module() -> Any:
+    """``fixtures/tiny_smolvla.py`` as a module: the tiny SmolVLA's maker, its tap, and a probe
+    and thresholds for it (``tiny_probe``, ``constant_thresholds``)."""
     import importlib.util
 
     path = Path(__file__).resolve().parent / "fixtures" / "tiny_smolvla.py"
@@ -47,4 +48,11 @@ def tiny_smolvla(tmp_path_factory: pytest.TempPathFactory) -> Path:
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    return Path(module.make_tiny_smolvla(tmp_path_factory.mktemp("tiny_smolvla")))
+    return module
+
+
+@pytest.fixture(scope="session")
+def tiny_smolvla(tiny_module: Any, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny random-weight SmolVLA's pretrained directory (``fixtures/tiny_smolvla.py``),
+    written once per session for every test that loads one; tests only read it."""
+    return Path(tiny_module.make_tiny_smolvla(tmp_path_factory.mktemp("tiny_smolvla")))

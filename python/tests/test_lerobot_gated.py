@@ -6,6 +6,7 @@ Needs lerobot with its smolvla extra; no network (tests/fixtures/tiny_smolvla.py
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -86,36 +87,12 @@ def noise(n: int, step: int, role: int = 0) -> Any:
 
 @pytest.fixture(scope="module")
 def probe() -> ar.Probe:
-    rng = np.random.default_rng(0)
-    n_episodes, per = 40, 6
-    d = 96
-    failed = np.repeat(np.arange(n_episodes) % 2 == 0, per)
-    features = rng.standard_normal((n_episodes * per, d)).astype(np.float32)
-    features[failed, 0] += 1.0
-    return ar.fit_probe(
-        features,
-        failed,
-        np.repeat(np.arange(n_episodes), per),
-        np.tile(np.linspace(0.0, 0.25, per), n_episodes),
-        "linear",
-        tap=TAP,
-        chunk=10,
-        horizon=HORIZON,
-    )
+    return tiny.tiny_probe(TAP, horizon=HORIZON)
 
 
 def thresholds(score: float) -> ar.Thresholds:
     """A single-bin table whose upper and lower thresholds are both ``score``."""
-    n = 200
-    return ar.calibrate(
-        {
-            "episode": [f"e{i // 10}" for i in range(n)],
-            "fraction": [(i % 10) / 10 for i in range(n)],
-            "score": [score] * n,
-        },
-        alpha=0.1,
-        bins=1,
-    )
+    return tiny.constant_thresholds(score)
 
 
 def gated(policies: Any, probe: ar.Probe, score: float) -> GatedPolicy:
@@ -238,3 +215,90 @@ def test_a_layer_that_is_not_there_is_named(policies: Any, probe: ar.Probe) -> N
             layer="model.nope.o_proj",
             horizon=HORIZON,
         )
+
+
+def test_log_dir_writes_the_runners_files_and_aegis_analyze_reads_them(
+    policies: Any, probe: ar.Probe, tmp_path: Path, cli: Any
+) -> None:
+    from aegis_reflex.logs import read_episode_log
+
+    weak, strong = policies
+    weak.policy.config.n_action_steps = 10
+    seeds = [[0, 1], [2, 3], [4, 5]]
+    outcomes = {
+        "B": [[True, False], [True, True], [False, True]],
+        "A": [[False, False], [True, False], [False, False]],
+    }
+    for arm in ("B", "A"):
+        # Every score is at least -1: B fires at the first eligible boundary (step 10) and
+        # holds; A decides the same in the shadow and hands nothing over.
+        g = GatedPolicy(
+            weak.policy,
+            strong.policy,
+            probe,
+            thresholds(-1.0),
+            layer=TAP,
+            horizon=HORIZON,
+            log_dir=tmp_path / "eval",
+            arm=arm,
+        )
+        for episode, pair in enumerate(seeds):
+            g.reset()
+            batch = batch_of(weak, pair)
+            for c in range(3):
+                chunk = g.predict_action_chunk(
+                    batch,
+                    noise=torch.cat([noise(1, 10 * c) for _ in pair]),
+                    strong_noise=torch.cat([noise(1, 10 * c, 1) for _ in pair]),
+                )
+                if arm == "A":
+                    with torch.inference_mode():
+                        alone = weak.policy.predict_action_chunk(
+                            batch, noise=torch.cat([noise(1, 10 * c) for _ in pair])
+                        )
+                    assert torch.equal(chunk, alone), c
+            # The first environment of the first pair stopped at step 15 (say, solved).
+            steps = [15, 30] if episode == 0 else None
+            paths = g.end_episode(
+                outcomes[arm][episode], task="spatial_00", seeds=pair, steps=steps
+            )
+            assert [p.name for p in paths] == [f"spatial_00__s{s:06d}__{arm}__d0.npz" for s in pair]
+        with pytest.raises(FileExistsError, match="logged already"):
+            g.end_episode(True, task="spatial_00", seeds=[4, 5])
+        g.remove()
+    b0 = read_episode_log(tmp_path / "eval/episodes/spatial_00__s000000__B__d0.npz")
+    assert (b0["steps"], b0["boundary_steps"], b0["fires"], b0["handoff_steps"]) == (
+        15,
+        [0, 10],
+        1,
+        [10],
+    )
+    assert (b0["strong_steps"], b0["segment_chunks"], b0["segment_ends"]) == (5, [1], [1])
+    assert b0["source_is_strong"] == [False] * 10 + [True] * 5 and b0["phase"] == "eval"
+    b1 = read_episode_log(tmp_path / "eval/episodes/spatial_00__s000001__B__d0.npz")
+    # Failed at T: the escalation was cut by the horizon (code 2).
+    assert (b1["strong_steps"], b1["segment_chunks"], b1["segment_ends"]) == (20, [2], [2])
+    assert b1["compute"] == pytest.approx(3 * 0.45 + 2 * 4.14)
+    a1 = read_episode_log(tmp_path / "eval/episodes/spatial_00__s000001__A__d0.npz")
+    assert (a1["fires"], a1["strong_steps"], a1["segment_chunks"]) == (0, 0, [])
+    assert a1["probe"] == b1["probe"], "the same weak passes give the same scores"
+    cells = (tmp_path / "eval/cells.csv").read_text().splitlines()
+    assert cells[0].startswith("task,seed,arm,draw,success,steps,horizon,strong_steps,fires")
+    assert len(cells) == 1 + 12
+    scores = (tmp_path / "eval/scores.csv").read_text().splitlines()
+    assert scores[0] == "task,episode,label,fraction,score" and len(scores) == 1 + 17
+    # aegis analyze reads the evaluation as it reads a run's tables.
+    cli(
+        "analyze",
+        "--cells",
+        tmp_path / "eval/cells.csv",
+        "--scores",
+        tmp_path / "eval/scores.csv",
+        "--boot",
+        "200",
+        "--out",
+        tmp_path / "report",
+    )
+    summary = json.loads((tmp_path / "report/summary.json").read_text())
+    [primary] = [c for c in summary["primary"] if c["name"] == "B>A"]
+    assert (primary["n_pairs"], primary["b_wins"], primary["other_wins"]) == (6, 3, 0)

@@ -24,7 +24,6 @@ import pytest
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-import aegis_reflex as ar  # noqa: E402
 
 openpi_client = pytest.importorskip("openpi_client")
 websockets_sync = pytest.importorskip("websockets.sync.client")
@@ -35,38 +34,6 @@ TAP = "model.vlm_with_expert.lm_expert.layers.3.self_attn.o_proj"
 HORIZON = 30  # three answers of H = 10; t_min = 6, so the gate may fire first at step 10
 D = 96  # the tiny SmolVLA's width at TAP
 INSTRUCTION = "pick up the black bowl between the plate and the ramekin and place it on the plate"
-
-
-def _probe(path: Path) -> None:
-    rng = np.random.default_rng(0)
-    n_episodes, per = 40, 6
-    failed = np.repeat(np.arange(n_episodes) % 2 == 0, per)
-    features = rng.standard_normal((n_episodes * per, D)).astype(np.float32)
-    features[failed, 0] += 1.0
-    ar.fit_probe(
-        features,
-        failed,
-        np.repeat(np.arange(n_episodes), per),
-        np.tile(np.linspace(0.0, 0.25, per), n_episodes),
-        "linear",
-        tap=TAP,
-        chunk=10,
-        horizon=HORIZON,
-    ).save(path)
-
-
-def _thresholds(path: Path, score: float) -> None:
-    """A single-bin table whose thresholds are both ``score`` (-1: every score fires)."""
-    n = 200
-    ar.calibrate(
-        {
-            "episode": [f"e{i // 10}" for i in range(n)],
-            "fraction": [(i % 10) / 10 for i in range(n)],
-            "score": [score] * n,
-        },
-        alpha=0.1,
-        bins=1,
-    ).save(path)
 
 
 def observation(seed: int, **extra: Any) -> dict[str, Any]:
@@ -93,11 +60,14 @@ class Served:
 
 @pytest.fixture(scope="module")
 def served(
-    aegis_bin: Path, tiny_smolvla: Path, tmp_path_factory: pytest.TempPathFactory
+    aegis_bin: Path,
+    tiny_smolvla: Path,
+    tiny_module: Any,
+    tmp_path_factory: pytest.TempPathFactory,
 ) -> Iterator[Served]:
     tmp = tmp_path_factory.mktemp("serve")
-    _probe(tmp / "probe.safetensors")
-    _thresholds(tmp / "thresholds.json", -1.0)
+    tiny_module.tiny_probe(TAP, horizon=HORIZON, d=D).save(tmp / "probe.safetensors")
+    tiny_module.constant_thresholds(-1.0).save(tmp / "thresholds.json")
     (tmp / "serve.toml").write_text(
         f"""
 [server]
@@ -175,14 +145,16 @@ def test_openpi_clients_get_gated_chunks_with_the_gates_record(served: Served) -
     assert first["aegis"]["mode"] == "weak"
 
 
-def test_eight_concurrent_clients_each_send_a_hundred_requests(served: Served) -> None:
+def test_eight_concurrent_clients_each_send_twenty_five_requests(served: Served) -> None:
+    # crates/aegis-serve/tests/server.rs sends 8 x 100 to a scripted policy; here, real
+    # SmolVLA workers behind the batching threads.
     errors: list[BaseException] = []
     counts = [0] * 8
 
     def run(c: int) -> None:
         try:
             client = WebsocketClientPolicy(host="127.0.0.1", port=served.port)
-            for i in range(100):
+            for i in range(25):
                 answer = client.infer(observation(1000 * c + i))
                 assert answer["actions"].shape == (10, 7)
                 assert answer["aegis"]["step"] == 10 * (i % 3)
@@ -198,8 +170,8 @@ def test_eight_concurrent_clients_each_send_a_hundred_requests(served: Served) -
         t.join()
     elapsed = time.perf_counter() - start
     assert not errors, errors
-    assert counts == [100] * 8
-    print(f"8 clients x 100 requests: {elapsed:.1f} s")
+    assert counts == [25] * 8
+    print(f"8 clients x 25 requests: {elapsed:.1f} s")
 
 
 def _refused(served: Served, payload: bytes | str, want: str) -> None:
