@@ -81,6 +81,13 @@ def test_make_policy_from_a_policy_path_runs_the_gate(gated_dir: Path) -> None:
     cfg = PreTrainedConfig.from_pretrained(gated_dir)
     cfg.pretrained_path = gated_dir
     assert cfg.type == "aegis_gated" and cfg.horizon == HORIZON
+    # The weak policy's features, which lerobot-eval checks against the simulator first.
+    assert tuple(cfg.output_features["action"].shape) == (7,)
+    assert set(cfg.input_features) == {
+        "observation.state",
+        "observation.images.image",
+        "observation.images.image2",
+    }
     policy = make_policy(cfg, env_cfg=LiberoEnvConfig(task="libero_spatial"))
     pre, post = make_pre_post_processors(cfg, pretrained_path=cfg.pretrained_path)
     rng = np.random.default_rng(3)

@@ -101,16 +101,26 @@ class AegisGatedConfig(PreTrainedConfig):
         return None
 
 
+def _features(features: dict[str, Any]) -> dict[str, Any]:
+    return {k: {"type": f.type.value, "shape": list(f.shape)} for k, f in features.items()}
+
+
 def write_config(directory: str | Path, **fields: Any) -> Path:
     """Writes ``directory/config.json`` for ``--policy.path=directory`` (``lerobot-eval``,
-    ``lerobot-rollout``, ``make_policy``); ``fields`` are :class:`AegisGatedConfig`'s."""
+    ``lerobot-rollout``, ``make_policy``); ``fields`` are :class:`AegisGatedConfig`'s. The
+    policy's input and output features are the weak policy's (``lerobot-eval`` checks them
+    against the simulator before it loads the policy)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     config = AegisGatedConfig(**fields)
-    data = {"type": TYPE}
+    config.pretrained_path = directory
+    weak = PreTrainedConfig.from_pretrained(config.resolve(config.weak))
+    data: dict[str, Any] = {"type": TYPE}
     for k, v in asdict(config).items():
-        if k in fields:
+        if k in fields and k not in ("input_features", "output_features"):
             data[k] = v
+    data["input_features"] = _features(weak.input_features or {})
+    data["output_features"] = _features(weak.output_features or {})
     path = directory / "config.json"
     path.write_text(json.dumps(data, indent=2) + "\n")
     return path
