@@ -27,6 +27,10 @@ pub use openpi::OpenpiPolicy;
 pub use policy::{lerobot_settings, WorkerPolicy};
 pub use process::{worker_python, Worker, WorkerSpec};
 
+/// LIBERO's action: the end-effector delta (6) and the gripper (1), as openpi's
+/// LIBERO policies answer it.
+pub const LIBERO_ACTION_DIM: usize = 7;
+
 /// A worker shared by the environment and the policies of one runner thread.
 pub type SharedWorker = Arc<Mutex<Worker>>;
 

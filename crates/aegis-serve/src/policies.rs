@@ -208,9 +208,6 @@ fn policy(config: &ServeConfig, role: &str, t: &PolicyTable) -> Result<Started, 
     }
 }
 
-/// LIBERO's action: end-effector delta (6) and gripper (1).
-const LIBERO_ACTION_DIM: usize = 7;
-
 /// An openpi server the user runs, reconnected after a failed call: openpi's
 /// server closes the connection after an error, and one client's bad moment
 /// must not end the strong policy for every later one.
@@ -231,8 +228,9 @@ impl Upstream {
         chunk: usize,
         timeout: Duration,
     ) -> Result<Upstream, String> {
-        let connection = OpenpiPolicy::connect(role, url, chunk, LIBERO_ACTION_DIM, timeout)
-            .map_err(|e| e.to_string())?;
+        let connection =
+            OpenpiPolicy::connect(role, url, chunk, aegis_bridge::LIBERO_ACTION_DIM, timeout)
+                .map_err(|e| e.to_string())?;
         Ok(Upstream {
             role: role.into(),
             url: url.into(),
@@ -268,7 +266,7 @@ impl Policy for Upstream {
                     &self.role,
                     &self.url,
                     self.chunk,
-                    LIBERO_ACTION_DIM,
+                    aegis_bridge::LIBERO_ACTION_DIM,
                     self.timeout,
                 )
                 .map_err(|e| aegis_policy::PolicyError::Backend(e.to_string()))?,

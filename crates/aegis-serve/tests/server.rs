@@ -123,6 +123,15 @@ struct Running {
 }
 
 fn start(edit: impl FnOnce(&mut ServerSettings), key: Option<&str>) -> Running {
+    start_with(edit, key, None)
+}
+
+/// As [`start`], with `strong` behind the gate instead of the scripted strong policy.
+fn start_with(
+    edit: impl FnOnce(&mut ServerSettings),
+    key: Option<&str>,
+    strong: Option<Box<dyn Policy + Send>>,
+) -> Running {
     let mut settings = ServerSettings {
         port: 0,
         ..ServerSettings::default()
@@ -140,7 +149,8 @@ fn start(edit: impl FnOnce(&mut ServerSettings), key: Option<&str>) -> Running {
     };
     let batch = settings.max_batch;
     let weak = Dispatcher::start("weak", policy("weak", 0.0), Some(LAYER.into()), batch, None);
-    let strong = Dispatcher::start("strong", policy("strong", 100.0), None, batch, None);
+    let strong = strong.unwrap_or_else(|| policy("strong", 100.0));
+    let strong = Dispatcher::start("strong", strong, None, batch, None);
     let log = Arc::new(Mutex::new(Vec::new()));
     let sink = Arc::clone(&log);
     let server = Server::start(
@@ -582,39 +592,8 @@ fn the_strong_policy_can_be_an_openpi_server_reconnected_after_its_errors() {
     let upstream =
         aegis_serve::Upstream::connect("strong", &fixture.url, 10, Duration::from_secs(30))
             .unwrap();
-    let calls = Arc::new(AtomicUsize::new(0));
-    let weak = Dispatcher::start(
-        "weak",
-        Box::new(Scripted {
-            role: "weak".into(),
-            offset: 0.0,
-            calls: Arc::clone(&calls),
-            largest_batch: Arc::new(AtomicUsize::new(0)),
-        }),
-        Some(LAYER.into()),
-        8,
-        None,
-    );
-    let strong = Dispatcher::start("strong", Box::new(upstream), None, 8, None);
-    let server = Server::start(
-        ServerSettings {
-            port: 0,
-            ..ServerSettings::default()
-        },
-        None,
-        GateParts {
-            reflex: reflex(),
-            stratum: None,
-            layer: LAYER.into(),
-            gated: true,
-        },
-        weak,
-        strong,
-        serde_json::json!({}),
-        Box::new(|_: &str| {}),
-    )
-    .unwrap();
-    let url = format!("ws://{}", server.local_addr());
+    let running = start_with(|_| {}, None, Some(Box::new(upstream)));
+    let url = running.url.clone();
     let prompt = "put the bowl on the plate";
     let (mut s, _) = connect(&url, None).unwrap();
     for step in 0..3 {
@@ -655,5 +634,5 @@ fn the_strong_policy_can_be_an_openpi_server_reconnected_after_its_errors() {
         })
         .collect();
     assert_eq!(modes, ["weak", "weak", "strong"]);
-    drop(server);
+    drop(running);
 }

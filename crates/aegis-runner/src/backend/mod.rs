@@ -21,9 +21,6 @@ use crate::protocol::{sha256_file, RunDir};
 mod world;
 pub use world::{World, WorldSnapshot};
 
-/// LIBERO's action length (OSC_POSE deltas and the gripper).
-const LIBERO_ACTION_DIM: usize = 7;
-
 /// The file under `RUN/workers/` recording each loaded model's parameter count.
 pub const PARAMETERS_FILE: &str = "parameters.json";
 
@@ -409,7 +406,7 @@ impl RunDir {
                     role,
                     &t.url,
                     chunk,
-                    LIBERO_ACTION_DIM,
+                    aegis_bridge::LIBERO_ACTION_DIM,
                     Duration::from_secs_f64(self.config.workers.timeout_s),
                 )?;
                 about.insert(
