@@ -156,3 +156,85 @@ fn the_python_extension_links_no_runner_simulator_policy_bridge_or_parquet() {
     }
     assert!(linked.contains("aegis-probe"), "{linked:?}");
 }
+
+/// The runner's `.rs` files, recursively.
+fn runner_sources(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() {
+            runner_sources(&path, out);
+        } else if path.extension().is_some_and(|e| e == "rs") {
+            out.push(path);
+        }
+    }
+}
+
+/// `(name, first line, lines)` of every function with a body in `text`,
+/// found by counting braces from its `fn` line (the runner has no brace
+/// character literals; format strings' braces come in pairs).
+fn function_lengths(text: &str) -> Vec<(String, usize, usize)> {
+    let lines: Vec<&str> = text.lines().collect();
+    let mut out = Vec::new();
+    for (i, line) in lines.iter().enumerate() {
+        let t = line.trim_start();
+        let Some(rest) = ["fn ", "pub fn ", "pub(crate) fn ", "pub(super) fn "]
+            .iter()
+            .find_map(|p| t.strip_prefix(p))
+        else {
+            continue;
+        };
+        let name: String = rest
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '_')
+            .collect();
+        let (mut depth, mut opened) = (0i64, false);
+        for (j, l) in lines.iter().enumerate().skip(i) {
+            if !opened && l.contains(';') && !l.contains('{') {
+                break; // a declaration without a body
+            }
+            for c in l.chars() {
+                match c {
+                    '{' => {
+                        depth += 1;
+                        opened = true;
+                    }
+                    '}' => depth -= 1,
+                    _ => {}
+                }
+            }
+            if opened && depth == 0 {
+                out.push((name.clone(), i + 1, j - i + 1));
+                break;
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn no_runner_file_is_over_600_lines_and_no_runner_function_over_120() {
+    let mut files = Vec::new();
+    runner_sources(
+        &std::path::Path::new(ROOT).join("crates/aegis-runner/src"),
+        &mut files,
+    );
+    assert!(files.len() > 20, "found {} runner files", files.len());
+    let mut bad = Vec::new();
+    for path in &files {
+        let text = std::fs::read_to_string(path).unwrap();
+        let f = path.strip_prefix(ROOT).unwrap_or(path);
+        let n = text.lines().count();
+        if n > 600 {
+            bad.push(format!("{}: {n} lines", f.display()));
+        }
+        for (name, at, len) in function_lengths(&text) {
+            if len > 120 {
+                bad.push(format!("{}:{at}: fn {name} has {len} lines", f.display()));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "over the runner's size limits: {bad:#?}");
+    // The counter itself: a known function of known length.
+    let sample = "fn a() {\n    let x = format!(\"{y}\");\n}\nfn b();\n";
+    assert_eq!(function_lengths(sample), vec![("a".to_string(), 1, 3)]);
+}

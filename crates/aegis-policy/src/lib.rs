@@ -15,14 +15,14 @@
 //! - [`demos`]: demonstrations from the scripted expert, with perturbation
 //!   (DART-style) recovery data labelled by the noiseless expert;
 //! - [`train`]: behaviour cloning with AdamW;
-//! - [`episode`]: one closed-loop episode of a policy in an [`Environment`].
-//!
-//! [`Environment`]: aegis_world::Environment
+//! - [`pooling`]: a tap that pools a layer's captures per chunk with the
+//!   gate's pooler (the feature the probe reads). Episodes themselves run in
+//!   the runner's episode machine (`aegis_runner::episode`).
 
 pub mod demos;
-pub mod episode;
 pub mod flow;
 pub mod params;
+pub mod pooling;
 pub mod recipes;
 pub mod regress;
 pub mod saved;

@@ -1,18 +1,17 @@
 //! The shipped policies, pinned: a fixed observation and noise key give known
 //! chunk hashes (so an upgrade of candle or of the world cannot silently move
-//! every documented number), and each policy's pooled success on a fixed set
-//! of episodes stays inside a band around the measured value (so a doc number
-//! cannot drift from the weights again).
+//! every documented number). Each policy's pooled success on a fixed set of
+//! episodes is pinned by the runner's `tests/shipped_success.rs`, which runs
+//! them through the episode machine as `aegis world eval` does.
 //!
 //! When a deliberate change moves these values, re-measure every number in
 //! docs/policies.md and docs/protocol.md that used the policy, then update
 //! the pins with the new values printed by the failing assertion.
 
-use aegis_policy::episode::{run_episode, Actors};
-use aegis_policy::recipes::{Recipe, EXECUTE};
+use aegis_policy::recipes::Recipe;
 use aegis_policy::{shipped, Policy};
 use aegis_streams::StreamKey;
-use aegis_world::{Observation, Tabletop};
+use aegis_world::Observation;
 use sha2::{Digest, Sha256};
 
 /// A fixed observation: the state of task 3 (`spatial_03`), seed 5, at reset,
@@ -170,53 +169,6 @@ fn a_fixed_observation_and_noise_give_known_chunks() {
         }
     }
     assert!(bad.is_empty(), "shipped chunks changed: {bad:#?}");
-}
-
-/// Pooled successes over tasks 0–9 × seeds 0..4 (40 episodes, H = 10), with the
-/// band each must stay in: the measured count ± 3 (another CPU's kernels may
-/// flip an episode or two; a changed policy moves more). Measured with this
-/// test: weak 17, strong 36, second_strong 40. The documented 500-episode
-/// numbers (docs/policies.md) come from `aegis world eval --seeds 0..50`.
-const SUCCESS_BANDS: [(Recipe, usize, usize); 3] = [
-    (Recipe::Weak, 14, 20),
-    (Recipe::Strong, 33, 39),
-    (Recipe::SecondStrong, 37, 40),
-];
-
-#[test]
-fn each_shipped_policy_solves_its_pinned_share_of_fixed_episodes() {
-    let mut env = Tabletop::new();
-    let mut report = Vec::new();
-    for (recipe, lo, hi) in SUCCESS_BANDS {
-        let mut policy = shipped::load(recipe).unwrap();
-        let mut solved = 0;
-        for task in 0..10 {
-            let name = env.suite().task(task).unwrap().name.clone();
-            for seed in 0..4 {
-                let out = run_episode(
-                    &mut env,
-                    task,
-                    &name,
-                    seed,
-                    Actors {
-                        primary: policy.as_mut(),
-                        backup: None,
-                        execute: EXECUTE,
-                        tap: None,
-                    },
-                )
-                .unwrap();
-                solved += usize::from(out.success);
-            }
-        }
-        report.push(format!("{}: {solved}/40 (band {lo}..={hi})", recipe.id()));
-        assert!(
-            (lo..=hi).contains(&solved),
-            "{}: {solved} of 40 solved, outside the pinned band {lo}..={hi}; all: {report:?}",
-            recipe.id()
-        );
-    }
-    eprintln!("{report:?}");
 }
 
 /// The strong and second-strong recipes record the same demonstrations, so

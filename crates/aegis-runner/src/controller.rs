@@ -1,8 +1,10 @@
 //! One controller per arm: what an arm decides at a chunk boundary, behind the
-//! small [`Controller`] trait that [`crate::episode::run`] drives (design §4).
+//! small [`Controller`] trait that the episode machine ([`crate::episode::Machine`]) asks (design §4).
 //!
 //! - [`WeakOnly`] (A) never hands over; [`AlwaysStrong`] never reads the weak
-//!   policy's score and runs the strong policy throughout.
+//!   policy's score and runs the strong policy throughout; [`Takeover`] (the
+//!   study's recoverability measurement, outside the protocol) hands over for
+//!   good at a fixed step.
 //! - [`Gated`] (B, safe, second_strong) asks the runtime gate of `aegis-gate`,
 //!   unchanged; safe halts where B would hand over.
 //! - [`Placebo`] is B's gate on another cell's weak-only score trace.
@@ -61,8 +63,8 @@ impl Default for Verdict {
 
 /// An arm's rule at each boundary.
 pub(crate) trait Controller {
-    /// Whether the weak policy runs and is scored at the boundaries.
-    fn reads_weak(&self) -> bool {
+    /// Whether the weak policy runs and is scored at the boundary of step `t`.
+    fn reads_weak(&self, _t: usize) -> bool {
         true
     }
 
@@ -90,13 +92,38 @@ impl Controller for WeakOnly {
 pub(crate) struct AlwaysStrong;
 
 impl Controller for AlwaysStrong {
-    fn reads_weak(&self) -> bool {
+    fn reads_weak(&self, _t: usize) -> bool {
         false
     }
 
     fn decide(&mut self, _: &Boundary, _: Mode, _: &mut EpisodeLog) -> Result<Verdict> {
         Ok(Verdict {
             mode: Mode::Strong,
+            ..Verdict::default()
+        })
+    }
+}
+
+/// The recoverability measurement of `aegis world study`: the weak policy
+/// until the first boundary at or after step `at`, then the strong policy
+/// for the rest of the episode. The weak policy does not run once it has
+/// handed over.
+pub(crate) struct Takeover {
+    pub(crate) at: usize,
+}
+
+impl Controller for Takeover {
+    fn reads_weak(&self, t: usize) -> bool {
+        t < self.at
+    }
+
+    fn decide(&mut self, at: &Boundary, mode: Mode, _: &mut EpisodeLog) -> Result<Verdict> {
+        if at.t < self.at {
+            return Ok(Verdict::default());
+        }
+        Ok(Verdict {
+            mode: Mode::Strong,
+            fired: mode == Mode::Weak,
             ..Verdict::default()
         })
     }

@@ -6,7 +6,6 @@
 use std::collections::BTreeMap;
 
 use aegis_analysis::stats::wilson;
-use aegis_policy::episode::{run_episode, Actors};
 use aegis_policy::recipes::EXECUTE;
 use aegis_world::render;
 use aegis_world::rollout::Rollout;
@@ -14,6 +13,7 @@ use aegis_world::suite::Suite;
 use aegis_world::{FailureMode, Tabletop};
 use serde_json::{json, Value};
 
+use crate::episode::{Control, Outside, Pair};
 use crate::error::Result;
 
 /// The tabletop, recording a rendered frame after the reset and after every step.
@@ -82,7 +82,9 @@ impl aegis_world::Environment for Filming<'_> {
 }
 
 /// One episode of a learned policy (the noise of chunk c from its keyed
-/// stream, H = 10), optionally with one frame per step.
+/// stream `policy(task, seed, id, c, 0)`, H = 10), optionally with one frame
+/// per step. It runs through the runner's episode machine as arm A, untapped
+/// ([`Outside`]).
 pub fn learned_rollout(
     env: &mut Tabletop,
     policy: &mut dyn aegis_policy::Policy,
@@ -90,24 +92,21 @@ pub fn learned_rollout(
     seed: u64,
     frames: bool,
 ) -> Result<(Rollout, Vec<render::Frame>)> {
-    let name = env.suite().task(task)?.name.clone();
     let horizon = aegis_world::Environment::horizon(env, task)?;
+    let outside = Outside::new(horizon, EXECUTE)?;
     let mut filming = Filming {
         env,
         horizon,
         frames: frames.then(Vec::new),
     };
-    let out = run_episode(
+    let job = outside.job("eval", task, seed, None, Control::None);
+    let log = outside.run(
         &mut filming,
-        task,
-        &name,
-        seed,
-        Actors {
-            primary: policy,
+        Pair {
+            primary: &mut *policy,
             backup: None,
-            execute: EXECUTE,
-            tap: None,
         },
+        job,
     )?;
     let frames = filming.frames.take().unwrap_or_default();
     Ok((
@@ -115,12 +114,11 @@ pub fn learned_rollout(
             task,
             seed,
             policy: policy.id().to_string(),
-            success: out.success,
-            steps: out.steps,
-            failure_mode: out
-                .failure_mode
-                .as_deref()
-                .and_then(|m| FailureMode::ALL.into_iter().find(|f| f.as_str() == m)),
+            success: log.success,
+            steps: log.steps,
+            failure_mode: FailureMode::ALL
+                .into_iter()
+                .find(|f| f.as_str() == log.failure_mode),
             unrecoverable_step: None,
             events: env.events().to_vec(),
         },

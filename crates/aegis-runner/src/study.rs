@@ -17,14 +17,15 @@ use std::ops::Range;
 
 use aegis_analysis::stats::{delong, wilson};
 use aegis_gate::{PoolingMode, Probe, ProbeMeta};
-use aegis_policy::episode::{run_episode, Actors, EpisodeOutcome, PoolingTap};
 use aegis_policy::recipes::EXECUTE;
 use aegis_policy::{Policy, PolicyError};
 use aegis_world::Tabletop;
 use serde::Serialize;
 
 use crate::config::{ProbeKind, ProbeSettings};
+use crate::episode::{Control, Outside, Pair};
 use crate::error::{Result, RunnerError};
+use crate::log::EpisodeLog;
 use crate::probe_train::{self, ProbeEpisode};
 use crate::protocol::Progress;
 
@@ -161,8 +162,43 @@ pub struct StudyReport {
     pub signal: Signal,
 }
 
+/// How one study episode went.
+#[derive(Clone, Debug)]
+struct EpisodeOutcome {
+    task: usize,
+    seed: u64,
+    success: bool,
+    failure_mode: Option<String>,
+    /// The step at which the strong policy took over, if it did.
+    takeover: Option<usize>,
+    /// `(step, pooled feature)` per chunk of the weak policy, when tapped.
+    features: Vec<(usize, Vec<f32>)>,
+}
+
+impl EpisodeOutcome {
+    fn of(log: &EpisodeLog) -> EpisodeOutcome {
+        let features = match log.feature_dim {
+            0 => Vec::new(),
+            d => log
+                .boundary_steps
+                .iter()
+                .zip(log.features.chunks_exact(d))
+                .map(|(&t, f)| (t as usize, f.to_vec()))
+                .collect(),
+        };
+        EpisodeOutcome {
+            task: log.task_index,
+            seed: log.seed,
+            success: log.success,
+            failure_mode: (!log.failure_mode.is_empty()).then(|| log.failure_mode.clone()),
+            takeover: log.handoff_steps.first().map(|&t| t as usize),
+            features,
+        }
+    }
+}
+
 /// A worker's weak and strong policies.
-type Pair = (Box<dyn Policy + Send>, Box<dyn Policy + Send>);
+type Policies = (Box<dyn Policy + Send>, Box<dyn Policy + Send>);
 
 /// One episode of `(task, seed)` with the worker's weak and strong policies.
 type EpisodeFn<'a> = &'a (dyn Fn(&mut Tabletop, &mut dyn Policy, &mut dyn Policy, usize, u64) -> Result<EpisodeOutcome>
@@ -174,7 +210,7 @@ fn episodes(
     phase: &str,
     jobs: &[(usize, u64)],
     config: &StudyConfig,
-    make: &(dyn Fn() -> Result<Pair> + Sync),
+    make: &(dyn Fn() -> Result<Policies> + Sync),
     f: EpisodeFn<'_>,
     progress: &dyn Progress,
 ) -> Result<Vec<EpisodeOutcome>> {
@@ -193,6 +229,23 @@ fn episodes(
     out
 }
 
+/// One closed-loop episode through the runner's episode machine: the weak
+/// policy tapped by the gate's pooling (design §3.2), as the runner and a
+/// deployed gate read it, or handing over to `backup` at the job's takeover.
+fn one<'p>(
+    outside: &Outside,
+    env: &mut Tabletop,
+    weak: &'p mut dyn Policy,
+    backup: Option<&'p mut dyn Policy>,
+    job: crate::episode::Job<'_>,
+) -> Result<EpisodeOutcome> {
+    let policies = Pair {
+        primary: weak,
+        backup,
+    };
+    Ok(EpisodeOutcome::of(&outside.run(env, policies, job)?))
+}
+
 /// Runs the study with the weak and strong policies from `weak` and `strong`.
 pub fn run(
     config: &StudyConfig,
@@ -207,39 +260,21 @@ pub fn run(
         .flat_map(|t| config.seeds.clone().map(move |s| (t, s)))
         .collect();
     let make = || Ok((weak()?, strong()?));
-    // One closed-loop episode of the weak policy, with an optional takeover and tap.
-    fn one<'a>(
-        env: &mut Tabletop,
-        task: usize,
-        seed: u64,
-        weak: &'a mut dyn Policy,
-        backup: Option<(&'a mut dyn Policy, usize)>,
-        tap: Option<&'a mut PoolingTap>,
-    ) -> Result<EpisodeOutcome> {
-        let name = env.suite().task(task)?.name.clone();
-        let actors = Actors {
-            primary: weak,
-            backup,
-            execute: EXECUTE,
-            tap,
-        };
-        Ok(run_episode(env, task, &name, seed, actors)?)
-    }
+    let outside = Outside::new(horizon, EXECUTE)?;
+    // The takeover happens at a chunk boundary: the first at or after takeover × T.
+    let mark = (config.takeover * horizon as f64).ceil() as usize;
+    let at = mark.div_ceil(EXECUTE) * EXECUTE;
     let weak_only = episodes(
         "weak only",
         &jobs,
         config,
         &make,
         &|env, weak, _, task, seed| {
-            // The gate's pooling (design §3.2), as the runner and a deployed gate read it.
-            let mut tap = PoolingTap::new(layer.clone(), EXECUTE, PoolingMode::default());
-            one(env, task, seed, weak, None, Some(&mut tap))
+            let job = outside.job("study", task, seed, Some(&layer), Control::None);
+            one(&outside, env, weak, None, job)
         },
         progress,
     )?;
-    // The takeover happens at a chunk boundary: the first at or after takeover × T.
-    let mark = (config.takeover * horizon as f64).ceil() as usize;
-    let at = mark.div_ceil(EXECUTE) * EXECUTE;
     let failed: Vec<(usize, u64)> = weak_only
         .iter()
         .filter(|o| !o.success)
@@ -250,7 +285,10 @@ pub fn run(
         &failed,
         config,
         &make,
-        &|env, weak, strong, task, seed| one(env, task, seed, weak, Some((strong, at)), None),
+        &|env, weak, strong, task, seed| {
+            let job = outside.job("study", task, seed, None, Control::Takeover(at));
+            one(&outside, env, weak, Some(strong), job)
+        },
         progress,
     )?;
     // Failures that were already over before the takeover cannot be recovered

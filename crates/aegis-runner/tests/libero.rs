@@ -122,7 +122,7 @@ fn job<'a>(
         stratum: "",
         gate,
         probe: Some(probe),
-        layer: LAYER,
+        layer: Some(LAYER),
         pooling: PoolingMode::default(),
         record_features: true,
         mad_samples: 0,

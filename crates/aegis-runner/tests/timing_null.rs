@@ -340,7 +340,7 @@ fn run_grid(
             stratum: "medium",
             gate,
             probe: Some(probe),
-            layer: LAYER,
+            layer: Some(LAYER),
             pooling: PoolingMode::default(),
             record_features: false,
             mad_samples: 0,

@@ -47,10 +47,11 @@ SUPPORTED_SUITES = ("libero_spatial",)
 
 
 def libero_home() -> str:
-    """Where scripts/setup-libero.sh put assets, init states and config: `AEGIS_LIBERO_HOME`, or
-    `<sys.prefix>/share/aegis/libero` (the running venv's)."""
+    """Where scripts/setup-libero.sh put assets, init states and config: `AEGIS_LIBERO_HOME`
+    (a relative one from the working directory: robosuite joins a relative path to its own
+    asset folder), or `<sys.prefix>/share/aegis/libero` (the running venv's)."""
     home = os.environ.get("AEGIS_LIBERO_HOME")
-    return home if home else os.path.join(sys.prefix, "share", "aegis", "libero")
+    return os.path.abspath(home) if home else os.path.join(sys.prefix, "share", "aegis", "libero")
 
 
 @contextlib.contextmanager

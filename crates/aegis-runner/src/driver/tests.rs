@@ -78,7 +78,7 @@ impl<'a> Host<'a> for TestHost<'a> {
             stratum: "",
             gate: self.gate,
             probe: None,
-            layer: "layer",
+            layer: Some("layer"),
             pooling: PoolingMode::default(),
             record_features: false,
             mad_samples: 0,

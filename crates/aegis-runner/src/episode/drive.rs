@@ -2,14 +2,14 @@
 //! memo, or run in one batched call per policy), and [`drive`], one machine
 //! at a time on one world.
 
-use aegis_policy::episode::PoolingTap;
+use aegis_policy::pooling::PoolingTap;
 use aegis_policy::{Policy, PolicyError, Request, Tap};
 use aegis_world::Environment;
 
 use super::fork::Forking;
 use super::machine::Machine;
 use super::memo::{KeptWeak, PassKey, PassMemo};
-use super::need::{Answer, Need, PassRequest, PassResult, PolicyFacts, Role};
+use super::need::{Answer, Need, PassRequest, PassResult, PolicyFacts, Role, Roles};
 use super::{Actors, Job};
 use crate::arms::ArmKind;
 use crate::error::Result;
@@ -42,20 +42,18 @@ where
 }
 
 /// Runs `job`'s machine to its end on `env`, answering its passes with
-/// `actors` (one batched call per policy and boundary) and `memo`.
+/// `policies` (one batched call per policy and boundary) and `memo`.
 pub fn drive<E: Environment>(
     env: &mut E,
-    actors: &mut Actors,
+    policies: &mut dyn Roles,
     job: Job<'_>,
     memo: &mut PassMemo,
 ) -> Result<EpisodeLog>
 where
     E::Snapshot: Send + 'static,
 {
-    let (mut machine, mut fork) = start(env, PolicyFacts::of(actors), job, memo)?;
-    actors.weak.reset();
-    actors.strong.reset();
-    actors.second.reset();
+    let (mut machine, mut fork) = start(env, policies.facts(), job, memo)?;
+    policies.reset();
     let mut answer = Answer::Start;
     loop {
         answer = match machine.resume(answer)? {
@@ -76,7 +74,7 @@ where
                     }
                     let mut reqs: Vec<&mut PassRequest> =
                         batch.iter_mut().map(|(_, r)| r).collect();
-                    let results = run_batch(actors.of(role), &mut reqs)?;
+                    let results = run_batch(policies.policy(role)?, &mut reqs)?;
                     for ((i, r), result) in batch.iter().zip(results) {
                         keep(memo, r, &result);
                         served[*i] = Some(result);

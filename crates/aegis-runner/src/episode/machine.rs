@@ -24,7 +24,7 @@ use super::{flat, keyed, Control, Job};
 use crate::arms::{ArmKind, SegmentEnd, Timeline};
 use crate::controller::{
     AlwaysStrong, Boundary, Controller, Gated, Helm, HelmVerdict, Placebo, Random, Scheduled,
-    WeakOnly,
+    Takeover, WeakOnly,
 };
 use crate::error::{Result, RunnerError};
 use crate::log::EpisodeLog;
@@ -136,6 +136,7 @@ impl<'a> Machine<'a> {
             (ArmKind::Helm, _) => {
                 return Err(RunnerError::Order("HELM needs its compute cap".into()))
             }
+            (ArmKind::A, Control::Takeover(at)) => arm(Box::new(Takeover { at })),
             (ArmKind::A, _) => arm(Box::new(WeakOnly)),
             (ArmKind::AlwaysStrong, _) => arm(Box::new(AlwaysStrong)),
             (ArmKind::B | ArmKind::Safe | ArmKind::SecondStrong, _) => arm(Box::new(Gated {
@@ -233,7 +234,7 @@ impl<'a> Machine<'a> {
             return self.finish();
         }
         let reads_weak = match &self.rule {
-            Rule::Arm(control) => control.reads_weak(),
+            Rule::Arm(control) => control.reads_weak(self.c * self.h),
             Rule::Helm { .. } => true,
         };
         if !reads_weak {
@@ -258,18 +259,27 @@ impl<'a> Machine<'a> {
             role: Role::Weak,
             observation: self.obs.clone(),
             noise: keyed(key, self.job.draw),
-            tap: Some((self.job.layer.to_string(), self.h, self.job.pooling)),
+            tap: self
+                .job
+                .layer
+                .map(|layer| (layer.to_string(), self.h, self.job.pooling)),
             key: Some(PassKey::Weak(self.c, generation, 0)),
         }]))
     }
 
     /// The scored pass from a served one.
     fn weak_pass(&self, served: PassResult) -> Result<WeakPass> {
-        let Some(feature) = served.feature else {
-            return Err(RunnerError::Order(format!(
-                "the tap on `{}` captured nothing; the weak policy's layers are {:?}",
-                self.job.layer, self.facts.weak_layers
-            )));
+        let feature = match (served.feature, self.job.layer) {
+            (Some(feature), _) => feature,
+            // Untapped (an evaluation): nothing to pool and nothing to score.
+            (None, None) if self.job.probe.is_none() => Vec::new(),
+            (None, layer) => {
+                return Err(RunnerError::Order(format!(
+                    "the tap on `{}` captured nothing; the weak policy's layers are {:?}",
+                    layer.unwrap_or("(none: a probe needs a tapped layer)"),
+                    self.facts.weak_layers
+                )))
+            }
         };
         let score = match self.job.probe {
             Some(p) => p.score(&feature)?,

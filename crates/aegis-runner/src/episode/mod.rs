@@ -15,13 +15,16 @@
 //! HELM included, runs through it; [`drive`] answers one machine at a time,
 //! and the runner's driver ([`crate::driver`]) answers many, one batched call
 //! per policy. The cell's shared passes and executed paths live in a
-//! [`PassMemo`], which [`Forking`] steps the world through.
+//! [`PassMemo`], which [`Forking`] steps the world through. Episodes outside
+//! the protocol (`aegis world eval` and `study`) run through the same machine
+//! ([`Outside`]).
 
 mod drive;
 mod fork;
 mod machine;
 mod memo;
 mod need;
+mod outside;
 mod record;
 
 use std::collections::BTreeMap;
@@ -38,7 +41,8 @@ pub(crate) use drive::{keep, lookup, panic_text, run_batch, start};
 pub use fork::{Forking, Stepped};
 pub use machine::Machine;
 pub use memo::{PassCounts, PassMemo};
-pub use need::{Answer, Need, PassRequest, PassResult, PolicyFacts, Role};
+pub use need::{Answer, Need, Pair, PassRequest, PassResult, PolicyFacts, Role, Roles};
+pub use outside::Outside;
 
 /// The three policies, one set per worker thread.
 pub struct Actors {
@@ -61,6 +65,10 @@ pub enum Control {
     Random(CellPools),
     /// The placebo: its donor's weak-only score per boundary.
     Placebo(Vec<f32>),
+    /// Outside the protocol (`aegis world study`), with arm A: the weak
+    /// policy until the first boundary at or after this step, the strong
+    /// policy from there to the end.
+    Takeover(usize),
     /// HELM: the cap on extra compute (B's on the cell) and `R_max`.
     Helm {
         /// B's extra compute on the cell.
@@ -146,8 +154,8 @@ pub struct Job<'a> {
     pub gate: &'a Gate,
     /// The probe (absent before the probe build).
     pub probe: Option<&'a Probe>,
-    /// The tapped layer.
-    pub layer: &'a str,
+    /// The tapped layer (`None`: untapped, unscored, as in an evaluation).
+    pub layer: Option<&'a str>,
     /// How captures are pooled.
     pub pooling: PoolingMode,
     /// Keep the pooled features in the log.

@@ -2,13 +2,14 @@
 //! passes of a boundary, world steps, rewinds, and the finished log.
 
 use aegis_gate::PoolingMode;
-use aegis_policy::Chunk;
+use aegis_policy::{Chunk, Policy};
 use aegis_streams::Stream;
 use aegis_world::Observation;
 
 use super::fork::Stepped;
 use super::memo::PassKey;
 use super::Actors;
+use crate::error::{Result, RunnerError};
 use crate::log::EpisodeLog;
 
 /// Which of the three policies a pass is for.
@@ -47,6 +48,77 @@ impl PolicyFacts {
             second: actors.second.id().to_string(),
             weak_chunk: actors.weak.chunk_len(),
             weak_layers: actors.weak.layers(),
+        }
+    }
+}
+
+/// The policies an episode's passes are served from: the protocol's three
+/// ([`Actors`]), or the one or two of an episode outside it ([`Pair`]).
+pub trait Roles {
+    /// The policy of `role`; the error names a role this set has none of.
+    fn policy(&mut self, role: Role) -> Result<&mut dyn Policy>;
+    /// Their ids, chunk length and layers.
+    fn facts(&self) -> PolicyFacts;
+    /// Resets every policy for a new episode.
+    fn reset(&mut self);
+}
+
+impl Roles for Actors {
+    fn policy(&mut self, role: Role) -> Result<&mut dyn Policy> {
+        Ok(self.of(role))
+    }
+
+    fn facts(&self) -> PolicyFacts {
+        PolicyFacts::of(self)
+    }
+
+    fn reset(&mut self) {
+        self.weak.reset();
+        self.strong.reset();
+        self.second.reset();
+    }
+}
+
+/// An episode outside the protocol (`aegis world eval`, `aegis world study`):
+/// the policy that acts, in the weak policy's place (its passes keyed by its
+/// own id), and the policy that may take over, in the strong one's.
+pub struct Pair<'p> {
+    /// The policy that starts.
+    pub primary: &'p mut dyn Policy,
+    /// The policy a [`super::Control::Takeover`] hands over to.
+    pub backup: Option<&'p mut dyn Policy>,
+}
+
+impl Roles for Pair<'_> {
+    fn policy(&mut self, role: Role) -> Result<&mut dyn Policy> {
+        match (role, self.backup.as_deref_mut()) {
+            (Role::Weak, _) => Ok(&mut *self.primary),
+            (Role::Strong, Some(b)) => Ok(b),
+            (role, _) => Err(RunnerError::Order(format!(
+                "the episode asked for the {role:?} policy; this one runs {} alone",
+                self.primary.id()
+            ))),
+        }
+    }
+
+    fn facts(&self) -> PolicyFacts {
+        PolicyFacts {
+            weak: self.primary.id().to_string(),
+            strong: self
+                .backup
+                .as_ref()
+                .map(|b| b.id().to_string())
+                .unwrap_or_default(),
+            second: String::new(),
+            weak_chunk: self.primary.chunk_len(),
+            weak_layers: self.primary.layers(),
+        }
+    }
+
+    fn reset(&mut self) {
+        self.primary.reset();
+        if let Some(b) = self.backup.as_deref_mut() {
+            b.reset();
         }
     }
 }

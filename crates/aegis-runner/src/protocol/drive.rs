@@ -1,9 +1,9 @@
 //! A phase's runner threads: each loads its backends and runs a driver
 //! (crate::driver) over the groups of owed episodes it takes from the queue.
 
-use super::schedule::{never_fire, owed_path, Owed, PhasePlan};
+use super::schedule::{joined, never_fire, owed_path, Owed, PhasePlan};
 use super::*;
-use crate::backend::Backends;
+use crate::backend::{Backends, World};
 
 /// What every runner thread of a phase reads.
 pub(super) struct PhaseShared<'a> {
@@ -31,6 +31,9 @@ pub(super) struct ThreadOutcome {
     pub(super) timing: BTreeMap<String, (u64, f64)>,
     pub(super) counts: episode::PassCounts,
     pub(super) calls: crate::driver::Calls,
+    /// Wall seconds from the thread's first episode to its last, its
+    /// backends and worlds already started (the phase: the longest thread's).
+    pub(super) driving: f64,
 }
 
 /// One runner thread: its backends (thread 0's already loaded), a driver
@@ -51,9 +54,20 @@ pub(super) fn drive_thread(
         worker,
         ..
     } = backends;
+    // The other worlds start side by side: a LIBERO world is a worker
+    // process that takes seconds to build its scene.
+    let lanes: Vec<Result<World>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (1..slots)
+            .map(|lane| scope.spawn(move || shared.run.world_lane(thread, lane)))
+            .collect();
+        joined(
+            handles,
+            &format!("starting a world of runner thread {thread}"),
+        )
+    });
     let mut worlds = vec![world];
-    for lane in 1..slots {
-        worlds.push(shared.run.world_lane(thread, lane)?);
+    for lane in lanes {
+        worlds.push(lane?);
     }
     let restarts = shared.run.config.workers.restarts;
     let share = shared.share;
@@ -62,12 +76,14 @@ pub(super) fn drive_thread(
         shared,
         times: Vec::new(),
     };
+    let started = std::time::Instant::now();
     driver.run(&mut host)?;
     Ok(ThreadOutcome {
         times: host.times,
         timing: BTreeMap::new(),
         counts: driver.take_counts(),
         calls: driver.calls,
+        driving: started.elapsed().as_secs_f64(),
     })
 }
 
@@ -124,7 +140,7 @@ impl<'a> crate::driver::Host<'a> for PhaseHost<'_, 'a> {
             stratum,
             gate,
             probe: plan.probe,
-            layer: &run.config.probe.layer,
+            layer: Some(&run.config.probe.layer),
             pooling: plan.pooling,
             record_features: plan.record_features,
             mad_samples: if plan.phase == "main" {

@@ -184,17 +184,7 @@ pub(super) fn run_owed(
                 })
             })
             .collect();
-        handles
-            .into_iter()
-            .map(|h| {
-                h.join().unwrap_or_else(|panic| {
-                    Err(RunnerError::Order(format!(
-                        "a runner thread panicked: {}",
-                        episode::panic_text(&*panic)
-                    )))
-                })
-            })
-            .collect()
+        joined(handles, "a runner thread")
     });
     progress.finish(plan.phase);
     let mut all = ThreadOutcome::default();
@@ -208,6 +198,7 @@ pub(super) fn run_owed(
         all.counts.add(&r.counts);
         all.calls.calls += r.calls.calls;
         all.calls.passes += r.calls.passes;
+        all.driving = all.driving.max(r.driving);
     }
     record_phase(run, plan.phase, &all, threads, slots, opts.share_prefixes)?;
     Ok(todo.len())
@@ -303,6 +294,25 @@ fn record_stack(
     write_json(&path, &v)
 }
 
+/// The results of scoped threads in their order, a panic as the error of its
+/// thread (`what` names it).
+pub(super) fn joined<T>(
+    handles: Vec<std::thread::ScopedJoinHandle<'_, Result<T>>>,
+    what: &str,
+) -> Vec<Result<T>> {
+    handles
+        .into_iter()
+        .map(|h| {
+            h.join().unwrap_or_else(|panic| {
+                Err(RunnerError::Order(format!(
+                    "{what} panicked: {}",
+                    episode::panic_text(&*panic)
+                )))
+            })
+        })
+        .collect()
+}
+
 /// Adds this invocation's record to `<phase>/timing.json`, in one write: the
 /// wall seconds per arm, the batched calls and the passes they served, and
 /// (where the arms of a cell share) the passes and steps shared and run.
@@ -338,6 +348,9 @@ fn record_phase(
         json!("wall seconds per episode on one worker thread, summed; not part of the logs");
     v["threads"] = json!(threads);
     v["host"] = json!(host_name());
+    let driving = v["driving_seconds"].as_f64().unwrap_or(0.0) + done.driving;
+    v["driving_seconds"] = json!(driving);
+    v["driving_note"] = json!("wall seconds from the first episode to the last, workers and worlds already started (the slowest runner thread), summed over this phase's invocations");
     let before = |v: &Value, key: &str| v["lockstep"][key].as_u64().unwrap_or(0);
     let calls = before(&v, "batched_calls") + done.calls.calls;
     let passes = before(&v, "passes") + done.calls.passes;
