@@ -90,6 +90,8 @@ echo "the tiny SmolVLA alone, one forward over B observations (two 128² cameras
 "$py" - "$work/batch.jsonl" <<'PY'
 import json, sys
 for line in open(sys.argv[1]):
+    if not line.startswith("{"):
+        continue  # the model builder's own messages
     r = json.loads(line)
     if "batch" in r:
         print(f"  batch {r['batch']:>2}: forward {r['forward_median_s']:.4f} s, "

@@ -16,7 +16,8 @@
 //! steps in hundreds of milliseconds, so their steps are not answered at
 //! once: every slot's chunk is parked, and the parked chunks run at the same
 //! time, one scoped thread per world (each a process of its own), before the
-//! machines advance again. A world whose process fails is restarted alone and
+//! machines advance again; their resets, too, run side by side when their
+//! slots start their next jobs. A world whose process fails is restarted alone and
 //! only its own episode re-runs; a policy worker that fails is restarted and
 //! the episodes of the failed call re-run.
 //! The policies promise batch invariance, so a log's bits do not depend on
@@ -137,12 +138,17 @@ impl<'a, 'b> Driver<'a, 'b> {
     /// Runs every group the host hands out to its end.
     pub(crate) fn run(&mut self, host: &mut dyn Host<'a>) -> Result<()> {
         loop {
+            self.start_idle(host)?;
             let mut live = false;
             for s in 0..self.slots.len() {
                 self.advance(s, host)?;
                 live |= self.slots[s].running.is_some();
             }
             if !live {
+                // Worker worlds whose episodes just ended start their next here.
+                if self.start_idle(host)? {
+                    continue;
+                }
                 return Ok(());
             }
             if self.step_parked(host)? {
@@ -173,17 +179,10 @@ impl<'a, 'b> Driver<'a, 'b> {
                     Some((s, scope.spawn(move || fork.step(world, memo, &actions))))
                 })
                 .collect();
-            handles
+            let (slots, handles): (Vec<usize>, Vec<_>) = handles.into_iter().unzip();
+            slots
                 .into_iter()
-                .map(|(s, h)| {
-                    let outcome = h.join().unwrap_or_else(|panic| {
-                        Err(RunnerError::Order(format!(
-                            "a world's step panicked: {}",
-                            episode::panic_text(&*panic)
-                        )))
-                    });
-                    (s, outcome)
-                })
+                .zip(episode::joined(handles, "a world's step"))
                 .collect()
         });
         let stepped = !outcomes.is_empty();
@@ -203,7 +202,9 @@ impl<'a, 'b> Driver<'a, 'b> {
     fn advance(&mut self, s: usize, host: &mut dyn Host<'a>) -> Result<()> {
         let parks = self.parks_steps(s);
         loop {
-            if self.slots[s].running.is_none() && !self.start_next(s, host)? {
+            // A slot with a worker world starts its next job with the other
+            // idle ones, their resets side by side ([`Driver::start_idle`]).
+            if self.slots[s].running.is_none() && (parks || !self.start_next(s, host)?) {
                 return Ok(());
             }
             let slot = &mut self.slots[s];
@@ -256,20 +257,65 @@ impl<'a, 'b> Driver<'a, 'b> {
 
     /// Starts slot `s`'s next job; `false` when the host has none left.
     fn start_next(&mut self, s: usize, host: &mut dyn Host<'a>) -> Result<bool> {
+        match self.next_index(s, host) {
+            Some(index) => {
+                self.start(s, index, 0, host)?;
+                Ok(true)
+            }
+            None => Ok(false),
+        }
+    }
+
+    /// Slot `s`'s next job: the next of its group, or the first of the
+    /// host's next group; `None` when the host has none left.
+    fn next_index(&mut self, s: usize, host: &mut dyn Host<'a>) -> Option<usize> {
         let slot = &mut self.slots[s];
         if slot.next >= slot.group.len() {
-            match host.next_group() {
-                Some(group) => {
-                    slot.group = group;
-                    slot.next = 0;
+            slot.group = host.next_group()?;
+            slot.next = 0;
+        }
+        slot.next += 1;
+        Some(slot.group[slot.next - 1])
+    }
+
+    /// Starts the next job of every idle slot whose world is a worker
+    /// process, resetting their worlds at the same time (a LIBERO reset
+    /// builds a scene and takes seconds); `true` when it started any.
+    fn start_idle(&mut self, host: &mut dyn Host<'a>) -> Result<bool> {
+        let mut starting: Vec<(usize, usize, Job<'a>)> = Vec::new();
+        for s in 0..self.slots.len() {
+            if self.slots[s].running.is_none() && self.parks_steps(s) {
+                if let Some(index) = self.next_index(s, host) {
+                    starting.push((s, index, host.job(index)?));
                 }
-                None => return Ok(false),
             }
         }
-        let index = slot.group[slot.next];
-        slot.next += 1;
-        self.start(s, index, 0, host)?;
-        Ok(true)
+        let cells: Vec<Option<episode::Cell>> = (0..self.slots.len())
+            .map(|s| {
+                starting
+                    .iter()
+                    .find(|(t, ..)| *t == s)
+                    .map(|(_, _, job)| episode::Cell::of(job))
+            })
+            .collect();
+        // One thread per starting world, in slot order (as `starting` is).
+        let resets: Vec<Result<episode::Reset>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = self
+                .slots
+                .iter_mut()
+                .zip(&cells)
+                .filter_map(|(slot, cell)| {
+                    let (world, memo, cell) = (&mut slot.world, &mut slot.memo, (*cell)?);
+                    Some(scope.spawn(move || episode::reset(world, memo, cell)))
+                })
+                .collect();
+            episode::joined(handles, "a world's reset")
+        });
+        let any = !starting.is_empty();
+        for ((s, index, job), reset) in starting.into_iter().zip(resets) {
+            self.begin(s, index, 0, job, reset, host)?;
+        }
+        Ok(any)
     }
 
     /// Starts job `index` in slot `s` (attempt `attempt` of it).
@@ -282,15 +328,27 @@ impl<'a, 'b> Driver<'a, 'b> {
     ) -> Result<()> {
         let job = host.job(index)?;
         let slot = &mut self.slots[s];
-        match episode::start(&mut slot.world, self.facts.clone(), job, &mut slot.memo) {
+        let reset = episode::reset(&mut slot.world, &mut slot.memo, episode::Cell::of(&job));
+        self.begin(s, index, attempt, job, reset, host)
+    }
+
+    /// Makes the machine of job `index` in slot `s` on its world's `reset`.
+    fn begin(
+        &mut self,
+        s: usize,
+        index: usize,
+        attempt: usize,
+        job: Job<'a>,
+        reset: Result<episode::Reset>,
+        host: &mut dyn Host<'a>,
+    ) -> Result<()> {
+        match reset.and_then(|r| episode::machine(self.facts.clone(), job, r)) {
             Ok((machine, fork)) => {
                 // One slot drives its policies alone and resets their
                 // per-episode state; slots that share policies need policies
                 // that keep none (the embedded ones).
                 if self.slots.len() == 1 {
-                    self.actors.weak.reset();
-                    self.actors.strong.reset();
-                    self.actors.second.reset();
+                    episode::Roles::reset(&mut *self.actors);
                 }
                 self.slots[s].running = Some(Running {
                     index,

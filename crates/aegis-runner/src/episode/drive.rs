@@ -12,7 +12,7 @@ use super::memo::{KeptWeak, PassKey, PassMemo};
 use super::need::{Answer, Need, PassRequest, PassResult, PolicyFacts, Role, Roles};
 use super::{Actors, Job};
 use crate::arms::ArmKind;
-use crate::error::Result;
+use crate::error::{Result, RunnerError};
 use crate::log::EpisodeLog;
 
 /// Runs one episode and returns its log.
@@ -99,12 +99,74 @@ pub(crate) fn start<'a, E: Environment>(
 where
     E::Snapshot: Send + 'static,
 {
-    let task_name = env.task_name(job.task)?;
-    let horizon = env.horizon(job.task)?;
-    let rewinds = job.arm == ArmKind::Helm;
-    let (fork, obs) = Forking::start(env, memo, (job.task, job.seed, job.draw), rewinds)?;
-    let machine = Machine::new(job, facts, task_name, horizon, env.action_dim(), obs)?;
-    Ok((machine, fork))
+    let reset = reset(env, memo, Cell::of(&job))?;
+    machine(facts, job, reset)
+}
+
+/// What a reset needs of a job: its cell, and whether it may rewind (HELM).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Cell {
+    task: usize,
+    seed: u64,
+    draw: u64,
+    rewinds: bool,
+}
+
+impl Cell {
+    pub(crate) fn of(job: &Job<'_>) -> Cell {
+        Cell {
+            task: job.task,
+            seed: job.seed,
+            draw: job.draw,
+            rewinds: job.arm == ArmKind::Helm,
+        }
+    }
+}
+
+/// A world reset to a cell: the episode's place in the path tree and what
+/// the machine needs of the world. It is made apart from the machine so that
+/// a driver can reset several worlds at the same time.
+pub(crate) struct Reset {
+    fork: Forking,
+    observation: aegis_world::Observation,
+    task_name: String,
+    horizon: usize,
+    action_dim: usize,
+}
+
+/// Resets `env` to `cell` and places the episode in `memo`'s path tree.
+pub(crate) fn reset<E: Environment>(env: &mut E, memo: &mut PassMemo, cell: Cell) -> Result<Reset>
+where
+    E::Snapshot: Send + 'static,
+{
+    let task_name = env.task_name(cell.task)?;
+    let horizon = env.horizon(cell.task)?;
+    let (fork, observation) =
+        Forking::start(env, memo, (cell.task, cell.seed, cell.draw), cell.rewinds)?;
+    Ok(Reset {
+        fork,
+        observation,
+        task_name,
+        horizon,
+        action_dim: env.action_dim(),
+    })
+}
+
+/// The machine of `job` on a world reset for it.
+pub(crate) fn machine<'a>(
+    facts: PolicyFacts,
+    job: Job<'a>,
+    r: Reset,
+) -> Result<(Machine<'a>, Forking)> {
+    let machine = Machine::new(
+        job,
+        facts,
+        r.task_name,
+        r.horizon,
+        r.action_dim,
+        r.observation,
+    )?;
+    Ok((machine, r.fork))
 }
 
 impl Actors {
@@ -220,4 +282,23 @@ pub(crate) fn panic_text(panic: &(dyn std::any::Any + Send)) -> String {
         .map(|s| s.to_string())
         .or_else(|| panic.downcast_ref::<String>().cloned())
         .unwrap_or_else(|| "(no message)".into())
+}
+
+/// The results of scoped threads in their order, a panic as the error of its
+/// thread (`what` names it).
+pub(crate) fn joined<T>(
+    handles: Vec<std::thread::ScopedJoinHandle<'_, Result<T>>>,
+    what: &str,
+) -> Vec<Result<T>> {
+    handles
+        .into_iter()
+        .map(|h| {
+            h.join().unwrap_or_else(|panic| {
+                Err(RunnerError::Order(format!(
+                    "{what} panicked: {}",
+                    panic_text(&*panic)
+                )))
+            })
+        })
+        .collect()
 }

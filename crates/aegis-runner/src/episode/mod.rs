@@ -37,7 +37,7 @@ use crate::arms::{cell_key, ArmKind, BReduction, CSchedule, CellPools, Timeline}
 use crate::config::CostSettings;
 
 pub use drive::{drive, run, run_shared};
-pub(crate) use drive::{keep, lookup, panic_text, run_batch, start};
+pub(crate) use drive::{joined, keep, lookup, machine, reset, run_batch, Cell, Reset};
 pub use fork::{Forking, Stepped};
 pub use machine::Machine;
 pub use memo::{PassCounts, PassMemo};

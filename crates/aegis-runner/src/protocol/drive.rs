@@ -1,7 +1,7 @@
 //! A phase's runner threads: each loads its backends and runs a driver
 //! (crate::driver) over the groups of owed episodes it takes from the queue.
 
-use super::schedule::{joined, never_fire, owed_path, Owed, PhasePlan};
+use super::schedule::{never_fire, owed_path, Owed, PhasePlan};
 use super::*;
 use crate::backend::{Backends, World};
 
@@ -60,7 +60,7 @@ pub(super) fn drive_thread(
         let handles: Vec<_> = (1..slots)
             .map(|lane| scope.spawn(move || shared.run.world_lane(thread, lane)))
             .collect();
-        joined(
+        episode::joined(
             handles,
             &format!("starting a world of runner thread {thread}"),
         )

@@ -184,7 +184,7 @@ pub(super) fn run_owed(
                 })
             })
             .collect();
-        joined(handles, "a runner thread")
+        episode::joined(handles, "a runner thread")
     });
     progress.finish(plan.phase);
     let mut all = ThreadOutcome::default();
@@ -292,25 +292,6 @@ fn record_stack(
     }
     v["stack"][phase] = now;
     write_json(&path, &v)
-}
-
-/// The results of scoped threads in their order, a panic as the error of its
-/// thread (`what` names it).
-pub(super) fn joined<T>(
-    handles: Vec<std::thread::ScopedJoinHandle<'_, Result<T>>>,
-    what: &str,
-) -> Vec<Result<T>> {
-    handles
-        .into_iter()
-        .map(|h| {
-            h.join().unwrap_or_else(|panic| {
-                Err(RunnerError::Order(format!(
-                    "{what} panicked: {}",
-                    episode::panic_text(&*panic)
-                )))
-            })
-        })
-        .collect()
 }
 
 /// Adds this invocation's record to `<phase>/timing.json`, in one write: the
