@@ -19,6 +19,8 @@
 #
 # Needs scripts/setup-python.sh and scripts/setup-libero.sh (the LIBERO assets
 # and init states) and a release build; AEGIS_BIN overrides target/release/aegis.
+# On a GPU host, AEGIS_BENCH_DEVICE=cuda puts every policy (and step 2) on the
+# GPU, and a longer WORLDS list (1 4 8 16) measures the host's own scaling.
 # BENCHMARKS.md and docs/libero.md record the numbers with the machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -30,6 +32,7 @@ worlds=("$@")
 bin=${AEGIS_BIN:-target/release/aegis}
 [ -x "$bin" ] || { echo "libero_throughput: no $bin (cargo build --release, or set AEGIS_BIN)" >&2; exit 1; }
 py=.venv/bin/python
+device=${AEGIS_BENCH_DEVICE:-cpu}
 work=target/bench-libero
 rm -rf "$work"
 mkdir -p "$work"
@@ -40,14 +43,15 @@ model=target/libero-smoke/tiny
 gate=target/libero-smoke/gate
 [ -f "$gate/thresholds.json" ] || "$py" python/tests/fixtures/smoke_gate.py "$gate" >/dev/null
 
-echo "machine: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc) cores; $(date -u +%F)"
+echo "machine: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc) cores; policies on $device; $(date -u +%F)"
 printf '%6s %8s %6s %8s %10s %10s %12s %12s %10s\n' worlds episodes steps wall_s episodes_s driving_s driving_ep_s driving_st_s mean_batch
 for w in "${worlds[@]}"; do
   cfg="$work/w$w.toml"
-  "$py" - examples/libero/smoke.toml "$cfg" "$steps" "$per_task" "$w" <<'PY'
+  "$py" - examples/libero/smoke.toml "$cfg" "$steps" "$per_task" "$w" "$device" <<'PY'
 import re, sys
-src, out, steps, per_task, worlds = sys.argv[1:]
+src, out, steps, per_task, worlds, device = sys.argv[1:]
 text = open(src).read()
+text = text.replace('backend = "lerobot"', f'backend = "lerobot"\ndevice = "{device}"')
 text = re.sub(r"^max_steps = .*$", f"max_steps = {steps}", text, flags=re.M)
 text = re.sub(r"^n_pilot = .*$", f"n_pilot = {per_task}", text, flags=re.M)
 text += f"\n[workers]\nworlds = {worlds}\n"
@@ -86,7 +90,7 @@ done
 echo
 echo "the tiny SmolVLA alone, one forward over B observations (two 128² cameras):"
 "$py" python/bench/bench_smolvla_chunk.py --sizes tiny --threads 1 --repeats 5 --camera 128 \
-  --batch 1 4 8 >"$work/batch.jsonl" 2>"$work/batch.log"
+  --device "$device" --batch 1 4 8 >"$work/batch.jsonl" 2>"$work/batch.log"
 "$py" - "$work/batch.jsonl" <<'PY'
 import json, sys
 for line in open(sys.argv[1]):

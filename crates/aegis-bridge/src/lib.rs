@@ -23,7 +23,7 @@ use std::sync::{Arc, Mutex};
 pub use aegis_wire as wire;
 pub use aegis_wire::answers::PolicyInfo;
 pub use env::{EnvInfo, WorkerEnv, WorkerSnapshot};
-pub use openpi::OpenpiPolicy;
+pub use openpi::{OpenpiPolicy, OpenpiPool};
 pub use policy::{lerobot_settings, WorkerPolicy};
 pub use process::{worker_python, Worker, WorkerSpec};
 

@@ -223,6 +223,13 @@ impl Policy for OpenpiPolicy {
                 t.layer()
             )));
         }
+        self.chunk(observation)
+    }
+}
+
+impl OpenpiPolicy {
+    /// The server's chunk for `observation`.
+    fn chunk(&mut self, observation: &Observation) -> Result<Chunk, PolicyError> {
         let flat = self
             .infer_value(observation)
             .map_err(|e| PolicyError::Backend(e.to_string()))?;
@@ -232,5 +239,155 @@ impl Policy for OpenpiPolicy {
                 .map(<[f32]>::to_vec)
                 .collect(),
         })
+    }
+}
+
+/// Several connections to one openpi server, each with one request in
+/// flight: an openpi server answers a connection's requests one at a time,
+/// so a batched call sends request `i` on connection `i mod n` and the
+/// connections run side by side, each in order. A chunk is the server's
+/// answer to its own observation whichever connection carried it.
+pub struct OpenpiPool {
+    connections: Vec<OpenpiPolicy>,
+}
+
+impl OpenpiPool {
+    /// `connections ≥ 1` connections to `url`, opened side by side (see
+    /// [`OpenpiPolicy::connect`]).
+    pub fn connect(
+        role: &str,
+        url: &str,
+        chunk_len: usize,
+        action_dim: usize,
+        timeout: Duration,
+        connections: usize,
+    ) -> Result<OpenpiPool, BridgeError> {
+        let n = connections.max(1);
+        let opened: Vec<Result<OpenpiPolicy, BridgeError>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..n)
+                .map(|_| {
+                    scope.spawn(move || {
+                        OpenpiPolicy::connect(role, url, chunk_len, action_dim, timeout)
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(err(
+                            role,
+                            url,
+                            "connect",
+                            "the connecting thread panicked".into(),
+                        ))
+                    })
+                })
+                .collect()
+        });
+        Ok(OpenpiPool {
+            connections: opened.into_iter().collect::<Result<_, _>>()?,
+        })
+    }
+
+    /// What the server sent on the first connection.
+    pub fn metadata(&self) -> &Value {
+        self.connections[0].metadata()
+    }
+
+    /// Connections open.
+    pub fn len(&self) -> usize {
+        self.connections.len()
+    }
+
+    /// Whether it has no connection (never: [`OpenpiPool::connect`] opens one at least).
+    pub fn is_empty(&self) -> bool {
+        self.connections.is_empty()
+    }
+}
+
+impl Policy for OpenpiPool {
+    fn id(&self) -> &str {
+        self.connections[0].id()
+    }
+
+    fn chunk_len(&self) -> usize {
+        self.connections[0].chunk_len()
+    }
+
+    fn layers(&self) -> Vec<String> {
+        Vec::new()
+    }
+
+    fn reset(&mut self) {}
+
+    fn infer(
+        &mut self,
+        observation: &Observation,
+        noise: &mut Stream,
+        tap: Option<&mut (dyn Tap + '_)>,
+    ) -> Result<Chunk, PolicyError> {
+        self.connections[0].infer(observation, noise, tap)
+    }
+
+    fn infer_batch(
+        &mut self,
+        requests: &mut [aegis_policy::Request<'_>],
+    ) -> Result<Vec<Chunk>, PolicyError> {
+        if let Some(r) = requests.iter_mut().find(|r| r.tap.is_some()) {
+            let (observation, noise, tap) = (r.observation, &mut *r.noise, r.tap.as_deref_mut());
+            // The one-connection path names the refused tap.
+            return self.connections[0]
+                .infer(observation, noise, tap)
+                .map(|_| Vec::new());
+        }
+        let observations: Vec<&Observation> = requests.iter().map(|r| r.observation).collect();
+        let n = self.connections.len();
+        let mut answers: Vec<Option<Result<Chunk, PolicyError>>> =
+            (0..observations.len()).map(|_| None).collect();
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = self
+                .connections
+                .iter_mut()
+                .enumerate()
+                .map(|(k, connection)| {
+                    let mine: Vec<(usize, &Observation)> = observations
+                        .iter()
+                        .enumerate()
+                        .filter(|(i, _)| i % n == k)
+                        .map(|(i, o)| (i, *o))
+                        .collect();
+                    scope.spawn(move || {
+                        mine.into_iter()
+                            .map(|(i, o)| (i, connection.chunk(o)))
+                            .collect::<Vec<_>>()
+                    })
+                })
+                .collect();
+            for h in handles {
+                match h.join() {
+                    Ok(done) => {
+                        for (i, answer) in done {
+                            answers[i] = Some(answer);
+                        }
+                    }
+                    Err(_) => {
+                        return;
+                    }
+                }
+            }
+        });
+        answers
+            .into_iter()
+            .enumerate()
+            .map(|(i, a)| {
+                a.unwrap_or_else(|| {
+                    Err(PolicyError::Backend(format!(
+                        "request {i} of a batched call to the openpi server at {}: its connection's thread panicked",
+                        self.connections[0].url
+                    )))
+                })
+            })
+            .collect()
     }
 }

@@ -152,3 +152,66 @@ fn no_server_and_a_short_horizon_are_clear_errors() {
         "{e}"
     );
 }
+
+#[test]
+#[ignore = "needs the Python environment (openpi-client, websockets); scripts/test.sh runs it"]
+fn a_pool_keeps_its_connections_requests_in_flight_and_each_gets_its_own_chunk() {
+    use aegis_bridge::OpenpiPool;
+    use aegis_policy::Request;
+    let s = server();
+    let url = format!("ws://127.0.0.1:{}", s.port);
+    let timeout = Duration::from_secs(30);
+    // Seven observations with their own states and prompts over three connections.
+    let observations: Vec<Observation> = (0..7)
+        .map(|k| {
+            let mut o = observation(&format!("task {k}"), true);
+            o.state[k % 8] += k as f32;
+            o
+        })
+        .collect();
+    let mut pool = OpenpiPool::connect("strong", &url, 8, 7, timeout, 3).unwrap();
+    assert_eq!(pool.len(), 3);
+    let mut streams: Vec<_> = (0..7)
+        .map(|k| StreamKey::policy("t", k, "strong", 0, 0).stream())
+        .collect();
+    let mut requests: Vec<Request<'_>> = observations
+        .iter()
+        .zip(streams.iter_mut())
+        .map(|(observation, noise)| Request {
+            observation,
+            noise,
+            tap: None,
+        })
+        .collect();
+    let batched = pool.infer_batch(&mut requests).unwrap();
+    let mut alone = OpenpiPolicy::connect("strong", &url, 8, 7, timeout).unwrap();
+    let mut noise = StreamKey::policy("t", 0, "strong", 0, 0).stream();
+    for (k, (o, chunk)) in observations.iter().zip(&batched).enumerate() {
+        assert_eq!(
+            chunk,
+            &alone.infer(o, &mut noise, None).unwrap(),
+            "request {k}"
+        );
+    }
+    // Three requests that the server answers only when all three are in
+    // flight at once: three connections carry them, one cannot.
+    let waiting = observation("wait:3", true);
+    let mut streams: Vec<_> = (0..3)
+        .map(|k| StreamKey::policy("t", k, "strong", 0, 0).stream())
+        .collect();
+    let mut three = |pool: &mut OpenpiPool| {
+        let mut requests: Vec<Request<'_>> = streams
+            .iter_mut()
+            .map(|noise| Request {
+                observation: &waiting,
+                noise,
+                tap: None,
+            })
+            .collect();
+        pool.infer_batch(&mut requests)
+    };
+    assert_eq!(three(&mut pool).unwrap().len(), 3);
+    let mut one = OpenpiPool::connect("strong", &url, 8, 7, timeout, 1).unwrap();
+    let e = three(&mut one).unwrap_err().to_string();
+    assert!(e.contains("fewer than 3 requests in flight"), "{e}");
+}

@@ -148,6 +148,12 @@ pub struct PolicyTable {
     /// policy cannot report (0: the `[costs]` value; required under `costs.from_parameters`).
     #[serde(default, skip_serializing_if = "is_zero_f64")]
     pub compute_units: f64,
+    /// openpi: connections to the server kept open, each with one request in
+    /// flight (an openpi server answers a connection's requests one at a
+    /// time), so a batched call of a thread's worlds runs that many at once
+    /// (0: one; at most 64).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub connections: usize,
 }
 
 fn is_zero(v: &usize) -> bool {

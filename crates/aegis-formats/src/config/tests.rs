@@ -203,6 +203,30 @@ fn backend_errors_name_the_field() {
     );
     let e = err(&format!("{LIBERO}[workers]\ntimeout_s = 0\n"));
     assert!(e.contains("workers.timeout_s"), "{e}");
+    // An openpi role keeps up to 64 connections open; a LeRobot role has none.
+    let pooled = LIBERO.replace(
+        "url = \"ws://gpu-host:8000\"",
+        "url = \"ws://gpu-host:8000\"\nconnections = 8",
+    );
+    let c = RunConfig::parse(&pooled, "p.toml", &BACKEND).unwrap();
+    let PolicySpec::Table(t) = &c.policies.strong else {
+        panic!("an openpi table")
+    };
+    assert_eq!(t.connections, 8);
+    assert_eq!(
+        RunConfig::parse(&c.to_toml(), "p2.toml", &BACKEND).unwrap(),
+        c
+    );
+    let e = err(&pooled.replace("connections = 8", "connections = 65"));
+    assert!(
+        e.contains("policies.strong.connections") && e.contains("65"),
+        "{e}"
+    );
+    let e = err(&LIBERO.replace("device = \"cpu\"", "device = \"cpu\"\nconnections = 2"));
+    assert!(
+        e.contains("policies.weak") && e.contains("connections apply only"),
+        "{e}"
+    );
 }
 
 #[test]

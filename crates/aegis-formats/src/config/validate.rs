@@ -388,10 +388,10 @@ impl RunConfig {
                                     "is missing: a pretrained directory or a hub id (lerobot/smolvla_libero)".into(),
                                 ));
                             }
-                            if !t.url.is_empty() || t.compute_units != 0.0 {
+                            if !t.url.is_empty() || t.compute_units != 0.0 || t.connections != 0 {
                                 return Err(bad(
                                     &format!("{field}.url"),
-                                    "applies only to backend = \"openpi\"".into(),
+                                    "url, compute_units and connections apply only to backend = \"openpi\"".into(),
                                 ));
                             }
                         }
@@ -412,6 +412,15 @@ impl RunConfig {
                                 return Err(bad(
                                     &format!("{field}.path"),
                                     "path, device and random_weights apply only to backend = \"lerobot\"; the openpi server loads its own checkpoint".into(),
+                                ));
+                            }
+                            if t.connections > 64 {
+                                return Err(bad(
+                                    &format!("{field}.connections"),
+                                    format!(
+                                        "is {}; it must lie in 0..=64 (0: one connection)",
+                                        t.connections
+                                    ),
                                 ));
                             }
                             if !(t.compute_units.is_finite() && t.compute_units >= 0.0) {

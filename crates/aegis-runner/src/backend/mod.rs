@@ -402,17 +402,20 @@ impl RunDir {
                 } else {
                     self.config.gate.chunk
                 };
-                let policy = aegis_bridge::OpenpiPolicy::connect(
+                // A thread's worlds' passes go out on `connections` connections at once.
+                let policy = aegis_bridge::OpenpiPool::connect(
                     role,
                     &t.url,
                     chunk,
                     aegis_bridge::LIBERO_ACTION_DIM,
                     Duration::from_secs_f64(self.config.workers.timeout_s),
+                    t.connections,
                 )?;
                 about.insert(
                     role.into(),
                     serde_json::json!({
                         "openpi_server": t.url,
+                        "connections": policy.len(),
                         "metadata": aegis_bridge::wire::to_json(policy.metadata()),
                     }),
                 );

@@ -149,6 +149,16 @@ impl<'a, 'b> Driver<'a, 'b> {
                 if self.start_idle(host)? {
                     continue;
                 }
+                // Every slot is idle and none could start: the host has
+                // nothing left. A group still handed out here would be a run
+                // that ends with episodes missing, so it is an error.
+                if let Some(group) = host.next_group() {
+                    return Err(RunnerError::Order(format!(
+                        "the driver stopped with {} jobs not started (first: {})",
+                        group.len(),
+                        group.first().map(|&i| host.describe(i)).unwrap_or_default()
+                    )));
+                }
                 return Ok(());
             }
             if self.step_parked(host)? {
