@@ -3,7 +3,9 @@
 # SmolVLA of the smoke run as every policy role, side by side in one run:
 #
 #   benches/libero_throughput.sh [STEPS] [EPISODES_PER_TASK] [WORLDS...]
-#       # defaults: 80 steps, 4 episodes on each of tasks 0 and 1, worlds 1 2 4
+#       # defaults: 80 steps, 4 episodes on each of tasks 0 and 1, worlds 1 2 4 2o 4o
+#       # (a trailing o: [workers] overlap = true, the worlds stepping while the
+#       #  policy computes, two alternating groups of worlds)
 #
 # 1. Worlds. For each W, `aegis pilot --threads 1` on examples/libero/smoke.toml
 #    with `[workers] worlds = W` (one runner thread driving W LIBERO worlds, the
@@ -28,7 +30,7 @@ steps=${1:-80}
 per_task=${2:-4}
 shift 2 || shift $# || true
 worlds=("$@")
-[ ${#worlds[@]} -gt 0 ] || worlds=(1 2 4)
+[ ${#worlds[@]} -gt 0 ] || worlds=(1 2 4 2o 4o)
 bin=${AEGIS_BIN:-target/release/aegis}
 [ -x "$bin" ] || { echo "libero_throughput: no $bin (cargo build --release, or set AEGIS_BIN)" >&2; exit 1; }
 py=.venv/bin/python
@@ -50,11 +52,13 @@ for w in "${worlds[@]}"; do
   "$py" - examples/libero/smoke.toml "$cfg" "$steps" "$per_task" "$w" "$device" <<'PY'
 import re, sys
 src, out, steps, per_task, worlds, device = sys.argv[1:]
+overlap = worlds.endswith("o")
+worlds = worlds.rstrip("o")
 text = open(src).read()
 text = text.replace('backend = "lerobot"', f'backend = "lerobot"\ndevice = "{device}"')
 text = re.sub(r"^max_steps = .*$", f"max_steps = {steps}", text, flags=re.M)
 text = re.sub(r"^n_pilot = .*$", f"n_pilot = {per_task}", text, flags=re.M)
-text += f"\n[workers]\nworlds = {worlds}\n"
+text += f"\n[workers]\nworlds = {worlds}\n" + ("overlap = true\n" if overlap else "")
 open(out, "w").write(text)
 PY
   run="$work/w$w/run"

@@ -517,4 +517,36 @@ fn two_worlds_step_in_parallel_and_a_dead_world_reruns_only_its_own_episode() {
     }
     println!("two worlds against one: largest chunk_delta difference {worst:e}");
     assert!(worst < 1e-3, "chunk_delta differs by {worst}");
+    // The worlds stepping while the policy computes ([workers] overlap): the
+    // two worlds alternate, so each weak call carries one episode's pass, and
+    // the episodes are the one-world run's again.
+    let overlap = tempfile::tempdir().unwrap();
+    let mut c = config();
+    edit(2)(&mut c);
+    c.workers.overlap = true;
+    let run = RunDir::open(overlap.path(), Some(c)).unwrap();
+    aegis_runner::protocol::pilot(&run, &opts, &aegis_runner::Silent).unwrap();
+    let o = pilot_logs(overlap.path());
+    assert_eq!(a.keys().collect::<Vec<_>>(), o.keys().collect::<Vec<_>>());
+    for (name, x) in &a {
+        let y = &o[name];
+        assert_eq!((x.success, x.steps), (y.success, y.steps), "{name}");
+        assert_eq!(x.chunk_delta.len(), y.chunk_delta.len(), "{name}");
+        for (p, q) in x.chunk_delta.iter().zip(&y.chunk_delta) {
+            assert!(
+                p.to_bits() == q.to_bits() || (p - q).abs() < 1e-3,
+                "{name}: chunk_delta {p} against {q}"
+            );
+        }
+    }
+    let timing: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(overlap.path().join("pilot/timing.json")).unwrap(),
+    )
+    .unwrap();
+    // With two worlds alternating, every weak call holds one pass.
+    assert_eq!(
+        timing["lockstep"]["mean_batch"].as_f64(),
+        Some(1.0),
+        "{timing}"
+    );
 }

@@ -77,6 +77,13 @@ pub struct WorkerSettings {
     /// to the policy worker as one batched call, and their steps run in
     /// parallel. 1: one world per thread.
     pub worlds: usize,
+    /// With `worlds` ≥ 2: the worlds step while the policy computes. The
+    /// thread's episodes fall into two alternating groups, one stepping its
+    /// worlds while the other's passes run, so each batched call carries
+    /// about half the worlds. The schedule depends only on the episodes, so a
+    /// run's bits depend on this setting but not on timing.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub overlap: bool,
 }
 
 impl Default for WorkerSettings {
@@ -87,6 +94,7 @@ impl Default for WorkerSettings {
             startup_timeout_s: 900.0,
             restarts: 2,
             worlds: 1,
+            overlap: false,
         }
     }
 }

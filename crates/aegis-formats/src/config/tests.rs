@@ -378,4 +378,14 @@ fn workers_worlds_lies_in_its_range_and_needs_a_world_in_workers() {
         "{e}"
     );
     assert_eq!(RunConfig::default().workers.worlds, 1);
+    // Stepping worlds while the policy computes needs two worlds.
+    let c = parse(&format!("{LIBERO}[workers]\nworlds = 2\noverlap = true\n")).unwrap();
+    assert!(c.workers.overlap);
+    let e = parse(&format!("{LIBERO}[workers]\noverlap = true\n"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("workers.overlap") && e.contains("worlds = 1"),
+        "{e}"
+    );
 }

@@ -325,6 +325,15 @@ impl RunConfig {
                 format!("is {}; it must lie in 1..={MAX_WORLDS}", k.worlds),
             ));
         }
+        if k.overlap && k.worlds < 2 {
+            return Err(bad(
+                "workers.overlap",
+                format!(
+                    "is true with workers.worlds = {}; stepping worlds while the policy computes needs two worlds at least",
+                    k.worlds
+                ),
+            ));
+        }
         if k.worlds > 1 && w.backend == WorldBackend::Embedded {
             return Err(bad(
                 "workers.worlds",

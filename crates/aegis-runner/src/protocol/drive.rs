@@ -71,7 +71,8 @@ pub(super) fn drive_thread(
     }
     let restarts = shared.run.config.workers.restarts;
     let share = shared.share;
-    let mut driver = crate::driver::Driver::new(worlds, &mut actors, worker, restarts, share);
+    let mut driver = crate::driver::Driver::new(worlds, &mut actors, worker, restarts, share)
+        .overlapping(shared.run.config.workers.overlap);
     let mut host = PhaseHost {
         shared,
         times: Vec::new(),
