@@ -5,7 +5,13 @@
 
 use std::collections::BTreeSet;
 
-const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+/// The checkout under test. Cargo sets `CARGO_MANIFEST_DIR` when it runs the
+/// test, so this is the checkout that runs it even when the binary was
+/// compiled in another clone sharing the target directory (the compile-time
+/// value would read that clone's files).
+fn root() -> String {
+    std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into())
+}
 
 /// One row of the table: the crate, its manifest directory, its listed dependencies.
 struct Row {
@@ -24,7 +30,7 @@ fn ticked(cell: &str) -> Vec<String> {
 }
 
 fn table() -> Vec<Row> {
-    let doc = std::fs::read_to_string(format!("{ROOT}/ARCHITECTURE.md")).unwrap();
+    let doc = std::fs::read_to_string(format!("{}/ARCHITECTURE.md", root())).unwrap();
     let rows: Vec<Row> = doc
         .lines()
         .filter(|l| l.starts_with("| `"))
@@ -46,9 +52,9 @@ fn table() -> Vec<Row> {
 
 fn manifest(dir: &str) -> toml::Table {
     let path = if dir == "src" {
-        format!("{ROOT}/Cargo.toml")
+        format!("{}/Cargo.toml", root())
     } else {
-        format!("{ROOT}/{dir}/Cargo.toml")
+        format!("{}/{dir}/Cargo.toml", root())
     };
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
     text.parse().unwrap_or_else(|e| panic!("{path}: {e}"))
@@ -215,14 +221,14 @@ fn function_lengths(text: &str) -> Vec<(String, usize, usize)> {
 fn no_runner_file_is_over_600_lines_and_no_runner_function_over_120() {
     let mut files = Vec::new();
     runner_sources(
-        &std::path::Path::new(ROOT).join("crates/aegis-runner/src"),
+        &std::path::Path::new(&root()).join("crates/aegis-runner/src"),
         &mut files,
     );
     assert!(files.len() > 20, "found {} runner files", files.len());
     let mut bad = Vec::new();
     for path in &files {
         let text = std::fs::read_to_string(path).unwrap();
-        let f = path.strip_prefix(ROOT).unwrap_or(path);
+        let f = path.strip_prefix(root()).unwrap_or(path);
         let n = text.lines().count();
         if n > 600 {
             bad.push(format!("{}: {n} lines", f.display()));
