@@ -21,4 +21,4 @@ pub mod scores;
 pub use arm::{ArmKind, SegmentEnd};
 pub use config::{Backend, RunConfig};
 pub use error::{FormatError, Result};
-pub use log::EpisodeLog;
+pub use log::{EpisodeLog, LogReader};

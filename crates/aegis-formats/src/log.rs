@@ -259,12 +259,79 @@ impl EpisodeLog {
 
     /// Reads and checks an NPZ written by [`Self::write`].
     pub fn read(path: &Path) -> Result<EpisodeLog> {
-        let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
-        EpisodeLog::from_npz(&bytes).map_err(|m| FormatError::corrupt(path, m))
+        LogReader::new().read(path)
     }
 
     /// Parses NPZ bytes; the error says which array is missing or wrong.
     pub fn from_npz(bytes: &[u8]) -> std::result::Result<EpisodeLog, String> {
+        LogReader::new().from_npz(bytes)
+    }
+}
+
+/// Reads episode logs, keeping the `.npy` headers it has parsed.
+///
+/// npyz parses each array's header (a Python dict literal) with a general
+/// grammar, about 35 µs per array on this project's 2-core machine: with 45
+/// arrays per log that was most of the time of reading a run's 17,500 logs
+/// for its tables (BENCHMARKS.md, "Reading the logs"). The headers repeat
+/// (a one-value `int64` array has the same header in every log), so a reader
+/// that reads many logs keeps each header npyz parsed, keyed by its exact
+/// bytes, and hands npyz the parsed header with the data. npyz still
+/// interprets every header and decodes every array; a header this reader
+/// cannot frame goes to npyz whole, for npyz's own error.
+#[derive(Default)]
+pub struct LogReader {
+    headers: std::collections::HashMap<Vec<u8>, npyz::NpyHeader>,
+}
+
+/// The length of an `.npy` file's magic, version and header: the offset of its data.
+fn npy_data_offset(buf: &[u8]) -> Option<usize> {
+    if buf.len() < 10 || &buf[..6] != b"\x93NUMPY" {
+        return None;
+    }
+    let offset = match buf[6] {
+        1 => 10 + u16::from_le_bytes([buf[8], buf[9]]) as usize,
+        2 | 3 if buf.len() >= 12 => {
+            12 + u32::from_le_bytes([buf[8], buf[9], buf[10], buf[11]]) as usize
+        }
+        _ => return None,
+    };
+    (offset <= buf.len()).then_some(offset)
+}
+
+impl LogReader {
+    /// A reader with no headers yet.
+    pub fn new() -> LogReader {
+        LogReader::default()
+    }
+
+    /// Reads and checks an NPZ written by [`EpisodeLog::write`].
+    pub fn read(&mut self, path: &Path) -> Result<EpisodeLog> {
+        let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+        self.from_npz(&bytes)
+            .map_err(|m| FormatError::corrupt(path, m))
+    }
+
+    /// One `.npy` array's bytes as an npyz file, its header parsed once per distinct header.
+    fn npy(&mut self, buf: Vec<u8>) -> std::io::Result<npyz::NpyFile<Cursor<Vec<u8>>>> {
+        let Some(offset) = npy_data_offset(&buf) else {
+            return npyz::NpyFile::new(Cursor::new(buf));
+        };
+        let header = match self.headers.get(&buf[..offset]) {
+            Some(h) => h.clone(),
+            None => {
+                let h = npyz::NpyHeader::from_reader(&buf[..offset])?;
+                self.headers.insert(buf[..offset].to_vec(), h.clone());
+                h
+            }
+        };
+        let mut data = Cursor::new(buf);
+        data.set_position(offset as u64);
+        Ok(npyz::NpyFile::with_header(header, data))
+    }
+
+    /// Parses NPZ bytes; the error says which array is missing or wrong.
+    pub fn from_npz(&mut self, bytes: &[u8]) -> std::result::Result<EpisodeLog, String> {
         let mut zip = zip::ZipArchive::new(Cursor::new(bytes))
             .map_err(|e| format!("not a complete NPZ (zip) file: {e}"))?;
         let mut raw = |name: &str| -> std::result::Result<npyz::NpyFile<Cursor<Vec<u8>>>, String> {
@@ -274,7 +341,7 @@ impl EpisodeLog {
             let mut buf = Vec::new();
             f.read_to_end(&mut buf)
                 .map_err(|e| format!("array `{name}`: {e}"))?;
-            npyz::NpyFile::new(Cursor::new(buf)).map_err(|e| format!("array `{name}`: {e}"))
+            self.npy(buf).map_err(|e| format!("array `{name}`: {e}"))
         };
         macro_rules! vec_of {
             ($name:expr, $t:ty) => {{
@@ -377,7 +444,9 @@ impl EpisodeLog {
         log.check()?;
         Ok(log)
     }
+}
 
+impl EpisodeLog {
     /// Internal consistency: per-step arrays have `steps` entries, per-boundary
     /// arrays one per boundary, counts agree with the arrays.
     pub fn check(&self) -> std::result::Result<(), String> {
@@ -549,5 +618,54 @@ mod tests {
         bad.signal_trace.pop();
         let e = EpisodeLog::from_npz(&bad.to_npz().unwrap()).unwrap_err();
         assert!(e.contains("signal_trace"), "{e}");
+    }
+
+    #[test]
+    fn a_reader_reused_across_logs_reads_each_as_a_fresh_one_does() {
+        let mut reader = LogReader::new();
+        // Logs whose arrays share some headers (the scalars) and not others
+        // (per-step arrays of other lengths), read in turn by one reader.
+        for steps in [25usize, 21, 25, 23] {
+            let mut log = sample();
+            log.steps = steps;
+            log.signal_trace.truncate(steps);
+            log.source_is_strong = (0..steps).map(|i| (10..20).contains(&i)).collect();
+            log.strong_steps = log.source_is_strong.iter().filter(|s| **s).count();
+            let bytes = log.to_npz().unwrap();
+            let fresh = EpisodeLog::from_npz(&bytes).unwrap();
+            let reused = reader.from_npz(&bytes).unwrap();
+            assert_eq!(reused.to_npz().unwrap(), fresh.to_npz().unwrap());
+            assert_eq!(reused.signal_trace.len(), steps);
+        }
+        assert!(reader.headers.len() > 1);
+    }
+
+    #[test]
+    fn a_header_npyz_refuses_is_an_error_naming_the_array_for_a_reused_reader_too() {
+        let bytes = sample().to_npz().unwrap();
+        // Turn the `probe` array's dtype into one npyz does not know. The
+        // header's bytes differ from every header read before, so it is parsed.
+        let mut zip = zip::ZipArchive::new(Cursor::new(&bytes[..])).unwrap();
+        let mut probe = Vec::new();
+        zip.by_name("probe.npy")
+            .unwrap()
+            .read_to_end(&mut probe)
+            .unwrap();
+        let at = probe.windows(3).position(|w| w == b"<f4").unwrap();
+        let mut broken = probe.clone();
+        broken[at..at + 3].copy_from_slice(b"<q9");
+        let mut mangled = bytes.clone();
+        let whole = mangled
+            .windows(probe.len())
+            .position(|w| w == probe)
+            .unwrap();
+        mangled[whole..whole + probe.len()].copy_from_slice(&broken);
+        let mut reader = LogReader::new();
+        reader.from_npz(&bytes).unwrap();
+        let e = reader.from_npz(&mangled).unwrap_err();
+        assert!(e.contains("array `probe`"), "{e}");
+        // A bad magic number goes to npyz whole, for its own message.
+        assert_eq!(npy_data_offset(b"\x93NUMPX\x01\x00\x10\x00"), None);
+        assert_eq!(npy_data_offset(b"\x93NUMPY\x01\x00\xff\x00"), None);
     }
 }

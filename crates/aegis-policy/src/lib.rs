@@ -11,6 +11,8 @@
 //!   in 10 Euler steps from noise drawn from the policy's stream;
 //! - [`regress`]: a deterministic MLP that regresses the chunk directly (the
 //!   second-strong policy's different family);
+//! - [`gelu`]: the policies' GELU for inference, tanh in SIMD lanes with
+//!   fdlibm's bits;
 //! - [`params`]: deterministic initialisation, safetensors load and save;
 //! - [`demos`]: demonstrations from the scripted expert, with perturbation
 //!   (DART-style) recovery data labelled by the noiseless expert;
@@ -21,6 +23,7 @@
 
 pub mod demos;
 pub mod flow;
+pub mod gelu;
 pub mod params;
 pub mod pooling;
 pub mod recipes;

@@ -158,6 +158,16 @@ pub enum Products {
     PerItem,
 }
 
+/// GELU (tanh form) as a forward pass with `products` runs it: candle's own
+/// for training (it records the gradient), the lane version of
+/// [`crate::gelu`] for inference, with the same bits and a fraction of the time.
+pub fn gelu(x: &Tensor, products: Products) -> Result<Tensor, candle_core::Error> {
+    match products {
+        Products::Folded => x.gelu(),
+        Products::PerItem => crate::gelu::gelu(x),
+    }
+}
+
 /// `y = x Wᵀ + b` over the last dimension of `x` (`B × k` or `B × m × k`),
 /// with its products formed as `products` says.
 pub fn apply(

@@ -182,13 +182,14 @@ fn b_reductions(run: &RunDir, b_owed: &[Owed], draw: u64) -> Result<BTreeMap<u64
     let dir = run.episodes_dir("main");
     let strong_units = run.costs()?.units.strong;
     let mut reductions: BTreeMap<u64, (bool, BReduction)> = BTreeMap::new();
+    let mut reader = LogReader::new();
     for o in b_owed {
         let path = owed_path(&dir, &run.catalog, o, draw);
         reductions
             .entry(o.alpha.to_bits())
             .or_insert_with(|| (o.sweep, BReduction::default()))
             .1
-            .add(&EpisodeLog::read(&path)?, strong_units)
+            .add(&reader.read(&path)?, strong_units)
             .map_err(|e| RunnerError::corrupt(&path, e))?;
     }
     let mut out = BTreeMap::new();
@@ -231,7 +232,8 @@ pub(super) fn npz_files(dir: &Path) -> Vec<PathBuf> {
 pub fn main_logs(run: &RunDir) -> Result<Vec<EpisodeLog>> {
     let dir = run.episodes_dir("main");
     let names = npz_files(&dir);
-    names.iter().map(|p| Ok(EpisodeLog::read(p)?)).collect()
+    let mut reader = LogReader::new();
+    names.iter().map(|p| Ok(reader.read(p)?)).collect()
 }
 
 /// The placebo's score trace per cell: the probe scores of its donor's arm A
@@ -258,9 +260,10 @@ fn placebo_traces(
     let dir = run.episodes_dir("main");
     let mut seeds: BTreeMap<String, Vec<u64>> = BTreeMap::new();
     let mut traces: BTreeMap<String, Vec<f32>> = BTreeMap::new();
+    let mut reader = LogReader::new();
     for o in &a_owed {
         let path = owed_path(&dir, suite, o, draw);
-        let log = EpisodeLog::read(&path)?;
+        let log = reader.read(&path)?;
         seeds.entry(log.task.clone()).or_default().push(log.seed);
         traces.insert(crate::arms::cell_key(&log.task, log.seed), log.probe);
     }

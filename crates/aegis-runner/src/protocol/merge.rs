@@ -140,8 +140,9 @@ fn merge_episodes(
         for s in shards {
             let dir = s.join(phase).join("episodes");
             let files = npz_files(&dir);
+            let mut reader = LogReader::new();
             for f in files {
-                let log = EpisodeLog::read(&f)?;
+                let log = reader.read(&f)?;
                 admit(run, phase, &f, &log)?;
                 let bytes = std::fs::read(&f).map_err(|e| RunnerError::io(&f, e))?;
                 let mut draw = log.draw;

@@ -32,7 +32,7 @@ use crate::arms::{ArmKind, BReduction};
 use crate::config::{hex, CostSettings, FaultSetting, RunConfig};
 use crate::episode::{self, Control, Job};
 use crate::error::{Result, RunnerError};
-use crate::log::{episode_file_name, EpisodeLog};
+use crate::log::{episode_file_name, EpisodeLog, LogReader};
 use crate::probe_train::{self, ProbeEpisode};
 
 mod calibrate;

@@ -34,11 +34,12 @@ pub(super) fn complete(
     o: &Owed,
     draw: u64,
     progress: &dyn Progress,
+    reader: &mut LogReader,
 ) -> bool {
     if !path.is_file() {
         return false;
     }
-    match EpisodeLog::read(path) {
+    match reader.read(path) {
         Ok(log)
             if log.phase == phase
                 && log.task_index == o.task
@@ -106,6 +107,7 @@ pub(super) fn run_owed(
     let dir = run.episodes_dir(plan.phase);
     std::fs::create_dir_all(&dir).map_err(|e| RunnerError::io(&dir, e))?;
     sweep_temporaries(&dir)?;
+    let mut reader = LogReader::new();
     let todo: Vec<&Owed> = plan
         .owed
         .iter()
@@ -116,6 +118,7 @@ pub(super) fn run_owed(
                 o,
                 opts.draw,
                 progress,
+                &mut reader,
             )
         })
         .collect();
@@ -375,11 +378,12 @@ pub(super) fn read_owed(
 ) -> Result<Vec<Option<EpisodeLog>>> {
     let suite = &run.catalog;
     let dir = run.episodes_dir(phase);
+    let mut reader = LogReader::new();
     owed.iter()
         .map(|o| {
             let p = owed_path(&dir, suite, o, draw);
             if p.is_file() {
-                Ok(Some(EpisodeLog::read(&p)?))
+                Ok(Some(reader.read(&p)?))
             } else {
                 Ok(None)
             }

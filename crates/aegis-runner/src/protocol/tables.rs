@@ -36,8 +36,9 @@ pub fn write_tables(run: &RunDir) -> Result<Option<Vec<crate::parquet::CellRow>>
         "task,seed,arm,step,score,strong,fire",
     )?;
     let mut rows = Vec::new();
+    let mut reader = LogReader::new();
     for path in npz_files(&run.episodes_dir("main")) {
-        let l = EpisodeLog::read(&path)?;
+        let l = reader.read(&path)?;
         let row = crate::parquet::CellRow::from_log(&l);
         cells.line(&row.csv())?;
         rows.push(row);
@@ -91,8 +92,9 @@ pub fn write_tables(run: &RunDir) -> Result<Option<Vec<crate::parquet::CellRow>>
 /// HELM's achieved compute ratio; from the main logs of draw 0, read one at a time.
 pub fn summary(run: &RunDir) -> Result<Value> {
     let mut rows = Vec::new();
+    let mut reader = LogReader::new();
     for path in npz_files(&run.episodes_dir("main")) {
-        rows.push(crate::parquet::CellRow::from_log(&EpisodeLog::read(&path)?));
+        rows.push(crate::parquet::CellRow::from_log(&reader.read(&path)?));
     }
     Ok(summary_of(&run.config, &rows))
 }
