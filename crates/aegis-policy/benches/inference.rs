@@ -77,7 +77,26 @@ fn batched(c: &mut Criterion) {
     g.finish();
 }
 
+/// GELU on one weak-policy MLP activation (18 tokens × 192): candle's, which
+/// calls the platform's scalar `tanhf` per element, against the lanes of
+/// `aegis_policy::gelu` (the same bits), side by side in one run.
+fn gelu(c: &mut Criterion) {
+    let mut s = StreamKey::new("gelu-bench").stream();
+    let v: Vec<f32> = (0..18 * 192)
+        .map(|_| (2.0 * s.next_normal()) as f32)
+        .collect();
+    let x = candle_core::Tensor::from_vec(v, (1, 18, 192), &candle_core::Device::Cpu).unwrap();
+    let mut g = c.benchmark_group("gelu");
+    g.throughput(Throughput::Elements(18 * 192));
+    g.bench_function("candle", |b| b.iter(|| black_box(x.gelu().unwrap())));
+    g.bench_function("lanes", |b| {
+        b.iter(|| black_box(aegis_policy::gelu::gelu(&x).unwrap()))
+    });
+    g.finish();
+}
+
 criterion_group!(single, inference);
+criterion_group!(activation, gelu);
 criterion_group!(lockstep, batched);
 
 /// The single-chunk group runs from the bench's own thread. The batched group
@@ -87,5 +106,6 @@ criterion_group!(lockstep, batched);
 fn main() {
     single();
     aegis_jobs::in_own_pool(lockstep);
+    aegis_jobs::in_own_pool(activation);
     Criterion::default().configure_from_args().final_summary();
 }
