@@ -79,6 +79,38 @@ struct Slot<'a> {
     running: Option<Running<'a>>,
 }
 
+/// Threads stepping slots' parked chunks of steps, each with its slot.
+type StepThreads<'scope> = Vec<(
+    usize,
+    std::thread::ScopedJoinHandle<'scope, Result<episode::Stepped>>,
+)>;
+
+/// Starts a scoped thread stepping slot `s`'s parked chunk, if it has one.
+fn spawn_step<'scope>(
+    scope: &'scope std::thread::Scope<'scope, '_>,
+    s: usize,
+    slot: &'scope mut Slot<'_>,
+    threads: &mut StepThreads<'scope>,
+) {
+    let Some(r) = slot.running.as_mut() else {
+        return;
+    };
+    let Some(actions) = r.pending.take() else {
+        return;
+    };
+    let (world, memo, fork) = (&mut slot.world, &mut slot.memo, &mut r.fork);
+    threads.push((s, scope.spawn(move || fork.step(world, memo, &actions))));
+}
+
+/// Joins step threads, each outcome with its slot; a panic is its slot's error.
+fn joined_steps(threads: StepThreads<'_>) -> Vec<(usize, Result<episode::Stepped>)> {
+    let (slots, handles): (Vec<usize>, Vec<_>) = threads.into_iter().unzip();
+    slots
+        .into_iter()
+        .zip(episode::joined(handles, "a world's step"))
+        .collect()
+}
+
 /// One runner thread's episodes in flight (see the module's documentation).
 pub(crate) struct Driver<'a, 'b> {
     slots: Vec<Slot<'a>>,
@@ -192,23 +224,12 @@ impl<'a, 'b> Driver<'a, 'b> {
     /// Runs every parked chunk of steps at once, one scoped thread per world;
     /// `false` when none was parked.
     fn step_parked(&mut self, host: &mut dyn Host<'a>) -> Result<bool> {
-        let outcomes: Vec<(usize, Result<episode::Stepped>)> = std::thread::scope(|scope| {
-            let handles: Vec<_> = self
-                .slots
-                .iter_mut()
-                .enumerate()
-                .filter_map(|(s, slot)| {
-                    let r = slot.running.as_mut()?;
-                    let actions = r.pending.take()?;
-                    let (world, memo, fork) = (&mut slot.world, &mut slot.memo, &mut r.fork);
-                    Some((s, scope.spawn(move || fork.step(world, memo, &actions))))
-                })
-                .collect();
-            let (slots, handles): (Vec<usize>, Vec<_>) = handles.into_iter().unzip();
-            slots
-                .into_iter()
-                .zip(episode::joined(handles, "a world's step"))
-                .collect()
+        let outcomes = std::thread::scope(|scope| {
+            let mut threads = Vec::new();
+            for (s, slot) in self.slots.iter_mut().enumerate() {
+                spawn_step(scope, s, slot, &mut threads);
+            }
+            joined_steps(threads)
         });
         let stepped = !outcomes.is_empty();
         self.apply_steps(outcomes, host)?;
@@ -318,21 +339,17 @@ impl<'a, 'b> Driver<'a, 'b> {
     /// builds a scene and takes seconds); `true` when it started any.
     fn start_idle(&mut self, host: &mut dyn Host<'a>) -> Result<bool> {
         let mut starting: Vec<(usize, usize, Job<'a>)> = Vec::new();
-        for s in 0..self.slots.len() {
+        // The cell each slot starts, indexed by slot (`None`: not starting).
+        let mut cells: Vec<Option<episode::Cell>> = vec![None; self.slots.len()];
+        for (s, cell) in cells.iter_mut().enumerate() {
             if self.slots[s].running.is_none() && self.parks_steps(s) {
                 if let Some(index) = self.next_index(s, host) {
-                    starting.push((s, index, host.job(index)?));
+                    let job = host.job(index)?;
+                    *cell = Some(episode::Cell::of(&job));
+                    starting.push((s, index, job));
                 }
             }
         }
-        let cells: Vec<Option<episode::Cell>> = (0..self.slots.len())
-            .map(|s| {
-                starting
-                    .iter()
-                    .find(|(t, ..)| *t == s)
-                    .map(|(_, _, job)| episode::Cell::of(job))
-            })
-            .collect();
         // One thread per starting world, in slot order (as `starting` is).
         let resets: Vec<Result<episode::Reset>> = std::thread::scope(|scope| {
             let handles: Vec<_> = self

@@ -2,7 +2,7 @@
 //! application to the slots, with or without the worlds stepping meanwhile
 //! (`[workers] overlap`).
 
-use super::{Calls, Driver, Host};
+use super::{joined_steps, spawn_step, Calls, Driver, Host};
 use crate::episode::{self, Actors, Answer, PassRequest, PassResult, Role};
 use crate::error::{Result, RunnerError};
 
@@ -40,16 +40,13 @@ impl<'a> Driver<'a, '_> {
             .collect();
         let batching = self.slots.len() > 1;
         let (steps, served) = std::thread::scope(|scope| {
-            let mut handles = Vec::new();
+            let mut threads = Vec::new();
             let mut parked: Vec<(usize, usize, &mut PassRequest)> = Vec::new();
             for (s, slot) in self.slots.iter_mut().enumerate() {
-                let Some(r) = slot.running.as_mut() else {
-                    continue;
-                };
-                if let Some(actions) = r.pending.take() {
-                    let (world, memo, fork) = (&mut slot.world, &mut slot.memo, &mut r.fork);
-                    handles.push((s, scope.spawn(move || fork.step(world, memo, &actions))));
-                } else if serve[s] {
+                let has_steps = slot.running.as_ref().is_some_and(|r| r.pending.is_some());
+                if has_steps {
+                    spawn_step(scope, s, slot, &mut threads);
+                } else if let Some(r) = slot.running.as_mut().filter(|_| serve[s]) {
                     for (k, (_, q)) in r.parked.iter_mut().enumerate() {
                         parked.push((s, k, q));
                     }
@@ -72,12 +69,7 @@ impl<'a> Driver<'a, '_> {
                     break;
                 }
             }
-            let (slots, handles): (Vec<usize>, Vec<_>) = handles.into_iter().unzip();
-            let steps: Vec<(usize, Result<episode::Stepped>)> = slots
-                .into_iter()
-                .zip(episode::joined(handles, "a world's step"))
-                .collect();
-            (steps, served)
+            (joined_steps(threads), served)
         });
         self.apply_steps(steps, host)?;
         for one in served {
