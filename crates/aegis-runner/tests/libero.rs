@@ -141,6 +141,16 @@ fn bits(v: &[f32]) -> Vec<u32> {
 fn a_and_b_are_bit_identical_up_to_bs_first_fire_on_libero() {
     let tmp = tempfile::tempdir().unwrap();
     let (run, mut b) = backends(tmp.path());
+    // The policies loaded first, then the first world opened in their worker
+    // (`RunDir::policies`, `RunDir::world`); both report themselves.
+    let shared = b.worker.as_ref().expect("the LeRobot policies' worker");
+    let world_worker = b.world.worker().expect("a LIBERO world lives in a worker");
+    assert!(std::sync::Arc::ptr_eq(shared, world_worker));
+    assert!(
+        b.stack.contains_key("world") && b.stack.contains_key("policies"),
+        "{:?}",
+        b.stack.keys()
+    );
     // smoke.toml takes compute units from the loaded models' parameter counts.
     assert!(run.config.costs.from_parameters);
     assert_eq!(

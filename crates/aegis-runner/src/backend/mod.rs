@@ -10,7 +10,6 @@ use aegis_bridge::wire::map;
 use aegis_bridge::{SharedWorker, Worker, WorkerEnv, WorkerPolicy, WorkerSpec};
 use aegis_policy::recipes::Recipe;
 use aegis_policy::Policy;
-use aegis_world::Tabletop;
 use rmpv::Value;
 
 use crate::config::{CostSettings, PolicyBackend, PolicySpec, PolicyTable, WorldBackend};
@@ -47,6 +46,23 @@ pub struct Backends {
     pub stack: serde_json::Map<String, serde_json::Value>,
 }
 
+/// One runner thread's policies, loaded without any world by
+/// [`RunDir::policies`]: the three roles and the Python worker behind any of
+/// them.
+pub struct Policies {
+    /// The policies.
+    pub actors: Actors,
+    /// The worker the LeRobot roles live in, when any does.
+    pub worker: Option<SharedWorker>,
+    /// The compute units this thread's episodes are charged (as [`Backends::costs`]).
+    pub costs: CostSettings,
+    /// What loading found worth saying (as [`Backends::notes`]).
+    pub notes: Vec<String>,
+    /// What the worker's policies and an openpi server reported about
+    /// themselves, per role; empty with neither.
+    pub about: serde_json::Map<String, serde_json::Value>,
+}
+
 impl Backends {
     /// Whether the thread's worker process failed (died, hung or answered
     /// garbage) and must be restarted; an exception it reported is not a failure.
@@ -78,13 +94,16 @@ pub use aegis_bridge::worker_python;
 impl RunDir {
     /// Whether any backend of this run lives in a Python worker.
     pub fn needs_worker(&self) -> bool {
-        self.config.world.backend != WorldBackend::Embedded
-            || self
-                .config
-                .policies
-                .roles()
-                .iter()
-                .any(|(_, p)| p.backend() == PolicyBackend::Lerobot)
+        self.config.world.backend != WorldBackend::Embedded || self.policies_need_worker()
+    }
+
+    /// Whether any policy role of this run lives in a Python worker (LeRobot).
+    fn policies_need_worker(&self) -> bool {
+        self.config
+            .policies
+            .roles()
+            .iter()
+            .any(|(_, p)| p.backend() == PolicyBackend::Lerobot)
     }
 
     /// A Python worker named `name`, logging to `RUN/workers/<log>.log`.
@@ -138,80 +157,90 @@ impl RunDir {
         }
     }
 
-    /// World `lane` (1, 2, …) of runner thread `index` beside its first: a
-    /// LIBERO world in a world-only worker of its own (`worker <index>.<lane>`,
-    /// logging to `RUN/workers/worker-<index>-<lane>.log`), or a fresh
-    /// embedded tabletop.
-    pub fn world_lane(&self, index: usize, lane: usize) -> Result<World> {
+    /// World `lane` (0, 1, …) of runner thread `index`: a fresh embedded
+    /// tabletop, or a LIBERO world in a worker. The first (lane 0) opens in
+    /// `shared`, the worker of the thread's policies, when they have one, and
+    /// otherwise in a worker of its own under the same name (`worker <index>`,
+    /// logging to `RUN/workers/worker-<index>.log`); each other lane in a
+    /// world-only worker of its own (`worker <index>.<lane>`,
+    /// `RUN/workers/worker-<index>-<lane>.log`).
+    pub fn world(&self, index: usize, lane: usize, shared: Option<&SharedWorker>) -> Result<World> {
         match self.config.world.backend {
             WorldBackend::Embedded => Ok(World::lane()),
             WorldBackend::Libero => {
-                let worker = self.start_worker(
-                    format!("worker {index}.{lane}"),
-                    format!("worker-{index}-{lane}"),
-                )?;
+                let worker = match (lane, shared) {
+                    (0, Some(w)) => w.clone(),
+                    (0, None) => {
+                        self.start_worker(format!("worker {index}"), format!("worker-{index}"))?
+                    }
+                    _ => self.start_worker(
+                        format!("worker {index}.{lane}"),
+                        format!("worker-{index}-{lane}"),
+                    )?,
+                };
                 Ok(World::Worker(Box::new(self.libero_world(worker)?)))
             }
         }
     }
 
-    /// The world, the policies and the worker of runner thread `index`.
-    pub fn backends(&self, index: usize) -> Result<Backends> {
-        let worker = if self.needs_worker() {
+    /// The policies of runner thread `index`, and the worker they live in
+    /// when a role is LeRobot's (`worker <index>`); no world is opened.
+    pub fn policies(&self, index: usize) -> Result<Policies> {
+        let worker = if self.policies_need_worker() {
             Some(self.start_worker(format!("worker {index}"), format!("worker-{index}"))?)
         } else {
             None
         };
-        let mut stack = serde_json::Map::new();
-        let mut policies = serde_json::Map::new();
-        let world = match self.config.world.backend {
-            WorldBackend::Embedded => World::Embedded(Box::new(Tabletop::new())),
-            WorldBackend::Libero => {
-                let env =
-                    self.libero_world(worker.clone().expect("a LIBERO world has a worker"))?;
-                stack.insert("world".into(), env.info().about.clone());
-                World::Worker(Box::new(env))
-            }
-        };
+        let mut about = serde_json::Map::new();
         let p = &self.config.policies;
+        let w = worker.as_ref();
         let actors = Actors {
-            weak: self.policy(
-                "weak",
-                &p.weak,
-                Recipe::Weak,
-                worker.as_ref(),
-                &mut policies,
-            )?,
-            strong: self.policy(
-                "strong",
-                &p.strong,
-                Recipe::Strong,
-                worker.as_ref(),
-                &mut policies,
-            )?,
+            weak: self.policy("weak", &p.weak, Recipe::Weak, w, &mut about)?,
+            strong: self.policy("strong", &p.strong, Recipe::Strong, w, &mut about)?,
             second: self.policy(
                 "second_strong",
                 &p.second_strong,
                 Recipe::SecondStrong,
-                worker.as_ref(),
-                &mut policies,
+                w,
+                &mut about,
             )?,
         };
-        if !policies.is_empty() {
-            stack.insert("policies".into(), serde_json::Value::Object(policies));
-        }
         let counts = [
             ("weak", actors.weak.parameters()),
             ("strong", actors.strong.parameters()),
             ("second_strong", actors.second.parameters()),
         ];
         let (costs, notes) = self.resolve_costs(index, &counts)?;
-        Ok(Backends {
-            world,
+        Ok(Policies {
             actors,
             worker,
             costs,
             notes,
+            about,
+        })
+    }
+
+    /// The policies and the first world of runner thread `index`
+    /// ([`Self::policies`], then [`Self::world`] lane 0 in their worker).
+    pub fn backends(&self, index: usize) -> Result<Backends> {
+        let policies = self.policies(index)?;
+        let world = self.world(index, 0, policies.worker.as_ref())?;
+        let mut stack = serde_json::Map::new();
+        if let World::Worker(env) = &world {
+            stack.insert("world".into(), env.info().about.clone());
+        }
+        if !policies.about.is_empty() {
+            stack.insert("policies".into(), serde_json::Value::Object(policies.about));
+        }
+        // The thread's worker: the policies', which lane 0's world shares,
+        // or lane 0's world's own.
+        let worker = policies.worker.or_else(|| world.worker().cloned());
+        Ok(Backends {
+            world,
+            actors: policies.actors,
+            worker,
+            costs: policies.costs,
+            notes: policies.notes,
             stack,
         })
     }
@@ -241,8 +270,9 @@ impl RunDir {
         let path = self.root.join("workers").join(PARAMETERS_FILE);
         if !path.exists() {
             // The pilot records the counts when it loads the models; a run
-            // whose episodes were all present loaded none, so load them now.
-            self.backends(0)?;
+            // whose episodes were all present loaded none, so load them now
+            // (the policies only: no world is opened to count parameters).
+            self.policies(0)?;
         }
         let text = std::fs::read_to_string(&path).map_err(|e| RunnerError::io(&path, e))?;
         let record: serde_json::Value =

@@ -58,7 +58,7 @@ pub(super) fn drive_thread(
     // process that takes seconds to build its scene.
     let lanes: Vec<Result<World>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (1..slots)
-            .map(|lane| scope.spawn(move || shared.run.world_lane(thread, lane)))
+            .map(|lane| scope.spawn(move || shared.run.world(thread, lane, None)))
             .collect();
         episode::joined(
             handles,
