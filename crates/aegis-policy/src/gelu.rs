@@ -23,8 +23,9 @@
 
 use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor};
 
-/// Lanes per block: one AVX2 register of `f32`, two SSE ones (measured: 4 and
-/// 16 lanes were slower on the AVX2 EPYC, BENCHMARKS.md).
+/// Lanes per block: one AVX2 register of `f32`, two SSE ones. In a prototype
+/// on the AVX2 EPYC, blocks of 4 (without AVX2) and of 16 (with it) were
+/// slower, and blocks of 64 or 128 no faster.
 const L: usize = 8;
 type V = [f32; L];
 type M = [u32; L];
@@ -217,7 +218,8 @@ pub fn gelu_in_place(xs: &mut [f32]) {
 // (the portable build uses two SSE ones). The closures are deliberate: a
 // closure defined in a `target_feature` function is compiled with its
 // features, while a function item passed instead stayed a separate function
-// compiled without them (measured: the GELU then took twice the time).
+// compiled without them (`perf` on the paper-size main factorial: 34% of
+// the samples in it, against 18.5% compiled for AVX2).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[allow(clippy::redundant_closure)]
