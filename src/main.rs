@@ -13,6 +13,14 @@ mod world_train;
 
 use clap::{Parser, Subcommand};
 
+/// mimalloc for the whole command line (Cargo.toml says why). It also keeps
+/// the large buffers candle frees for the next tensor, which the binary once
+/// asked of glibc's malloc through `mallopt` (BENCHMARKS.md, "Lockstep
+/// batches"). Allocation never reaches a result: the logs are the same bytes
+/// with either allocator.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// AEGIS — a runtime backup reflex for robot policies.
 ///
 /// A probe reads a weak policy's own activations; when it predicts failure, a
@@ -86,18 +94,6 @@ fn main() {
     // SIG_DFL is a valid handler for SIGPIPE.
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
-    }
-    // candle allocates a fresh buffer for every tensor. glibc's default
-    // thresholds hand large freed buffers back to the kernel and fault fresh
-    // zeroed pages in for the next, which made system time the larger part of
-    // the probe build (BENCHMARKS.md, "Lockstep batches"). Keep freed memory in
-    // the process instead; results do not depend on it.
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: called before any other thread exists; mallopt only tunes
-    // glibc's allocator, with values inside its documented ranges.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 64 << 20);
     }
     // Episodes run in parallel on our own worker threads; candle's thread pool
     // inside each small forward pass only adds contention (measured: the demo

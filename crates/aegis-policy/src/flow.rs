@@ -18,7 +18,7 @@ use candle_core::{Device, Tensor};
 use candle_nn::{Linear, Module};
 use serde::{Deserialize, Serialize};
 
-use crate::params::{apply, gelu, layer_norm, linear, Init, Products, Store};
+use crate::params::{apply, apply_gelu, layer_norm, linear, Init, Products, Store};
 use crate::{
     each_alone, infer_alone, input_vector, shared_layer, Chunk, Policy, PolicyError, Request,
     Route, Tap, BATCH_HINT,
@@ -238,9 +238,9 @@ impl FlowModel {
     pub fn encode(&self, obs: &Tensor, products: Products) -> Result<Encoded, PolicyError> {
         let c = &self.config;
         let (b, d, k) = (obs.dim(0)?, c.d_model, c.obs_tokens);
-        let mut encoded = gelu(&apply(&self.obs_hidden, obs, products)?, products)?;
+        let mut encoded = apply_gelu(&self.obs_hidden, obs, products)?;
         for l in &self.obs_deeper {
-            encoded = gelu(&apply(l, &encoded, products)?, products)?;
+            encoded = apply_gelu(l, &encoded, products)?;
         }
         Ok(Encoded {
             tokens: apply(&self.obs_proj, &encoded, products)?.reshape((b, k, d))?,
@@ -312,10 +312,7 @@ impl FlowModel {
                 }
             }
             h = (h + o)?;
-            let up = gelu(
-                &apply(&layer.fc1, &layer.ln2.forward(&h)?, products)?,
-                products,
-            )?;
+            let up = apply_gelu(&layer.fc1, &layer.ln2.forward(&h)?, products)?;
             h = (h + apply(&layer.fc2, &up, products)?)?;
         }
         // At batch 1 the action tokens' slice counts as contiguous and takes

@@ -158,16 +158,6 @@ pub enum Products {
     PerItem,
 }
 
-/// GELU (tanh form) as a forward pass with `products` runs it: candle's own
-/// for training (it records the gradient), the lane version of
-/// [`crate::gelu`] for inference, with the same bits and a fraction of the time.
-pub fn gelu(x: &Tensor, products: Products) -> Result<Tensor, candle_core::Error> {
-    match products {
-        Products::Folded => x.gelu(),
-        Products::PerItem => crate::gelu::gelu(x),
-    }
-}
-
 /// `y = x Wᵀ + b` over the last dimension of `x` (`B × k` or `B × m × k`),
 /// with its products formed as `products` says.
 pub fn apply(
@@ -175,19 +165,67 @@ pub fn apply(
     x: &Tensor,
     products: Products,
 ) -> Result<Tensor, candle_core::Error> {
+    linear_then(layer, x, products, false)
+}
+
+/// `GELU(x Wᵀ + b)` (tanh form), as [`apply`] forms the product. Training
+/// (`Folded`) takes candle's ops, which record the gradient; inference
+/// (`PerItem`) adds the bias and takes the GELU of [`crate::gelu`] in one
+/// pass over the product, with the same bits as candle's `broadcast_add`
+/// and `gelu` one after the other.
+pub fn apply_gelu(
+    layer: &candle_nn::Linear,
+    x: &Tensor,
+    products: Products,
+) -> Result<Tensor, candle_core::Error> {
+    linear_then(layer, x, products, true)
+}
+
+fn linear_then(
+    layer: &candle_nn::Linear,
+    x: &Tensor,
+    products: Products,
+    gelu: bool,
+) -> Result<Tensor, candle_core::Error> {
     use candle_nn::Module;
     if products == Products::Folded {
-        return layer.forward(x);
+        let y = layer.forward(x)?;
+        return if gelu { y.gelu() } else { Ok(y) };
     }
+    let y = product(layer.weight(), x)?;
+    // The product is a fresh tensor of its own, so the bias (and the GELU)
+    // go into its storage in place, as one pass: candle's `broadcast_add`
+    // and `gelu` would each allocate an output and make one more pass (the
+    // add element by element through a closure).
+    match layer.bias() {
+        Some(bias) => {
+            y.inplace_op2(bias, &BiasThen { gelu })?;
+            Ok(y)
+        }
+        None if gelu => crate::gelu::gelu(&y),
+        None => Ok(y),
+    }
+}
+
+/// `x Wᵀ` for `x` of `B × k` or `B × m × k`, with per-item products.
+fn product(w: &Tensor, x: &Tensor) -> Result<Tensor, candle_core::Error> {
     let dims = x.dims().to_vec();
     let (b, k) = (dims[0], dims[dims.len() - 1]);
     let m = x.elem_count() / (b * k).max(1);
-    let n = layer.weight().dim(0)?;
+    let n = w.dim(0)?;
+    let mut out = dims;
+    let last = out.len() - 1;
+    out[last] = n;
     if tiled_alone(m, n, k) {
         // Already gemm's tiled kernel with one pass over k for one item:
         // every output is the same chain of multiply-adds over k wherever its
-        // row sits, so the batch may share one product.
-        return layer.forward(x);
+        // row sits, so the batch may share one product, of all `B·m` rows,
+        // as candle_nn's `Linear` forms it.
+        return x
+            .contiguous()?
+            .reshape((b * m, k))?
+            .matmul(&w.t()?)?
+            .reshape(out);
     }
     // candle runs a broadcast weight against a batch of items laid out back to
     // back as one product of `B·m` rows. One spare row per item breaks that
@@ -195,15 +233,62 @@ pub fn apply(
     // product of `m` rows per item: the product batch 1 runs.
     let spare = Tensor::zeros((b, 1, k), x.dtype(), x.device())?;
     let spaced = Tensor::cat(&[&x.reshape((b, m, k))?, &spare], 1)?.narrow(1, 0, m)?;
-    let y = spaced.matmul(&layer.weight().broadcast_left(b)?.t()?)?;
-    let y = match layer.bias() {
-        Some(bias) => y.broadcast_add(bias)?,
-        None => y,
-    };
-    let mut out = dims;
-    let last = out.len() - 1;
-    out[last] = n;
-    y.reshape(out)
+    spaced.matmul(&w.broadcast_left(b)?.t()?)?.reshape(out)
+}
+
+/// Adds a bias along the last dimension of a product, in place, then takes
+/// the GELU if asked: every element gets `y + b` (one IEEE add, as candle's
+/// `broadcast_add`) and then the lanes' GELU, which is candle's `gelu`
+/// bit for bit (tests/gelu.rs).
+struct BiasThen {
+    gelu: bool,
+}
+
+impl candle_core::InplaceOp2 for BiasThen {
+    fn name(&self) -> &'static str {
+        "aegis-bias"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &mut candle_core::CpuStorage,
+        layout: &candle_core::Layout,
+        bias: &candle_core::CpuStorage,
+        bias_layout: &candle_core::Layout,
+    ) -> Result<(), candle_core::Error> {
+        let (candle_core::CpuStorage::F32(y), Some((y_start, y_end))) =
+            (storage, layout.contiguous_offsets())
+        else {
+            return Err(candle_core::Error::Msg(
+                "bias: the product is not a contiguous f32 tensor".into(),
+            ));
+        };
+        let y = &mut y[y_start..y_end];
+        let (candle_core::CpuStorage::F32(bias), Some((start, end))) =
+            (bias, bias_layout.contiguous_offsets())
+        else {
+            return Err(candle_core::Error::Msg(
+                "bias: not a contiguous f32 vector".into(),
+            ));
+        };
+        let bias = &bias[start..end];
+        let width = layout.dims().last().copied().unwrap_or(0);
+        if bias.len() != width || width == 0 {
+            return Err(candle_core::Error::Msg(format!(
+                "bias: {} values for rows of {width}",
+                bias.len()
+            )));
+        }
+        for row in y.chunks_exact_mut(width) {
+            for (v, b) in row.iter_mut().zip(bias) {
+                *v += *b;
+            }
+        }
+        if self.gelu {
+            crate::gelu::gelu_in_place(y);
+        }
+        Ok(())
+    }
 }
 
 /// Whether gemm (0.19, candle's CPU matrix product) runs an `m × k` by

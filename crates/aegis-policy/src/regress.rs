@@ -9,7 +9,7 @@ use candle_nn::Linear;
 use serde::{Deserialize, Serialize};
 
 use crate::flow::checked_input;
-use crate::params::{apply, gelu, linear, Products, Store};
+use crate::params::{apply, apply_gelu, linear, Products, Store};
 use crate::{
     each_alone, infer_alone, shared_layer, Chunk, Policy, PolicyError, Request, Route, Tap,
     BATCH_HINT,
@@ -131,7 +131,7 @@ impl RegressModel {
     ) -> Result<Tensor, PolicyError> {
         let mut h = obs.clone();
         for (name, l) in &self.layers {
-            h = gelu(&apply(l, &h, products)?, products)?;
+            h = apply_gelu(l, &h, products)?;
             if let Some(tap) = tap.as_deref_mut() {
                 if tap.layer() == name {
                     let width = h.dim(1)?;
