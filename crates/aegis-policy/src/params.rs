@@ -8,7 +8,7 @@
 use std::collections::BTreeMap;
 
 use aegis_streams::StreamKey;
-use candle_core::{DType, Device, Tensor, Var};
+use candle_core::{CpuStorage, DType, Device, Layout, Shape, Tensor, Var};
 
 use crate::PolicyError;
 
@@ -171,8 +171,8 @@ pub fn apply(
 /// `GELU(x Wᵀ + b)` (tanh form), as [`apply`] forms the product. Training
 /// (`Folded`) takes candle's ops, which record the gradient; inference
 /// (`PerItem`) adds the bias and takes the GELU of [`crate::gelu`] in one
-/// pass over the product, with the same bits as candle's `broadcast_add`
-/// and `gelu` one after the other.
+/// pass over the product's own buffer, with the same bits as candle's
+/// `broadcast_add` and `gelu` one after the other.
 pub fn apply_gelu(
     layer: &candle_nn::Linear,
     x: &Tensor,
@@ -192,102 +192,172 @@ fn linear_then(
         let y = layer.forward(x)?;
         return if gelu { y.gelu() } else { Ok(y) };
     }
-    let y = product(layer.weight(), x)?;
-    // The product is a fresh tensor of its own, so the bias (and the GELU)
-    // go into its storage in place, as one pass: candle's `broadcast_add`
-    // and `gelu` would each allocate an output and make one more pass (the
-    // add element by element through a closure).
+    let x = x.contiguous()?;
+    let op = Dense { gelu };
     match layer.bias() {
-        Some(bias) => {
-            y.inplace_op2(bias, &BiasThen { gelu })?;
-            Ok(y)
-        }
-        None if gelu => crate::gelu::gelu(&y),
-        None => Ok(y),
+        Some(bias) => x.apply_op3_no_bwd(layer.weight(), bias, &op),
+        None => x.apply_op2_no_bwd(layer.weight(), &op),
     }
 }
 
-/// `x Wᵀ` for `x` of `B × k` or `B × m × k`, with per-item products.
-fn product(w: &Tensor, x: &Tensor) -> Result<Tensor, candle_core::Error> {
-    let dims = x.dims().to_vec();
-    let (b, k) = (dims[0], dims[dims.len() - 1]);
-    let m = x.elem_count() / (b * k).max(1);
-    let n = w.dim(0)?;
-    let mut out = dims;
-    let last = out.len() - 1;
-    out[last] = n;
-    if tiled_alone(m, n, k) {
-        // Already gemm's tiled kernel with one pass over k for one item:
-        // every output is the same chain of multiply-adds over k wherever its
-        // row sits, so the batch may share one product, of all `B·m` rows,
-        // as candle_nn's `Linear` forms it.
-        return x
-            .contiguous()?
-            .reshape((b * m, k))?
-            .matmul(&w.t()?)?
-            .reshape(out);
-    }
-    // candle runs a broadcast weight against a batch of items laid out back to
-    // back as one product of `B·m` rows. One spare row per item breaks that
-    // layout (an item's stride is no longer `m·k`), and candle then runs one
-    // product of `m` rows per item: the product batch 1 runs.
-    let spare = Tensor::zeros((b, 1, k), x.dtype(), x.device())?;
-    let spaced = Tensor::cat(&[&x.reshape((b, m, k))?, &spare], 1)?.narrow(1, 0, m)?;
-    spaced.matmul(&w.broadcast_left(b)?.t()?)?.reshape(out)
-}
-
-/// Adds a bias along the last dimension of a product, in place, then takes
-/// the GELU if asked: every element gets `y + b` (one IEEE add, as candle's
-/// `broadcast_add`) and then the lanes' GELU, which is candle's `gelu`
-/// bit for bit (tests/gelu.rs).
-struct BiasThen {
+/// A linear layer's inference, `x Wᵀ + b` and then the GELU if asked, as one
+/// op over its own output: the products per item (or one for the batch,
+/// where [`tiled_alone`] allows), the bias added in place, the lanes' GELU
+/// over the same buffer.
+///
+/// It calls gemm, candle's CPU matrix product, directly and with the
+/// arguments candle passes for these layouts: the products keep their bits,
+/// and the batch needs no spare row to keep candle from folding it, nor an
+/// output zeroed before gemm writes all of it. Every element then gets
+/// `y + b` (one IEEE add, as candle's `broadcast_add`) and the lanes' GELU,
+/// which is candle's `gelu` bit for bit (tests/gelu.rs).
+struct Dense {
     gelu: bool,
 }
 
-impl candle_core::InplaceOp2 for BiasThen {
+impl Dense {
+    fn forward(
+        &self,
+        x: (&CpuStorage, &Layout),
+        w: (&CpuStorage, &Layout),
+        bias: Option<(&CpuStorage, &Layout)>,
+    ) -> Result<(CpuStorage, Shape), candle_core::Error> {
+        let x_data = f32_slice(x, "the input")?;
+        let w_data = f32_slice(w, "the weight")?;
+        let dims = x.1.dims();
+        let (n, k) = match w.1.dims() {
+            [n, k] => (*n, *k),
+            other => return Err(msg(format!("dense: a weight of shape {other:?}"))),
+        };
+        let (b, m, last) = match dims {
+            [b, middle @ .., last] => (*b, middle.iter().product::<usize>(), *last),
+            _ => return Err(msg(format!("dense: an input of shape {dims:?}"))),
+        };
+        if last != k || x_data.len() != b * m * k {
+            return Err(msg(format!(
+                "dense: an input of shape {dims:?} for a weight of {n} × {k}"
+            )));
+        }
+        let mut out = dims.to_vec();
+        *out.last_mut().expect("at least two dimensions") = n;
+        let len = b * m * n;
+        // Already gemm's tiled kernel with one pass over k for one item:
+        // every output is the same chain of multiply-adds over k wherever its
+        // row sits, so the batch may share one product of all `B·m` rows.
+        // Otherwise one product of `m` rows per item: the product batch 1 runs.
+        let (calls, rows) = if tiled_alone(m, n, k) {
+            (1, b * m)
+        } else {
+            (b, m)
+        };
+        let mut y: Vec<f32> = Vec::with_capacity(len);
+        if len > 0 {
+            let dst = y.spare_capacity_mut().as_mut_ptr().cast::<f32>();
+            for call in 0..calls {
+                // SAFETY: the input holds `calls·rows` rows of `k` (its
+                // length is `b·m·k`, checked above), the weight `n` rows of `k`,
+                // and `dst` has room for `calls·rows·n` values. With
+                // `read_dst` false gemm reads nothing from `dst` and writes
+                // every one of its `rows × n` values (zeros where `k` is 0).
+                unsafe {
+                    gemm::gemm(
+                        rows,
+                        n,
+                        k,
+                        dst.add(call * rows * n),
+                        1,
+                        n as isize,
+                        false,
+                        x_data.as_ptr().add(call * rows * k),
+                        1,
+                        k as isize,
+                        w_data.as_ptr(),
+                        k as isize,
+                        1,
+                        0.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        // The runner's threads run one product each; candle
+                        // runs these without threads too (RAYON_NUM_THREADS=1).
+                        gemm::Parallelism::None,
+                    );
+                }
+            }
+            // SAFETY: gemm wrote all `len` values just above.
+            unsafe { y.set_len(len) };
+        }
+        if let Some(bias) = bias {
+            let bias = f32_slice(bias, "the bias")?;
+            if bias.len() != n {
+                return Err(msg(format!(
+                    "dense: a bias of {} values for {n} outputs",
+                    bias.len()
+                )));
+            }
+            if n > 0 {
+                for row in y.chunks_exact_mut(n) {
+                    for (v, b) in row.iter_mut().zip(bias) {
+                        *v += *b;
+                    }
+                }
+            }
+        }
+        if self.gelu {
+            crate::gelu::gelu_in_place(&mut y);
+        }
+        Ok((CpuStorage::F32(y), Shape::from(out)))
+    }
+}
+
+fn msg(text: String) -> candle_core::Error {
+    candle_core::Error::Msg(text)
+}
+
+/// The `f32` values of a contiguous CPU tensor.
+fn f32_slice<'a>(
+    (storage, layout): (&'a CpuStorage, &Layout),
+    what: &str,
+) -> Result<&'a [f32], candle_core::Error> {
+    match (storage, layout.contiguous_offsets()) {
+        (CpuStorage::F32(data), Some((start, end))) => Ok(&data[start..end]),
+        (CpuStorage::F32(_), None) => Err(msg(format!("dense: {what} is not contiguous"))),
+        _ => Err(msg(format!("dense: {what} is not f32"))),
+    }
+}
+
+impl candle_core::CustomOp2 for Dense {
     fn name(&self) -> &'static str {
-        "aegis-bias"
+        "aegis-dense"
     }
 
     fn cpu_fwd(
         &self,
-        storage: &mut candle_core::CpuStorage,
-        layout: &candle_core::Layout,
-        bias: &candle_core::CpuStorage,
-        bias_layout: &candle_core::Layout,
-    ) -> Result<(), candle_core::Error> {
-        let (candle_core::CpuStorage::F32(y), Some((y_start, y_end))) =
-            (storage, layout.contiguous_offsets())
-        else {
-            return Err(candle_core::Error::Msg(
-                "bias: the product is not a contiguous f32 tensor".into(),
-            ));
-        };
-        let y = &mut y[y_start..y_end];
-        let (candle_core::CpuStorage::F32(bias), Some((start, end))) =
-            (bias, bias_layout.contiguous_offsets())
-        else {
-            return Err(candle_core::Error::Msg(
-                "bias: not a contiguous f32 vector".into(),
-            ));
-        };
-        let bias = &bias[start..end];
-        let width = layout.dims().last().copied().unwrap_or(0);
-        if bias.len() != width || width == 0 {
-            return Err(candle_core::Error::Msg(format!(
-                "bias: {} values for rows of {width}",
-                bias.len()
-            )));
-        }
-        for row in y.chunks_exact_mut(width) {
-            for (v, b) in row.iter_mut().zip(bias) {
-                *v += *b;
-            }
-        }
-        if self.gelu {
-            crate::gelu::gelu_in_place(y);
-        }
-        Ok(())
+        x: &CpuStorage,
+        x_layout: &Layout,
+        w: &CpuStorage,
+        w_layout: &Layout,
+    ) -> Result<(CpuStorage, Shape), candle_core::Error> {
+        self.forward((x, x_layout), (w, w_layout), None)
+    }
+}
+
+impl candle_core::CustomOp3 for Dense {
+    fn name(&self) -> &'static str {
+        "aegis-dense"
+    }
+
+    fn cpu_fwd(
+        &self,
+        x: &CpuStorage,
+        x_layout: &Layout,
+        w: &CpuStorage,
+        w_layout: &Layout,
+        bias: &CpuStorage,
+        bias_layout: &Layout,
+    ) -> Result<(CpuStorage, Shape), candle_core::Error> {
+        self.forward((x, x_layout), (w, w_layout), Some((bias, bias_layout)))
     }
 }
 

@@ -180,3 +180,92 @@ fn a_batched_call_gives_every_request_the_bits_it_gets_alone() {
         }
     }
 }
+
+/// candle's own ops, item by item: `x_i Wᵀ` as a product of the item's `m`
+/// rows, then `broadcast_add` of the bias, and candle's `gelu` if asked.
+fn candle_reference(layer: &candle_nn::Linear, x: &Tensor, gelu: bool) -> Vec<u32> {
+    let (b, k) = (x.dim(0).unwrap(), *x.dims().last().unwrap());
+    let m = x.elem_count() / (b * k);
+    let mut bits = Vec::new();
+    for i in 0..b {
+        let item = x.get(i).unwrap().reshape((m, k)).unwrap();
+        let y = item
+            .matmul(&layer.weight().t().unwrap())
+            .unwrap()
+            .broadcast_add(layer.bias().unwrap())
+            .unwrap();
+        let y = if gelu { y.gelu().unwrap() } else { y };
+        let values = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        bits.extend(values.iter().map(|v| v.to_bits()));
+    }
+    bits
+}
+
+#[test]
+fn inference_layers_give_candles_bits_item_by_item() {
+    use aegis_policy::params::{apply, apply_gelu, linear, Products};
+    let mut s = StreamKey::new("dense-test").stream();
+    // (batch, rows per item or none for `B × k`, inputs, outputs): the shapes
+    // of the shipped policies' layers, on both sides of `tiled_alone`
+    // (one row; a horizontal product; the tiled kernel; k past one depth block).
+    let shapes: [(usize, Option<usize>, usize, usize); 8] = [
+        (1, None, 40, 192),
+        (7, None, 40, 192),
+        (5, None, 192, 2),
+        (3, Some(4), 64, 64),
+        (6, Some(20), 64, 256),
+        (2, Some(20), 256, 64),
+        (4, Some(9), 600, 48),
+        (1, Some(20), 64, 64),
+    ];
+    for (b, m, k, n) in shapes {
+        let mut store = aegis_policy::params::Store::new(StreamKey::new(&format!("dense-{k}-{n}")));
+        let layer = linear(&mut store, "layer", k, n).unwrap();
+        let dims: Vec<usize> = match m {
+            Some(m) => vec![b, m, k],
+            None => vec![b, k],
+        };
+        let count: usize = dims.iter().product();
+        let values: Vec<f32> = (0..count).map(|_| 2.0 * s.next_normal() as f32).collect();
+        let x = Tensor::from_vec(values, dims.clone(), &Device::Cpu).unwrap();
+        let bits = |t: Tensor| -> Vec<u32> {
+            let v = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            v.iter().map(|v| v.to_bits()).collect()
+        };
+        let y = apply(&layer, &x, Products::PerItem).unwrap();
+        let mut shape = dims.clone();
+        *shape.last_mut().unwrap() = n;
+        assert_eq!(y.dims(), shape.as_slice(), "{dims:?} → {n}");
+        assert_eq!(
+            bits(y),
+            candle_reference(&layer, &x, false),
+            "{dims:?} → {n}"
+        );
+        // candle's `gelu` is the platform's `tanhf`; the lanes are glibc's.
+        if cfg!(all(target_os = "linux", target_env = "gnu")) {
+            let g = apply_gelu(&layer, &x, Products::PerItem).unwrap();
+            assert_eq!(
+                bits(g),
+                candle_reference(&layer, &x, true),
+                "GELU, {dims:?} → {n}"
+            );
+        }
+        // A strided input (a transposed view) is read as its values.
+        if let Some(m) = m {
+            let t = x
+                .transpose(0, 1)
+                .unwrap()
+                .contiguous()
+                .unwrap()
+                .transpose(0, 1)
+                .unwrap();
+            assert!(!t.is_contiguous() || m == 1 || b == 1);
+            let y = apply(&layer, &t, Products::PerItem).unwrap();
+            assert_eq!(
+                bits(y),
+                candle_reference(&layer, &x, false),
+                "strided {dims:?} → {n}"
+            );
+        }
+    }
+}
