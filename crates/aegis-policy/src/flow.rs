@@ -18,6 +18,7 @@ use candle_core::{Device, Tensor};
 use candle_nn::{Linear, Module};
 use serde::{Deserialize, Serialize};
 
+use crate::inference::FieldPlan;
 use crate::params::{apply, apply_gelu, layer_norm, linear, Init, Products, Store};
 use crate::{
     each_alone, infer_alone, input_vector, shared_layer, Chunk, Policy, PolicyError, Request,
@@ -108,16 +109,16 @@ impl FlowConfig {
     }
 }
 
-struct Layer {
-    name: String,
-    ln1: candle_nn::LayerNorm,
-    q: Linear,
-    k: Linear,
-    v: Linear,
-    o: Linear,
-    ln2: candle_nn::LayerNorm,
-    fc1: Linear,
-    fc2: Linear,
+pub(crate) struct Layer {
+    pub(crate) name: String,
+    pub(crate) ln1: candle_nn::LayerNorm,
+    pub(crate) q: Linear,
+    pub(crate) k: Linear,
+    pub(crate) v: Linear,
+    pub(crate) o: Linear,
+    pub(crate) ln2: candle_nn::LayerNorm,
+    pub(crate) fc1: Linear,
+    pub(crate) fc2: Linear,
 }
 
 /// The velocity-field network.
@@ -127,13 +128,13 @@ pub struct FlowModel {
     obs_deeper: Vec<Linear>,
     obs_proj: Linear,
     obs_to_action: Linear,
-    act_in: Linear,
-    pos: Tensor,
+    pub(crate) act_in: Linear,
+    pub(crate) pos: Tensor,
     t1: Linear,
     t2: Linear,
-    layers: Vec<Layer>,
-    ln_f: candle_nn::LayerNorm,
-    head: Linear,
+    pub(crate) layers: Vec<Layer>,
+    pub(crate) ln_f: candle_nn::LayerNorm,
+    pub(crate) head: Linear,
     parameters: u64,
 }
 
@@ -331,20 +332,24 @@ impl FlowModel {
 /// An observation batch encoded by [`FlowModel::encode`].
 pub struct Encoded {
     /// Observation tokens, `B × obs_tokens × d`.
-    tokens: Tensor,
+    pub(crate) tokens: Tensor,
     /// Global conditioning added to every action token, `B × d`.
-    global: Tensor,
+    pub(crate) global: Tensor,
 }
 
 /// A flow-matching policy ready to act.
 pub struct FlowPolicy {
     model: FlowModel,
+    /// The model's field on slices, with the parameters the model had when
+    /// the policy was made (a policy acts; it does not train).
+    plan: FieldPlan,
 }
 
 impl FlowPolicy {
     /// Wraps a model.
-    pub fn new(model: FlowModel) -> FlowPolicy {
-        FlowPolicy { model }
+    pub fn new(model: FlowModel) -> Result<FlowPolicy, PolicyError> {
+        let plan = FieldPlan::of(&model)?;
+        Ok(FlowPolicy { model, plan })
     }
 
     /// Loads weights (safetensors) and their JSON config.
@@ -352,7 +357,7 @@ impl FlowPolicy {
         let config: FlowConfig = serde_json::from_str(config_json)
             .map_err(|e| PolicyError::Format(format!("flow policy config: {e}")))?;
         let mut store = Store::from_safetensors(weights)?;
-        Ok(FlowPolicy::new(FlowModel::new(config, &mut store)?))
+        FlowPolicy::new(FlowModel::new(config, &mut store)?)
     }
 
     /// The network.
@@ -420,7 +425,9 @@ impl Policy for FlowPolicy {
 impl FlowPolicy {
     /// Integrates `b` chunks from noise `eps` (`b·P·A`) at raw inputs
     /// (`b·input_dim`), with per-item products so every chunk has the bits it
-    /// has alone.
+    /// has alone. The field runs on slices ([`FieldPlan`]); the steps are
+    /// candle's ops as they were, `(â − x)·(1/(1 − τ)) + 0` and
+    /// `x + (v·dt + 0)`.
     fn integrate(
         &self,
         inputs: &[f32],
@@ -431,22 +438,32 @@ impl FlowPolicy {
         let c = &self.model.config;
         let per = Products::PerItem;
         let enc = self.model.encode(&self.model.inputs(inputs, b)?, per)?;
-        let mut x = Tensor::from_vec(eps, (b, c.chunk, c.action_dim), &Device::Cpu)?;
+        let enc = FieldPlan::encoded(&enc)?;
+        let mut x = eps;
         let dt = 1.0 / c.integration_steps as f64;
         for s in 0..c.integration_steps {
             let tau = s as f64 * dt;
             // One τ for the whole batch: its embedding is computed once.
             let t = self
                 .model
-                .time_embedding(&FlowModel::time_features(&[tau as f32])?, per)?;
-            let end = self.model.field(&enc, &x, &t, per, tap.as_deref_mut())?;
-            // v = (â − x) / (1 − τ); τ ≤ 1 − dt here, so the division is safe.
-            let v = ((end - &x)? / (1.0 - tau))?;
-            x = (x + (v * dt)?)?;
+                .time_embedding(&FlowModel::time_features(&[tau as f32])?, per)?
+                .flatten_all()?
+                .to_vec1::<f32>()?;
+            let end = self.plan.field(&enc, &x, &t, b, tap.as_deref_mut())?;
+            // v = (â − x) / (1 − τ); τ ≤ 1 − dt here, so the division is
+            // safe. candle divides by a scalar as `affine(1/s, 0)`.
+            let inv = (1.0 / (1.0 - tau)) as f32;
+            let step = dt as f32;
+            for (x, end) in x.iter_mut().zip(&end) {
+                let v = (end - *x) * inv + 0.0;
+                *x += v * step + 0.0;
+            }
         }
-        Ok(x.to_vec3::<f32>()?
-            .into_iter()
-            .map(|actions| Chunk { actions })
+        let a = c.action_dim;
+        Ok(x.chunks_exact(c.chunk * a)
+            .map(|item| Chunk {
+                actions: item.chunks_exact(a).map(<[f32]>::to_vec).collect(),
+            })
             .collect())
     }
 }

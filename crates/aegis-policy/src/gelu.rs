@@ -138,25 +138,26 @@ fn tanh_lanes(x: &V) -> V {
     // Reconstruction, one candidate per range of k.
     let up = pow2(&k);
     let down = pow2(&map(|i| -k[i]));
+    // tanh's arguments leave k = 1 out: u is 2|x| ≥ 2 (so k ≥ 3) where
+    // |x| ≥ 1, and −2|x| > −2 (so −3 ≤ k ≤ 0) below. expm1f's candidate
+    // for k = 1 is not computed.
     let at_zero: V = map(|i| r[i] - (r[i] * e[i] - hxs[i]));
     let at_minus_one: V = map(|i| 0.5 * (r[i] - ec[i]) - 0.5);
-    let at_one_low: V = map(|i| -2.0 * (ec[i] - (r[i] + 0.5)));
-    let at_one: V = map(|i| 1.0 + 2.0 * (r[i] - ec[i]));
     let far: V = map(|i| (1.0 - (ec[i] - r[i])) * up[i] - 1.0);
     let mid: V = map(|i| ((1.0 - down[i]) - (ec[i] - r[i])) * up[i]);
     let high: V = map(|i| ((r[i] - (ec[i] + down[i])) + 1.0) * up[i]);
     let mut em1 = select(&mask(|i| k[i] >= 23.0), &high, &mid);
     em1 = select(&mask(|i| k[i] <= -2.0 || k[i] > 56.0), &far, &em1);
-    let one = select(&mask(|i| r[i] < -0.25), &at_one_low, &at_one);
-    em1 = select(&mask(|i| k[i] == 1.0), &one, &em1);
     em1 = select(&mask(|i| k[i] == -1.0), &at_minus_one, &em1);
     em1 = select(&mask(|i| k[i] == 0.0), &at_zero, &em1);
     // |u| < 2⁻²⁵: expm1(u) is u.
     em1 = select(&mask(|i| u_bits[i] < 0x3300_0000), &u, &em1);
 
-    let from_big: V = map(|i| 1.0 - 2.0 / (em1[i] + 2.0));
-    let from_small: V = map(|i| -em1[i] / (em1[i] + 2.0));
-    let z = select(&big, &from_big, &from_small);
+    // 1 − 2/(expm1 + 2) for |x| ≥ 1, −expm1/(expm1 + 2) below: one division
+    // of the lane's own numerator, the same operation on the same operands.
+    let numerator = select(&big, &[2.0; L], &map(|i| -em1[i]));
+    let q: V = map(|i| numerator[i] / (em1[i] + 2.0));
+    let z = select(&big, &map(|i| 1.0 - q[i]), &q);
     // |x| ≥ 22: 1 − 10⁻³⁰, which rounds to 1.
     let z = select(&mask(|i| abs_bits[i] >= 0x41b0_0000), &[1.0; L], &z);
     let z: V = map(|i| f32::from_bits(z[i].to_bits() | (bits[i] & 0x8000_0000)));

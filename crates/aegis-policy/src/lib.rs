@@ -24,6 +24,7 @@
 pub mod demos;
 pub mod flow;
 pub mod gelu;
+mod inference;
 pub mod params;
 pub mod pooling;
 pub mod recipes;

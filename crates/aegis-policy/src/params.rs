@@ -222,93 +222,109 @@ impl Dense {
         w: (&CpuStorage, &Layout),
         bias: Option<(&CpuStorage, &Layout)>,
     ) -> Result<(CpuStorage, Shape), candle_core::Error> {
-        let x_data = f32_slice(x, "the input")?;
-        let w_data = f32_slice(w, "the weight")?;
         let dims = x.1.dims();
         let (n, k) = match w.1.dims() {
             [n, k] => (*n, *k),
             other => return Err(msg(format!("dense: a weight of shape {other:?}"))),
         };
-        let (b, m, last) = match dims {
-            [b, middle @ .., last] => (*b, middle.iter().product::<usize>(), *last),
+        let (b, m) = match dims {
+            [b, middle @ .., _] => (*b, middle.iter().product::<usize>()),
             _ => return Err(msg(format!("dense: an input of shape {dims:?}"))),
         };
-        if last != k || x_data.len() != b * m * k {
+        if dims.last() != Some(&k) {
             return Err(msg(format!(
                 "dense: an input of shape {dims:?} for a weight of {n} × {k}"
             )));
         }
+        let weights = Weights {
+            w: f32_slice(w, "the weight")?,
+            bias: bias.map(|b| f32_slice(b, "the bias")).transpose()?,
+            n,
+            k,
+        };
+        let y = dense(f32_slice(x, "the input")?, b, m, &weights, self.gelu)?;
         let mut out = dims.to_vec();
         *out.last_mut().expect("at least two dimensions") = n;
-        let len = b * m * n;
-        // Already gemm's tiled kernel with one pass over k for one item:
-        // every output is the same chain of multiply-adds over k wherever its
-        // row sits, so the batch may share one product of all `B·m` rows.
-        // Otherwise one product of `m` rows per item: the product batch 1 runs.
-        let (calls, rows) = if tiled_alone(m, n, k) {
-            (1, b * m)
-        } else {
-            (b, m)
-        };
-        let mut y: Vec<f32> = Vec::with_capacity(len);
-        if len > 0 {
-            let dst = y.spare_capacity_mut().as_mut_ptr().cast::<f32>();
-            for call in 0..calls {
-                // SAFETY: the input holds `calls·rows` rows of `k` (its
-                // length is `b·m·k`, checked above), the weight `n` rows of `k`,
-                // and `dst` has room for `calls·rows·n` values. With
-                // `read_dst` false gemm reads nothing from `dst` and writes
-                // every one of its `rows × n` values (zeros where `k` is 0).
-                unsafe {
-                    gemm::gemm(
-                        rows,
-                        n,
-                        k,
-                        dst.add(call * rows * n),
-                        1,
-                        n as isize,
-                        false,
-                        x_data.as_ptr().add(call * rows * k),
-                        1,
-                        k as isize,
-                        w_data.as_ptr(),
-                        k as isize,
-                        1,
-                        0.0,
-                        1.0,
-                        false,
-                        false,
-                        false,
-                        // The runner's threads run one product each; candle
-                        // runs these without threads too (RAYON_NUM_THREADS=1).
-                        gemm::Parallelism::None,
-                    );
-                }
-            }
-            // SAFETY: gemm wrote all `len` values just above.
-            unsafe { y.set_len(len) };
-        }
-        if let Some(bias) = bias {
-            let bias = f32_slice(bias, "the bias")?;
-            if bias.len() != n {
-                return Err(msg(format!(
-                    "dense: a bias of {} values for {n} outputs",
-                    bias.len()
-                )));
-            }
-            if n > 0 {
-                for row in y.chunks_exact_mut(n) {
-                    for (v, b) in row.iter_mut().zip(bias) {
-                        *v += *b;
-                    }
-                }
-            }
-        }
-        if self.gelu {
-            crate::gelu::gelu_in_place(&mut y);
-        }
         Ok((CpuStorage::F32(y), Shape::from(out)))
     }
+}
+
+/// A linear layer's parameters as slices: `w` is `n × k` (outputs by
+/// inputs, row-major), `bias` has `n` values.
+pub(crate) struct Weights<'a> {
+    pub(crate) w: &'a [f32],
+    pub(crate) bias: Option<&'a [f32]>,
+    pub(crate) n: usize,
+    pub(crate) k: usize,
+}
+
+/// [`Dense`]'s arithmetic on slices: `x` holds `b` items of `m` rows of `k`
+/// inputs; the result, `b·m` rows of `n`, has the bits candle's matmul and
+/// `broadcast_add` (and `gelu`, if asked) give each item alone.
+pub(crate) fn dense(
+    x: &[f32],
+    b: usize,
+    m: usize,
+    layer: &Weights<'_>,
+    gelu: bool,
+) -> Result<Vec<f32>, candle_core::Error> {
+    let (n, k) = (layer.n, layer.k);
+    if x.len() != b * m * k || layer.w.len() != n * k {
+        return Err(msg(format!(
+            "dense: {} inputs for {b} × {m} rows of {k}, or {} weights for {n} × {k}",
+            x.len(),
+            layer.w.len()
+        )));
+    }
+    let len = b * m * n;
+    // Already gemm's tiled kernel with one pass over k for one item:
+    // every output is the same chain of multiply-adds over k wherever its
+    // row sits, so the batch may share one product of all `B·m` rows.
+    // Otherwise one product of `m` rows per item: the product batch 1 runs.
+    let (calls, rows) = if tiled_alone(m, n, k) {
+        (1, b * m)
+    } else {
+        (b, m)
+    };
+    let mut y: Vec<f32> = Vec::with_capacity(len);
+    if len > 0 {
+        let dst = y.spare_capacity_mut().as_mut_ptr().cast::<f32>();
+        for call in 0..calls {
+            // SAFETY: `x` holds `calls·rows` rows of `k` (its length is
+            // `b·m·k`, checked above), the weight `n` rows of `k`, and `dst`
+            // has room for `calls·rows·n` values. gemm writes every one of
+            // its `rows × n` values (zeros where `k` is 0).
+            unsafe {
+                product(
+                    (rows, n, k),
+                    (dst.add(call * rows * n), n),
+                    (x.as_ptr().add(call * rows * k), k),
+                    (layer.w.as_ptr(), k, 1),
+                );
+            }
+        }
+        // SAFETY: gemm wrote all `len` values just above.
+        unsafe { y.set_len(len) };
+    }
+    if let Some(bias) = layer.bias {
+        if bias.len() != n {
+            return Err(msg(format!(
+                "dense: a bias of {} values for {n} outputs",
+                bias.len()
+            )));
+        }
+        if n > 0 {
+            for row in y.chunks_exact_mut(n) {
+                for (v, b) in row.iter_mut().zip(bias) {
+                    *v += *b;
+                }
+            }
+        }
+    }
+    if gelu {
+        crate::gelu::gelu_in_place(&mut y);
+    }
+    Ok(y)
 }
 
 fn msg(text: String) -> candle_core::Error {
@@ -361,6 +377,47 @@ impl candle_core::CustomOp3 for Dense {
     }
 }
 
+/// `dst = lhs · rhs` through gemm 0.19 as candle's matmul calls it: `m × n`
+/// outputs over `k`, `dst` and `lhs` row-major with rows `dst_rs` and
+/// `lhs_rs` apart, `rhs` element `(c, j)` at `c·rhs_rs + j·rhs_cs` (a
+/// weight, `n × k` row-major, is `(k, 1)`). Nothing is read from `dst`
+/// (candle's `read_dst` false) and no threads are started (candle's
+/// `Parallelism::None` under `RAYON_NUM_THREADS=1`; the runner's threads run
+/// one product each).
+///
+/// # Safety
+///
+/// The three pointers must address every element those strides name, and
+/// `dst` must be valid for writes of all `m × n` of them.
+pub(crate) unsafe fn product(
+    (m, n, k): (usize, usize, usize),
+    (dst, dst_rs): (*mut f32, usize),
+    (lhs, lhs_rs): (*const f32, usize),
+    (rhs, rhs_cs, rhs_rs): (*const f32, usize, usize),
+) {
+    gemm::gemm(
+        m,
+        n,
+        k,
+        dst,
+        1,
+        dst_rs as isize,
+        false,
+        lhs,
+        1,
+        lhs_rs as isize,
+        rhs,
+        rhs_cs as isize,
+        rhs_rs as isize,
+        0.0,
+        1.0,
+        false,
+        false,
+        false,
+        gemm::Parallelism::None,
+    );
+}
+
 /// Whether gemm (0.19, candle's CPU matrix product) runs an `m × k` by
 /// `k × n` product of a linear layer with its tiled kernel and a single
 /// block over `k`, whatever rows are added. Its dispatch, by shape: a
@@ -369,6 +426,6 @@ impl candle_core::CustomOp3 for Dense {
 /// all of `k` up to 512. Only the tiled kernel with one depth block computes
 /// a row's outputs the same way at any row count; every other shape runs
 /// once per item. tests/batch_invariance.rs checks the outcome bit for bit.
-fn tiled_alone(m: usize, n: usize, k: usize) -> bool {
+pub(crate) fn tiled_alone(m: usize, n: usize, k: usize) -> bool {
     m >= 2 && n >= 2 && k > 2 && m * n > 256 && k <= 512
 }

@@ -213,7 +213,7 @@ pub fn train_flow(
         mse(&model.forward(&obs, &x, &time, None)?, &end)
     })?;
     let weights = store.to_safetensors()?;
-    Ok((FlowPolicy::new(model), weights, config, loss))
+    Ok((FlowPolicy::new(model)?, weights, config, loss))
 }
 
 /// Trains a regression policy on `data`, like [`train_flow`].
