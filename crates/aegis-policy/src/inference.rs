@@ -13,7 +13,8 @@
 //! order, and each op keeps candle's arithmetic:
 //! - the products go through [`crate::params::dense`], or through gemm with
 //!   the arguments candle's matmul passes for these layouts;
-//! - layer norm and softmax follow candle's CPU kernels, sum by sum;
+//! - layer norm and softmax follow candle's CPU kernels, sum by sum, with
+//!   softmax's `exp` in lanes ([`crate::exp`], glibc's bits);
 //! - the adds are the same IEEE adds, and the scales keep candle's `+ 0.0`.
 //!
 //! So the outputs, the taps and the chunks have `field`'s bits (the tests
@@ -100,25 +101,51 @@ impl Norm32 {
     fn apply(&self, x: &[f32]) -> Vec<f32> {
         let d = self.w.len();
         let mut out = Vec::with_capacity(x.len());
-        for row in x.chunks_exact(d) {
+        // Each row's two sums run in order, value after value, as candle's;
+        // eight rows at a time interleave eight such chains, so the adds
+        // wait on one another eight times less. The bits are each row's own.
+        let mut groups = x.chunks_exact(NORM_ROWS * d);
+        for group in &mut groups {
+            let (mut sum, mut sum2) = ([0f32; NORM_ROWS], [0f32; NORM_ROWS]);
+            for j in 0..d {
+                for r in 0..NORM_ROWS {
+                    let v = group[r * d + j];
+                    sum[r] += v;
+                    sum2[r] += v * v;
+                }
+            }
+            for (r, row) in group.chunks_exact(d).enumerate() {
+                self.normalise(row, sum[r], sum2[r], &mut out);
+            }
+        }
+        for row in groups.remainder().chunks_exact(d) {
             let (mut sum, mut sum2) = (0f32, 0f32);
             for &v in row {
                 sum += v;
                 sum2 += v * v;
             }
-            let mean = sum / d as f32;
-            let var = sum2 / d as f32 - mean * mean;
-            let inv_std = (var + self.eps).sqrt().recip();
-            out.extend(
-                row.iter()
-                    .zip(&self.w)
-                    .zip(&self.b)
-                    .map(|((s, a), b)| (s - mean) * inv_std * a + b),
-            );
+            self.normalise(row, sum, sum2, &mut out);
         }
         out
     }
+
+    /// Appends `row` normalised, from its sum and its sum of squares.
+    fn normalise(&self, row: &[f32], sum: f32, sum2: f32, out: &mut Vec<f32>) {
+        let d = row.len() as f32;
+        let mean = sum / d;
+        let var = sum2 / d - mean * mean;
+        let inv_std = (var + self.eps).sqrt().recip();
+        out.extend(
+            row.iter()
+                .zip(&self.w)
+                .zip(&self.b)
+                .map(|((s, a), b)| (s - mean) * inv_std * a + b),
+        );
+    }
 }
+
+/// Rows whose layer-norm sums run side by side.
+const NORM_ROWS: usize = 8;
 
 struct Layer32 {
     name: String,
@@ -307,11 +334,18 @@ fn add_in_place(h: &mut [f32], y: &[f32]) {
 /// in the same layout.
 ///
 /// Per item and head it is candle's sequence in `field`: the head's columns
-/// copied out (the transpose made contiguous), `q·kᵀ` as candle's matmul
-/// calls gemm for a transposed right side, the scale as candle's affine op
-/// (`v·s + 0`), softmax as candle's CPU kernel (max, `exp(v − max)`, a sum
-/// in order, a division), `att·v`, and the result copied back in place of
-/// the transpose and reshape.
+/// made contiguous (the transpose), `q·kᵀ` as candle's matmul calls gemm for
+/// a transposed right side, the scale as candle's affine op (`v·s + 0`),
+/// softmax as candle's CPU kernel (max, `exp(v − max)`, a sum in order, a
+/// division), `att·v`, and the result put back in place of the transpose
+/// and reshape.
+///
+/// Where both products take gemm's tiled kernel in one pass over k
+/// (`params::tiled_alone`, as for the shipped policies), gemm reads the
+/// head's columns and writes its output in place, through strides: that
+/// kernel computes each output as the same chain of multiply-adds whatever
+/// the strides. Otherwise gemm's choice of kernel depends on the strides too,
+/// so the columns are copied out and gemm gets candle's very arguments.
 fn attention(
     q: &[f32],
     k: &[f32],
@@ -333,8 +367,38 @@ fn attention(
     }
     let scale = (1.0 / (dh as f64).sqrt()) as f32;
     let mut mixed = vec![0f32; n];
-    let (mut qh, mut kh, mut vh) = (vec![0f32; t * dh], vec![0f32; t * dh], vec![0f32; t * dh]);
     let mut s = vec![0f32; t * t];
+    if tiled_alone(t, t, dh) && tiled_alone(t, dh, t) {
+        for item in 0..b {
+            for head in 0..heads {
+                let at = item * t * d + head * dh;
+                // SAFETY: from `at`, rows `r < t` of `d` and columns
+                // `c < dh` lie inside item `item`'s `t × d` block of `q`,
+                // `k`, `v` and `mixed` (`head·dh + dh ≤ d`); `s` holds
+                // `t × t`. The right side reads `k` transposed.
+                unsafe {
+                    product(
+                        (t, t, dh),
+                        (s.as_mut_ptr(), t),
+                        (q.as_ptr().add(at), d),
+                        (k.as_ptr().add(at), d, 1),
+                    );
+                }
+                softmax_rows(&mut s, t, scale)?;
+                // SAFETY: as above; `mixed` has the same layout as `v`.
+                unsafe {
+                    product(
+                        (t, dh, t),
+                        (mixed.as_mut_ptr().add(at), d),
+                        (s.as_ptr(), t),
+                        (v.as_ptr().add(at), 1, d),
+                    );
+                }
+            }
+        }
+        return Ok(mixed);
+    }
+    let (mut qh, mut kh, mut vh) = (vec![0f32; t * dh], vec![0f32; t * dh], vec![0f32; t * dh]);
     let mut oh = vec![0f32; t * dh];
     for item in 0..b {
         let base = item * t * d;
@@ -390,15 +454,20 @@ fn softmax_rows(s: &mut [f32], t: usize, scale: f32) -> Result<(), PolicyError> 
         s.copy_from_slice(&out.flatten_all()?.to_vec1::<f32>()?);
         return Ok(());
     }
+    // candle's kernel per row: the max, exp(v − max), the sum in order, the
+    // division. The exps of all rows go to the lanes together.
     for row in s.chunks_exact_mut(t) {
         let mut max = row[0];
         for &v in &row[1..] {
             max = max.max(v);
         }
-        let mut sum = 0f32;
         for v in row.iter_mut() {
-            *v = (*v - max).exp();
+            *v -= max;
         }
+    }
+    crate::exp::exp_in_place(s);
+    for row in s.chunks_exact_mut(t) {
+        let mut sum = 0f32;
         for &v in row.iter() {
             sum += v;
         }
@@ -546,14 +615,24 @@ mod tests {
 
     #[test]
     fn other_shapes_have_candles_bits_too() {
+        // Which attention each shape takes, so the list keeps covering both.
+        let strided = |d: usize, heads: usize, k: usize, p: usize| {
+            let (t, dh) = (k + p, d / heads);
+            tiled_alone(t, t, dh) && tiled_alone(t, dh, t)
+        };
+        assert!(!strided(24, 4, 8, 32) && strided(64, 2, 8, 32) && strided(40, 2, 3, 17));
         // (d, heads, layers, obs tokens, chunk): one-wide heads (gemm's
         // vector kernels), products of at most 256 outputs (its horizontal
-        // kernel), three heads, and 40 tokens (the softmax through candle).
+        // kernel), three heads, 40 tokens (the softmax through candle) with
+        // the columns copied out and with gemm reading them in place, and
+        // heads of 20 read in place.
         for (d, heads, layers, k, p) in [
             (8, 8, 1, 1, 3),
             (12, 3, 2, 2, 5),
             (16, 2, 1, 3, 10),
             (24, 4, 2, 8, 32),
+            (64, 2, 1, 8, 32),
+            (40, 2, 2, 3, 17),
         ] {
             let model = drawn(d, heads, layers, k, p);
             for b in [1, 2, 5] {

@@ -13,6 +13,7 @@
 //!   second-strong policy's different family);
 //! - [`gelu`]: the policies' GELU for inference, tanh in SIMD lanes with
 //!   fdlibm's bits;
+//! - [`exp`]: inference's softmax `exp`, in SIMD lanes with glibc's bits;
 //! - [`params`]: deterministic initialisation, safetensors load and save;
 //! - [`demos`]: demonstrations from the scripted expert, with perturbation
 //!   (DART-style) recovery data labelled by the noiseless expert;
@@ -22,6 +23,7 @@
 //!   the runner's episode machine (`aegis_runner::episode`).
 
 pub mod demos;
+pub mod exp;
 pub mod flow;
 pub mod gelu;
 mod inference;

@@ -7,40 +7,21 @@
 //! glibc only; the lanes themselves give the same bits on every target.
 
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
+mod common;
+
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
 mod glibc {
     use aegis_policy::gelu::{gelu, gelu_in_place, tanh_in_place};
     use candle_core::{Device, Tensor};
 
-    /// The inputs where the lanes and `f32::tanh` differ: (x, libm, lanes).
-    fn differences(xs: &[f32]) -> Vec<(f32, f32, f32)> {
-        let mut ours = xs.to_vec();
-        tanh_in_place(&mut ours);
-        xs.iter()
-            .zip(&ours)
-            .map(|(x, y)| (*x, x.tanh(), *y))
-            .filter(|(_, want, y)| want.to_bits() != y.to_bits() && !(want.is_nan() && y.is_nan()))
-            .collect()
+    use crate::common::{assert_none, Mismatch};
+
+    fn differences(xs: &[f32]) -> Vec<Mismatch> {
+        crate::common::differences(xs, tanh_in_place, f32::tanh)
     }
 
-    /// [`differences`] on every input bit pattern `start, start + stride, ...`.
-    fn mismatches(start: u64, stride: u64) -> Vec<(f32, f32, f32)> {
-        let mut bad = Vec::new();
-        let mut buf = Vec::with_capacity(1 << 16);
-        let mut bits = start;
-        while bits < 1 << 32 {
-            buf.clear();
-            while bits < 1 << 32 && buf.len() < 1 << 16 {
-                buf.push(f32::from_bits(bits as u32));
-                bits += stride;
-            }
-            bad.extend(differences(&buf));
-        }
-        bad
-    }
-
-    fn assert_none(bad: &[(f32, f32, f32)]) {
-        let first = &bad[..bad.len().min(5)];
-        assert!(bad.is_empty(), "{} mismatches, first {first:?}", bad.len());
+    fn mismatches(start: u64, stride: u64) -> Vec<Mismatch> {
+        crate::common::mismatches(start, stride, tanh_in_place, f32::tanh)
     }
 
     #[test]
