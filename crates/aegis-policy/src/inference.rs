@@ -102,16 +102,22 @@ impl Norm32 {
         let d = self.w.len();
         let mut out = Vec::with_capacity(x.len());
         // Each row's two sums run in order, value after value, as candle's;
-        // eight rows at a time interleave eight such chains, so the adds
-        // wait on one another eight times less. The bits are each row's own.
+        // eight rows at a time, copied out column by column, run eight such
+        // chains in the lanes of one register, so the adds wait on one
+        // another eight times less. The bits are each row's own.
+        let mut columns = vec![[0f32; NORM_ROWS]; d];
         let mut groups = x.chunks_exact(NORM_ROWS * d);
         for group in &mut groups {
+            for (r, row) in group.chunks_exact(d).enumerate() {
+                for (column, v) in columns.iter_mut().zip(row) {
+                    column[r] = *v;
+                }
+            }
             let (mut sum, mut sum2) = ([0f32; NORM_ROWS], [0f32; NORM_ROWS]);
-            for j in 0..d {
+            for column in &columns {
                 for r in 0..NORM_ROWS {
-                    let v = group[r * d + j];
-                    sum[r] += v;
-                    sum2[r] += v * v;
+                    sum[r] += column[r];
+                    sum2[r] += column[r] * column[r];
                 }
             }
             for (r, row) in group.chunks_exact(d).enumerate() {
