@@ -118,6 +118,17 @@ impl AtomicWriter {
     /// an artefact that did not change (a finished run asked to run again)
     /// changes nothing on disk.
     pub fn commit(self) -> Result<(), WriteError> {
+        let path = self.path.clone();
+        if let Some(dir) = self.rename()? {
+            sync_dir(&dir).map_err(|io| WriteError { path, io })?;
+        }
+        Ok(())
+    }
+
+    /// Everything [`AtomicWriter::commit`] does but the directory's flush:
+    /// the directory the file was renamed into, or `None` when the target
+    /// already held these bytes and nothing was renamed.
+    fn rename(self) -> Result<Option<PathBuf>, WriteError> {
         let AtomicWriter { path, dir, out } = self;
         let fail = |io| WriteError {
             path: path.clone(),
@@ -125,16 +136,48 @@ impl AtomicWriter {
         };
         let mut tmp = out.into_inner().map_err(|e| fail(e.into_error()))?;
         if same_bytes(tmp.as_file_mut(), &path) {
-            return tmp.close().map_err(fail);
+            tmp.close().map_err(fail)?;
+            return Ok(None);
         }
         tmp.as_file().sync_all().map_err(fail)?;
         tmp.persist(&path).map_err(|e| fail(e.error))?;
-        #[cfg(unix)]
-        std::fs::File::open(&dir)
-            .and_then(|d| d.sync_all())
-            .map_err(fail)?;
-        Ok(())
+        Ok(Some(dir))
     }
+}
+
+/// Writes each `(path, bytes)` as [`write_atomic`] does, with one difference:
+/// every directory is flushed once, after the renames of all its files, not
+/// once per file. A batch of episode logs in one directory costs one
+/// directory flush. It stops at the first error, which names its file (or,
+/// for a flush, the directory); files renamed before it are complete, and
+/// only their directory entries may not have reached the disk.
+pub fn write_atomic_all<'a>(
+    files: impl IntoIterator<Item = (&'a Path, &'a [u8])>,
+) -> Result<(), WriteError> {
+    let mut dirs: Vec<PathBuf> = Vec::new();
+    for (path, bytes) in files {
+        let mut w = AtomicWriter::create(path)?;
+        w.write(bytes)?;
+        if let Some(dir) = w.rename()? {
+            if !dirs.contains(&dir) {
+                dirs.push(dir);
+            }
+        }
+    }
+    for dir in dirs {
+        sync_dir(&dir).map_err(|io| WriteError { path: dir, io })?;
+    }
+    Ok(())
+}
+
+/// Flushes a directory's entries (a rename in it) to disk; nothing to do
+/// off Unix, where a directory cannot be opened as a file.
+fn sync_dir(dir: &Path) -> std::io::Result<()> {
+    #[cfg(unix)]
+    std::fs::File::open(dir)?.sync_all()?;
+    #[cfg(not(unix))]
+    let _ = dir;
+    Ok(())
 }
 
 /// Whether the file at `target` exists and holds the same bytes as `written`
@@ -302,6 +345,39 @@ mod tests {
             .err()
             .unwrap();
         assert!(err.to_string().contains("no-such-dir"), "{err}");
+    }
+
+    #[test]
+    fn a_batch_writes_every_file_and_stops_at_the_first_failure() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.npz"), dir.path().join("b.npz"));
+        std::fs::create_dir(dir.path().join("sub")).unwrap();
+        let c = dir.path().join("sub").join("c.npz");
+        write_atomic(&b, b"old").unwrap();
+        write_atomic_all([
+            (a.as_path(), b"one".as_slice()),
+            (b.as_path(), b"two".as_slice()),
+            (c.as_path(), b"three".as_slice()),
+        ])
+        .unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), b"one");
+        assert_eq!(std::fs::read(&b).unwrap(), b"two");
+        assert_eq!(std::fs::read(&c).unwrap(), b"three");
+        assert_eq!(names(dir.path()), vec!["a.npz", "b.npz", "sub"]);
+        // The second file's target is a directory: the first is written, the
+        // error names the second, the third is not touched, nothing is left over.
+        let (d, e) = (dir.path().join("d.npz"), dir.path().join("e.npz"));
+        let err = write_atomic_all([
+            (d.as_path(), b"four".as_slice()),
+            (dir.path().join("sub").as_path(), b"x".as_slice()),
+            (e.as_path(), b"five".as_slice()),
+        ])
+        .unwrap_err();
+        assert_eq!(err.path, dir.path().join("sub"));
+        assert_eq!(std::fs::read(&d).unwrap(), b"four");
+        assert!(!e.exists());
+        assert_eq!(names(dir.path()), vec!["a.npz", "b.npz", "d.npz", "sub"]);
+        assert_eq!(names(&dir.path().join("sub")), vec!["c.npz"]);
     }
 
     #[test]

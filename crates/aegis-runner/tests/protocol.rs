@@ -802,6 +802,40 @@ fn a_truncated_or_corrupt_episode_is_detected_and_rerun_identically() {
 }
 
 #[test]
+fn a_log_that_cannot_be_written_fails_the_phase_naming_it_and_a_rerun_completes() {
+    let f = fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("r");
+    copy_dir(&f.frozen, &d);
+    let mut names: Vec<String> = files(&f.full.join("main/episodes")).into_keys().collect();
+    names.sort();
+    // One owed log's path is taken by a directory that is not empty: its
+    // rename fails on the log writer's thread, after the runner threads
+    // have moved on.
+    let episodes = d.join("main/episodes");
+    let blocked = episodes.join(&names[names.len() / 2]);
+    std::fs::create_dir_all(&blocked).unwrap();
+    std::fs::write(blocked.join("keep"), b"x").unwrap();
+    let run = RunDir::open(&d, None).unwrap();
+    let Err(err) = protocol::main_phase(&run, Stage::Both, &options(2), &Silent) else {
+        panic!("a phase whose log cannot be written succeeded");
+    };
+    assert!(err.to_string().contains(&names[names.len() / 2]), "{err}");
+    // Whatever was written is whole, and no temporary is left behind.
+    for e in std::fs::read_dir(&episodes).unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        assert!(!name.starts_with('.'), "a temporary survived: {name}");
+        if e.path() != blocked {
+            EpisodeLog::read(&e.path()).unwrap();
+        }
+    }
+    std::fs::remove_dir_all(&blocked).unwrap();
+    let out = protocol::main_phase(&run, Stage::Both, &options(2), &Silent).unwrap();
+    assert!(out.complete);
+    assert_eq!(files(&episodes), files(&f.full.join("main/episodes")));
+}
+
+#[test]
 fn a_second_process_on_one_run_directory_is_refused_until_the_first_ends() {
     let f = fixture();
     let tmp = tempfile::tempdir().unwrap();

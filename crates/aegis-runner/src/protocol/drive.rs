@@ -2,6 +2,7 @@
 //! (crate::driver) over the groups of owed episodes it takes from the queue.
 
 use super::schedule::{never_fire, owed_path, Owed, PhasePlan};
+use super::writer::{Finished, LogQueue};
 use super::*;
 use crate::backend::{Backends, World};
 
@@ -43,6 +44,7 @@ pub(super) fn drive_thread(
     thread: usize,
     loaded: Option<Backends>,
     slots: usize,
+    logs: LogQueue,
 ) -> Result<ThreadOutcome> {
     let backends = match loaded {
         Some(b) => b,
@@ -76,6 +78,7 @@ pub(super) fn drive_thread(
     let mut host = PhaseHost {
         shared,
         times: Vec::new(),
+        logs,
     };
     let started = std::time::Instant::now();
     driver.run(&mut host)?;
@@ -92,6 +95,8 @@ pub(super) fn drive_thread(
 struct PhaseHost<'s, 'a> {
     shared: &'s PhaseShared<'a>,
     times: Vec<(String, f64)>,
+    /// The phase's log writer (super::writer), which counts the progress.
+    logs: LogQueue,
 }
 
 impl<'a> crate::driver::Host<'a> for PhaseHost<'_, 'a> {
@@ -158,14 +163,17 @@ impl<'a> crate::driver::Host<'a> for PhaseHost<'_, 'a> {
     fn done(&mut self, index: usize, log: EpisodeLog, seconds: f64) -> Result<()> {
         let s = self.shared;
         let o = s.todo[index];
-        log.write(&owed_path(s.dir, &s.run.catalog, o, s.draw))?;
+        let path = owed_path(s.dir, &s.run.catalog, o, s.draw);
+        let bytes = log
+            .to_npz()
+            .map_err(|e| aegis_formats::FormatError::io(&path, e))?;
+        self.logs.send(Finished { path, bytes })?;
         let arm_key = if o.sweep {
             format!("{} (alpha sweep)", o.arm.as_str())
         } else {
             o.arm.as_str().to_string()
         };
         self.times.push((arm_key, seconds));
-        s.progress.episode();
         Ok(())
     }
 

@@ -12,8 +12,9 @@
 
 //!
 //! One file per concept: `shard`, `progress` (and run options), `run_dir`, `files`,
-//! `schedule` (owed episodes, resume, the pool), one file per phase (`pilot`,
-//! `collect`, `probe`, `calibrate`, `prereg`, `main_phase`), `tables` and `merge`.
+//! `schedule` (owed episodes, resume, the pool), `drive` (a runner thread),
+//! `writer` (the logs to disk), one file per phase (`pilot`, `collect`,
+//! `probe`, `calibrate`, `prereg`, `main_phase`), `tables` and `merge`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -49,6 +50,7 @@ mod run_dir;
 mod schedule;
 mod shard;
 mod tables;
+mod writer;
 
 pub use calibrate::*;
 pub use collect::*;

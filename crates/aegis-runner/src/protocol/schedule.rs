@@ -4,6 +4,7 @@
 use super::*;
 
 use super::drive::{build_gates, drive_thread, PhaseShared, ThreadOutcome};
+use super::writer;
 use crate::backend::Backends;
 
 /// One episode a phase owes.
@@ -166,10 +167,13 @@ pub(super) fn run_owed(
         stop: std::sync::atomic::AtomicBool::new(false),
     };
     let first = std::sync::Mutex::new(Some(first));
-    let results: Vec<Result<ThreadOutcome>> = std::thread::scope(|scope| {
+    let (logs, queued) = writer::queue();
+    let (results, written) = std::thread::scope(|scope| {
+        // The logs reach the disk on their own thread (super::writer).
+        let writer = scope.spawn(|| writer::write_queued(queued, &shared.stop, progress));
         let handles: Vec<_> = (0..threads)
             .map(|thread| {
-                let (shared, first) = (&shared, &first);
+                let (shared, first, logs) = (&shared, &first, logs.clone());
                 scope.spawn(move || {
                     aegis_jobs::in_own_pool(|| {
                         // Thread 0 drives the backends loaded above; the others load their own.
@@ -178,7 +182,7 @@ pub(super) fn run_owed(
                         } else {
                             None
                         };
-                        let out = drive_thread(shared, thread, taken, slots);
+                        let out = drive_thread(shared, thread, taken, slots, logs);
                         if out.is_err() {
                             shared.stop.store(true, std::sync::atomic::Ordering::SeqCst);
                         }
@@ -187,7 +191,12 @@ pub(super) fn run_owed(
                 })
             })
             .collect();
-        episode::joined(handles, "a runner thread")
+        // The runner threads hold the only senders left: the writer ends
+        // once they have all ended.
+        drop(logs);
+        let results: Vec<Result<ThreadOutcome>> = episode::joined(handles, "a runner thread");
+        let written = episode::joined(vec![writer], "the log writer");
+        (results, written)
     });
     progress.finish(plan.phase);
     let mut all = ThreadOutcome::default();
@@ -202,6 +211,11 @@ pub(super) fn run_owed(
         all.calls.calls += r.calls.calls;
         all.calls.passes += r.calls.passes;
         all.driving = all.driving.max(r.driving);
+    }
+    // After the runner threads' errors: a write that failed after one of
+    // them is its echo.
+    for w in written {
+        w?;
     }
     record_phase(run, plan.phase, &all, threads, slots, opts.share_prefixes)?;
     Ok(todo.len())
