@@ -166,38 +166,7 @@ pub(super) fn run_owed(
         next: std::sync::atomic::AtomicUsize::new(0),
         stop: std::sync::atomic::AtomicBool::new(false),
     };
-    let first = std::sync::Mutex::new(Some(first));
-    let (logs, queued) = writer::queue();
-    let (results, written) = std::thread::scope(|scope| {
-        // The logs reach the disk on their own thread (super::writer).
-        let writer = scope.spawn(|| writer::write_queued(queued, &shared.stop, progress));
-        let handles: Vec<_> = (0..threads)
-            .map(|thread| {
-                let (shared, first, logs) = (&shared, &first, logs.clone());
-                scope.spawn(move || {
-                    aegis_jobs::in_own_pool(|| {
-                        // Thread 0 drives the backends loaded above; the others load their own.
-                        let taken = if thread == 0 {
-                            first.lock().unwrap_or_else(|p| p.into_inner()).take()
-                        } else {
-                            None
-                        };
-                        let out = drive_thread(shared, thread, taken, slots, logs);
-                        if out.is_err() {
-                            shared.stop.store(true, std::sync::atomic::Ordering::SeqCst);
-                        }
-                        out
-                    })
-                })
-            })
-            .collect();
-        // The runner threads hold the only senders left: the writer ends
-        // once they have all ended.
-        drop(logs);
-        let results: Vec<Result<ThreadOutcome>> = episode::joined(handles, "a runner thread");
-        let written = episode::joined(vec![writer], "the log writer");
-        (results, written)
-    });
+    let (results, written) = drive_threads(&shared, first, threads, slots);
     progress.finish(plan.phase);
     let mut all = ThreadOutcome::default();
     for r in results {
@@ -219,6 +188,48 @@ pub(super) fn run_owed(
     }
     record_phase(run, plan.phase, &all, threads, slots, opts.share_prefixes)?;
     Ok(todo.len())
+}
+
+/// The phase's runner threads and its log writer, until all have ended:
+/// each thread's outcome, and the writer's.
+fn drive_threads(
+    shared: &PhaseShared<'_>,
+    first: Backends,
+    threads: usize,
+    slots: usize,
+) -> (Vec<Result<ThreadOutcome>>, Vec<Result<()>>) {
+    let first = std::sync::Mutex::new(Some(first));
+    let (logs, queued) = writer::queue();
+    std::thread::scope(|scope| {
+        // The logs reach the disk on their own thread (super::writer).
+        let writer = scope.spawn(|| writer::write_queued(queued, &shared.stop, shared.progress));
+        let handles: Vec<_> = (0..threads)
+            .map(|thread| {
+                let (first, logs) = (&first, logs.clone());
+                scope.spawn(move || {
+                    aegis_jobs::in_own_pool(|| {
+                        // Thread 0 drives the backends loaded above; the others load their own.
+                        let taken = if thread == 0 {
+                            first.lock().unwrap_or_else(|p| p.into_inner()).take()
+                        } else {
+                            None
+                        };
+                        let out = drive_thread(shared, thread, taken, slots, logs);
+                        if out.is_err() {
+                            shared.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+                        }
+                        out
+                    })
+                })
+            })
+            .collect();
+        // The runner threads hold the only senders left: the writer ends
+        // once they have all ended.
+        drop(logs);
+        let results = episode::joined(handles, "a runner thread");
+        let written = episode::joined(vec![writer], "the log writer");
+        (results, written)
+    })
 }
 
 /// The owed episodes in groups of one cell each (indices into `todo`): the
