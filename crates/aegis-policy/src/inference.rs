@@ -37,6 +37,9 @@ const SEQUENTIAL_SUM: usize = 32;
 /// A linear layer's parameters, copied out of its tensors.
 struct Linear32 {
     w: Vec<f32>,
+    /// `w` transposed (`k × n`): the layout gemm reads without gathering
+    /// where a product is tiled (`params::Weights::wt`).
+    wt: Vec<f32>,
     bias: Vec<f32>,
     n: usize,
     k: usize,
@@ -53,18 +56,21 @@ impl Linear32 {
                 ))
             }
         };
-        Ok(Linear32 {
-            w: layer.weight().flatten_all()?.to_vec1::<f32>()?,
-            bias,
-            n,
-            k,
-        })
+        let w = layer.weight().flatten_all()?.to_vec1::<f32>()?;
+        let mut wt = vec![0f32; w.len()];
+        for (j, row) in w.chunks_exact(k.max(1)).enumerate() {
+            for (c, v) in row.iter().enumerate() {
+                wt[c * n + j] = *v;
+            }
+        }
+        Ok(Linear32 { w, wt, bias, n, k })
     }
 
     /// `b` items of `m` rows through the layer (and the GELU, if asked).
     fn apply(&self, x: &[f32], b: usize, m: usize, gelu: bool) -> Result<Vec<f32>, PolicyError> {
         let weights = Weights {
             w: &self.w,
+            wt: Some(&self.wt),
             bias: Some(&self.bias),
             n: self.n,
             k: self.k,
@@ -372,9 +378,12 @@ fn attention(
         )));
     }
     let scale = (1.0 / (dh as f64).sqrt()) as f32;
-    let mut mixed = vec![0f32; n];
     let mut s = vec![0f32; t * t];
     if tiled_alone(t, t, dh) && tiled_alone(t, dh, t) {
+        // Not zeroed first: the heads' products write all of it (each head
+        // its `dh` columns of every row of every item), as in `dense`.
+        let mut mixed: Vec<f32> = Vec::with_capacity(n);
+        let out = mixed.spare_capacity_mut().as_mut_ptr().cast::<f32>();
         for item in 0..b {
             for head in 0..heads {
                 let at = item * t * d + head * dh;
@@ -391,19 +400,24 @@ fn attention(
                     );
                 }
                 softmax_rows(&mut s, t, scale)?;
-                // SAFETY: as above; `mixed` has the same layout as `v`.
+                // SAFETY: as above; `mixed` has room for `n` values in the
+                // layout of `v`, and gemm only writes its outputs.
                 unsafe {
                     product(
                         (t, dh, t),
-                        (mixed.as_mut_ptr().add(at), d),
+                        (out.add(at), d),
                         (s.as_ptr(), t),
                         (v.as_ptr().add(at), 1, d),
                     );
                 }
             }
         }
+        // SAFETY: the `b · heads` products above wrote every one of the `n`
+        // values (gemm writes all its outputs; zeros where a depth is 0).
+        unsafe { mixed.set_len(n) };
         return Ok(mixed);
     }
+    let mut mixed = vec![0f32; n];
     let (mut qh, mut kh, mut vh) = (vec![0f32; t * dh], vec![0f32; t * dh], vec![0f32; t * dh]);
     let mut oh = vec![0f32; t * dh];
     for item in 0..b {

@@ -238,6 +238,7 @@ impl Dense {
         }
         let weights = Weights {
             w: f32_slice(w, "the weight")?,
+            wt: None,
             bias: bias.map(|b| f32_slice(b, "the bias")).transpose()?,
             n,
             k,
@@ -253,6 +254,13 @@ impl Dense {
 /// inputs, row-major), `bias` has `n` values.
 pub(crate) struct Weights<'a> {
     pub(crate) w: &'a [f32],
+    /// The same weight transposed (`k × n`, row-major), if kept: where the
+    /// product takes the tiled kernel, gemm then reads each depth's `n`
+    /// outputs' weights side by side instead of gathering them `k` apart.
+    /// The tiled kernel computes every output as the same chain of
+    /// multiply-adds whatever the strides (`tiled_alone`), so the bits are
+    /// the same; elsewhere `w` goes in as candle passes it.
+    pub(crate) wt: Option<&'a [f32]>,
     pub(crate) bias: Option<&'a [f32]>,
     pub(crate) n: usize,
     pub(crate) k: usize,
@@ -281,17 +289,20 @@ pub(crate) fn dense(
     // every output is the same chain of multiply-adds over k wherever its
     // row sits, so the batch may share one product of all `B·m` rows.
     // Otherwise one product of `m` rows per item: the product batch 1 runs.
-    let (calls, rows) = if tiled_alone(m, n, k) {
-        (1, b * m)
-    } else {
-        (b, m)
+    let tiled = tiled_alone(m, n, k);
+    let (calls, rows) = if tiled { (1, b * m) } else { (b, m) };
+    // The weight as gemm reads it: element (c, j) at `c·rs + j·cs`.
+    let (w, w_cs, w_rs) = match layer.wt {
+        Some(wt) if tiled && wt.len() == n * k => (wt, 1, n),
+        _ => (layer.w, k, 1),
     };
     let mut y: Vec<f32> = Vec::with_capacity(len);
     if len > 0 {
         let dst = y.spare_capacity_mut().as_mut_ptr().cast::<f32>();
         for call in 0..calls {
             // SAFETY: `x` holds `calls·rows` rows of `k` (its length is
-            // `b·m·k`, checked above), the weight `n` rows of `k`, and `dst`
+            // `b·m·k`, checked above), the weight `n · k` values in either
+            // layout (`wt`'s length checked where it is used), and `dst`
             // has room for `calls·rows·n` values. gemm writes every one of
             // its `rows × n` values (zeros where `k` is 0).
             unsafe {
@@ -299,7 +310,7 @@ pub(crate) fn dense(
                     (rows, n, k),
                     (dst.add(call * rows * n), n),
                     (x.as_ptr().add(call * rows * k), k),
-                    (layer.w.as_ptr(), k, 1),
+                    (w.as_ptr(), w_cs, w_rs),
                 );
             }
         }
