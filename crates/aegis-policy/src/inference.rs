@@ -475,8 +475,25 @@ fn softmax_rows(s: &mut [f32], t: usize, scale: f32) -> Result<(), PolicyError> 
         return Ok(());
     }
     // candle's kernel per row: the max, exp(v − max), the sum in order, the
-    // division. The exps of all rows go to the lanes together.
-    for row in s.chunks_exact_mut(t) {
+    // division. The exps of all rows go to the lanes together. Each row's max
+    // and sum run value after value, as candle's; eight rows at a time run
+    // their eight chains side by side (as `Norm32::apply`'s sums), so an add
+    // does not wait on the one before it. The bits are each row's own.
+    let mut groups = s.chunks_exact_mut(NORM_ROWS * t);
+    for group in &mut groups {
+        let mut max: [f32; NORM_ROWS] = std::array::from_fn(|r| group[r * t]);
+        for j in 1..t {
+            for (r, m) in max.iter_mut().enumerate() {
+                *m = m.max(group[r * t + j]);
+            }
+        }
+        for (row, m) in group.chunks_exact_mut(t).zip(max) {
+            for v in row.iter_mut() {
+                *v -= m;
+            }
+        }
+    }
+    for row in groups.into_remainder().chunks_exact_mut(t) {
         let mut max = row[0];
         for &v in &row[1..] {
             max = max.max(v);
@@ -486,7 +503,21 @@ fn softmax_rows(s: &mut [f32], t: usize, scale: f32) -> Result<(), PolicyError> 
         }
     }
     crate::exp::exp_in_place(s);
-    for row in s.chunks_exact_mut(t) {
+    let mut groups = s.chunks_exact_mut(NORM_ROWS * t);
+    for group in &mut groups {
+        let mut sum = [0f32; NORM_ROWS];
+        for j in 0..t {
+            for (r, total) in sum.iter_mut().enumerate() {
+                *total += group[r * t + j];
+            }
+        }
+        for (row, total) in group.chunks_exact_mut(t).zip(sum) {
+            for v in row.iter_mut() {
+                *v /= total;
+            }
+        }
+    }
+    for row in groups.into_remainder().chunks_exact_mut(t) {
         let mut sum = 0f32;
         for &v in row.iter() {
             sum += v;
@@ -658,6 +689,32 @@ mod tests {
             for b in [1, 2, 5] {
                 same_field(&model, b, layers - 1, 0.3);
                 same_field(&model, b, 0, 0.7);
+            }
+        }
+    }
+
+    #[test]
+    fn softmax_rows_side_by_side_keep_candles_bits() {
+        // Fewer rows than a group, one group, a group and a part, two groups
+        // and a part; short rows and the policies' own (18 and 20 tokens).
+        for t in [3, 18, 20] {
+            for rows in [1, 7, 8, 9, 17, 19] {
+                let x: Vec<f32> = (0..rows * t)
+                    .map(|i| ((i * 7919) % 1013) as f32 / 37.0 - 13.0)
+                    .collect();
+                let mut ours = x.clone();
+                softmax_rows(&mut ours, t, 0.5).unwrap();
+                let scaled: Vec<f32> = x.iter().map(|v| *v * 0.5 + 0.0).collect();
+                let theirs = candle_nn::ops::softmax_last_dim(
+                    &Tensor::from_slice(&scaled, (rows, t), &Device::Cpu).unwrap(),
+                )
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&ours), bits(&theirs), "{rows} rows of {t}");
             }
         }
     }

@@ -882,6 +882,25 @@ fn one_and_two_threads_write_identical_logs() {
     let run = RunDir::open(&d, None).unwrap();
     protocol::main_phase(&run, Stage::Both, &options(1), &Silent).unwrap();
     assert!(files(&d.join("main/episodes")) == files(&f.full.join("main/episodes")));
+    // And what is read back from them: the reductions over B, the placebo's
+    // donors and the tables.
+    let read_back = |dir: &Path| -> BTreeMap<String, Vec<u8>> {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .flatten()
+            .filter(|e| e.path().is_file() && e.file_name() != "timing.json")
+            .map(|e| {
+                let name = e.file_name().to_string_lossy().to_string();
+                (name, std::fs::read(e.path()).unwrap())
+            })
+            .collect()
+    };
+    let (ours, theirs) = (read_back(&d.join("main")), read_back(&f.full.join("main")));
+    assert_eq!(
+        ours.keys().collect::<Vec<_>>(),
+        theirs.keys().collect::<Vec<_>>()
+    );
+    assert!(ours.len() >= 7 && ours == theirs);
 }
 
 #[test]

@@ -4,7 +4,8 @@
 //!
 //! A [`Driver`] has slots. Each slot runs one group of jobs (the arms of one
 //! cell, one after the other, sharing the cell's passes and paths through
-//! the slot's [`PassMemo`]) and takes the next group when it is done. The
+//! the slot's [`PassMemo`]) and takes the next group when it is done; at a
+//! phase's end an idle slot joins a group still in flight ([`Groups`]). The
 //! driver advances every slot's machine until it waits on policy passes:
 //! world steps and rewinds are answered at once, and passes another arm of
 //! the cell already ran come from the memo. Then it runs the waiting passes,
@@ -37,8 +38,12 @@ use crate::log::EpisodeLog;
 
 /// What the driver asks of the phase it runs.
 pub(crate) trait Host<'a> {
-    /// The next group of jobs (indices into the phase's list), or `None`.
-    fn next_group(&self) -> Option<Vec<usize>>;
+    /// A group of jobs for an idle slot, one still in flight only if it may
+    /// `join` one; `None` when there is none ([`Groups::next_group`]).
+    fn next_group(&self, join: bool) -> Option<usize>;
+    /// Group `group`'s next job not yet taken (an index into the phase's
+    /// list), or `None` ([`Groups::take`]).
+    fn take(&self, group: usize) -> Option<usize>;
     /// The job at `index`.
     fn job(&self, index: usize) -> Result<Job<'a>>;
     /// A finished episode and its wall seconds.
@@ -74,8 +79,8 @@ struct Running<'a> {
 struct Slot<'a> {
     world: World,
     memo: PassMemo,
-    group: Vec<usize>,
-    next: usize,
+    /// The group whose jobs the slot takes.
+    group: Option<usize>,
     running: Option<Running<'a>>,
 }
 
@@ -145,8 +150,7 @@ impl<'a, 'b> Driver<'a, 'b> {
                 } else {
                     PassMemo::unshared()
                 },
-                group: Vec::new(),
-                next: 0,
+                group: None,
                 running: None,
             })
             .collect();
@@ -195,11 +199,10 @@ impl<'a, 'b> Driver<'a, 'b> {
                 // Every slot is idle and none could start: the host has
                 // nothing left. A group still handed out here would be a run
                 // that ends with episodes missing, so it is an error.
-                if let Some(group) = host.next_group() {
+                if let Some(index) = host.next_group(true).and_then(|g| host.take(g)) {
                     return Err(RunnerError::Order(format!(
-                        "the driver stopped with {} jobs not started (first: {})",
-                        group.len(),
-                        group.first().map(|&i| host.describe(i)).unwrap_or_default()
+                        "the driver stopped with jobs not started (one: {})",
+                        host.describe(index)
                     )));
                 }
                 return Ok(());
@@ -322,16 +325,27 @@ impl<'a, 'b> Driver<'a, 'b> {
         }
     }
 
-    /// Slot `s`'s next job: the next of its group, or the first of the
-    /// host's next group; `None` when the host has none left.
+    /// Slot `s`'s next job: the next of its group, or of the next group the
+    /// host hands it; `None` when the host has none for it now.
+    ///
+    /// Once every group is handed out, the slot joins one still in flight
+    /// only while fewer than a quarter of this driver's slots run an episode
+    /// (with one slot: when it is idle). A job run away from its group's slot
+    /// runs its shared passes again, which a busy thread pays for in time; a
+    /// thread whose slots have run dry has the core for them, and a thread
+    /// with a few episodes left waits on the latency of small batches.
     fn next_index(&mut self, s: usize, host: &mut dyn Host<'a>) -> Option<usize> {
+        let running = self.slots.iter().filter(|x| x.running.is_some()).count();
+        let join = running * 4 < self.slots.len();
         let slot = &mut self.slots[s];
-        if slot.next >= slot.group.len() {
-            slot.group = host.next_group()?;
-            slot.next = 0;
+        loop {
+            if let Some(index) = slot.group.and_then(|g| host.take(g)) {
+                return Some(index);
+            }
+            // Another slot may take the group's last job between the two
+            // calls; then the host hands out another.
+            slot.group = Some(host.next_group(join)?);
         }
-        slot.next += 1;
-        Some(slot.group[slot.next - 1])
     }
 
     /// Starts the next job of every idle slot whose world is a worker
@@ -537,7 +551,9 @@ impl<'a, 'b> Driver<'a, 'b> {
     }
 }
 
+mod groups;
 mod serve;
+pub(crate) use groups::Groups;
 use serve::take_served;
 #[cfg(test)]
 mod tests;

@@ -1,7 +1,5 @@
 //! The driver on a policy that panics on a chosen request.
 
-use std::cell::Cell;
-
 use aegis_gate::{Gate, GateConfig, PoolingMode, ThresholdTable};
 use aegis_policy::{Chunk, Policy, PolicyError, Tap};
 use aegis_streams::Stream;
@@ -55,18 +53,23 @@ impl Policy for Chosen {
 struct TestHost<'a> {
     gate: &'a Gate,
     costs: &'a CostSettings,
-    groups: Vec<Vec<usize>>,
-    next: Cell<usize>,
+    groups: Groups,
     done: Vec<usize>,
+    /// Episodes started and not yet done, and the most there were at once.
+    running: std::cell::Cell<usize>,
+    most: std::cell::Cell<usize>,
 }
 
 impl<'a> Host<'a> for TestHost<'a> {
-    fn next_group(&self) -> Option<Vec<usize>> {
-        let i = self.next.get();
-        self.next.set(i + 1);
-        self.groups.get(i).cloned()
+    fn next_group(&self, join: bool) -> Option<usize> {
+        self.groups.next_group(join)
+    }
+    fn take(&self, group: usize) -> Option<usize> {
+        self.groups.take(group)
     }
     fn job(&self, index: usize) -> Result<Job<'a>> {
+        self.running.set(self.running.get() + 1);
+        self.most.set(self.most.get().max(self.running.get()));
         Ok(Job {
             phase: "main",
             task: 0,
@@ -89,6 +92,7 @@ impl<'a> Host<'a> for TestHost<'a> {
     }
     fn done(&mut self, index: usize, _log: EpisodeLog, _seconds: f64) -> Result<()> {
         self.done.push(index);
+        self.running.set(self.running.get() - 1);
         Ok(())
     }
     fn note(&self, _message: &str) {}
@@ -98,6 +102,17 @@ impl<'a> Host<'a> for TestHost<'a> {
 }
 
 fn run(slots: usize, panic_at: usize) -> (Result<()>, Vec<usize>) {
+    let (out, done, _) = run_groups(slots, panic_at, (0..6).map(|i| vec![i]).collect());
+    (out, done)
+}
+
+/// Runs `groups` on `slots` slots: the outcome, the jobs done in order, and
+/// the most episodes that were in flight at once.
+fn run_groups(
+    slots: usize,
+    panic_at: usize,
+    groups: Vec<Vec<usize>>,
+) -> (Result<()>, Vec<usize>, usize) {
     let world = World::lane();
     let (horizon, dim) = (world.horizon(0).unwrap(), world.action_dim());
     let never = ThresholdTable::new(vec![f32::INFINITY], vec![f32::INFINITY], vec![0]).unwrap();
@@ -118,14 +133,35 @@ fn run(slots: usize, panic_at: usize) -> (Result<()>, Vec<usize>) {
     let mut host = TestHost {
         gate: &gate,
         costs: &costs,
-        groups: (0..6).map(|i| vec![i]).collect(),
-        next: Cell::new(0),
+        groups: Groups::new(groups),
         done: Vec::new(),
+        running: std::cell::Cell::new(0),
+        most: std::cell::Cell::new(0),
     };
     let worlds = (0..slots).map(|_| World::lane()).collect();
     let mut driver = Driver::new(worlds, &mut actors, None, 0, true);
     let out = driver.run(&mut host);
-    (out, host.done)
+    (out, host.done, host.most.get())
+}
+
+#[test]
+fn the_jobs_of_a_group_left_at_the_end_spread_over_the_idle_slots() {
+    // One group of six jobs and sixteen slots: once it is handed out, idle
+    // slots join it while fewer than a quarter of the slots (4) run, so four
+    // episodes run at once, and each job runs once.
+    let (out, mut done, most) = run_groups(16, usize::MAX, vec![(0..6).collect()]);
+    out.unwrap();
+    done.sort();
+    assert_eq!(done, (0..6).collect::<Vec<_>>());
+    assert_eq!(most, 4);
+    // Four slots: a quarter is one, so the group's owner runs it alone.
+    let (out, _, most) = run_groups(4, usize::MAX, vec![(0..6).collect()]);
+    out.unwrap();
+    assert_eq!(most, 1);
+    // One slot runs them one after the other.
+    let (out, done, most) = run_groups(1, usize::MAX, vec![(0..6).collect()]);
+    out.unwrap();
+    assert_eq!((done, most), ((0..6).collect::<Vec<_>>(), 1));
 }
 
 #[test]

@@ -11,7 +11,7 @@ pub(super) struct PhaseShared<'a> {
     pub(super) run: &'a RunDir,
     pub(super) plan: &'a PhasePlan<'a>,
     pub(super) todo: &'a [&'a Owed],
-    pub(super) groups: &'a [Vec<usize>],
+    pub(super) groups: crate::driver::Groups,
     pub(super) gates: &'a BTreeMap<(u64, String, usize), Gate>,
     pub(super) costs: &'a crate::config::CostSettings,
     pub(super) dir: &'a Path,
@@ -19,7 +19,6 @@ pub(super) struct PhaseShared<'a> {
     /// The arms of a cell share their passes and world steps.
     pub(super) share: bool,
     pub(super) progress: &'a dyn Progress,
-    pub(super) next: std::sync::atomic::AtomicUsize,
     pub(super) stop: std::sync::atomic::AtomicBool,
 }
 
@@ -100,13 +99,15 @@ struct PhaseHost<'s, 'a> {
 }
 
 impl<'a> crate::driver::Host<'a> for PhaseHost<'_, 'a> {
-    fn next_group(&self) -> Option<Vec<usize>> {
-        use std::sync::atomic::Ordering;
-        if self.shared.stop.load(Ordering::SeqCst) {
+    fn next_group(&self, join: bool) -> Option<usize> {
+        if self.shared.stop.load(std::sync::atomic::Ordering::SeqCst) {
             return None;
         }
-        let i = self.shared.next.fetch_add(1, Ordering::SeqCst);
-        self.shared.groups.get(i).cloned()
+        self.shared.groups.next_group(join)
+    }
+
+    fn take(&self, group: usize) -> Option<usize> {
+        self.shared.groups.take(group)
     }
 
     fn job(&self, index: usize) -> Result<Job<'a>> {

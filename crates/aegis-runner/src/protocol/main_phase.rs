@@ -143,9 +143,15 @@ pub fn main_phase(
                 rows: Vec::new(),
             });
         }
-        let reductions = b_reductions(run, &b_owed, opts.draw)?;
+        let reductions = b_reductions(run, &b_owed, opts.draw, opts.threads)?;
         let placebo = if c.arms.run.contains(&ArmKind::Placebo) {
-            Some(placebo_traces(run, &owed1, opts.draw, progress)?)
+            Some(placebo_traces(
+                run,
+                &owed1,
+                opts.draw,
+                opts.threads,
+                progress,
+            )?)
         } else {
             None
         };
@@ -166,7 +172,7 @@ pub fn main_phase(
         };
         ran += run_owed(run, &plan, &budget, progress)?;
     }
-    let rows = write_tables(run)?;
+    let rows = write_tables(run, opts.threads)?;
     Ok(MainOutcome {
         ran,
         complete: rows.is_some(),
@@ -175,23 +181,38 @@ pub fn main_phase(
 }
 
 /// The reduction over B at each α its controls run at (by α's bit pattern),
-/// one B log in memory at a time; each is written beside the logs as
+/// the B logs read on up to `threads` threads and added in their order
+/// (`for_each_log`); each is written beside the logs as
 /// `b_reduction_d<draw>.json` (the headline α) or
 /// `b_reduction_d<draw>@<α>.json` (a swept α).
-fn b_reductions(run: &RunDir, b_owed: &[Owed], draw: u64) -> Result<BTreeMap<u64, BReduction>> {
+fn b_reductions(
+    run: &RunDir,
+    b_owed: &[Owed],
+    draw: u64,
+    threads: usize,
+) -> Result<BTreeMap<u64, BReduction>> {
     let dir = run.episodes_dir("main");
     let strong_units = run.costs()?.units.strong;
     let mut reductions: BTreeMap<u64, (bool, BReduction)> = BTreeMap::new();
-    let mut reader = LogReader::new();
-    for o in b_owed {
-        let path = owed_path(&dir, &run.catalog, o, draw);
-        reductions
-            .entry(o.alpha.to_bits())
-            .or_insert_with(|| (o.sweep, BReduction::default()))
-            .1
-            .add(&reader.read(&path)?, strong_units)
-            .map_err(|e| RunnerError::corrupt(&path, e))?;
-    }
+    let paths: Vec<PathBuf> = b_owed
+        .iter()
+        .map(|o| owed_path(&dir, &run.catalog, o, draw))
+        .collect();
+    let mut owed = b_owed.iter();
+    for_each_log(
+        &paths,
+        threads,
+        |path, log| Ok((path.to_path_buf(), log)),
+        |(path, log)| {
+            let o = owed.next().expect("one log per owed episode");
+            reductions
+                .entry(o.alpha.to_bits())
+                .or_insert_with(|| (o.sweep, BReduction::default()))
+                .1
+                .add(&log, strong_units)
+                .map_err(|e| RunnerError::corrupt(&path, e))
+        },
+    )?;
     let mut out = BTreeMap::new();
     for (bits, (sweep, mut reduction)) in reductions {
         reduction.finish();
@@ -243,6 +264,7 @@ fn placebo_traces(
     run: &RunDir,
     owed1: &[Owed],
     draw: u64,
+    threads: usize,
     progress: &dyn Progress,
 ) -> Result<BTreeMap<String, Vec<f32>>> {
     let suite = &run.catalog;
@@ -260,13 +282,20 @@ fn placebo_traces(
     let dir = run.episodes_dir("main");
     let mut seeds: BTreeMap<String, Vec<u64>> = BTreeMap::new();
     let mut traces: BTreeMap<String, Vec<f32>> = BTreeMap::new();
-    let mut reader = LogReader::new();
-    for o in &a_owed {
-        let path = owed_path(&dir, suite, o, draw);
-        let log = reader.read(&path)?;
-        seeds.entry(log.task.clone()).or_default().push(log.seed);
-        traces.insert(crate::arms::cell_key(&log.task, log.seed), log.probe);
-    }
+    let paths: Vec<PathBuf> = a_owed
+        .iter()
+        .map(|o| owed_path(&dir, suite, o, draw))
+        .collect();
+    for_each_log(
+        &paths,
+        threads,
+        |_, log| Ok((log.task, log.seed, log.probe)),
+        |(task, seed, probe)| {
+            traces.insert(crate::arms::cell_key(&task, seed), probe);
+            seeds.entry(task).or_default().push(seed);
+            Ok(())
+        },
+    )?;
     let donors = crate::arms::placebo_donors(&seeds, draw).map_err(RunnerError::Order)?;
     let mut out = BTreeMap::new();
     let mut record = serde_json::Map::new();

@@ -111,7 +111,10 @@ pub fn merge(out: &Path, shards: &[PathBuf], progress: &dyn Progress) -> Result<
             &strata_from_pilot(&logs),
         )?;
     }
-    let tables = run.root.join(PREREG_FILE).is_file() && write_tables(&run)?.is_some();
+    // The tables do not depend on the thread count (`write_tables`): merge
+    // reads the logs on every core.
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let tables = run.root.join(PREREG_FILE).is_file() && write_tables(&run, threads)?.is_some();
     let record = json!({
         "shards": shards.iter().map(|s| s.display().to_string()).collect::<Vec<_>>(),
         "episodes_copied": copied,

@@ -156,14 +156,13 @@ pub(super) fn run_owed(
         run,
         plan,
         todo: &todo,
-        groups: &groups,
+        groups: crate::driver::Groups::new(groups),
         gates: &gates,
         costs: &costs,
         dir: &dir,
         draw: opts.draw,
         share: opts.share_prefixes,
         progress,
-        next: std::sync::atomic::AtomicUsize::new(0),
         stop: std::sync::atomic::AtomicBool::new(false),
     };
     let (results, written) = drive_threads(&shared, first, threads, slots);
@@ -368,7 +367,7 @@ fn record_phase(
         "batched_calls": calls,
         "passes": passes,
         "mean_batch": if calls > 0 { passes as f64 / calls as f64 } else { 0.0 },
-        "note": "lanes: episodes in flight per runner thread, each on its own world; with one nothing is batched. Batch sizes depend on the slots; the logs do not",
+        "note": "lanes: episodes in flight per runner thread, each on its own world; with one nothing is batched. Batch sizes, and the passes shared and run, depend on the slots and on which arms idle slots joined at a stage's end; the logs do not",
     });
     if shared {
         let c = &done.counts;

@@ -11,11 +11,13 @@ fn table(path: PathBuf, header: &str) -> Result<aegis_fs::AtomicWriter> {
 
 /// Writes `main/cells.csv`, `main/cells.parquet`, `main/scores.csv` and
 /// `main/traces.csv` when every owed episode of draw 0 is present. The logs
-/// are read one at a time and their rows streamed to disk, so memory does
-/// not grow with the per-step arrays of the grid (the cell rows are kept for
-/// the Parquet file, about 100 bytes each). Returns those rows, or `None`
-/// while episodes are missing.
-pub fn write_tables(run: &RunDir) -> Result<Option<Vec<crate::parquet::CellRow>>> {
+/// are read and their rows formatted on up to `threads` threads, a round at
+/// a time ([`for_each_log`]), and the rows streamed to disk in file order, so
+/// the tables do not depend on the thread count and memory does not grow
+/// with the per-step arrays of the grid (the cell rows are kept for the
+/// Parquet file, about 100 bytes each). Returns those rows, or `None` while
+/// episodes are missing.
+pub fn write_tables(run: &RunDir, threads: usize) -> Result<Option<Vec<crate::parquet::CellRow>>> {
     let mut owed = main_owed(run, 1);
     owed.extend(main_owed(run, 2));
     if missing_owed(run, "main", &owed, 0) > 0 {
@@ -36,12 +38,38 @@ pub fn write_tables(run: &RunDir) -> Result<Option<Vec<crate::parquet::CellRow>>
         "task,seed,arm,step,score,strong,fire",
     )?;
     let mut rows = Vec::new();
-    let mut reader = LogReader::new();
-    for path in npz_files(&run.episodes_dir("main")) {
-        let l = reader.read(&path)?;
-        let row = crate::parquet::CellRow::from_log(&l);
-        cells.line(&row.csv())?;
-        rows.push(row);
+    for_each_log(
+        &npz_files(&run.episodes_dir("main")),
+        threads,
+        |_, l| Ok(LogRows::of(&l)),
+        |r| {
+            cells.line(&r.row.csv())?;
+            scores.write(r.scores.as_bytes())?;
+            traces.write(r.traces.as_bytes())?;
+            rows.push(r.row);
+            Ok(())
+        },
+    )?;
+    cells.commit()?;
+    scores.commit()?;
+    traces.commit()?;
+    crate::parquet::write_cells(&dir.join("cells.parquet"), &rows)?;
+    Ok(Some(rows))
+}
+
+/// One log's rows of the tables: its cell row, and its lines of
+/// `scores.csv` and `traces.csv` (each ending in a newline; empty for the
+/// arms those tables leave out).
+struct LogRows {
+    row: crate::parquet::CellRow,
+    scores: String,
+    traces: String,
+}
+
+impl LogRows {
+    fn of(l: &EpisodeLog) -> LogRows {
+        use std::fmt::Write;
+        let mut scores = String::new();
         if l.arm == "A" && l.draw == 0 {
             for (name, values) in [
                 ("probe", &l.probe),
@@ -51,7 +79,8 @@ pub fn write_tables(run: &RunDir) -> Result<Option<Vec<crate::parquet::CellRow>>
             ] {
                 for (t, v) in l.boundary_steps.iter().zip(values.iter()) {
                     if v.is_finite() {
-                        scores.line(&format!(
+                        let _ = writeln!(
+                            scores,
                             "{},{}/{},{},{},{},{name}",
                             l.task,
                             l.task,
@@ -59,33 +88,38 @@ pub fn write_tables(run: &RunDir) -> Result<Option<Vec<crate::parquet::CellRow>>
                             (!l.success) as u8,
                             *t as f64 / l.horizon as f64,
                             v
-                        ))?;
+                        );
                     }
                 }
             }
         }
+        let mut traces = String::new();
         if (l.arm == "A" || l.arm == "B") && !l.sweep && l.draw == 0 {
             for (step, (score, strong)) in
                 l.signal_trace.iter().zip(&l.source_is_strong).enumerate()
             {
                 let fire = l.handoff_steps.contains(&(step as i32));
-                let score = if score.is_finite() {
-                    format!("{score}")
+                let _ = if score.is_finite() {
+                    writeln!(
+                        traces,
+                        "{},{},{},{},{score},{},{}",
+                        l.task, l.seed, l.arm, step, *strong as u8, fire as u8
+                    )
                 } else {
-                    "nan".into()
+                    writeln!(
+                        traces,
+                        "{},{},{},{},nan,{},{}",
+                        l.task, l.seed, l.arm, step, *strong as u8, fire as u8
+                    )
                 };
-                traces.line(&format!(
-                    "{},{},{},{},{},{},{}",
-                    l.task, l.seed, l.arm, step, score, *strong as u8, fire as u8
-                ))?;
             }
         }
+        LogRows {
+            row: crate::parquet::CellRow::from_log(l),
+            scores,
+            traces,
+        }
     }
-    cells.commit()?;
-    scores.commit()?;
-    traces.commit()?;
-    crate::parquet::write_cells(&dir.join("cells.parquet"), &rows)?;
-    Ok(Some(rows))
 }
 
 /// One line per arm: success, RTR on the A-failing pool, duty cycle, and
