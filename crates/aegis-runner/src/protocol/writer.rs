@@ -37,10 +37,10 @@ pub(super) struct LogQueue(SyncSender<Finished>);
 impl LogQueue {
     /// Queues a log for the writer; blocks while the queue is full.
     pub(super) fn send(&self, log: Finished) -> Result<()> {
-        let path = log.path.clone();
-        self.0.send(log).map_err(|_| {
+        // A failed send hands the log back: the error takes its path from it.
+        self.0.send(log).map_err(|unsent| {
             RunnerError::io(
-                path,
+                unsent.0.path,
                 std::io::Error::other("the log writer stopped before this log was queued"),
             )
         })
