@@ -181,8 +181,8 @@ pub fn main_phase(
 }
 
 /// The reduction over B at each α its controls run at (by α's bit pattern),
-/// the B logs read on up to `threads` threads and added in their order
-/// (`for_each_log`); each is written beside the logs as
+/// the B logs read by `for_each_log`'s readers (at least `threads` of them)
+/// and added in their order; each is written beside the logs as
 /// `b_reduction_d<draw>.json` (the headline α) or
 /// `b_reduction_d<draw>@<α>.json` (a swept α).
 fn b_reductions(
