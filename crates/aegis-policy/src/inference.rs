@@ -110,11 +110,12 @@ impl Norm32 {
         // Each row's two sums run in order, value after value, as candle's;
         // eight rows at a time, copied out column by column, run eight such
         // chains in the lanes of one register, so the adds wait on one
-        // another eight times less. The bits are each row's own.
+        // another eight times less. The bits are each row's own. In a last
+        // block of fewer rows, the lanes without a row sum what an earlier
+        // block left there, and are not used.
         let mut columns = vec![[0f32; NORM_ROWS]; d];
-        let mut groups = x.chunks_exact(NORM_ROWS * d);
-        for group in &mut groups {
-            for (r, row) in group.chunks_exact(d).enumerate() {
+        for block in x.chunks(NORM_ROWS * d) {
+            for (r, row) in block.chunks_exact(d).enumerate() {
                 for (column, v) in columns.iter_mut().zip(row) {
                     column[r] = *v;
                 }
@@ -126,17 +127,9 @@ impl Norm32 {
                     sum2[r] += column[r] * column[r];
                 }
             }
-            for (r, row) in group.chunks_exact(d).enumerate() {
+            for (r, row) in block.chunks_exact(d).enumerate() {
                 self.normalise(row, sum[r], sum2[r], &mut out);
             }
-        }
-        for row in groups.remainder().chunks_exact(d) {
-            let (mut sum, mut sum2) = (0f32, 0f32);
-            for &v in row {
-                sum += v;
-                sum2 += v * v;
-            }
-            self.normalise(row, sum, sum2, &mut out);
         }
         out
     }
@@ -479,54 +472,52 @@ fn softmax_rows(s: &mut [f32], t: usize, scale: f32) -> Result<(), PolicyError> 
     // and sum run value after value, as candle's; eight rows at a time run
     // their eight chains side by side (as `Norm32::apply`'s sums), so an add
     // does not wait on the one before it. The bits are each row's own.
-    let mut groups = s.chunks_exact_mut(NORM_ROWS * t);
-    for group in &mut groups {
-        let mut max: [f32; NORM_ROWS] = std::array::from_fn(|r| group[r * t]);
+    in_row_blocks(s, t, |block| {
+        let mut max: [f32; NORM_ROWS] = std::array::from_fn(|r| block[r * t]);
         for j in 1..t {
             for (r, m) in max.iter_mut().enumerate() {
-                *m = m.max(group[r * t + j]);
+                *m = m.max(block[r * t + j]);
             }
         }
-        for (row, m) in group.chunks_exact_mut(t).zip(max) {
+        for (row, m) in block.chunks_exact_mut(t).zip(max) {
             for v in row.iter_mut() {
                 *v -= m;
             }
         }
-    }
-    for row in groups.into_remainder().chunks_exact_mut(t) {
-        let mut max = row[0];
-        for &v in &row[1..] {
-            max = max.max(v);
-        }
-        for v in row.iter_mut() {
-            *v -= max;
-        }
-    }
+    });
     crate::exp::exp_in_place(s);
-    let mut groups = s.chunks_exact_mut(NORM_ROWS * t);
-    for group in &mut groups {
+    in_row_blocks(s, t, |block| {
         let mut sum = [0f32; NORM_ROWS];
         for j in 0..t {
             for (r, total) in sum.iter_mut().enumerate() {
-                *total += group[r * t + j];
+                *total += block[r * t + j];
             }
         }
-        for (row, total) in group.chunks_exact_mut(t).zip(sum) {
+        for (row, total) in block.chunks_exact_mut(t).zip(sum) {
             for v in row.iter_mut() {
                 *v /= total;
             }
         }
-    }
-    for row in groups.into_remainder().chunks_exact_mut(t) {
-        let mut sum = 0f32;
-        for &v in row.iter() {
-            sum += v;
-        }
-        for v in row.iter_mut() {
-            *v /= sum;
-        }
-    }
+    });
     Ok(())
+}
+
+/// Calls `f` on each block of [`NORM_ROWS`] rows (of `t`) of `s`. A last
+/// block of fewer rows goes to `f` in a copy padded with rows of zeros, and
+/// only its own rows come back: `f` runs each row's chain on its own, so the
+/// padding changes no bit of them.
+fn in_row_blocks(s: &mut [f32], t: usize, mut f: impl FnMut(&mut [f32])) {
+    let mut blocks = s.chunks_exact_mut(NORM_ROWS * t);
+    for block in &mut blocks {
+        f(block);
+    }
+    let rest = blocks.into_remainder();
+    if !rest.is_empty() {
+        let mut padded = vec![0f32; NORM_ROWS * t];
+        padded[..rest.len()].copy_from_slice(rest);
+        f(&mut padded);
+        rest.copy_from_slice(&padded[..rest.len()]);
+    }
 }
 
 #[cfg(test)]

@@ -24,15 +24,20 @@ pub(crate) struct Groups {
     taken: Vec<AtomicUsize>,
     /// How many groups have been handed out.
     handed: AtomicUsize,
+    /// How many groups still have a job not taken, so that the slots idle
+    /// at a phase's end find there is none to join without a scan.
+    open: AtomicUsize,
 }
 
 impl Groups {
     pub(crate) fn new(jobs: Vec<Vec<usize>>) -> Groups {
         let taken = jobs.iter().map(|_| AtomicUsize::new(0)).collect();
+        let open = AtomicUsize::new(jobs.iter().filter(|g| !g.is_empty()).count());
         Groups {
             jobs,
             taken,
             handed: AtomicUsize::new(0),
+            open,
         }
     }
 
@@ -48,7 +53,7 @@ impl Groups {
                 return Some(g);
             }
         }
-        if !join {
+        if !join || self.open.load(Ordering::SeqCst) == 0 {
             return None;
         }
         (0..self.jobs.len())
@@ -66,8 +71,12 @@ impl Groups {
         if self.taken[g].load(Ordering::SeqCst) >= jobs.len() {
             return None;
         }
-        jobs.get(self.taken[g].fetch_add(1, Ordering::SeqCst))
-            .copied()
+        let i = self.taken[g].fetch_add(1, Ordering::SeqCst);
+        if i + 1 == jobs.len() {
+            // This taker took the group's last job: exactly one does.
+            self.open.fetch_sub(1, Ordering::SeqCst);
+        }
+        jobs.get(i).copied()
     }
 
     /// How many of group `g`'s jobs have not been taken.
@@ -109,6 +118,7 @@ mod tests {
         assert_eq!(g.next_group(true), None);
         assert_eq!(g.take(0), None);
         assert_eq!(g.take(9), None);
+        assert_eq!(g.open.load(Ordering::SeqCst), 0);
     }
 
     #[test]
@@ -139,5 +149,7 @@ mod tests {
         let mut all: Vec<usize> = got.into_iter().flatten().collect();
         all.sort_unstable();
         assert_eq!(all, (0..1000).collect::<Vec<_>>());
+        // Each group's last job was counted once, by its one taker.
+        assert_eq!(g.open.load(Ordering::SeqCst), 0);
     }
 }

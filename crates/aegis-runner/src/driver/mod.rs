@@ -38,12 +38,9 @@ use crate::log::EpisodeLog;
 
 /// What the driver asks of the phase it runs.
 pub(crate) trait Host<'a> {
-    /// A group of jobs for an idle slot, one still in flight only if it may
-    /// `join` one; `None` when there is none ([`Groups::next_group`]).
-    fn next_group(&self, join: bool) -> Option<usize>;
-    /// Group `group`'s next job not yet taken (an index into the phase's
-    /// list), or `None` ([`Groups::take`]).
-    fn take(&self, group: usize) -> Option<usize>;
+    /// The phase's groups of jobs, which the slots take their jobs from;
+    /// `None` once the phase stops (no slot takes another job).
+    fn groups(&self) -> Option<&Groups>;
     /// The job at `index`.
     fn job(&self, index: usize) -> Result<Job<'a>>;
     /// A finished episode and its wall seconds.
@@ -199,7 +196,8 @@ impl<'a, 'b> Driver<'a, 'b> {
                 // Every slot is idle and none could start: the host has
                 // nothing left. A group still handed out here would be a run
                 // that ends with episodes missing, so it is an error.
-                if let Some(index) = host.next_group(true).and_then(|g| host.take(g)) {
+                let left = host.groups().and_then(|g| g.take(g.next_group(true)?));
+                if let Some(index) = left {
                     return Err(RunnerError::Order(format!(
                         "the driver stopped with jobs not started (one: {})",
                         host.describe(index)
@@ -338,13 +336,14 @@ impl<'a, 'b> Driver<'a, 'b> {
         let running = self.slots.iter().filter(|x| x.running.is_some()).count();
         let join = running * 4 < self.slots.len();
         let slot = &mut self.slots[s];
+        let groups = host.groups()?;
         loop {
-            if let Some(index) = slot.group.and_then(|g| host.take(g)) {
+            if let Some(index) = slot.group.and_then(|g| groups.take(g)) {
                 return Some(index);
             }
             // Another slot may take the group's last job between the two
-            // calls; then the host hands out another.
-            slot.group = Some(host.next_group(join)?);
+            // calls; then another group is handed out.
+            slot.group = Some(groups.next_group(join)?);
         }
     }
 

@@ -61,11 +61,8 @@ struct TestHost<'a> {
 }
 
 impl<'a> Host<'a> for TestHost<'a> {
-    fn next_group(&self, join: bool) -> Option<usize> {
-        self.groups.next_group(join)
-    }
-    fn take(&self, group: usize) -> Option<usize> {
-        self.groups.take(group)
+    fn groups(&self) -> Option<&Groups> {
+        Some(&self.groups)
     }
     fn job(&self, index: usize) -> Result<Job<'a>> {
         self.running.set(self.running.get() + 1);

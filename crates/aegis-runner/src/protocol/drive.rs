@@ -99,15 +99,12 @@ struct PhaseHost<'s, 'a> {
 }
 
 impl<'a> crate::driver::Host<'a> for PhaseHost<'_, 'a> {
-    fn next_group(&self, join: bool) -> Option<usize> {
+    fn groups(&self) -> Option<&crate::driver::Groups> {
+        // Set when a runner thread or the log writer failed.
         if self.shared.stop.load(std::sync::atomic::Ordering::SeqCst) {
             return None;
         }
-        self.shared.groups.next_group(join)
-    }
-
-    fn take(&self, group: usize) -> Option<usize> {
-        self.shared.groups.take(group)
+        Some(&self.shared.groups)
     }
 
     fn job(&self, index: usize) -> Result<Job<'a>> {

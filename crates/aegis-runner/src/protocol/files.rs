@@ -83,9 +83,10 @@ pub fn host_name() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
-/// Logs read per round of [`for_each_log`]: enough to keep every thread
-/// busy, few enough that memory does not grow with the grid.
-const READ_ROUND: usize = 1024;
+/// Logs [`for_each_log`] reads ahead of the one its sink waits for: enough
+/// to keep every reader busy, few enough that memory does not grow with the
+/// grid.
+const READ_AHEAD: usize = 1024;
 
 /// Threads [`for_each_log`] reads on at least. A log written minutes ago may
 /// no longer be in the page cache (a host that reclaims cold pages drops it),
@@ -96,70 +97,133 @@ const MIN_READERS: usize = 8;
 
 /// Reads the logs at `paths` on `threads` threads (at least [`MIN_READERS`]),
 /// maps each on the thread that read it, and hands the results to `sink` in
-/// the order of `paths`: the same calls in the same order at any thread
-/// count, so what `sink` makes of them does not depend on it. At most
-/// [`READ_ROUND`] results are held at a time. The first error in path order
-/// is returned, and nothing from that path on reaches `sink`.
+/// the order of `paths`, on the calling thread, while the readers go on: the
+/// same calls in the same order at any thread count, so what `sink` makes of
+/// them does not depend on it. At most [`READ_AHEAD`] results wait for the
+/// sink. The first error in path order is returned, and nothing from that
+/// path on reaches `sink`.
 pub(super) fn for_each_log<T: Send>(
     paths: &[PathBuf],
     threads: usize,
     map: impl Fn(&Path, EpisodeLog) -> Result<T> + Sync,
     sink: impl FnMut(T) -> Result<()>,
 ) -> Result<()> {
-    read_in_rounds(paths, threads.max(MIN_READERS), READ_ROUND, map, sink)
+    read_in_order(paths, threads.max(MIN_READERS), READ_AHEAD, map, sink)
 }
 
-/// [`for_each_log`] on `readers` threads, `round` logs at a time.
+/// How far the sink of [`read_in_order`] has come, which the readers wait
+/// on, and whether to read on.
+#[derive(Default)]
+struct Sunk {
+    /// Results handed to the sink.
+    count: usize,
+    /// The sink is done (its error, its end or a panic): read no more.
+    stop: bool,
+}
+
+type SunkGate = (std::sync::Mutex<Sunk>, std::sync::Condvar);
+
+/// On drop (with `always`, or while its thread panics) tells every reader
+/// to stop, so that no reader waits on a sink that is gone and the sink
+/// does not wait on a reader that is.
+struct StopReaders<'s> {
+    gate: &'s SunkGate,
+    always: bool,
+}
+
+impl Drop for StopReaders<'_> {
+    fn drop(&mut self) {
+        if self.always || std::thread::panicking() {
+            let (sunk, woken) = self.gate;
+            sunk.lock().unwrap_or_else(|p| p.into_inner()).stop = true;
+            woken.notify_all();
+        }
+    }
+}
+
+/// [`for_each_log`] on `readers` threads, reading at most `ahead` logs
+/// beyond the one the sink waits for.
 ///
 /// Plain scoped threads rather than [`aegis_jobs::run`]: reading a log uses
 /// no rayon, so the one-thread pool each of its workers builds is not needed.
-fn read_in_rounds<T: Send>(
+fn read_in_order<T: Send>(
     paths: &[PathBuf],
     readers: usize,
-    round: usize,
+    ahead: usize,
     map: impl Fn(&Path, EpisodeLog) -> Result<T> + Sync,
     mut sink: impl FnMut(T) -> Result<()>,
 ) -> Result<()> {
     use std::sync::atomic::{AtomicUsize, Ordering};
-    for part in paths.chunks(round.max(1)) {
-        let next = AtomicUsize::new(0);
-        let read_one = |reader: &mut LogReader, i: usize| -> Result<T> {
-            map(&part[i], reader.read(&part[i])?)
+    let ahead = ahead.max(1);
+    let next = AtomicUsize::new(0);
+    let gate: SunkGate = Default::default();
+    let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<T>)>();
+    let read = |tx: std::sync::mpsc::Sender<(usize, Result<T>)>| {
+        let _stop = StopReaders {
+            gate: &gate,
+            always: false,
         };
-        // Each reader takes the next path until none is left or its own
-        // read fails: every path before a failing one is read.
-        let mut mapped: Vec<(usize, Result<T>)> = std::thread::scope(|scope| {
-            let handles: Vec<_> = (0..readers.clamp(1, part.len()))
-                .map(|_| {
-                    scope.spawn(|| {
-                        let mut reader = LogReader::new();
-                        let mut mine = Vec::new();
-                        loop {
-                            let i = next.fetch_add(1, Ordering::Relaxed);
-                            if i >= part.len() {
-                                return mine;
-                            }
-                            let out = read_one(&mut reader, i);
-                            let failed = out.is_err();
-                            mine.push((i, out));
-                            if failed {
-                                return mine;
-                            }
-                        }
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .flat_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-                .collect()
-        });
-        mapped.sort_unstable_by_key(|(i, _)| *i);
-        for (_, t) in mapped {
-            sink(t?)?;
+        let mut reader = LogReader::new();
+        // Each reader takes the next path until none is left or its own read
+        // fails: every path before a failing one is read.
+        loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            if i >= paths.len() {
+                return;
+            }
+            let mut sunk = gate.0.lock().unwrap_or_else(|p| p.into_inner());
+            while !sunk.stop && i >= sunk.count + ahead {
+                sunk = gate.1.wait(sunk).unwrap_or_else(|p| p.into_inner());
+            }
+            if sunk.stop {
+                return;
+            }
+            drop(sunk);
+            let mut read_one = || map(&paths[i], reader.read(&paths[i])?);
+            let out = read_one();
+            let failed = out.is_err();
+            if tx.send((i, out)).is_err() || failed {
+                return;
+            }
         }
-    }
-    Ok(())
+    };
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..readers.clamp(1, paths.len().max(1)))
+            .map(|_| {
+                let tx = tx.clone();
+                scope.spawn(|| read(tx))
+            })
+            .collect();
+        // The readers hold the only senders left: `rx` ends once they have
+        // all returned.
+        drop(tx);
+        let out = {
+            let _stop = StopReaders {
+                gate: &gate,
+                always: true,
+            };
+            let mut held = std::collections::BTreeMap::new();
+            let mut count = 0;
+            (|| -> Result<()> {
+                for (i, out) in &rx {
+                    held.insert(i, out);
+                    while let Some(out) = held.remove(&count) {
+                        sink(out?)?;
+                        count += 1;
+                        gate.0.lock().unwrap_or_else(|p| p.into_inner()).count = count;
+                        gate.1.notify_all();
+                    }
+                }
+                Ok(())
+            })()
+        };
+        // Only a reader's panic ends the readers before every log is sunk:
+        // it is raised here.
+        for h in handles {
+            h.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
+        }
+        out
+    })
 }
 
 #[cfg(test)]
@@ -185,10 +249,10 @@ mod tests {
             .collect()
     }
 
-    /// The seeds `read_in_rounds` hands the sink, in rounds of 16, and its outcome.
+    /// The seeds `read_in_order` hands the sink, reading 16 ahead, and its outcome.
     fn seeds(paths: &[PathBuf], readers: usize) -> (Vec<u64>, Result<()>) {
         let mut seen = Vec::new();
-        let out = read_in_rounds(
+        let out = read_in_order(
             paths,
             readers,
             16,
@@ -204,7 +268,7 @@ mod tests {
     #[test]
     fn logs_reach_the_sink_in_path_order_at_any_thread_count() {
         let dir = tempfile::tempdir().unwrap();
-        // Three rounds of 16 and part of a fourth.
+        // Three times the 16 read ahead and part of a fourth.
         let paths = logs(dir.path(), 53);
         for readers in [1, 2, 7] {
             let (seen, out) = seeds(&paths, readers);
@@ -224,6 +288,57 @@ mod tests {
             let e = out.unwrap_err();
             assert!(e.to_string().contains("0040.npz"), "{e}");
             assert_eq!(seen, (0..40).collect::<Vec<_>>());
+        }
+    }
+
+    #[test]
+    fn a_failing_sink_stops_the_readers_and_is_the_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let paths = logs(dir.path(), 53);
+        for readers in [1, 4] {
+            let mut seen = Vec::new();
+            let out = read_in_order(
+                &paths,
+                readers,
+                4,
+                |_, l| Ok(l.seed),
+                |s| {
+                    if s == 30 {
+                        return Err(RunnerError::Order("the sink refuses seed 30".into()));
+                    }
+                    seen.push(s);
+                    Ok(())
+                },
+            );
+            assert!(out.unwrap_err().to_string().contains("seed 30"));
+            assert_eq!(seen, (0..30).collect::<Vec<_>>());
+        }
+    }
+
+    #[test]
+    fn a_reader_that_panics_raises_its_panic_instead_of_hanging() {
+        let dir = tempfile::tempdir().unwrap();
+        let paths = logs(dir.path(), 53);
+        for readers in [1, 4] {
+            let caught = std::panic::catch_unwind(|| {
+                read_in_order(
+                    &paths,
+                    readers,
+                    4,
+                    |_, l| {
+                        assert!(l.seed != 20, "a map that panics on seed 20");
+                        Ok(l.seed)
+                    },
+                    |_| Ok(()),
+                )
+            });
+            let payload = caught.unwrap_err();
+            let message = payload
+                .downcast_ref::<&str>()
+                .map(|m| m.to_string())
+                .or_else(|| payload.downcast_ref::<String>().cloned())
+                .unwrap_or_default();
+            assert!(message.contains("seed 20"), "{message}");
         }
     }
 }

@@ -55,7 +55,7 @@ pub(super) fn queue() -> (LogQueue, Receiver<Finished>) {
 
 /// Writes every queued log until all senders are gone; each file written
 /// counts one episode on `progress`. On the first failed write it sets
-/// `stop` (the runner threads take no new cells), drops what is still
+/// `stop` (the runner threads take no new jobs), drops what is still
 /// queued unwritten, and returns that error once the senders are gone.
 pub(super) fn write_queued(
     logs: Receiver<Finished>,
