@@ -343,13 +343,30 @@ pub struct FlowPolicy {
     /// The model's field on slices, with the parameters the model had when
     /// the policy was made (a policy acts; it does not train).
     plan: FieldPlan,
+    /// Each Euler step's τ and its time embedding (`d` values). τ takes only
+    /// `integration_steps` values, so each embedding is computed once, when
+    /// the policy is made, by [`FlowModel::time_embedding`] as training runs
+    /// it: every call shares the same bits.
+    steps: Vec<(f64, Vec<f32>)>,
 }
 
 impl FlowPolicy {
     /// Wraps a model.
     pub fn new(model: FlowModel) -> Result<FlowPolicy, PolicyError> {
         let plan = FieldPlan::of(&model)?;
-        Ok(FlowPolicy { model, plan })
+        let n = model.config.integration_steps;
+        let dt = 1.0 / n as f64;
+        let steps = (0..n)
+            .map(|s| {
+                let tau = s as f64 * dt;
+                let t = model
+                    .time_embedding(&FlowModel::time_features(&[tau as f32])?, Products::PerItem)?
+                    .flatten_all()?
+                    .to_vec1::<f32>()?;
+                Ok((tau, t))
+            })
+            .collect::<Result<Vec<_>, PolicyError>>()?;
+        Ok(FlowPolicy { model, plan, steps })
     }
 
     /// Loads weights (safetensors) and their JSON config.
@@ -441,18 +458,11 @@ impl FlowPolicy {
         let enc = FieldPlan::encoded(&enc)?;
         let mut x = eps;
         let dt = 1.0 / c.integration_steps as f64;
-        for s in 0..c.integration_steps {
-            let tau = s as f64 * dt;
-            // One τ for the whole batch: its embedding is computed once.
-            let t = self
-                .model
-                .time_embedding(&FlowModel::time_features(&[tau as f32])?, per)?
-                .flatten_all()?
-                .to_vec1::<f32>()?;
-            let end = self.plan.field(&enc, &x, &t, b, tap.as_deref_mut())?;
+        for (tau, t) in &self.steps {
+            let end = self.plan.field(&enc, &x, t, b, tap.as_deref_mut())?;
             // v = (â − x) / (1 − τ); τ ≤ 1 − dt here, so the division is
             // safe. candle divides by a scalar as `affine(1/s, 0)`.
-            let inv = (1.0 / (1.0 - tau)) as f32;
+            let inv = (1.0 / (1.0 - *tau)) as f32;
             let step = dt as f32;
             for (x, end) in x.iter_mut().zip(&end) {
                 let v = (end - *x) * inv + 0.0;
