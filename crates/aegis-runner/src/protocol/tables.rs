@@ -15,8 +15,8 @@ fn table(path: PathBuf, header: &str) -> Result<aegis_fs::AtomicWriter> {
 /// `threads` of them, a bounded number of logs ahead), and the rows streamed
 /// to disk in file order, so the tables do not depend on the thread count
 /// and memory does not grow with the per-step arrays of the grid (the cell
-/// rows are kept for the Parquet file, about 100 bytes each). Returns those rows, or `None` while
-/// episodes are missing.
+/// rows are kept for the Parquet file, about 100 bytes each). Returns those
+/// rows, or `None` while episodes are missing.
 pub fn write_tables(run: &RunDir, threads: usize) -> Result<Option<Vec<crate::parquet::CellRow>>> {
     let mut owed = main_owed(run, 1);
     owed.extend(main_owed(run, 2));
